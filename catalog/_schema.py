@@ -1,0 +1,91 @@
+"""The SQLite schema of a catalog's metadata (``catalog.sqlite``)."""
+
+SCHEMA_VERSION = 1
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS config (
+    key TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS datasets (
+    id INTEGER PRIMARY KEY,
+    name TEXT NOT NULL UNIQUE,
+    description TEXT NOT NULL DEFAULT '',
+    created TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS artifacts (
+    id INTEGER PRIMARY KEY,
+    dataset_id INTEGER NOT NULL REFERENCES datasets(id),
+    name TEXT NOT NULL,
+    version INTEGER NOT NULL,
+    kind TEXT NOT NULL,
+    media_type TEXT NOT NULL,
+    size INTEGER NOT NULL,
+    digest TEXT NOT NULL,
+    member TEXT,
+    parameters TEXT NOT NULL DEFAULT '{}',
+    producer TEXT,
+    code_version TEXT,
+    run_id INTEGER,
+    created TEXT NOT NULL,
+    metadata TEXT NOT NULL DEFAULT '{}',
+    identity TEXT NOT NULL,
+    UNIQUE (dataset_id, name, version),
+    UNIQUE (dataset_id, name, identity)
+);
+CREATE INDEX IF NOT EXISTS artifacts_kind ON artifacts (dataset_id, kind);
+CREATE INDEX IF NOT EXISTS artifacts_digest ON artifacts (digest);
+CREATE TABLE IF NOT EXISTS lineage (
+    child_id INTEGER NOT NULL REFERENCES artifacts(id),
+    parent_id INTEGER NOT NULL REFERENCES artifacts(id),
+    role TEXT NOT NULL,
+    PRIMARY KEY (child_id, parent_id, role)
+);
+CREATE INDEX IF NOT EXISTS lineage_parent ON lineage (parent_id);
+CREATE TABLE IF NOT EXISTS tags (
+    dataset_id INTEGER NOT NULL REFERENCES datasets(id),
+    name TEXT NOT NULL,
+    tag TEXT NOT NULL,
+    version INTEGER NOT NULL,
+    updated TEXT NOT NULL,
+    PRIMARY KEY (dataset_id, name, tag)
+);
+CREATE TABLE IF NOT EXISTS runs (
+    id INTEGER PRIMARY KEY,
+    workflow TEXT NOT NULL,
+    dataset TEXT NOT NULL,
+    parameters TEXT NOT NULL DEFAULT '{}',
+    scheduler TEXT NOT NULL DEFAULT '',
+    status TEXT NOT NULL,
+    started TEXT NOT NULL,
+    ended TEXT,
+    error TEXT
+);
+CREATE TABLE IF NOT EXISTS tasks (
+    id INTEGER PRIMARY KEY,
+    run_id INTEGER NOT NULL REFERENCES runs(id),
+    stage TEXT NOT NULL,
+    member TEXT,
+    task_key TEXT NOT NULL,
+    status TEXT NOT NULL,
+    cache_hit INTEGER NOT NULL DEFAULT 0,
+    started TEXT,
+    ended TEXT,
+    seconds REAL,
+    error TEXT
+);
+CREATE INDEX IF NOT EXISTS tasks_run ON tasks (run_id);
+CREATE TABLE IF NOT EXISTS task_outputs (
+    task_key TEXT NOT NULL,
+    output TEXT NOT NULL,
+    artifact_id INTEGER NOT NULL REFERENCES artifacts(id),
+    PRIMARY KEY (task_key, output)
+);
+CREATE TABLE IF NOT EXISTS gc_log (
+    id INTEGER PRIMARY KEY,
+    at TEXT NOT NULL,
+    digest TEXT NOT NULL,
+    size INTEGER,
+    action TEXT NOT NULL
+);
+"""

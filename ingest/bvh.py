@@ -1,0 +1,634 @@
+"""BVH (Biovision Hierarchy) reading and writing.
+
+Two levels:
+
+- :class:`BvhFile` is the file as written: joints with offsets and channel lists in source
+  units, and the ``(frames, channels)`` array of channel values. :func:`parse_bvh` /
+  :func:`read_bvh` and :func:`format_bvh` / :func:`write_bvh` convert it to and from bytes.
+- :func:`bvh_to_motion` and :func:`motion_to_bvh` convert between a :class:`BvhFile` and the
+  canonical :class:`~ingest.motion.Motion` (metres, quaternions).
+
+Accepted: ROOT/JOINT/End Site blocks, braces on their own line or after a name, 0 to 6
+channels per joint (each of X/Y/Z position/rotation at most once, any order, different
+orders per joint), joint names with spaces, colons or dots, values separated by any
+whitespace, LF or CRLF line ends. Several ROOTs in one file are supported: each is a root
+of the skeleton (``parents == -1``), in file order.
+
+Refused, with a :class:`~ingest.errors.IngestError` naming file and line: binary data,
+missing or extra braces, unknown keywords or channel names, a CHANNELS count that does not
+match its names, duplicate joint names, ``Frames: 0``, a Frames count that does not match the
+rows present, rows with the wrong number of values, non-numeric, NaN or infinite values.
+Memory is bounded by the data present, never by the declared frame count.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .errors import BvhDataError, BvhSyntaxError, NotTextError, UnsupportedError
+from .motion import (
+    POSITION_CHANNELS,
+    ROTATION_CHANNELS,
+    EndSite,
+    Motion,
+    Skeleton,
+    continuous_quaternions,
+)
+from .skeletons import detect_family, resolve_units, unit_scale
+
+VALID_CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
+_CHANNEL_LOOKUP = {c.lower(): c for c in VALID_CHANNELS}
+_MOTION_RE = re.compile(rb"(?m)^[ \t]*MOTION[ \t]*\r?$")
+_FRAMES_RE = re.compile(r"^\s*Frames\s*:\s*(\S+)\s*$", re.IGNORECASE)
+_FRAME_TIME_RE = re.compile(r"^\s*Frame\s+Time\s*:\s*(\S+)\s*$", re.IGNORECASE)
+_NTSC_RATES = (23.976, 29.97, 59.94, 119.88)
+
+
+@dataclass
+class BvhJoint:
+    """One ROOT or JOINT block: name, parent index (-1 for a root), offset, channel names."""
+
+    name: str
+    parent: int
+    offset: np.ndarray
+    channels: tuple
+    line: int = 0
+
+
+@dataclass
+class BvhFile:
+    """A BVH file's content in source units.
+
+    Attributes
+    ----------
+    joints : list of BvhJoint
+        In file order (parents before children).
+    end_sites : list of (int, ndarray)
+        Parent joint index and offset of each ``End Site``.
+    values : ndarray, shape (F, C)
+        Channel values per frame, in the order of the joints' channel lists.
+    frame_time : float
+        Seconds per frame, as written.
+    frame_rate : float
+        Frames per second; snapped to an exact rate when the written frame time is that
+        rate's rounding (``0.0083333`` -> 120), see :func:`snap_frame_rate`.
+    frame_rate_snapped : bool
+    source : str
+    """
+
+    joints: list
+    end_sites: list
+    values: np.ndarray
+    frame_time: float
+    frame_rate: float
+    frame_rate_snapped: bool = False
+    source: str = "<bvh>"
+    notes: list = field(default_factory=list)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def n_channels(self) -> int:
+        return int(sum(len(j.channels) for j in self.joints))
+
+    def channel_names(self) -> list[str]:
+        """``"<joint>.<channel>"`` for every column of :attr:`values`."""
+        return [f"{j.name}.{c}" for j in self.joints for c in j.channels]
+
+
+def snap_frame_rate(frame_time_text: str) -> tuple[float, bool]:
+    """The frame rate a written ``Frame Time`` stands for.
+
+    A frame time written with ``d`` decimals is taken to be ``1/r`` rounded to ``d``
+    decimals for an integer rate ``r`` (or an NTSC rate such as 29.97); when one or more
+    such rates exist, the one nearest ``1/frame_time`` is returned with ``True``.
+    Otherwise ``1/frame_time`` is returned unchanged with ``False``.
+    """
+    value = float(frame_time_text)
+    mantissa = frame_time_text.lower().split("e")[0]
+    decimals = len(mantissa.split(".")[1]) if "." in mantissa else 0
+    if "e" in frame_time_text.lower():
+        decimals -= int(frame_time_text.lower().split("e")[1])
+    raw = 1.0 / value
+    half_ulp = 0.5 * 10.0 ** (-decimals) * (1 + 1e-9)
+    best = None
+    for rate in (*range(1, 1001), *_NTSC_RATES):
+        if abs(1.0 / rate - value) <= half_ulp and (best is None or abs(rate - raw) < abs(best - raw)):
+            best = rate
+    if best is None:
+        return raw, False
+    return float(best), not math.isclose(best, raw, rel_tol=0, abs_tol=1e-12)
+
+
+def _decode_hierarchy(data: bytes, source: str) -> str:
+    nul = data.find(b"\x00")
+    if nul != -1:
+        raise NotTextError("binary data (NUL byte): not a BVH text file", source=source, offset=nul)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        bad = data[exc.start:exc.start + 1]
+        controls = sum(b < 9 or 13 < b < 32 for b in data[:4096])
+        if controls:
+            raise NotTextError("binary data: not a BVH text file", source=source, offset=exc.start) from None
+        # Old exporters write Latin-1 joint names; that is text, not garbage.
+        del bad
+        return data.decode("latin-1")
+
+
+def _parse_hierarchy(text: str, source: str) -> tuple[list[BvhJoint], list]:
+    lines = text.splitlines()
+    joints: list[BvhJoint] = []
+    end_sites: list = []
+    # Stack entries: ("joint", index) or ("end", parent index); None marks "expecting '{'".
+    stack: list[tuple[str, int]] = []
+    pending: tuple[str, int] | None = None
+    current: tuple[str, int] | None = None
+    seen_root = False
+    names: dict[str, int] = {}
+    started = False
+
+    def fail(msg: str, lineno: int) -> None:
+        raise BvhSyntaxError(msg, source=source, line=lineno)
+
+    for lineno, raw in enumerate(lines, 1):
+        line = raw.strip()
+        if not started:
+            if not line:
+                continue
+            if line.upper() != "HIERARCHY":
+                fail(f"expected 'HIERARCHY' as the first line, found {line[:40]!r}", lineno)
+            started = True
+            continue
+        while line:
+            if line.startswith("{"):
+                if pending is None:
+                    fail("unexpected '{' (no ROOT, JOINT or End Site before it)", lineno)
+                stack.append(pending)
+                current, pending = pending, None
+                line = line[1:].strip()
+                continue
+            if line.startswith("}"):
+                if pending is not None:
+                    fail(f"expected '{{' to open {pending[0]} block, found '}}'", lineno)
+                if not stack:
+                    fail("unmatched '}'", lineno)
+                closed = stack.pop()
+                if closed[0] == "joint" and joints[closed[1]].offset is None:
+                    fail(f"joint {joints[closed[1]].name!r} has no OFFSET", lineno)
+                if closed[0] == "end" and end_sites[closed[1]][1] is None:
+                    fail("End Site has no OFFSET", lineno)
+                current = stack[-1] if stack else None
+                line = line[1:].strip()
+                continue
+            if pending is not None:
+                fail(f"expected '{{' after {pending[0]} declaration, found {line[:40]!r}", lineno)
+            word, _, rest = line.partition(" ")
+            if "\t" in word:
+                word, _, more = word.partition("\t")
+                rest = (more + " " + rest).strip()
+            rest = rest.strip()
+            key = word.upper()
+            opens = False
+            if key in ("ROOT", "JOINT"):
+                if rest.endswith("{"):
+                    rest, opens = rest[:-1].strip(), True
+                if not rest or "{" in rest or "}" in rest:
+                    fail(f"{key} needs a joint name", lineno)
+                if key == "ROOT":
+                    if stack:
+                        fail("ROOT inside another joint's block (missing '}'?)", lineno)
+                    parent = -1
+                    seen_root = True
+                else:
+                    if not stack or current is None or current[0] != "joint":
+                        fail("JOINT outside a ROOT or JOINT block", lineno)
+                    parent = current[1]
+                if rest in names:
+                    fail(f"duplicate joint name {rest!r} (first at line {joints[names[rest]].line})", lineno)
+                names[rest] = len(joints)
+                joints.append(BvhJoint(rest, parent, None, (), lineno))
+                pending = ("joint", len(joints) - 1)
+                line = "{" if opens else ""
+                continue
+            if key == "END":
+                tail = rest
+                if tail.endswith("{"):
+                    tail, opens = tail[:-1].strip(), True
+                if tail.lower() != "site":
+                    fail(f"expected 'End Site', found {line[:40]!r}", lineno)
+                if not stack or current is None or current[0] != "joint":
+                    fail("End Site outside a joint block", lineno)
+                end_sites.append((current[1], None))
+                pending = ("end", len(end_sites) - 1)
+                line = "{" if opens else ""
+                continue
+            if key == "OFFSET":
+                if current is None:
+                    fail("OFFSET outside a joint block", lineno)
+                parts = rest.replace("}", " } ").split()
+                tail = ""
+                if "}" in parts:
+                    cut = parts.index("}")
+                    tail, parts = " ".join(parts[cut:]), parts[:cut]
+                if len(parts) != 3:
+                    fail(f"OFFSET needs 3 numbers, found {len(parts)}", lineno)
+                try:
+                    off = np.array([float(p) for p in parts])
+                except ValueError:
+                    fail(f"OFFSET values must be numbers, found {rest!r}", lineno)
+                if not np.all(np.isfinite(off)):
+                    fail(f"OFFSET values must be finite, found {rest!r}", lineno)
+                if current[0] == "joint":
+                    if joints[current[1]].offset is not None:
+                        fail(f"second OFFSET for joint {joints[current[1]].name!r}", lineno)
+                    joints[current[1]].offset = off
+                else:
+                    end_sites[current[1]] = (end_sites[current[1]][0], off)
+                line = tail
+                continue
+            if key == "CHANNELS":
+                if current is None or current[0] != "joint":
+                    fail("CHANNELS outside a joint block", lineno)
+                parts = rest.split()
+                if not parts:
+                    fail("CHANNELS needs a count and channel names", lineno)
+                try:
+                    count = int(parts[0])
+                except ValueError:
+                    fail(f"CHANNELS count must be an integer, found {parts[0]!r}", lineno)
+                names_given = parts[1:]
+                if count != len(names_given):
+                    fail(f"CHANNELS says {count} but names {len(names_given)} channels", lineno)
+                if count > 6 or count < 0:
+                    fail(f"CHANNELS count must be 0 to 6, found {count}", lineno)
+                chans = []
+                for c in names_given:
+                    canon = _CHANNEL_LOOKUP.get(c.lower())
+                    if canon is None:
+                        fail(f"unknown channel {c!r} (expected one of {', '.join(VALID_CHANNELS)})", lineno)
+                    if canon in chans:
+                        fail(f"channel {canon} listed twice", lineno)
+                    chans.append(canon)
+                j = joints[current[1]]
+                if j.channels:
+                    fail(f"second CHANNELS line for joint {j.name!r}", lineno)
+                j.channels = tuple(chans)
+                line = ""
+                continue
+            if key == "HIERARCHY":
+                fail("second HIERARCHY keyword", lineno)
+            fail(f"unknown keyword {word[:40]!r} in HIERARCHY (expected ROOT, JOINT, End Site, OFFSET, CHANNELS, '}}')", lineno)
+    last = len(lines)
+    if not started:
+        raise BvhSyntaxError("empty file: expected 'HIERARCHY'", source=source, line=1)
+    if pending is not None or stack:
+        fail(f"HIERARCHY ends with {len(stack) + (pending is not None)} unclosed block(s): missing '}}'", last)
+    if not seen_root:
+        fail("HIERARCHY has no ROOT", last)
+    return joints, [(p, o) for p, o in end_sites]
+
+
+def _frames_header(lines: list[str], first_lineno: int, source: str) -> tuple[int, str, int]:
+    """Parse the 'Frames:' and 'Frame Time:' lines; return (frames, frame_time_text, lines used)."""
+    used = 0
+    frames = frame_time = None
+    idx = 0
+    while idx < len(lines) and (frames is None or frame_time is None):
+        text = lines[idx]
+        lineno = first_lineno + idx
+        idx += 1
+        if not text.strip():
+            continue
+        if frames is None:
+            m = _FRAMES_RE.match(text)
+            if not m:
+                raise BvhSyntaxError(f"expected 'Frames: <count>', found {text.strip()[:40]!r}", source=source, line=lineno)
+            try:
+                frames = int(m.group(1))
+            except ValueError:
+                raise BvhSyntaxError(f"Frames count must be an integer, found {m.group(1)!r}", source=source, line=lineno) from None
+            if frames <= 0:
+                raise BvhDataError(f"Frames: {frames}: a motion needs at least one frame", source=source, line=lineno)
+            continue
+        m = _FRAME_TIME_RE.match(text)
+        if not m:
+            raise BvhSyntaxError(f"expected 'Frame Time: <seconds>', found {text.strip()[:40]!r}", source=source, line=lineno)
+        frame_time = m.group(1)
+        try:
+            ft = float(frame_time)
+        except ValueError:
+            raise BvhSyntaxError(f"Frame Time must be a number, found {frame_time!r}", source=source, line=lineno) from None
+        if not (math.isfinite(ft) and ft > 0):
+            raise BvhSyntaxError(f"Frame Time must be positive, found {frame_time!r}", source=source, line=lineno)
+    used = idx
+    if frames is None or frame_time is None:
+        what = "'Frames:'" if frames is None else "'Frame Time:'"
+        raise BvhSyntaxError(f"file ends before {what} after MOTION (truncated?)", source=source, line=first_lineno + max(len(lines) - 1, 0))
+    return frames, frame_time, used
+
+
+def _parse_values_fast(block: bytes, n_channels: int) -> np.ndarray | None:
+    """Parse the MOTION rows with pandas' C reader; None when anything looks off."""
+    import pandas as pd
+
+    for sep in (" ", r"\s+"):
+        try:
+            df = pd.read_csv(io.BytesIO(block), sep=sep, header=None, dtype=np.float64,
+                             engine="c", skip_blank_lines=True, na_filter=True)
+        except Exception:  # any parser complaint: let the exact scanner find and name it
+            continue
+        arr = df.to_numpy()
+        if arr.ndim == 2 and arr.shape[1] == n_channels + 1 and np.isnan(arr[:, -1]).all():
+            arr = arr[:, :-1]  # trailing whitespace on every line
+        if arr.ndim == 2 and arr.shape[1] == n_channels and np.isfinite(arr).all():
+            return np.ascontiguousarray(arr)
+    return None
+
+
+def _parse_values_exact(block: bytes, n_channels: int, first_lineno: int, source: str) -> np.ndarray:
+    """Line-by-line scan: the reference behaviour, and the one that names the bad line."""
+    rows = []
+    for offset, raw in enumerate(block.split(b"\n")):
+        lineno = first_lineno + offset
+        tokens = raw.split()
+        if not tokens:
+            continue
+        if len(tokens) != n_channels:
+            raise BvhDataError(
+                f"expected {n_channels} channel values, found {len(tokens)} (row {len(rows) + 1})",
+                source=source, line=lineno)
+        try:
+            row = [float(t) for t in tokens]
+        except ValueError:
+            bad = next(t for t in tokens if not _is_float(t))
+            raise BvhDataError(
+                f"non-numeric value {bad[:30].decode('latin-1')!r} (row {len(rows) + 1}, "
+                f"column {tokens.index(bad) + 1})", source=source, line=lineno) from None
+        if not all(math.isfinite(v) for v in row):
+            col = next(i for i, v in enumerate(row) if not math.isfinite(v))
+            raise BvhDataError(
+                f"non-finite value {tokens[col].decode('latin-1')!r} (row {len(rows) + 1}, column {col + 1})",
+                source=source, line=lineno)
+        rows.append(row)
+    return np.array(rows, dtype=np.float64).reshape(len(rows), n_channels)
+
+
+def _is_float(token: bytes) -> bool:
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False
+
+
+def parse_bvh(data: bytes, source: str = "<bvh>") -> BvhFile:
+    """Parse BVH bytes; see the module docstring for what is accepted and refused.
+
+    Parameters
+    ----------
+    data : bytes
+        The whole file.
+    source : str
+        A name for error messages (usually the path).
+    """
+    if not data.strip():
+        raise BvhSyntaxError("empty file: expected 'HIERARCHY'", source=source, line=1)
+    match = _MOTION_RE.search(data)
+    head = data[: match.start()] if match else data
+    text = _decode_hierarchy(head, source)
+    joints, end_sites = _parse_hierarchy(text, source)
+    if match is None:
+        raise BvhSyntaxError("no MOTION section (file truncated?)", source=source, line=text.count("\n") + 1)
+    if any(j.offset is None for j in joints):
+        missing = next(j for j in joints if j.offset is None)
+        raise BvhSyntaxError(f"joint {missing.name!r} has no OFFSET", source=source, line=missing.line)
+    n_channels = sum(len(j.channels) for j in joints)
+    motion_line = head.count(b"\n") + 1
+    if n_channels == 0:
+        raise UnsupportedError("no CHANNELS in the hierarchy: nothing moves", source=source, line=motion_line)
+    # The header is a few short lines; find where the numeric block begins.
+    rest = data[match.end():]
+    header_lines = []
+    pos = 0
+    while len(header_lines) < 8 and pos < len(rest):
+        nl = rest.find(b"\n", pos)
+        nl = len(rest) if nl == -1 else nl
+        header_lines.append(rest[pos:nl])
+        pos = nl + 1
+        if sum(1 for h in header_lines if h.strip()) >= 3:
+            break
+    # header_lines[0] is the remainder of the MOTION line itself.
+    decoded = [h.decode("latin-1") for h in header_lines[1:]]
+    _check_binary(rest[: max(pos, 0)], source, match.end())
+    frames, frame_time_text, used = _frames_header(decoded, motion_line + 1, source)
+    consumed = len(header_lines[0]) + 1 + sum(len(h) + 1 for h in header_lines[1:1 + used])
+    block = rest[consumed:]
+    first_data_line = motion_line + 1 + used
+    nul = block.find(b"\x00")
+    if nul != -1:
+        raise NotTextError("binary data (NUL byte) in MOTION rows", source=source,
+                           line=first_data_line + block.count(b"\n", 0, nul))
+    values = _parse_values_fast(block, n_channels) if block.strip() else np.zeros((0, n_channels))
+    if values is None:
+        values = _parse_values_exact(block, n_channels, first_data_line, source)
+    if values.shape[0] != frames:
+        last_line = first_data_line + block.rstrip().count(b"\n")
+        if values.shape[0] < frames:
+            msg = f"Frames: {frames} declared, but the file ends after {values.shape[0]} rows (truncated?)"
+        else:
+            msg = f"Frames: {frames} declared, but the MOTION section has {values.shape[0]} rows"
+        raise BvhDataError(msg, source=source, line=last_line)
+    rate, snapped = snap_frame_rate(frame_time_text)
+    for j in joints:
+        j.offset = np.asarray(j.offset, dtype=np.float64)
+    notes = [f"frame time {frame_time_text} s snapped to {rate:g} fps"] if snapped else []
+    return BvhFile(joints, end_sites, values, float(frame_time_text), rate, snapped, source, notes)
+
+
+def _check_binary(chunk: bytes, source: str, base: int) -> None:
+    nul = chunk.find(b"\x00")
+    if nul != -1:
+        raise NotTextError("binary data (NUL byte) after MOTION", source=source, offset=base + nul)
+
+
+def read_bvh(path: str | os.PathLike) -> BvhFile:
+    """Read and parse a BVH file from disk."""
+    with open(path, "rb") as f:
+        return parse_bvh(f.read(), source=os.fspath(path))
+
+
+def _format_number(value: float, precision: int | None) -> str:
+    if precision is None:
+        return repr(float(value))
+    return f"{value:.{precision}f}"
+
+
+def format_bvh(bvh: BvhFile, precision: int | None = 6) -> bytes:
+    """BVH text (LF line ends, tab indentation) of a :class:`BvhFile`.
+
+    ``precision`` is the number of decimals of channel values and offsets; ``None`` writes
+    the shortest text that reads back to the same float64 (lossless, larger files).
+    """
+    out: list[str] = ["HIERARCHY"]
+    children: dict[int, list] = {}
+    for idx, j in enumerate(bvh.joints):
+        children.setdefault(j.parent, []).append(("joint", idx))
+    for parent, offset in bvh.end_sites:
+        children.setdefault(parent, []).append(("end", offset))
+    off_fmt = precision if precision is not None else None
+
+    def emit(idx: int, depth: int) -> None:
+        j = bvh.joints[idx]
+        pad = "\t" * depth
+        out.append(f"{pad}{'ROOT' if j.parent < 0 else 'JOINT'} {j.name}")
+        out.append(pad + "{")
+        out.append(f"{pad}\tOFFSET " + " ".join(_format_number(v, off_fmt) for v in j.offset))
+        out.append(f"{pad}\tCHANNELS {len(j.channels)}" + "".join(f" {c}" for c in j.channels))
+        for kind, item in children.get(idx, []):
+            if kind == "joint":
+                emit(item, depth + 1)
+            else:
+                out.append(f"{pad}\tEnd Site")
+                out.append(pad + "\t{")
+                out.append(f"{pad}\t\tOFFSET " + " ".join(_format_number(v, off_fmt) for v in item))
+                out.append(pad + "\t}")
+        out.append(pad + "}")
+
+    for idx, j in enumerate(bvh.joints):
+        if j.parent < 0:
+            emit(idx, 0)
+    out.append("MOTION")
+    out.append(f"Frames: {bvh.n_frames}")
+    frame_time = 1.0 / bvh.frame_rate if bvh.frame_rate_snapped else bvh.frame_time
+    out.append(f"Frame Time: {frame_time:.10g}")
+    header = "\n".join(out) + "\n"
+    if precision is None:
+        rows = "\n".join(" ".join(repr(float(v)) for v in row) for row in bvh.values)
+    else:
+        row_fmt = " ".join([f"%.{precision}f"] * bvh.values.shape[1])
+        rows = "\n".join(row_fmt % tuple(row) for row in bvh.values)
+    return (header + rows + "\n").encode("utf-8")
+
+
+def write_bvh(bvh: BvhFile, path: str | os.PathLike, precision: int | None = 6) -> None:
+    """Write a :class:`BvhFile` to ``path`` (via a temporary file, renamed into place)."""
+    data = format_bvh(bvh, precision)
+    tmp = f"{os.fspath(path)}.tmp{os.getpid()}"
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def bvh_to_motion(bvh: BvhFile, units: str = "auto") -> Motion:
+    """Convert a :class:`BvhFile` to the canonical :class:`Motion` (metres, quaternions).
+
+    Parameters
+    ----------
+    bvh : BvhFile
+    units : str
+        Length unit of the file: ``auto`` (by known source, see :mod:`ingest.skeletons`),
+        ``m``, ``cm``, ``mm``, ``inch`` or ``cmu``.
+    """
+    names = [j.name for j in bvh.joints]
+    unit, why = resolve_units(units, names)
+    scale = unit_scale(unit)
+    skeleton = Skeleton(
+        names=tuple(names),
+        parents=np.array([j.parent for j in bvh.joints]),
+        offsets=np.stack([j.offset for j in bvh.joints]) * scale,
+        channels=tuple(j.channels for j in bvh.joints),
+        end_sites=tuple(EndSite(p, np.asarray(o, dtype=np.float64) * scale) for p, o in bvh.end_sites),
+    )
+    f, n = bvh.n_frames, skeleton.n_joints
+    translations = np.broadcast_to(skeleton.offsets, (f, n, 3)).copy()
+    rotations = np.zeros((f, n, 4))
+    rotations[..., 3] = 1.0
+    by_order: dict[str, list[tuple[int, list[int]]]] = {}
+    col = 0
+    for k, joint in enumerate(bvh.joints):
+        rot_cols = []
+        for c in joint.channels:
+            if c in POSITION_CHANNELS:
+                translations[:, k, "XYZ".index(c[0])] = bvh.values[:, col] * scale
+            else:
+                rot_cols.append(col)
+            col += 1
+        order = skeleton.rotation_order(k)
+        if order:
+            by_order.setdefault(order, []).append((k, rot_cols))
+    # One scipy call per distinct Euler order, over all frames and joints with that order.
+    for order, items in by_order.items():
+        idx = [k for k, _ in items]
+        angles = np.stack([bvh.values[:, cols] for _, cols in items], axis=1)
+        quats = Rotation.from_euler(order, angles.reshape(-1, len(order)), degrees=True).as_quat()
+        rotations[:, idx] = quats.reshape(f, len(idx), 4)
+    rotations = continuous_quaternions(rotations)
+    metadata = {
+        "source": bvh.source,
+        "units": unit,
+        "units_reason": why,
+        "metres_per_unit": scale,
+        "frame_time": bvh.frame_time,
+        "frame_rate": bvh.frame_rate,
+        "frame_rate_snapped": bvh.frame_rate_snapped,
+        "steps": [f"read BVH ({f} frames, {bvh.n_channels} channels)",
+                  f"units {unit} ({why}) -> metres x{scale:g}",
+                  "Euler channels -> unit quaternions (hemisphere-continuous)",
+                  *bvh.notes],
+    }
+    family = detect_family(names)
+    if family is not None:
+        metadata["skeleton_family"] = family.name
+    return Motion(skeleton, rotations, translations, bvh.frame_rate, metadata)
+
+
+def motion_to_bvh(motion: Motion, units: str | None = None) -> BvhFile:
+    """Convert a :class:`Motion` to a :class:`BvhFile` in ``units``.
+
+    ``units`` defaults to the motion's source units (``metadata['units']``), else metres.
+    Joints keep their channel lists; a joint without any (a fixed joint, or a skeleton not
+    read from BVH) gets ``Zrotation Xrotation Yrotation``, and roots also get positions.
+    Euler angles are unwrapped over time, so curves have no 360-degree jumps.
+    """
+    unit = units or motion.metadata.get("units") or "m"
+    scale = unit_scale(unit)
+    sk = motion.skeleton
+    joints, columns = [], []
+    for k, name in enumerate(sk.names):
+        channels = sk.channels[k]
+        if not channels:
+            channels = (POSITION_CHANNELS if sk.parents[k] < 0 else ()) + ("Zrotation", "Xrotation", "Yrotation")
+        order = "".join(c[0] for c in channels if c in ROTATION_CHANNELS)
+        euler = motion.euler_degrees(k, order) if order else None
+        for c in channels:
+            if c in POSITION_CHANNELS:
+                columns.append(motion.translations[:, k, "XYZ".index(c[0])] / scale)
+            else:
+                columns.append(euler[:, order.index(c[0])])
+        joints.append(BvhJoint(name, int(sk.parents[k]), sk.offsets[k] / scale, tuple(channels)))
+    values = np.stack(columns, axis=1) if columns else np.zeros((motion.n_frames, 0))
+    rate = float(motion.frame_rate)
+    return BvhFile(
+        joints=joints,
+        end_sites=[(e.parent, e.offset / scale) for e in sk.end_sites],
+        values=values,
+        frame_time=1.0 / rate,
+        frame_rate=rate,
+        frame_rate_snapped=True,
+        source=str(motion.metadata.get("source", "<motion>")),
+    )
+
+
+def load_bvh(path: str | os.PathLike, units: str = "auto") -> Motion:
+    """Read a BVH file straight into a :class:`Motion`."""
+    return bvh_to_motion(read_bvh(path), units=units)
