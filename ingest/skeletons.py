@@ -135,6 +135,14 @@ def detect_family(joint_names) -> SkeletonFamily | None:
     return None
 
 
+def family_of(joint_names, metadata: dict | None = None) -> SkeletonFamily | None:
+    """The family recorded in a motion's metadata (it survives joint selection), else detected."""
+    recorded = (metadata or {}).get("skeleton_family")
+    if recorded:
+        return family_by_name(recorded)
+    return detect_family(joint_names)
+
+
 def family_by_name(name: str) -> SkeletonFamily:
     for family in FAMILIES:
         if family.name == name:

@@ -1,0 +1,119 @@
+"""The feature view that ``derive`` computes on: joint angles and end-effector positions.
+
+Joint angles are the **exponential map** (rotation vector, radians) of each joint's local
+rotation, taken from hemisphere-continuous quaternions with the sign kept (the angle runs
+on past pi instead of folding back). Why not Euler angles: they jump by 360 degrees at
++-180 and degenerate at gimbal lock, which puts spurious steps into distances and
+velocities; the exponential map is continuous for the rotations joints make and is
+Euclidean near the rest pose, which is what Isomap's neighbourhoods assume.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import MotionError
+from .motion import Motion
+from .skeletons import END_EFFECTORS, family_of
+
+
+@dataclass
+class FeatureView:
+    """A (frames x DOF) joint-angle array with names, plus end-effector positions.
+
+    Attributes
+    ----------
+    values : ndarray, shape (F, D)
+        Joint angles (exponential map, radians) and, with global motion, root position (m).
+    dof_names : list of str, length D
+        ``"<joint>.rx"``, ``.ry``, ``.rz`` and ``"<root>.tx"``...
+    end_effectors : ndarray, shape (F, E, 3)
+        World positions of hands, feet and head, metres.
+    end_effector_names : list of str, length E
+    frame_rate : float
+    """
+
+    values: np.ndarray
+    dof_names: list
+    end_effectors: np.ndarray
+    end_effector_names: list
+    frame_rate: float
+
+
+def exponential_map(q: np.ndarray) -> np.ndarray:
+    """Rotation vectors of quaternions ``(..., 4)`` in ``(x, y, z, w)``, sign kept.
+
+    ``theta = 2 atan2(|v|, w)`` lies in ``[0, 2 pi)``: for a hemisphere-continuous sequence
+    it is continuous in time, unlike scipy's ``as_rotvec`` which folds at pi.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    v = q[..., :3]
+    s = np.linalg.norm(v, axis=-1)
+    theta = 2.0 * np.arctan2(s, q[..., 3])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(s > 1e-12, theta / np.where(s > 1e-12, s, 1.0), 2.0 / np.where(np.abs(q[..., 3]) > 0, q[..., 3], 1.0))
+    return v * scale[..., None]
+
+
+def end_effector_indices(motion: Motion, names: Sequence[str] | None = None) -> tuple[list[int], list[str]]:
+    """Joint indices of end effectors: ``names``, or hands, feet and head by canonical name."""
+    sk = motion.skeleton
+    if names:
+        return [sk.index(n) for n in names], list(names)
+    family = family_of(sk.names, motion.metadata)
+    canonical = motion.metadata.get("canonical_names")
+    to_source = {c: s for s, c in family.canonical.items()} if family and not canonical else {}
+    idx, found = [], []
+    for canon in END_EFFECTORS:
+        name = to_source.get(canon, canon)
+        if canon == "head" and name not in sk.names:
+            name = to_source.get("neck", "neck")  # the DeepMimic humanoid has no head joint
+        if name in sk.names:
+            idx.append(sk.index(name))
+            found.append(canon)
+    return idx, found
+
+
+def feature_view(
+    motion: Motion,
+    *,
+    joints: Sequence[str] | None = None,
+    include_root: bool = True,
+    end_effectors: Sequence[str] | None = None,
+) -> FeatureView:
+    """Joint-angle features and end-effector positions of a Motion.
+
+    Parameters
+    ----------
+    motion : Motion
+    joints : sequence of str, optional
+        Joints whose angles to include (default: all joints with rotation channels, or
+        all joints if none has any).
+    include_root : bool
+        Include the roots' rotation and translation (global motion); False gives only
+        the joint angles below the roots.
+    end_effectors : sequence of str, optional
+        Joint names (default: hands, feet, head by canonical name).
+    """
+    sk = motion.skeleton
+    if joints is None:
+        idx = [k for k in range(sk.n_joints) if sk.rotation_order(k)] or list(range(sk.n_joints))
+    else:
+        idx = [sk.index(n) for n in joints]
+    if not include_root:
+        idx = [k for k in idx if sk.parents[k] != -1]
+    if not idx:
+        raise MotionError("feature view has no joints")
+    angles = exponential_map(motion.rotations[:, idx])
+    parts = [angles.reshape(motion.n_frames, -1)]
+    names = [f"{sk.names[k]}.r{a}" for k in idx for a in "xyz"]
+    if include_root:
+        for k in np.flatnonzero(sk.parents == -1):
+            parts.append(motion.translations[:, k])
+            names += [f"{sk.names[k]}.t{a}" for a in "xyz"]
+    ee_idx, ee_names = end_effector_indices(motion, end_effectors)
+    positions = motion.joint_positions()[:, ee_idx] if ee_idx else np.zeros((motion.n_frames, 0, 3))
+    return FeatureView(np.concatenate(parts, axis=1), names, positions, ee_names, motion.frame_rate)
