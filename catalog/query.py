@@ -100,11 +100,11 @@ def run_sql(cat: Catalog, query: str, params: Sequence | None = None, *, all_ver
             con.execute("SET enable_external_access = false")
             con.execute("SET lock_configuration = true")
         try:
-            result = con.execute(query, list(params) if params else None)
-            if not result.description:
+            relation = con.sql(query, params=list(params) if params else None)
+            if relation is None:  # a statement without a result (SET, CREATE ...)
                 return pa.table({})
-            # DuckDB 2 renamed fetch_arrow_table to to_arrow_table.
-            fetch = getattr(result, "to_arrow_table", None) or result.fetch_arrow_table
+            # DuckDB 2 renamed arrow() to to_arrow_table().
+            fetch = getattr(relation, "to_arrow_table", None) or relation.arrow
             return fetch()
         except duckdb.Error as exc:
             raise QueryError(f"query failed: {exc}") from None

@@ -117,3 +117,41 @@ def feature_view(
     ee_idx, ee_names = end_effector_indices(motion, end_effectors)
     positions = motion.joint_positions()[:, ee_idx] if ee_idx else np.zeros((motion.n_frames, 0, 3))
     return FeatureView(np.concatenate(parts, axis=1), names, positions, ee_names, motion.frame_rate)
+
+
+FEATURES_KEY = b"pdbv.features"
+
+
+def features_to_table(view: FeatureView, metadata: dict | None = None):
+    """A FeatureView as an Arrow table: ``frame``, ``time``, one column per DOF, and
+    ``ee.<name>.x|y|z`` per end effector; names and frame rate in schema metadata."""
+    import json
+
+    import pyarrow as pa
+
+    f = view.values.shape[0]
+    cols = {"frame": np.arange(f, dtype=np.int32), "time": np.arange(f) / view.frame_rate}
+    for k, name in enumerate(view.dof_names):
+        cols[name] = view.values[:, k]
+    for e, name in enumerate(view.end_effector_names):
+        for a, axis in enumerate("xyz"):
+            cols[f"ee.{name}.{axis}"] = view.end_effectors[:, e, a]
+    meta = {"dof_names": list(view.dof_names), "end_effector_names": list(view.end_effector_names),
+            "frame_rate": float(view.frame_rate), "metadata": metadata or {}}
+    return pa.table(cols).replace_schema_metadata({FEATURES_KEY: json.dumps(meta).encode()})
+
+
+def table_to_features(table) -> FeatureView:
+    """Rebuild a FeatureView from :func:`features_to_table`'s table."""
+    import json
+
+    raw = (table.schema.metadata or {}).get(FEATURES_KEY)
+    if raw is None:
+        raise MotionError("not a pdbv features table: no 'pdbv.features' schema metadata")
+    meta = json.loads(raw)
+    values = np.column_stack([table.column(n).to_numpy() for n in meta["dof_names"]]) if meta["dof_names"] \
+        else np.zeros((table.num_rows, 0))
+    ee = np.stack([np.column_stack([table.column(f"ee.{n}.{a}").to_numpy() for a in "xyz"])
+                   for n in meta["end_effector_names"]], axis=1) if meta["end_effector_names"] \
+        else np.zeros((table.num_rows, 0, 3))
+    return FeatureView(values, meta["dof_names"], ee, meta["end_effector_names"], meta["frame_rate"])

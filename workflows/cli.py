@@ -1,0 +1,689 @@
+"""The ``pdbv`` command line."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import sys
+import traceback
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.table import Table
+
+from catalog import Catalog, CatalogError, parse_ref
+
+from .errors import RunFailed, WorkflowError
+
+log = logging.getLogger("pdbv")
+out = Console()
+err = Console(stderr=True)
+
+DEFAULT_CATALOG = ".pdbv"
+DEMO_CATALOG = "pdbv-demo"
+DEMO_DATASET = "cmu-sample"
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+
+
+class Context:
+    def __init__(self, catalog: str | None, debug: bool):
+        self.catalog_location = catalog
+        self.debug = debug
+
+    @property
+    def location(self) -> str:
+        return self.catalog_location or os.environ.get("PDBV_CATALOG") or DEFAULT_CATALOG
+
+    def open(self, create: bool = False) -> Catalog:
+        return Catalog(self.location, create=create)
+
+
+pass_ctx = click.make_pass_decorator(Context)
+
+
+def _json(value) -> None:
+    click.echo(json.dumps(value, indent=2, sort_keys=True, default=str))
+
+
+def _table(title: str | None, columns: list[str], rows: list[list]) -> None:
+    table = Table(title=title, show_lines=False, header_style="bold")
+    for c in columns:
+        table.add_column(c, overflow="fold")
+    for r in rows:
+        table.add_row(*["" if v is None else str(v) for v in r])
+    out.print(table)
+
+
+def _human_size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return str(n)
+
+
+class PdbvGroup(click.Group):
+    """Runs a command and turns known errors into one clear line and a non-zero exit."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
+            raise
+        except Exception as exc:
+            debug = isinstance(ctx.obj, Context) and ctx.obj.debug
+            if debug:
+                traceback.print_exc()
+            from ingest import IngestError
+
+            known = (CatalogError, WorkflowError, RunFailed, IngestError, OSError)
+            prefix = "" if isinstance(exc, known) else f"{type(exc).__name__}: "
+            err.print(f"[bold red]pdbv: error:[/bold red] {prefix}{exc}", highlight=False, markup=True, soft_wrap=True)
+            if not debug:
+                err.print("(run with --debug for the traceback)", style="dim")
+            sys.exit(EXIT_USAGE if isinstance(exc, WorkflowError) else EXIT_FAILED)
+
+
+@click.group(cls=PdbvGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.option("--catalog", "catalog", metavar="PATH", default=None,
+              help="Catalog directory. Default: $PDBV_CATALOG, else ./.pdbv")
+@click.option("--debug", is_flag=True, help="Log everything and show tracebacks on errors.")
+@click.option("-v", "--verbose", is_flag=True, help="Log progress details (INFO).")
+@click.version_option(package_name="pdbv")
+@click.pass_context
+def main(ctx: click.Context, catalog: str | None, debug: bool, verbose: bool) -> None:
+    """pdbv: performance-derived behavior vocabularies from motion capture.
+
+    Ingest motion (BVH files, DeepMimic clips), run workflow DAGs over datasets as dask
+    tasks, and query every artifact they produce, versioned with its lineage, in a catalog.
+
+    \b
+    Start here:
+      pdbv demo                                 ingest the bundled CMU samples, run the demo
+      pdbv ingest data/ --dataset mocap         normalize your BVH files into a dataset
+      pdbv run demo --dataset mocap             run a workflow over it
+      pdbv catalog ls mocap                     what is in the catalog
+      pdbv catalog query "SELECT * FROM motion_summary"
+    """
+    level = logging.DEBUG if debug else logging.INFO if verbose else logging.WARNING
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if not debug:
+        # dask configures its loggers when it is first imported; this must come before that.
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+    ctx.obj = Context(catalog, debug)
+
+
+# -- run -----------------------------------------------------------------------------------
+
+def _print_result(result, title: str) -> None:
+    from .runner import RunResult
+
+    assert isinstance(result, RunResult)
+    if result.dry_run:
+        rows = [[s.stage, s.member or "-", s.status, (s.key or "")[:12]] for s in result.slots]
+        _table(f"plan: {title} on {result.dataset}", ["stage", "member", "status", "task key"], rows)
+        would = sum(1 for s in result.slots if s.status == "would-run")
+        out.print(f"{would} task(s) would run, {result.cached} cached.")
+        return
+    ran, cached, failed = result.ran, result.cached, len(result.failed)
+    skipped = result.count("skipped")
+    if ran == 0 and not failed:
+        out.print(f"run {result.run_id}: nothing changed: 0 tasks ran, {cached} cached.")
+    else:
+        out.print(f"run {result.run_id} {result.status}: {ran} task(s) ran, {cached} cached"
+                  + (f", {failed} failed" if failed else "") + (f", {skipped} skipped" if skipped else "")
+                  + f" in {result.seconds:.1f} s.")
+
+
+def _run(ctx: Context, name: str, dataset: str, overrides, scheduler, workers, dry_run, keep_going):
+    from .progress import RunProgress
+    from .runner import Runner
+    from .spec import load_workflow
+
+    wf = load_workflow(name, overrides)
+    cat = ctx.open(create=True)
+    runner = Runner(cat, wf, dataset, scheduler=scheduler, workers=workers, keep_going=keep_going)
+    try:
+        if dry_run:
+            return runner.dry_run()
+        with RunProgress(len(runner.slots), f"{wf.name} on {dataset}") as progress:
+            runner.progress = progress
+            return runner.run({"overrides": list(overrides), "workflow_file": wf.path})
+    finally:
+        runner.close()
+
+
+@main.command("run")
+@click.argument("workflow")
+@click.option("--dataset", "-d", required=True, help="Dataset to run over.")
+@click.option("--set", "overrides", multiple=True, metavar="STAGE.PARAM=VALUE",
+              help="Override a stage parameter (value read as YAML: 3, 0.5, true, [a, b]). Repeatable.")
+@click.option("--scheduler", metavar="ADDRESS", help="Run on an existing dask cluster (tcp://host:8786).")
+@click.option("--workers", type=click.IntRange(1), help="Worker processes of the local cluster (default: one per core).")
+@click.option("--dry-run", is_flag=True, help="Print the plan (what would run, what is cached) and stop.")
+@click.option("--keep-going", is_flag=True, help="Run every task that does not depend on a failed one.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@pass_ctx
+def run_cmd(ctx: Context, workflow, dataset, overrides, scheduler, workers, dry_run, keep_going, as_json):
+    """Run WORKFLOW (a bundled name such as `demo`, or a .yaml/.toml file) over a dataset.
+
+    Tasks whose stage, code, parameters and inputs are unchanged since a finished run are
+    cache hits and do not run; changing one parameter reruns only what depends on it.
+    Without --scheduler a local dask cluster is started (only if a task must run).
+
+    \b
+    Examples:
+      pdbv run demo --dataset cmu-sample
+      pdbv run demo -d cmu-sample --set summary.lowpass_hz=2.0 --dry-run
+      pdbv run my-flow.yaml -d mocap --scheduler tcp://10.0.0.5:8786
+    """
+    try:
+        result = _run(ctx, workflow, dataset, overrides, scheduler, workers, dry_run, keep_going)
+    except RunFailed as exc:
+        err.print(f"[bold red]pdbv: run {exc.run_id} failed:[/bold red] {exc}", highlight=False)
+        err.print(f"(what finished is committed; fix the cause and rerun to resume; details: pdbv runs show {exc.run_id})",
+                  style="dim")
+        sys.exit(EXIT_FAILED)
+    if as_json:
+        _json(dict(run_id=result.run_id, status=result.status, ran=result.ran, cached=result.cached,
+                   tasks=[dict(stage=s.stage, member=s.member, status=s.status, seconds=s.seconds,
+                               error=s.error, task_key=s.key,
+                               outputs={k: (v.artifact.ref if v.artifact else None) for k, v in s.outputs.items()})
+                          for s in result.slots]))
+    else:
+        _print_result(result, workflow)
+    if result.failed:
+        sys.exit(EXIT_FAILED)
+
+
+# -- ingest / export -------------------------------------------------------------------------
+
+@main.command("ingest")
+@click.argument("paths", nargs=-1, required=True, type=click.Path(exists=True))
+@click.option("--dataset", "-d", required=True, help="Dataset to ingest into (created if new).")
+@click.option("--units", type=click.Choice(["auto", "m", "cm", "mm", "inch", "cmu"]), default="auto", show_default=True,
+              help="Length unit of the files. auto: by known source (Bandai Namco cm, CMU 31-joint the CMU unit "
+                   "0.0564 m, IClone CMU cm), else cm.")
+@click.option("--frame-rate", type=float, help="Resample to this rate (fps): slerp rotations.")
+@click.option("--dofs", type=click.Choice(["full", "body", "upper-body"]), default="full", show_default=True,
+              help="Joint preset: body drops fingers, toes, twist bones and dummy roots.")
+@click.option("--joints", metavar="A,B,...", help="Explicit joint list (source names); overrides --dofs.")
+@click.option("--no-global-motion", is_flag=True, help="Hold the root at its first-frame pose (the seed's 42 vs 48 DOF).")
+@click.option("--canonical", is_flag=True, help="Rename joints to canonical names (left_shoulder, ...).")
+@click.option("--manifest", type=click.Path(exists=True, dir_okay=False),
+              help="TSV/CSV of labels per file (a 'path' column); default: a MANIFEST.tsv found beside the files.")
+@click.option("--no-manifest", is_flag=True, help="Do not look for a MANIFEST.tsv.")
+@click.option("--scheduler", metavar="ADDRESS", help="Run on an existing dask cluster.")
+@click.option("--workers", type=click.IntRange(1), help="Worker processes of the local cluster.")
+@click.option("--dry-run", is_flag=True, help="List what would be ingested and what is already there.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@pass_ctx
+def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no_global_motion, canonical,
+               manifest, no_manifest, scheduler, workers, dry_run, as_json):
+    """Ingest BVH files and DeepMimic clips (files or folders, recursively) into a dataset.
+
+    Each file becomes a source artifact (its bytes as given) and a normalized `motion`
+    (Parquet: metres, unit quaternions) with lineage to it, one dask task per file. A file
+    that fails to parse is reported with file, line and reason, and leaves nothing in the
+    catalog; the others are still ingested. Re-ingesting unchanged files does nothing.
+
+    \b
+    Examples:
+      pdbv ingest ~/mocap/cmu --dataset cmu
+      pdbv ingest take1.bvh take2.bvh -d session7 --units cm --frame-rate 30 --dofs body --canonical
+    """
+    from .ingest import find_manifest, ingest_paths
+    from .progress import RunProgress
+
+    overrides = [f"motion.units={units}", f"motion.dofs={dofs}"]
+    if frame_rate:
+        overrides.append(f"motion.frame_rate={frame_rate}")
+    if joints:
+        overrides.append("motion.joints=" + json.dumps([j.strip() for j in joints.split(",") if j.strip()]))
+    if no_global_motion:
+        overrides.append("motion.global_motion=false")
+    if canonical:
+        overrides.append("motion.canonical=true")
+    if manifest is None and not no_manifest:
+        found = find_manifest(paths)
+        manifest = str(found) if found else None
+        if found:
+            err.print(f"labels from {found}", style="dim")
+    cat = ctx.open(create=True)
+    from .ingest import collect_sources
+
+    total = len(collect_sources(paths))
+    with RunProgress(total, f"ingest into {dataset}") as progress:
+        report = ingest_paths(cat, paths, dataset, overrides=overrides, manifest=manifest, scheduler=scheduler,
+                              workers=workers, progress=None if dry_run else progress, dry_run=dry_run)
+    if as_json:
+        _json(dict(run_id=report.result.run_id if report.result else None,
+                   ingested=[dict(path=p, motion=r, cached=c) for p, r, c in report.ingested],
+                   failed=[dict(path=p, error=e) for p, e in report.failed]))
+    elif dry_run:
+        _print_result(report.result, "ingest")
+    else:
+        new = sum(1 for _, _, c in report.ingested if not c)
+        out.print(f"ingested {len(report.ingested)} file(s) into {dataset} ({new} new, "
+                  f"{len(report.ingested) - new} unchanged); {len(report.failed)} failed.")
+        for path, error in report.failed:
+            err.print(f"[red]failed[/red] {path}: {error}", highlight=False)
+    if report.failed:
+        sys.exit(EXIT_FAILED)
+
+
+@main.group("export")
+def export_group():
+    """Write catalog artifacts out in other formats."""
+
+
+@export_group.command("bvh")
+@click.argument("ref")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="BVH file to write.")
+@click.option("--units", type=click.Choice(["m", "cm", "mm", "inch", "cmu"]), help="Length unit (default: the source's).")
+@click.option("--precision", type=click.IntRange(1, 12), default=6, show_default=True, help="Decimals of channel values.")
+@pass_ctx
+def export_bvh(ctx: Context, ref, output, units, precision):
+    """Write motion REF (dataset/name[@version|@tag]) as a BVH file.
+
+    \b
+    Example:
+      pdbv export bvh cmu-sample/131_01.motion -o 131_01.bvh
+    """
+    from ingest import motion_to_bvh, table_to_motion, write_bvh
+
+    cat = ctx.open()
+    art = cat.get(ref)
+    if art.kind != "motion":
+        raise CatalogError(f"{art.ref} is a {art.kind}, not a motion")
+    motion = table_to_motion(cat.read_table(art))
+    write_bvh(motion_to_bvh(motion, units=units), output, precision=precision)
+    out.print(f"wrote {output}: {motion.n_frames} frames, {motion.skeleton.n_joints} joints, "
+              f"{motion.frame_rate:g} fps, units {units or motion.metadata.get('units', 'm')}")
+
+
+# -- runs ------------------------------------------------------------------------------------
+
+@main.group("runs")
+def runs_group():
+    """Workflow runs recorded in the catalog."""
+
+
+@runs_group.command("ls")
+@click.option("--limit", type=click.IntRange(1), default=20, show_default=True)
+@click.option("--workflow", help="Only runs of this workflow.")
+@click.option("--dataset", "-d", help="Only runs over this dataset.")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def runs_ls(ctx: Context, limit, workflow, dataset, as_json):
+    """List recent runs, newest first."""
+    runs = ctx.open().runs(limit=limit, workflow=workflow, dataset=dataset)
+    if as_json:
+        return _json(runs)
+    _table(None, ["id", "workflow", "dataset", "status", "started", "tasks", "cached", "failed"],
+           [[r["id"], r["workflow"], r["dataset"], r["status"], r["started"][:19], r["tasks"], r["cached"],
+             r["failed"]] for r in runs])
+
+
+@runs_group.command("show")
+@click.argument("run_id", type=int)
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def runs_show(ctx: Context, run_id, as_json):
+    """Show one run with its per-task records (time, cache hit, error)."""
+    run = ctx.open().run(run_id)
+    if as_json:
+        return _json(run)
+    out.print(f"run {run['id']}: {run['workflow']} on {run['dataset']} - {run['status']} "
+              f"({run['started'][:19]} -> {(run['ended'] or '')[:19]})")
+    if run["parameters"]:
+        out.print(f"parameters: {json.dumps(run['parameters'])}")
+    if run["error"]:
+        out.print(f"[red]error:[/red] {run['error']}", highlight=False)
+    _table(None, ["stage", "member", "status", "cache hit", "seconds", "error"],
+           [[t["stage"], t["member"] or "-", t["status"], "yes" if t["cache_hit"] else "",
+             f"{t['seconds']:.3f}" if t["seconds"] is not None else "", (t["error"] or "")[:120]]
+            for t in run["task_records"]])
+
+
+# -- workflows -------------------------------------------------------------------------------
+
+@main.group("workflows")
+def workflows_group():
+    """Bundled workflows and registered stage functions."""
+
+
+@workflows_group.command("ls")
+def workflows_ls():
+    """List the bundled workflows."""
+    from .spec import bundled_workflows, load_workflow
+
+    rows = []
+    for name, path in bundled_workflows().items():
+        wf = load_workflow(path)
+        rows.append([name, " -> ".join(wf.order), wf.description.strip()])
+    _table(None, ["workflow", "stages", "description"], rows)
+
+
+@workflows_group.command("stages")
+def workflows_stages():
+    """List the registered stage functions with their inputs, outputs and parameters."""
+    import dataclasses
+
+    from .registry import all_stages
+
+    rows = []
+    for name, d in all_stages().items():
+        params = ", ".join(f"{f.name}={f.default!r}" if f.default is not dataclasses.MISSING else f.name
+                           for f in (dataclasses.fields(d.params) if d.params else []))
+        rows.append([name, ", ".join(f"{k}: {v}" for k, v in d.inputs.items()),
+                     ", ".join(f"{k}: {v}" for k, v in d.outputs.items()), params, d.description])
+    _table(None, ["stage", "inputs", "outputs", "parameters", "what it does"], rows)
+
+
+# -- catalog ---------------------------------------------------------------------------------
+
+@main.group("catalog")
+def catalog_group():
+    """Inspect and maintain the catalog: artifacts, versions, lineage, integrity, SQL."""
+
+
+@catalog_group.command("init")
+@click.option("--objects", metavar="URL", help="Object store (a path or fsspec URL such as s3://bucket/prefix).")
+@pass_ctx
+def catalog_init(ctx: Context, objects):
+    """Create a catalog (at --catalog, $PDBV_CATALOG or ./.pdbv)."""
+    cat = Catalog(ctx.location, objects=objects, create=True)
+    out.print(f"catalog at {cat.root} (objects: {cat.objects_url})")
+
+
+@catalog_group.command("datasets")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def catalog_datasets(ctx: Context, as_json):
+    """List datasets with their artifact counts."""
+    ds = ctx.open().datasets()
+    if as_json:
+        return _json(ds)
+    _table(None, ["dataset", "artifacts", "created", "description"],
+           [[d["name"], d["artifacts"], d["created"][:19], d["description"]] for d in ds])
+
+
+def _parse_where(items) -> dict:
+    where = {}
+    for text in items:
+        key, eq, value = text.partition("=")
+        if not eq:
+            raise click.BadParameter(f"expected KEY=VALUE, got {text!r}", param_hint="--where")
+        import yaml
+
+        try:
+            where[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            where[key.strip()] = value
+    return where
+
+
+@catalog_group.command("ls")
+@click.argument("dataset", required=False)
+@click.option("--kind", help="Only artifacts of this kind (bvh, motion, features, table, report, ...).")
+@click.option("--name", help="Only artifacts with this name.")
+@click.option("--member", help="Only artifacts of this dataset member (clip).")
+@click.option("--where", multiple=True, metavar="KEY=VALUE",
+              help="Metadata filter (label=walk), or param.NAME=VALUE on parameters. Repeatable.")
+@click.option("--all-versions", is_flag=True, help="Every version, not only the latest.")
+@click.option("--limit", type=click.IntRange(1), help="At most this many rows.")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def catalog_ls(ctx: Context, dataset, kind, name, member, where, all_versions, limit, as_json):
+    """List artifacts (latest versions), optionally of one DATASET and filtered.
+
+    \b
+    Examples:
+      pdbv catalog ls cmu-sample --kind motion
+      pdbv catalog ls --where label=walk --where style=happy
+    """
+    arts = ctx.open().ls(dataset, kind=kind, name=name, member=member, all_versions=all_versions,
+                         where=_parse_where(where), limit=limit)
+    if as_json:
+        return _json([a.to_dict() for a in arts])
+    _table(None, ["artifact", "kind", "size", "created", "producer"],
+           [[a.ref, a.kind, _human_size(a.size), a.created[:19], a.producer or ""] for a in arts])
+
+
+@catalog_group.command("show")
+@click.argument("ref")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def catalog_show(ctx: Context, ref, as_json):
+    """Show one artifact: metadata, parameters, digest, location, parents and tags."""
+    cat = ctx.open()
+    art = cat.get(ref)
+    parents = cat.parents(art)
+    tags = [t["tag"] for t in cat.tags(art.dataset, art.name) if t["version"] == art.version]
+    if as_json:
+        return _json(dict(**art.to_dict(), location=cat.location(art), tags=tags,
+                          parents=[dict(ref=p.ref, role=r) for p, r in parents]))
+    out.print(f"[bold]{art.ref}[/bold]  ({art.kind}, {art.media_type}, {_human_size(art.size)})")
+    out.print(f"digest    sha256:{art.digest}")
+    out.print(f"location  {cat.location(art)}")
+    out.print(f"created   {art.created}" + (f" by run {art.run_id}" if art.run_id else ""))
+    if art.producer:
+        out.print(f"producer  {art.producer} (code {art.code_version})")
+    if tags:
+        out.print(f"tags      {', '.join(tags)}")
+    for p, role in parents:
+        out.print(f"parent    {p.ref} ({role})")
+    if art.parameters:
+        out.print("parameters " + json.dumps(art.parameters, sort_keys=True))
+    if art.metadata:
+        out.print("metadata  " + json.dumps(art.metadata, sort_keys=True, default=str), soft_wrap=True)
+
+
+@catalog_group.command("log")
+@click.argument("ref")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def catalog_log(ctx: Context, ref, as_json):
+    """Every version of artifact REF (dataset/name), oldest first."""
+    dataset, name, _ = parse_ref(ref)
+    cat = ctx.open()
+    arts = cat.log(dataset, name)
+    tags: dict[int, list[str]] = {}
+    for t in cat.tags(dataset, name):
+        tags.setdefault(t["version"], []).append(t["tag"])
+    if as_json:
+        return _json([dict(**a.to_dict(), tags=tags.get(a.version, [])) for a in arts])
+    _table(f"{dataset}/{name}", ["version", "created", "digest", "size", "run", "tags"],
+           [[a.version, a.created[:19], a.digest[:12], _human_size(a.size), a.run_id or "",
+             ", ".join(tags.get(a.version, []))] for a in arts])
+
+
+@catalog_group.command("lineage")
+@click.argument("ref")
+@click.option("--down", is_flag=True, help="Descendants (what was made from REF) instead of ancestors.")
+@click.option("--depth", type=click.IntRange(1), help="At most this many edges away.")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def catalog_lineage(ctx: Context, ref, down, depth, as_json):
+    """What REF was made from (or, with --down, what was made from it), as a tree."""
+    cat = ctx.open()
+    art = cat.get(ref)
+    edges = cat.lineage(art, direction="down" if down else "up", depth=depth)
+    if as_json:
+        return _json([dict(ref=e["artifact"].ref, role=e["role"], depth=e["depth"], via=e["via"]) for e in edges])
+    from rich.tree import Tree
+
+    tree = Tree(f"[bold]{art.ref}[/bold] ({art.kind})")
+    nodes = {art.id: tree}
+    for e in edges:
+        parent = nodes.get(e["via"], tree)
+        a = e["artifact"]
+        nodes.setdefault(a.id, parent.add(f"{a.ref} ({a.kind}) [dim]as {e['role']}[/dim]"))
+    out.print(tree)
+
+
+@catalog_group.command("verify")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def catalog_verify(ctx: Context, as_json):
+    """Rehash every object; report missing or corrupt ones (exit 1 if any)."""
+    cat = ctx.open()
+    report = cat.verify()
+    if as_json:
+        _json(dict(ok=report.ok, checked=report.checked, missing=report.missing, corrupt=report.corrupt,
+                   temporaries=report.stale_temporaries))
+    else:
+        for m in report.missing:
+            err.print(f"[red]missing[/red] {m['digest']} ({', '.join(m['artifacts'])})", highlight=False)
+        for c in report.corrupt:
+            err.print(f"[red]corrupt[/red] {c['digest']} ({', '.join(c['artifacts'])})", highlight=False)
+        status = "ok" if report.ok else "PROBLEMS"
+        out.print(f"verify {status}: {report.checked} object(s) checked, {len(report.missing)} missing, "
+                  f"{len(report.corrupt)} corrupt; {len(report.stale_temporaries)} temporary file(s) "
+                  "(removed by gc).")
+    if not report.ok:
+        sys.exit(EXIT_FAILED)
+
+
+@catalog_group.command("gc")
+@click.option("--apply", is_flag=True, help="Delete for real (default: a dry run listing what would go).")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def catalog_gc(ctx: Context, apply, as_json):
+    """Remove objects no artifact references (dry run unless --apply); deletions are logged."""
+    report = ctx.open().gc(dry_run=not apply)
+    if as_json:
+        return _json(dict(dry_run=report.dry_run, unreferenced=report.unreferenced, bytes=report.bytes,
+                          temporaries=report.temporaries))
+    verb = "would remove" if report.dry_run else "removed"
+    out.print(f"gc {verb} {len(report.unreferenced)} unreferenced object(s) ({_human_size(report.bytes)}) and "
+              f"{len(report.temporaries)} stale temporary file(s)." + (" Run with --apply to delete." if report.dry_run else ""))
+
+
+@catalog_group.command("tag")
+@click.argument("ref")
+@click.argument("tag")
+@click.option("--delete", is_flag=True, help="Remove TAG from the artifact instead.")
+@pass_ctx
+def catalog_tag(ctx: Context, ref, tag, delete):
+    """Point TAG at artifact version REF (tags are the only mutable pointers).
+
+    \b
+    Example:
+      pdbv catalog tag cmu-sample/summary@2 reviewed
+      pdbv catalog show cmu-sample/summary@reviewed
+    """
+    cat = ctx.open()
+    if delete:
+        dataset, name, _ = parse_ref(ref)
+        cat.untag(dataset, name, tag)
+        out.print(f"removed tag {tag} from {dataset}/{name}")
+    else:
+        art = cat.tag(ref, tag)
+        out.print(f"{art.dataset}/{art.name}@{tag} -> version {art.version}")
+
+
+@catalog_group.command("query")
+@click.argument("sql")
+@click.option("--param", "params", multiple=True, metavar="VALUE", help="A value for a ? placeholder. Repeatable.")
+@click.option("--all-versions", is_flag=True, help="Table views over every version, not only the latest.")
+@click.option("--json", "as_json", is_flag=True, help="Rows as JSON.")
+@click.option("--csv", "as_csv", is_flag=True, help="Rows as CSV.")
+@click.option("--limit", type=click.IntRange(1), default=200, show_default=True, help="Rows to print (table output).")
+@pass_ctx
+def catalog_query(ctx: Context, sql, params, all_versions, as_json, as_csv, limit):
+    """Run DuckDB SQL over the catalog: `artifacts` and one view per table kind.
+
+    Views: `artifacts` (every version: dataset, name, version, kind, digest, member,
+    parameters and metadata as JSON, latest), and a view per tabular artifact table
+    (motion, features, motion_summary, ...) over the latest versions, with _dataset, _name,
+    _version and _member columns. Queries read only the catalog's objects.
+
+    \b
+    Examples:
+      pdbv catalog query "SELECT kind, count(*) FROM artifacts GROUP BY kind"
+      pdbv catalog query "SELECT clip, seconds, z_mean FROM motion_summary ORDER BY z_mean DESC"
+      pdbv catalog query "SELECT name FROM artifacts WHERE metadata->>'label' = ?" --param walk
+    """
+    table = ctx.open().sql(sql, list(params), all_versions=all_versions)
+    if as_json:
+        return _json(table.to_pylist())
+    if as_csv:
+        import pyarrow.csv as pacsv
+
+        buf = __import__("io").BytesIO()
+        pacsv.write_csv(table, buf)
+        return click.echo(buf.getvalue().decode(), nl=False)
+    rows = table.slice(0, limit).to_pylist()
+    _table(None, table.column_names, [[_cell(r[c]) for c in table.column_names] for r in rows])
+    if table.num_rows > limit:
+        out.print(f"({table.num_rows} rows; {limit} shown: use --limit, --csv or --json)")
+
+
+def _cell(value):
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return value
+
+
+# -- demo ------------------------------------------------------------------------------------
+
+@main.command("demo")
+@click.option("--fresh", is_flag=True, help="Delete an earlier demo catalog first.")
+@click.option("--workers", type=click.IntRange(1), help="Worker processes of the local cluster.")
+@click.option("--scheduler", metavar="ADDRESS", help="Run on an existing dask cluster.")
+@click.pass_context
+def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
+    """Ingest the bundled CMU sample motions and run the demo workflow on them.
+
+    Uses the catalog at --catalog / $PDBV_CATALOG if given, else ./pdbv-demo (created
+    fresh). Running it again changes nothing and says so: every task is a cache hit.
+    """
+    from ingest.samples import SAMPLES_DIR, sample_paths
+
+    from .ingest import ingest_paths
+    from .progress import RunProgress
+
+    ctx: Context = click_ctx.obj
+    if ctx.catalog_location is None and not os.environ.get("PDBV_CATALOG"):
+        ctx.catalog_location = DEMO_CATALOG
+    location = Path(ctx.location)
+    if fresh and (location / "catalog.sqlite").exists():
+        shutil.rmtree(location)
+        err.print(f"removed the earlier demo catalog {location}", style="dim")
+    cat = ctx.open(create=True)
+    files = sample_paths()
+    out.print(f"[bold]pdbv demo[/bold]: {len(files)} CMU motion files bundled with pdbv ({SAMPLES_DIR / 'cmu'}),"
+              f" catalog {cat.root}")
+    with RunProgress(len(files), f"ingest into {DEMO_DATASET}") as progress:
+        report = ingest_paths(cat, files, DEMO_DATASET, progress=progress, workers=workers, scheduler=scheduler)
+    if report.failed:
+        raise WorkflowError("the bundled samples failed to ingest: " + "; ".join(e for _, e in report.failed))
+    new = sum(1 for *_, cached in report.ingested if not cached)
+    out.print(f"ingested {len(report.ingested)} motions ({new} new) as {DEMO_DATASET}/<clip>.motion")
+    result = _run(ctx, "demo", DEMO_DATASET, (), scheduler, workers, False, False)
+    _print_result(result, "demo")
+    summary = cat.sql("SELECT clip, frames, frame_rate AS fps, round(seconds, 2) AS seconds, dofs, "
+                      "round(z_mean, 2) AS z_mean, round(right_hand_path_m, 2) AS right_hand_m "
+                      "FROM motion_summary ORDER BY clip")
+    _table("motion_summary (DuckDB over the catalog)", summary.column_names,
+           [[_cell(v) for v in r.values()] for r in summary.to_pylist()])
+    report_art = result.outputs("report")[0]
+    out.print(f"z-function report: {cat.location(report_art)}  ({report_art.ref})", soft_wrap=True)
+    prefix = "pdbv" if ctx.catalog_location is None else f"pdbv --catalog {ctx.location}"
+    out.print("\nnext:")
+    for cmd in (f"{prefix} catalog ls {DEMO_DATASET}",
+                f"{prefix} catalog lineage {report_art.dataset}/{report_art.name}",
+                f"{prefix} catalog query \"SELECT kind, count(*) AS n FROM artifacts GROUP BY kind\"",
+                f"{prefix} run demo --dataset {DEMO_DATASET} --set summary.lowpass_hz=2.0",
+                f"{prefix} export bvh {DEMO_DATASET}/131_01.motion -o 131_01.bvh"):
+        out.print(f"  {cmd}", highlight=False, soft_wrap=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,73 @@
+"""Artifact kinds as bytes: how stage outputs are stored and stage inputs are read back.
+
+Every kind is stored in a format other tools read (Parquet, JSON, PNG, the source bytes);
+nothing is pickled.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from catalog import OCTET, PARQUET, table_to_parquet_bytes
+
+from .errors import WorkflowError
+
+
+@dataclass(frozen=True)
+class Codec:
+    media_type: str
+    encode: Callable[[Any], bytes]
+    decode: Callable[[bytes], Any]
+
+
+def _parquet_decode(data: bytes) -> pa.Table:
+    return pq.read_table(io.BytesIO(data))
+
+
+def _motion_encode(motion) -> bytes:
+    from ingest import motion_to_table
+
+    return table_to_parquet_bytes(motion_to_table(motion))
+
+
+def _motion_decode(data: bytes):
+    from ingest import table_to_motion
+
+    return table_to_motion(_parquet_decode(data))
+
+
+def _json_encode(value) -> bytes:
+    return json.dumps(value, sort_keys=True, indent=1, allow_nan=False).encode()
+
+
+def _identity(data: bytes) -> bytes:
+    return bytes(data)
+
+
+_TABLE = Codec(PARQUET, table_to_parquet_bytes, _parquet_decode)
+CODECS: dict[str, Codec] = {
+    "bvh": Codec("text/plain; format=bvh", _identity, _identity),
+    "deepmimic": Codec("application/json; format=deepmimic", _identity, _identity),
+    "seg": Codec("text/plain; format=seg", _identity, _identity),
+    "motion": Codec(PARQUET, _motion_encode, _motion_decode),
+    "features": _TABLE,
+    "table": _TABLE,
+    "segments": _TABLE,
+    "json": Codec("application/json", _json_encode, json.loads),
+    "report": Codec("image/png", _identity, _identity),
+    "blob": Codec(OCTET, _identity, _identity),
+}
+
+
+def codec(kind: str) -> Codec:
+    try:
+        return CODECS[kind]
+    except KeyError:
+        raise WorkflowError(f"no codec for artifact kind {kind!r} (known: {', '.join(CODECS)})") from None

@@ -1,0 +1,136 @@
+"""``pdbv ingest``: source files into a dataset, one dask task per file.
+
+The driver stores each file's bytes as an object (invisible until registered), then runs
+the bundled ``ingest`` workflow over them with ``keep_going``: every file that parses is
+committed as a ``bvh`` (or ``deepmimic``) source artifact plus its normalized ``motion``,
+with lineage, in one transaction; a file that fails leaves nothing behind (its object is
+removed if nothing references it) and is reported with its error.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from catalog import ArtifactSpec, Catalog, sanitize_name
+
+from ingest import labels_for, read_manifest
+
+from .errors import WorkflowError
+from .runner import Item, RunResult, run_workflow
+from .spec import load_workflow
+
+SOURCE_SUFFIXES = {".bvh": "bvh", ".txt": "deepmimic", ".json": "deepmimic"}
+MEDIA_TYPES = {"bvh": "text/plain; format=bvh", "deepmimic": "application/json; format=deepmimic"}
+
+
+@dataclass
+class IngestReport:
+    """Which files were ingested (as which artifacts) and which failed, and why."""
+
+    result: RunResult | None
+    ingested: list = field(default_factory=list)  # (path, motion ref, cached)
+    failed: list = field(default_factory=list)    # (path, error)
+
+
+def collect_sources(paths: Sequence[str | os.PathLike]) -> list[tuple[Path, str]]:
+    """Files to ingest with their kinds: given files, and folders searched recursively.
+
+    In folders, ``*.bvh`` files are taken, and ``humanoid3d_*.txt`` (DeepMimic clips);
+    a file named explicitly is taken by its suffix.
+    """
+    out: list[tuple[Path, str]] = []
+    for raw in paths:
+        path = Path(raw)
+        if path.is_dir():
+            for p in sorted(path.rglob("*")):
+                if p.is_file() and p.suffix.lower() == ".bvh":
+                    out.append((p, "bvh"))
+                elif p.is_file() and p.suffix.lower() == ".txt" and p.name.startswith("humanoid3d_"):
+                    out.append((p, "deepmimic"))
+        elif path.is_file():
+            kind = SOURCE_SUFFIXES.get(path.suffix.lower())
+            if kind is None:
+                raise WorkflowError(f"{path}: not a source file pdbv ingests (.bvh, DeepMimic .txt/.json)")
+            out.append((path, kind))
+        else:
+            raise WorkflowError(f"{path}: no such file or folder")
+    if not out:
+        raise WorkflowError("no source files found in " + ", ".join(map(str, paths)))
+    return out
+
+
+def member_names(files: Sequence[Path]) -> list[str]:
+    """A unique, valid member name per file: its stem, prefixed with its folder on a clash."""
+    stems = [sanitize_name(p.stem) for p in files]
+    names = []
+    for p, stem in zip(files, stems):
+        if stems.count(stem) > 1:
+            stem = sanitize_name(f"{p.parent.name}-{p.stem}")
+        names.append(stem)
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise WorkflowError(f"files map to the same member name(s) {dupes}: rename them or ingest separately")
+    return names
+
+
+def find_manifest(paths: Sequence[str | os.PathLike]) -> Path | None:
+    """A ``MANIFEST.tsv`` in one of the given folders or their parents, if any."""
+    for raw in paths:
+        p = Path(raw).resolve()
+        for folder in [p if p.is_dir() else p.parent, *(p if p.is_dir() else p.parent).parents][:3]:
+            candidate = folder / "MANIFEST.tsv"
+            if candidate.exists():
+                return candidate
+    return None
+
+
+def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str, *,
+                 overrides: Sequence[str] = (), manifest: str | os.PathLike | None = None,
+                 client=None, scheduler: str | None = None, workers: int | None = None,
+                 progress=None, dry_run: bool = False) -> IngestReport:
+    """Ingest files and folders into ``dataset`` (see the module docstring).
+
+    ``overrides`` are ``motion.param=value`` settings of the ingest workflow's
+    ``normalize_source`` stage (units, frame_rate, dofs, joints, global_motion, canonical).
+    """
+    wf = load_workflow("ingest", overrides)
+    sources = collect_sources(paths)
+    names = member_names([p for p, _ in sources])
+    labels = read_manifest(manifest) if manifest else {}
+    items: list[Item] = []
+    for (path, kind), member in zip(sources, names):
+        meta = {"source_path": str(path), "file_name": path.name}
+        file_labels = labels_for(labels, path) if labels else {}
+        if file_labels:
+            meta["labels"] = file_labels
+            meta.update({k: v for k, v in file_labels.items() if k not in meta})
+        if dry_run:
+            from catalog import sha256_file
+
+            digest, size = sha256_file(path), path.stat().st_size
+        else:
+            digest, size = cat.objects.put_file(path)
+        name = f"{member}.{kind}"
+        spec = ArtifactSpec(dataset=dataset, name=name, kind=kind, digest=digest, size=size,
+                            media_type=MEDIA_TYPES[kind], member=member, metadata=meta,
+                            producer="pdbv ingest", key=f"source:{member}")
+        items.append(Item(member, kind, digest, size, name, meta, pending=spec))
+    result = run_workflow(cat, wf, dataset, files=items, client=client, scheduler=scheduler, workers=workers,
+                          dry_run=dry_run, keep_going=True, progress=progress,
+                          run_parameters={"paths": [str(p) for p in paths], "overrides": list(overrides)})
+    report = IngestReport(result)
+    by_member = {i.member: i for i in items}
+    for slot in result.slots:
+        item = by_member[slot.member]
+        path = item.metadata["source_path"]
+        if slot.status in ("done", "cached"):
+            art = slot.outputs["motion"].artifact
+            report.ingested.append((path, art.ref if art else None, slot.status == "cached"))
+        elif slot.status == "failed":
+            report.failed.append((path, slot.error))
+    if not dry_run:
+        cat.discard_unreferenced(i.digest for i in items if i.artifact is None)
+    return report

@@ -1,0 +1,195 @@
+"""The stage registry: a stage is one registered function.
+
+A stage function takes its decoded inputs as keyword arguments plus ``params`` (an
+instance of its parameter dataclass) and ``ctx`` (a :class:`StageContext`), and returns a
+dict mapping each declared output name to a value (or an :class:`Output` carrying
+metadata too). It is pure compute: the runner reads its inputs from the catalog, encodes
+its outputs by kind (see :mod:`workflows.codecs`) and records them.
+
+Registering::
+
+    @stage("joint_features", inputs={"motion": "motion"}, outputs={"features": "features"},
+           params=FeatureParams, version="1")
+    def joint_features(*, motion, params, ctx):
+        ...
+        return {"features": table}
+
+An input kind ``"list[motion]"`` receives every item of a fanned-out source (a gather);
+``"bvh|deepmimic"`` accepts either kind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import inspect
+import types
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from .errors import WorkflowError
+
+
+@dataclass(frozen=True)
+class StageContext:
+    """What a stage may know about where it runs: the member and its inputs' descriptors
+    (artifact metadata, names, kinds and digests; lists for list inputs)."""
+
+    stage: str
+    member: str | None
+    input_metadata: Mapping[str, Any] = field(default_factory=dict)
+    input_names: Mapping[str, Any] = field(default_factory=dict)
+    input_kinds: Mapping[str, Any] = field(default_factory=dict)
+    input_digests: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Output:
+    """A stage output value with metadata to record on its artifact (and its media type,
+    where the kind allows several, such as a ``report`` that is HTML rather than PNG)."""
+
+    value: Any
+    metadata: dict = field(default_factory=dict)
+    media_type: str | None = None
+
+
+@dataclass(frozen=True)
+class StageDef:
+    """A registered stage."""
+
+    name: str
+    func: Callable
+    inputs: Mapping[str, str]
+    outputs: Mapping[str, str]
+    params: type | None
+    version: str
+    description: str
+
+    @property
+    def code_version(self) -> str:
+        """The declared version plus a hash of the function's source: editing it invalidates caches."""
+        try:
+            source = inspect.getsource(self.func)
+        except (OSError, TypeError):
+            source = self.func.__qualname__
+        return f"{self.version}+{hashlib.sha256(source.encode()).hexdigest()[:12]}"
+
+    def input_kinds(self, name: str) -> tuple[bool, tuple[str, ...]]:
+        """``(is_list, accepted kinds)`` of input ``name``."""
+        spec = self.inputs[name]
+        is_list = spec.startswith("list[") and spec.endswith("]")
+        if is_list:
+            spec = spec[5:-1]
+        return is_list, tuple(spec.split("|"))
+
+    def param_fields(self) -> dict[str, dataclasses.Field]:
+        return {f.name: f for f in dataclasses.fields(self.params)} if self.params else {}
+
+    def make_params(self, values: Mapping[str, Any], where: str = "") -> Any:
+        """Build the parameter dataclass from plain values, checking names and types."""
+        fields = self.param_fields()
+        unknown = sorted(set(values) - set(fields))
+        if unknown:
+            raise WorkflowError(
+                f"{where}unknown parameter(s) {', '.join(unknown)} for stage {self.name!r} "
+                f"(known: {', '.join(fields) or 'none'})"
+            )
+        if self.params is None:
+            return None
+        hints = typing.get_type_hints(self.params)
+        coerced = {k: coerce(v, hints[k], f"{where}parameter {k!r}") for k, v in values.items()}
+        return self.params(**coerced)
+
+
+STAGES: dict[str, StageDef] = {}
+
+
+def stage(
+    name: str,
+    *,
+    inputs: Mapping[str, str],
+    outputs: Mapping[str, str],
+    params: type | None = None,
+    version: str = "1",
+) -> Callable[[Callable], Callable]:
+    """Register a stage function under ``name`` (see the module docstring)."""
+
+    def register(func: Callable) -> Callable:
+        if name in STAGES and STAGES[name].func is not func:
+            raise WorkflowError(f"stage {name!r} is registered twice")
+        if params is not None and not dataclasses.is_dataclass(params):
+            raise WorkflowError(f"stage {name!r}: params must be a dataclass")
+        doc = inspect.getdoc(func) or ""
+        STAGES[name] = StageDef(name, func, dict(inputs), dict(outputs), params, version,
+                                doc.split("\n\n")[0].replace("\n", " "))
+        return func
+
+    return register
+
+
+def get_stage(name: str) -> StageDef:
+    """The registered stage ``name``; :class:`WorkflowError` listing the known ones if absent."""
+    from . import stages  # noqa: F401  (registers the built-in stages)
+
+    try:
+        return STAGES[name]
+    except KeyError:
+        raise WorkflowError(f"unknown stage {name!r} (registered: {', '.join(sorted(STAGES))})") from None
+
+
+def all_stages() -> dict[str, StageDef]:
+    from . import stages  # noqa: F401
+
+    return dict(sorted(STAGES.items()))
+
+
+def coerce(value: Any, hint: Any, what: str) -> Any:
+    """Check ``value`` against a type hint, converting where it is lossless (int -> float)."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if hint is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return coerce(value, arg, what)
+            except WorkflowError as exc:
+                errors.append(str(exc))
+        raise WorkflowError(errors[0] if errors else f"{what}: {value!r} does not fit {hint}")
+    if origin is typing.Literal:
+        if value not in args:
+            raise WorkflowError(f"{what} must be one of {', '.join(map(repr, args))}, got {value!r}")
+        return value
+    if origin in (list, tuple) or hint in (list, tuple):
+        if isinstance(value, str) or not isinstance(value, (list, tuple)):
+            raise WorkflowError(f"{what} must be a list, got {value!r}")
+        item = args[0] if args else Any
+        return [coerce(v, item, what) for v in value]
+    if origin is dict or hint is dict:
+        if not isinstance(value, dict):
+            raise WorkflowError(f"{what} must be a mapping, got {value!r}")
+        return dict(value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise WorkflowError(f"{what} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise WorkflowError(f"{what} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise WorkflowError(f"{what} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise WorkflowError(f"{what} must be a string, got {value!r}")
+        return value
+    return value

@@ -1,0 +1,515 @@
+"""The dask runner: binds workflow stages to catalog artifacts and runs them as dask tasks.
+
+How a run goes:
+
+1. The plan: every stage gets one *slot* per member it fans out over (or one slot for a
+   gather), with the slots it depends on. Members come from the dataset (or the files
+   given to ``pdbv ingest``) and flow down ``for_each`` edges.
+2. A slot whose inputs are known gets its task key: the sha256 of (stage, stage code
+   version, parameters, input digests, dataset, output names). A key the catalog has seen
+   finish is a cache hit: no task runs. Otherwise the slot is submitted to dask with the
+   input *digests*, never the arrays.
+3. On a worker, :func:`execute_task` reads its inputs from the object store, calls the
+   stage function, writes the outputs as objects and returns their descriptors.
+4. The driver (only it touches SQLite) commits each finished task's artifacts, lineage,
+   task record and memo in one transaction, then submits the slots that became ready.
+
+A failed task fails the run with its stage name and error (after the tasks already
+running have finished and been committed); with ``keep_going`` the other slots go on.
+A rerun resumes: finished tasks are cache hits.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from typing import Any
+
+from catalog import Artifact, ArtifactSpec, Catalog, canonical_json, sha256_bytes
+from catalog.core import utcnow
+
+from .codecs import codec
+from .errors import RunFailed, WorkflowError
+from .registry import Output, StageContext, get_stage
+from .spec import Workflow, fans_out
+
+log = logging.getLogger("pdbv.run")
+
+
+@dataclass
+class Item:
+    """One input of a task: an artifact in the catalog, or a source file still to register."""
+
+    member: str | None
+    kind: str
+    digest: str
+    size: int
+    name: str
+    metadata: dict = field(default_factory=dict)
+    artifact: Artifact | None = None
+    pending: ArtifactSpec | None = None
+
+    def payload(self) -> dict:
+        return dict(member=self.member, kind=self.kind, digest=self.digest, name=self.name,
+                    metadata=self.metadata)
+
+
+@dataclass
+class Slot:
+    """One task of the plan: a stage applied to one member (or to all, for a gather)."""
+
+    stage: str
+    member: str | None
+    deps: list = field(default_factory=list)
+    status: str = "waiting"  # waiting, cached, running, done, failed, skipped
+    key: str | None = None
+    outputs: dict = field(default_factory=dict)
+    inputs: dict = field(default_factory=dict)
+    seconds: float | None = None
+    error: str | None = None
+    attempts: int = 0
+
+    @property
+    def id(self) -> tuple[str, str | None]:
+        return (self.stage, self.member)
+
+    @property
+    def label(self) -> str:
+        return f"{self.stage}[{self.member}]" if self.member else self.stage
+
+
+@dataclass
+class RunResult:
+    """What a run (or a dry run) did."""
+
+    run_id: int | None
+    workflow: str
+    dataset: str
+    status: str
+    slots: list
+    dry_run: bool = False
+    seconds: float = 0.0
+
+    def count(self, status: str) -> int:
+        return sum(1 for s in self.slots if s.status == status)
+
+    @property
+    def ran(self) -> int:
+        return self.count("done")
+
+    @property
+    def cached(self) -> int:
+        return self.count("cached")
+
+    @property
+    def failed(self) -> list:
+        return [s for s in self.slots if s.status == "failed"]
+
+    def outputs(self, stage: str) -> list[Artifact]:
+        """The artifacts the slots of ``stage`` produced (or found cached), by member."""
+        arts = []
+        for s in self.slots:
+            if s.stage == stage:
+                arts.extend(i.artifact for i in s.outputs.values() if i.artifact is not None)
+        return arts
+
+
+Progress = Callable[[str, Slot, "RunResult | None"], None]
+
+
+# -- on the worker -------------------------------------------------------------------------
+
+@lru_cache(maxsize=8)
+def _store(url: str):
+    from catalog import open_object_store
+
+    return open_object_store(url)
+
+
+def execute_task(payload: Mapping[str, Any]) -> dict:
+    """Run one stage task on a dask worker: read inputs, compute, write outputs.
+
+    ``payload`` is plain data (stage name, parameters, input descriptors, object store URL);
+    the return value is the output descriptors (digest, size, kind, media type, metadata).
+    """
+    started = utcnow()
+    t0 = time.perf_counter()
+    definition = get_stage(payload["stage"])
+    store = _store(payload["objects"])
+
+    def load(item: Mapping) -> Any:
+        return codec(item["kind"]).decode(store.get_bytes(item["digest"]))
+
+    decoded = {
+        name: [load(i) for i in item] if isinstance(item, list) else load(item)
+        for name, item in payload["inputs"].items()
+    }
+    def field_of(key: str) -> dict:
+        return {n: ([i[key] for i in v] if isinstance(v, list) else v[key]) for n, v in payload["inputs"].items()}
+
+    ctx = StageContext(stage=payload["workflow_stage"], member=payload["member"],
+                       input_metadata=field_of("metadata"), input_names=field_of("name"),
+                       input_kinds=field_of("kind"), input_digests=field_of("digest"))
+    params = definition.make_params(payload["params"])
+    result = definition.func(**decoded, params=params, ctx=ctx)
+    if not isinstance(result, Mapping) or set(result) != set(definition.outputs):
+        raise WorkflowError(
+            f"stage {definition.name!r} returned {sorted(result) if isinstance(result, Mapping) else type(result).__name__}, "
+            f"expected outputs {sorted(definition.outputs)}"
+        )
+    outputs = {}
+    for name, kind in definition.outputs.items():
+        value, metadata, media_type = result[name], {}, None
+        if isinstance(value, Output):
+            value, metadata, media_type = value.value, dict(value.metadata), value.media_type
+        c = codec(kind)
+        digest, size = store.put_bytes(c.encode(value))
+        outputs[name] = dict(kind=kind, digest=digest, size=size, media_type=media_type or c.media_type,
+                             metadata=metadata)
+    return dict(outputs=outputs, started=started, ended=utcnow(), seconds=time.perf_counter() - t0)
+
+
+# -- on the driver -------------------------------------------------------------------------
+
+def dataset_items(cat: Catalog, dataset: str, kind: str) -> list[Item]:
+    """The latest artifact of each name of ``kind`` in ``dataset``, as input items."""
+    return [
+        Item(a.member or a.name, a.kind, a.digest, a.size, a.name, a.metadata, artifact=a)
+        for a in cat.ls(dataset, kind=kind)
+    ]
+
+
+class Runner:
+    """Plans and runs one workflow over one dataset. Use :func:`run_workflow`."""
+
+    def __init__(self, cat: Catalog, wf: Workflow, dataset: str, *, files: Sequence[Item] = (),
+                 client=None, scheduler: str | None = None, workers: int | None = None,
+                 keep_going: bool = False, progress: Progress | None = None):
+        self.cat, self.wf, self.dataset = cat, wf, dataset
+        self.files = list(files)
+        self.client, self.scheduler, self.workers = client, scheduler, workers
+        self.keep_going = keep_going
+        self.progress = progress or (lambda event, slot, result: None)
+        self._cluster = None
+        self._own_client = False
+        self.slots: dict[tuple, Slot] = {}
+        self.external: dict[str, list[Item]] = {}
+        self._plan()
+
+    # planning
+
+    def _source_items(self, source: str) -> list[Item]:
+        if source not in self.external:
+            if source == "files":
+                items = self.files
+            else:
+                kind = source[len("dataset:"):]
+                items = dataset_items(self.cat, self.dataset, kind)
+            self.external[source] = items
+        return self.external[source]
+
+    def _members_of(self, sname: str, input_name: str) -> list[str]:
+        source = self.wf.stages[sname].inputs[input_name]
+        if source == "files" or source.startswith("dataset:"):
+            return [i.member for i in self._source_items(source)]
+        up = source.split(".")[0]
+        return [s.member for s in self.slots.values() if s.stage == up]
+
+    def _plan(self) -> None:
+        for sname in self.wf.order:
+            spec = self.wf.stages[sname]
+            if spec.for_each:
+                member_sets = [self._members_of(sname, fe) for fe in spec.for_each]
+                members = [m for m in member_sets[0] if all(m in ms for ms in member_sets[1:])]
+                if len(set(members)) != len(members):
+                    dupes = sorted({m for m in members if members.count(m) > 1})
+                    raise WorkflowError(f"{self.wf.where(sname)}members {dupes} appear twice in {spec.for_each[0]!r}")
+                if not members:
+                    src = spec.inputs[spec.for_each[0]]
+                    hint = " (ingest some with `pdbv ingest`)" if src.startswith("dataset:") else ""
+                    raise WorkflowError(f"{self.wf.where(sname)}no items to run over: {src!r} is empty "
+                                        f"in dataset {self.dataset!r}{hint}")
+            else:
+                members = [None]
+            for member in members:
+                deps = []
+                for input_name, source in spec.inputs.items():
+                    if source == "files" or source.startswith("dataset:"):
+                        continue
+                    up = source.split(".")[0]
+                    if input_name in spec.for_each:
+                        deps.append((up, member))
+                    else:
+                        deps.extend(s.id for s in self.slots.values() if s.stage == up)
+                self.slots[(sname, member)] = Slot(sname, member, deps)
+
+    def _resolve_inputs(self, slot: Slot) -> dict:
+        spec = self.wf.stages[slot.stage]
+        out: dict[str, Any] = {}
+        for input_name, source in spec.inputs.items():
+            is_list, _ = spec.definition.input_kinds(input_name)
+            if source == "files" or source.startswith("dataset:"):
+                items = self._source_items(source)
+                if input_name in spec.for_each:
+                    out[input_name] = next(i for i in items if i.member == slot.member)
+                else:
+                    out[input_name] = list(items)
+                continue
+            up, _, output = source.partition(".")
+            output = output or next(iter(self.wf.stages[up].definition.outputs))
+            if input_name in spec.for_each:
+                out[input_name] = self.slots[(up, slot.member)].outputs[output]
+            else:
+                items = [s.outputs[output] for s in self.slots.values() if s.stage == up]
+                out[input_name] = items if is_list or fans_out(self.wf, slot.stage, input_name) else items[0]
+        return out
+
+    def _output_name(self, slot: Slot, output: str) -> str:
+        spec = self.wf.stages[slot.stage]
+        base = slot.stage if len(spec.definition.outputs) == 1 else f"{slot.stage}.{output}"
+        return f"{slot.member}.{base}" if slot.member else base
+
+    def _params(self, slot: Slot) -> dict:
+        spec = self.wf.stages[slot.stage]
+        params = spec.definition.make_params(spec.params)
+        return asdict(params) if params is not None else {}
+
+    def _task_key(self, slot: Slot) -> str:
+        spec = self.wf.stages[slot.stage]
+        inputs = {n: ([i.digest for i in v] if isinstance(v, list) else v.digest) for n, v in slot.inputs.items()}
+        names = {o: self._output_name(slot, o) for o in spec.definition.outputs}
+        return sha256_bytes(canonical_json(dict(
+            stage=spec.stage, code=spec.definition.code_version, params=self._params(slot),
+            inputs=inputs, dataset=self.dataset, outputs=names)).encode())
+
+    def _ready(self, slot: Slot) -> bool:
+        return slot.status == "waiting" and all(
+            self.slots[d].status in ("done", "cached") for d in slot.deps)
+
+    def _blocked(self, slot: Slot) -> bool:
+        return any(self.slots[d].status in ("failed", "skipped") for d in slot.deps)
+
+    def _pending_specs(self, slot: Slot) -> list[ArtifactSpec]:
+        specs = []
+        for value in slot.inputs.values():
+            for item in value if isinstance(value, list) else [value]:
+                if item.pending is not None and item.artifact is None:
+                    specs.append(item.pending)
+        return specs
+
+    def _lookup_cache(self, slot: Slot) -> bool:
+        found = self.cat.task_outputs(slot.key)
+        if not found or not all(self.cat.objects.exists(a.digest) for a in found.values()):
+            return False
+        names = {o: self._output_name(slot, o) for o in self.wf.stages[slot.stage].definition.outputs}
+        if set(found) != set(names) or any(found[o].name != names[o] for o in names):
+            return False
+        slot.outputs = {o: Item(a.member, a.kind, a.digest, a.size, a.name, a.metadata, artifact=a)
+                        for o, a in found.items()}
+        return True
+
+    # running
+
+    def _ensure_client(self):
+        if self.client is not None:
+            return self.client
+        from distributed import Client, LocalCluster
+
+        if self.scheduler:
+            log.info("connecting to dask scheduler %s", self.scheduler)
+            self.client = Client(self.scheduler, timeout="20s")
+        else:
+            n = self.workers or os.cpu_count() or 1
+            log.info("starting a local dask cluster: %d worker process(es)", n)
+            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                         dashboard_address=":0", silence_logs=logging.CRITICAL)
+            self.client = Client(self._cluster)
+        self._own_client = True
+        return self.client
+
+    def close(self) -> None:
+        if self._own_client and self.client is not None:
+            self.client.close()
+            if self._cluster is not None:
+                self._cluster.close()
+            self.client = self._cluster = None
+
+    def _payload(self, slot: Slot) -> dict:
+        spec = self.wf.stages[slot.stage]
+        return dict(
+            stage=spec.stage, workflow_stage=slot.stage, member=slot.member,
+            params=self._params(slot), objects=self.cat.objects_url,
+            inputs={n: ([i.payload() for i in v] if isinstance(v, list) else v.payload())
+                    for n, v in slot.inputs.items()},
+        )
+
+    def _commit(self, run_id: int, slot: Slot, result: Mapping) -> None:
+        spec = self.wf.stages[slot.stage]
+        pending = self._pending_specs(slot)
+        specs: list[ArtifactSpec] = list(pending)
+        parents = []
+        for name, value in slot.inputs.items():
+            for item in value if isinstance(value, list) else [value]:
+                parents.append((item.artifact.id if item.artifact else item.pending.key, name))
+        index = {}
+        for output, desc in result["outputs"].items():
+            index[output] = len(specs)
+            specs.append(ArtifactSpec(
+                dataset=self.dataset, name=self._output_name(slot, output), kind=desc["kind"],
+                digest=desc["digest"], size=desc["size"], media_type=desc["media_type"],
+                member=slot.member, parameters=self._params(slot), metadata=desc["metadata"],
+                producer=f"{self.wf.name}.{slot.stage}:{spec.stage}", code_version=spec.definition.code_version,
+                parents=parents,
+            ))
+        task = dict(stage=slot.stage, member=slot.member, task_key=slot.key, status="done",
+                    started=result["started"], ended=result["ended"], seconds=result["seconds"])
+        arts = self.cat.commit(specs, run_id=run_id, task=task, task_outputs=index)
+        self._adopt_pending(pending, arts)
+        slot.outputs = {o: Item(arts[i].member, arts[i].kind, arts[i].digest, arts[i].size, arts[i].name,
+                                arts[i].metadata, artifact=arts[i]) for o, i in index.items()}
+
+    def _adopt_pending(self, pending: list[ArtifactSpec], arts: list[Artifact]) -> None:
+        by_key = {spec.key: art for spec, art in zip(pending, arts)}
+        for items in self.external.values():
+            for item in items:
+                if item.pending is not None and item.pending.key in by_key:
+                    item.artifact = by_key[item.pending.key]
+
+    def dry_run(self) -> RunResult:
+        """Resolve what can be resolved without running anything."""
+        for sname in self.wf.order:
+            for slot in [s for s in self.slots.values() if s.stage == sname]:
+                if any(self.slots[d].status == "would-run" for d in slot.deps):
+                    slot.status = "would-run"
+                    continue
+                slot.inputs = self._resolve_inputs(slot)
+                slot.key = self._task_key(slot)
+                slot.status = "cached" if self._lookup_cache(slot) else "would-run"
+        return RunResult(None, self.wf.name, self.dataset, "dry-run", list(self.slots.values()), dry_run=True)
+
+    def run(self, run_parameters: Mapping | None = None) -> RunResult:
+        from distributed import as_completed
+
+        t_start = time.perf_counter()
+        run_id = self.cat.start_run(self.wf.name, self.dataset, dict(run_parameters or {}),
+                                    scheduler=self.scheduler or ("client" if self.client else "local"))
+        result = RunResult(run_id, self.wf.name, self.dataset, "running", list(self.slots.values()))
+        futures: dict[Any, Slot] = {}
+        queue = None
+        failures: list[Slot] = []
+        try:
+            while True:
+                progressed = False
+                for slot in self.slots.values():
+                    if slot.status != "waiting":
+                        continue
+                    if self._blocked(slot):
+                        slot.status = "skipped"
+                        self.progress("skipped", slot, result)
+                        progressed = True
+                        continue
+                    if failures and not self.keep_going:
+                        continue
+                    if not self._ready(slot):
+                        continue
+                    progressed = True
+                    slot.inputs = self._resolve_inputs(slot)
+                    slot.key = self._task_key(slot)
+                    if self._lookup_cache(slot):
+                        pending = self._pending_specs(slot)
+                        if pending:
+                            self._adopt_pending(pending, self.cat.commit(pending, run_id=run_id))
+                        slot.status = "cached"
+                        now = utcnow()
+                        self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
+                                                          status="cached", cache_hit=True, started=now, ended=now,
+                                                          seconds=0.0))
+                        self.progress("cached", slot, result)
+                        continue
+                    client = self._ensure_client()
+                    spec = self.wf.stages[slot.stage]
+                    fut = client.submit(execute_task, self._payload(slot), pure=False, retries=spec.retries,
+                                        key=f"{slot.stage}-{slot.member or '_'}-{slot.key[:16]}-r{run_id}")
+                    slot.status = "running"
+                    futures[fut] = slot
+                    if queue is None:
+                        queue = as_completed([fut], with_results=False)
+                    else:
+                        queue.add(fut)
+                    self.progress("started", slot, result)
+                if progressed:
+                    continue
+                if not futures:
+                    break
+                fut = next(queue)
+                slot = futures.pop(fut)
+                try:
+                    outcome = fut.result()
+                except Exception as exc:  # the stage's own error, re-raised from the worker
+                    slot.status = "failed"
+                    slot.error = f"{type(exc).__name__}: {exc}"
+                    failures.append(slot)
+                    self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
+                                                      status="failed", error=slot.error, ended=utcnow()))
+                    self.progress("failed", slot, result)
+                    continue
+                self._commit(run_id, slot, outcome)
+                slot.status = "done"
+                slot.seconds = outcome["seconds"]
+                self.progress("done", slot, result)
+            for slot in self.slots.values():
+                if slot.status == "waiting":
+                    slot.status = "skipped"
+            status = "failed" if failures else "succeeded"
+            error = "; ".join(f"{s.label}: {s.error}" for s in failures[:5]) or None
+            self.cat.finish_run(run_id, status, error)
+            result.status = status
+            result.seconds = time.perf_counter() - t_start
+        except BaseException as exc:
+            for fut in futures:
+                fut.cancel()
+            self.cat.finish_run(run_id, "failed", f"{type(exc).__name__}: {exc}")
+            raise
+        if failures and not self.keep_going:
+            first = failures[0]
+            raise RunFailed(f"stage {first.stage!r}" + (f" (member {first.member})" if first.member else "")
+                            + f" failed: {first.error}", run_id=run_id, failures=failures)
+        return result
+
+
+def run_workflow(cat: Catalog, wf: Workflow, dataset: str, *, files: Sequence[Item] = (), client=None,
+                 scheduler: str | None = None, workers: int | None = None, dry_run: bool = False,
+                 keep_going: bool = False, progress: Progress | None = None,
+                 run_parameters: Mapping | None = None) -> RunResult:
+    """Run (or plan, with ``dry_run``) workflow ``wf`` over ``dataset``.
+
+    Parameters
+    ----------
+    cat : Catalog
+    wf : Workflow
+        From :func:`workflows.spec.load_workflow`.
+    dataset : str
+    files : sequence of Item
+        Items for ``files`` inputs (source files for ingest).
+    client : distributed.Client, optional
+        Run on this client; otherwise ``scheduler`` (an address) or a new LocalCluster with
+        ``workers`` processes (default: one per core), started only if a task must run.
+    dry_run : bool
+        Plan only: which tasks are cached, which would run.
+    keep_going : bool
+        Run every slot that does not depend on a failed one; report failures in the result
+        instead of raising :class:`RunFailed`.
+    progress : callable, optional
+        Called as ``progress(event, slot, result)`` with events ``started``, ``done``,
+        ``cached``, ``failed``, ``skipped``.
+    """
+    runner = Runner(cat, wf, dataset, files=files, client=client, scheduler=scheduler, workers=workers,
+                    keep_going=keep_going, progress=progress)
+    try:
+        return runner.dry_run() if dry_run else runner.run(run_parameters)
+    finally:
+        runner.close()

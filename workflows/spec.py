@@ -1,0 +1,298 @@
+"""Workflow files: named stages, their parameters and inputs, and fan-out.
+
+A workflow is a YAML (or TOML) file::
+
+    name: demo
+    description: Joint-angle features and a z-function report for every motion.
+    stages:
+      features:                     # the stage's name in this workflow
+        stage: joint_features       # a registered stage function
+        for_each: motion            # one task per item of this input
+        inputs:
+          motion: dataset:motion    # every (latest) motion artifact of the dataset
+        params:
+          include_root: false
+        retries: 1                  # optional: retries of a failed task
+      report:
+        stage: feature_report
+        inputs:
+          features: features        # all outputs of stage 'features' (a gather)
+
+Input sources: ``dataset:KIND`` (the latest version of each artifact of that kind in the
+run's dataset), ``files`` (source files given to ``pdbv ingest``), or the name of another
+stage (``STAGE`` or ``STAGE.OUTPUT``). ``for_each`` names one input or a list of inputs
+whose items are matched by member.
+
+Validation happens before anything runs: unknown stages, unknown or ill-typed parameters,
+missing inputs, unknown sources, kinds that do not fit, fan-out mismatches and cycles are
+reported with the file and the stage's line.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+try:
+    import tomllib
+except ImportError:  # Python 3.10
+    import tomli as tomllib
+
+from catalog import validate_name
+
+from .errors import WorkflowError
+from .registry import StageDef, get_stage
+
+SPECS_DIR = Path(__file__).parent / "specs"
+_STAGE_KEYS = {"stage", "inputs", "params", "for_each", "retries", "description"}
+
+
+@dataclass
+class StageSpec:
+    """One stage of a workflow, as written (plus its registered definition)."""
+
+    name: str
+    stage: str
+    inputs: dict[str, str]
+    params: dict[str, Any] = field(default_factory=dict)
+    for_each: list[str] = field(default_factory=list)
+    retries: int = 0
+    line: int | None = None
+    definition: StageDef | None = None
+
+    def upstream(self) -> list[str]:
+        """Stages this one reads from."""
+        return sorted({src.split(".")[0] for src in self.inputs.values() if not _is_external(src)})
+
+
+@dataclass
+class Workflow:
+    """A validated workflow: stages in a runnable (topological) order."""
+
+    name: str
+    path: str
+    stages: dict[str, StageSpec]
+    description: str = ""
+    order: list[str] = field(default_factory=list)
+
+    def where(self, stage: str | None = None) -> str:
+        spec = self.stages.get(stage) if stage else None
+        line = f":{spec.line}" if spec and spec.line else ""
+        return f"{self.path}{line}: " + (f"stage {stage!r}: " if stage else "")
+
+
+def _is_external(source: str) -> bool:
+    return source == "files" or source.startswith("dataset:")
+
+
+def find_workflow(name_or_path: str | os.PathLike) -> Path:
+    """A workflow file by path, or by name among the bundled ones (``demo`` -> specs/demo.yaml)."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml", ".toml") and path.exists():
+        return path
+    for suffix in (".yaml", ".yml", ".toml"):
+        candidate = SPECS_DIR / f"{name_or_path}{suffix}"
+        if candidate.exists():
+            return candidate
+    known = ", ".join(sorted(p.stem for p in SPECS_DIR.glob("*.y*ml")))
+    raise WorkflowError(f"no workflow {str(name_or_path)!r}: not a file, and not a bundled workflow ({known})")
+
+
+def bundled_workflows() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(SPECS_DIR.glob("*.yaml"))}
+
+
+def _stage_lines(text: str) -> dict[str, int]:
+    """1-based line of each stage key in a YAML workflow (for error messages)."""
+    try:
+        root = yaml.compose(text)
+    except yaml.YAMLError:
+        return {}
+    lines: dict[str, int] = {}
+    if isinstance(root, yaml.MappingNode):
+        for key, value in root.value:
+            if key.value == "stages" and isinstance(value, yaml.MappingNode):
+                for skey, _ in value.value:
+                    lines[str(skey.value)] = skey.start_mark.line + 1
+    return lines
+
+
+def load_workflow(name_or_path: str | os.PathLike, overrides: Sequence[str] = ()) -> Workflow:
+    """Read, apply ``--set stage.param=value`` overrides, and validate a workflow."""
+    path = find_workflow(name_or_path)
+    text = path.read_text(encoding="utf-8")
+    try:
+        doc = tomllib.loads(text) if path.suffix == ".toml" else yaml.safe_load(text)
+    except (yaml.YAMLError, tomllib.TOMLDecodeError) as exc:
+        raise WorkflowError(f"{path}: not valid {'TOML' if path.suffix == '.toml' else 'YAML'}: {exc}") from None
+    lines = _stage_lines(text) if path.suffix != ".toml" else {}
+    return parse_workflow(doc, str(path), lines, overrides)
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """``stage.param=value`` -> (stage, param, value); the value is read as YAML (``1``, ``true``, ``[a, b]``)."""
+    key, eq, raw = text.partition("=")
+    stage_name, dot, param = key.strip().partition(".")
+    if not eq or not dot or not stage_name or not param:
+        raise WorkflowError(f"--set expects stage.param=value, got {text!r}")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return stage_name, param, value
+
+
+def parse_workflow(doc: Any, path: str, lines: Mapping[str, int] | None = None,
+                   overrides: Sequence[str] = ()) -> Workflow:
+    """Validate a workflow document (already parsed from YAML/TOML)."""
+    lines = lines or {}
+    if not isinstance(doc, dict):
+        raise WorkflowError(f"{path}: a workflow file is a mapping with 'name' and 'stages'")
+    unknown_top = sorted(set(doc) - {"name", "description", "stages"})
+    if unknown_top:
+        raise WorkflowError(f"{path}: unknown key(s) {', '.join(unknown_top)} (expected name, description, stages)")
+    name = doc.get("name") or Path(path).stem
+    try:
+        validate_name(name, "workflow")
+    except ValueError as exc:
+        raise WorkflowError(f"{path}: {exc}") from None
+    raw_stages = doc.get("stages")
+    if not isinstance(raw_stages, dict) or not raw_stages:
+        raise WorkflowError(f"{path}: 'stages' must be a non-empty mapping of stage names")
+    stages: dict[str, StageSpec] = {}
+    for sname, raw in raw_stages.items():
+        where = f"{path}:{lines[sname]}: " if sname in lines else f"{path}: "
+        try:
+            validate_name(str(sname), "stage")
+        except ValueError as exc:
+            raise WorkflowError(f"{where}{exc}") from None
+        if "." in str(sname):
+            raise WorkflowError(f"{where}stage name {sname!r} must not contain '.'")
+        if not isinstance(raw, dict) or "stage" not in raw:
+            raise WorkflowError(f"{where}stage {sname!r} needs a 'stage:' naming a registered stage function")
+        extra = sorted(set(raw) - _STAGE_KEYS)
+        if extra:
+            raise WorkflowError(f"{where}stage {sname!r}: unknown key(s) {', '.join(extra)} (expected {', '.join(sorted(_STAGE_KEYS))})")
+        for_each = raw.get("for_each") or []
+        if isinstance(for_each, str):
+            for_each = [for_each]
+        retries = raw.get("retries", 0)
+        if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+            raise WorkflowError(f"{where}stage {sname!r}: retries must be a non-negative integer")
+        inputs = raw.get("inputs") or {}
+        params = raw.get("params") or {}
+        if not isinstance(inputs, dict) or not isinstance(params, dict):
+            raise WorkflowError(f"{where}stage {sname!r}: 'inputs' and 'params' must be mappings")
+        stages[str(sname)] = StageSpec(str(sname), str(raw["stage"]), {str(k): str(v) for k, v in inputs.items()},
+                                       dict(params), [str(x) for x in for_each], retries, lines.get(sname))
+    wf = Workflow(name, path, stages, str(doc.get("description") or ""))
+    for text in overrides:
+        sname, param, value = parse_override(text)
+        if sname not in stages:
+            raise WorkflowError(f"--set {text}: no stage {sname!r} in {path} (stages: {', '.join(stages)})")
+        stages[sname].params[param] = value
+    _validate(wf)
+    return wf
+
+
+def _validate(wf: Workflow) -> None:
+    for spec in wf.stages.values():
+        where = wf.where(spec.name)
+        try:
+            spec.definition = get_stage(spec.stage)
+        except WorkflowError as exc:
+            raise WorkflowError(f"{where}{exc}") from None
+        definition = spec.definition
+        definition.make_params(spec.params, where)
+        missing = sorted(set(definition.inputs) - set(spec.inputs))
+        if missing:
+            raise WorkflowError(f"{where}missing input(s) {', '.join(missing)} for stage function {spec.stage!r}")
+        extra = sorted(set(spec.inputs) - set(definition.inputs))
+        if extra:
+            raise WorkflowError(f"{where}stage function {spec.stage!r} has no input(s) {', '.join(extra)} "
+                                f"(inputs: {', '.join(definition.inputs)})")
+        for fe in spec.for_each:
+            if fe not in spec.inputs:
+                raise WorkflowError(f"{where}for_each names {fe!r}, which is not one of its inputs")
+        for input_name, source in spec.inputs.items():
+            _, kinds = definition.input_kinds(input_name)
+            if source == "files":
+                continue
+            if source.startswith("dataset:"):
+                kind = source[len("dataset:"):]
+                if kind not in kinds:
+                    raise WorkflowError(f"{where}input {input_name!r} takes {'|'.join(kinds)}, but {source!r} gives {kind}")
+                continue
+            up, _, output = source.partition(".")
+            if up not in wf.stages:
+                raise WorkflowError(f"{where}input {input_name!r} reads {source!r}: no such stage "
+                                    f"(stages: {', '.join(wf.stages)}; or use dataset:KIND)")
+            if up == spec.name:
+                raise WorkflowError(f"{where}input {input_name!r} reads the stage itself (a cycle)")
+    order = _toposort(wf)
+    wf.order = order
+    # Kinds and fan-out along stage edges, now that every definition is known.
+    for sname in order:
+        spec = wf.stages[sname]
+        for input_name, source in spec.inputs.items():
+            if _is_external(source):
+                continue
+            up, _, output = source.partition(".")
+            up_def = wf.stages[up].definition
+            if not output:
+                if len(up_def.outputs) != 1:
+                    raise WorkflowError(f"{wf.where(sname)}input {input_name!r}: stage {up!r} has outputs "
+                                        f"{', '.join(up_def.outputs)}; name one as {up}.OUTPUT")
+                output = next(iter(up_def.outputs))
+            if output not in up_def.outputs:
+                raise WorkflowError(f"{wf.where(sname)}input {input_name!r}: stage {up!r} has no output {output!r}")
+            kind = up_def.outputs[output]
+            _, kinds = spec.definition.input_kinds(input_name)
+            if kind not in kinds:
+                raise WorkflowError(f"{wf.where(sname)}input {input_name!r} takes {'|'.join(kinds)}, "
+                                    f"but {source!r} gives {kind}")
+        for input_name in spec.inputs:
+            is_list, _ = spec.definition.input_kinds(input_name)
+            fanned = fans_out(wf, sname, input_name)
+            if input_name in spec.for_each:
+                if is_list:
+                    raise WorkflowError(f"{wf.where(sname)}for_each over {input_name!r}, but the stage takes a list there")
+                if not fanned:
+                    raise WorkflowError(f"{wf.where(sname)}for_each over {input_name!r}, which has one item")
+            elif fanned and not is_list:
+                raise WorkflowError(f"{wf.where(sname)}input {input_name!r} has one item per member; "
+                                    f"add 'for_each: {input_name}' (the stage takes one {spec.definition.inputs[input_name]})")
+
+
+def fans_out(wf: Workflow, sname: str, input_name: str) -> bool:
+    """Whether input ``input_name`` of stage ``sname`` carries one item per member."""
+    source = wf.stages[sname].inputs[input_name]
+    if _is_external(source):
+        return True
+    return bool(wf.stages[source.split(".")[0]].for_each)
+
+
+def _toposort(wf: Workflow) -> list[str]:
+    order: list[str] = []
+    state: dict[str, int] = {}
+
+    def visit(name: str, trail: list[str]) -> None:
+        if state.get(name) == 2:
+            return
+        if state.get(name) == 1:
+            cycle = " -> ".join([*trail[trail.index(name):], name])
+            raise WorkflowError(f"{wf.where(name)}cycle: {cycle}")
+        state[name] = 1
+        for up in wf.stages[name].upstream():
+            visit(up, [*trail, name])
+        state[name] = 2
+        order.append(name)
+
+    for name in wf.stages:
+        visit(name, [])
+    return order
