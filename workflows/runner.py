@@ -21,6 +21,7 @@ A rerun resumes: finished tasks are cache hits.
 
 from __future__ import annotations
 
+import importlib
 import logging
 import os
 import time
@@ -138,6 +139,8 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
     """
     started = utcnow()
     t0 = time.perf_counter()
+    # Stages registered outside workflows.stages (plugins, tests) register on import.
+    importlib.import_module(payload["module"])
     definition = get_stage(payload["stage"])
     store = _store(payload["objects"])
 
@@ -341,8 +344,8 @@ class Runner:
     def _payload(self, slot: Slot) -> dict:
         spec = self.wf.stages[slot.stage]
         return dict(
-            stage=spec.stage, workflow_stage=slot.stage, member=slot.member,
-            params=self._params(slot), objects=self.cat.objects_url,
+            stage=spec.stage, module=spec.definition.func.__module__, workflow_stage=slot.stage,
+            member=slot.member, params=self._params(slot), objects=self.cat.objects_url,
             inputs={n: ([i.payload() for i in v] if isinstance(v, list) else v.payload())
                     for n, v in slot.inputs.items()},
         )

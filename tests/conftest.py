@@ -1,0 +1,44 @@
+"""Shared fixtures: real data locations, fresh catalogs, one dask LocalCluster per session."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+SHARED_DATA = Path(os.environ.get("PDBV_SHARED_DATA", REPO.parent / "shared" / "data"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # test stage modules for workers
+
+
+def shared_bvh_files() -> list[Path]:
+    return sorted(SHARED_DATA.rglob("*.bvh")) if SHARED_DATA.exists() else []
+
+
+needs_shared_data = pytest.mark.skipif(
+    not SHARED_DATA.exists(), reason=f"real motion data not found at {SHARED_DATA} (set PDBV_SHARED_DATA)")
+
+
+@pytest.fixture
+def cat(tmp_path):
+    from catalog import Catalog
+
+    c = Catalog(tmp_path / "catalog")
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="session")
+def dask_client():
+    """A real dask.distributed LocalCluster (2 worker processes), shared by the session."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                           silence_logs=50)
+    client = Client(cluster)
+    client.run(lambda p=str(Path(__file__).resolve().parent): sys.path.insert(0, p))
+    yield client
+    client.close()
+    cluster.close()

@@ -1,0 +1,213 @@
+"""Workflows on real dask clusters: fan-out, memoization, partial reruns, failures, resumption."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import stages_for_tests  # noqa: F401  (registers t_parse, t_scale, t_sum)
+
+from workflows import RunFailed, WorkflowError, parse_workflow, run_workflow
+
+TESTS = Path(__file__).resolve().parent
+
+THREE_STAGES = {
+    "name": "three",
+    "stages": {
+        "parse": {"stage": "t_parse", "for_each": "source", "inputs": {"source": "dataset:blob"}},
+        "scale": {"stage": "t_scale", "for_each": "value", "inputs": {"value": "parse"}, "params": {"factor": 3}},
+        "total": {"stage": "t_sum", "inputs": {"values": "scale"}},
+    },
+}
+
+
+def workflow(**scale_params):
+    import copy
+
+    doc = copy.deepcopy(THREE_STAGES)
+    doc["stages"]["scale"]["params"].update(scale_params)
+    return parse_workflow(doc, "three.yaml")
+
+
+def fill(cat, n=4):
+    for i in range(n):
+        cat.put_bytes("ds", f"m{i}", str(i + 1).encode(), kind="blob", member=f"m{i}")
+
+
+def total_of(cat, result):
+    [art] = result.outputs("total")
+    import json
+
+    return json.loads(cat.get_bytes(art))
+
+
+def test_three_stage_dag_fan_out_memoization_and_partial_rerun(cat, dask_client):
+    fill(cat)
+    first = run_workflow(cat, workflow(), "ds", client=dask_client)
+    assert first.status == "succeeded" and first.ran == 9 and first.cached == 0
+    assert total_of(cat, first) == {"total": 3 * (1 + 2 + 3 + 4), "n": 4, "members": '["m0", "m1", "m2", "m3"]'}
+    # Lineage: total <- 4 scaled <- 4 parsed <- 4 blobs.
+    [total] = first.outputs("total")
+    assert {e["artifact"].kind for e in cat.lineage(total)} == {"json", "blob"}
+    assert len(cat.lineage(total, depth=1)) == 4
+
+    again = run_workflow(cat, workflow(), "ds", client=dask_client)
+    assert again.ran == 0 and again.cached == 9
+    assert cat.run(again.run_id)["task_records"][0]["cache_hit"]
+
+    changed = run_workflow(cat, workflow(factor=10), "ds", client=dask_client)
+    ran = {s.stage for s in changed.slots if s.status == "done"}
+    assert ran == {"scale", "total"} and changed.ran == 5 and changed.cached == 4
+    assert total_of(cat, changed)["total"] == 100.0
+
+    # One new member: only its chain and the gather run.
+    cat.put_bytes("ds", "m9", b"5", kind="blob", member="m9")
+    grown = run_workflow(cat, workflow(factor=10), "ds", client=dask_client)
+    assert sorted(s.label for s in grown.slots if s.status == "done") == ["parse[m9]", "scale[m9]", "total"]
+
+
+def test_dry_run_reports_plan_without_running(cat, dask_client):
+    fill(cat, 2)
+    plan = run_workflow(cat, workflow(), "ds", dry_run=True)
+    assert plan.dry_run and {s.status for s in plan.slots} == {"would-run"} and cat.runs() == []
+    run_workflow(cat, workflow(), "ds", client=dask_client)
+    plan = run_workflow(cat, workflow(factor=5), "ds", dry_run=True)
+    assert {(s.stage, s.status) for s in plan.slots} == {("parse", "cached"), ("scale", "would-run"),
+                                                          ("total", "would-run")}
+
+
+def test_failing_stage_fails_the_run_and_a_fixed_rerun_resumes(cat, dask_client, tmp_path):
+    fill(cat, 3)
+    flag = tmp_path / "fail"
+    flag.write_text("x")
+    with pytest.raises(RunFailed) as info:
+        run_workflow(cat, workflow(fail_if_exists=str(flag)), "ds", client=dask_client)
+    assert "stage 'scale'" in str(info.value) and "asked to fail" in str(info.value)
+    run = cat.run(info.value.run_id)
+    assert run["status"] == "failed" and "asked to fail" in run["error"]
+    statuses = {(t["stage"], t["status"]) for t in run["task_records"]}
+    assert ("parse", "done") in statuses and ("scale", "failed") in statuses
+    assert cat.ls("ds", kind="json", name="total") == []  # nothing downstream of the failure
+    flag.unlink()
+    resumed = run_workflow(cat, workflow(fail_if_exists=str(flag)), "ds", client=dask_client)
+    assert resumed.status == "succeeded"
+    assert {s.stage for s in resumed.slots if s.status == "cached"} == {"parse"}
+
+
+def test_worker_killed_mid_run_is_survived(cat, tmp_path):
+    from distributed import Client, LocalCluster
+
+    fill(cat, 3)
+    marker = tmp_path / "killed"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      silence_logs=50) as cluster, Client(cluster) as client:
+        client.run(lambda p=str(TESTS): sys.path.insert(0, p))
+        result = run_workflow(cat, workflow(kill_once=str(marker)), "ds", client=client)
+    assert marker.exists(), "no worker was killed"
+    assert result.status == "succeeded" and total_of(cat, result)["total"] == 3 * 6
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_separately_started_scheduler_and_worker(cat):
+    fill(cat, 3)
+    port = _free_port()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
+    bindir = Path(sys.executable).parent
+    dask = str(bindir / "dask") if (bindir / "dask").exists() else shutil.which("dask")
+    scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                                  "--dashboard-address", ":0"], env=env, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL)
+    worker = subprocess.Popen([dask, "worker", f"tcp://127.0.0.1:{port}", "--nworkers", "1", "--nthreads", "1",
+                               "--dashboard-address", ":0"], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        from distributed import Client
+
+        with Client(f"tcp://127.0.0.1:{port}", timeout="30s") as client:
+            client.wait_for_workers(1, timeout=60)
+            result = run_workflow(cat, workflow(), "ds", scheduler=f"tcp://127.0.0.1:{port}")
+            assert result.status == "succeeded" and result.ran == 7
+            assert total_of(cat, result)["total"] == 18.0
+            info = client.scheduler_info()
+            assert len(info["workers"]) == 1
+        assert cat.runs()[0]["scheduler"] == f"tcp://127.0.0.1:{port}"
+    finally:
+        for p in (worker, scheduler):
+            p.terminate()
+        for p in (worker, scheduler):
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda d: d["stages"]["parse"].update(stage="nope"), "unknown stage 'nope'"),
+    (lambda d: d["stages"]["scale"]["inputs"].clear(), "missing input(s) value"),
+    (lambda d: d["stages"]["scale"]["params"].update(speed=1), "unknown parameter(s) speed"),
+    (lambda d: d["stages"]["scale"]["params"].update(factor="fast"), "must be a number"),
+    (lambda d: d["stages"]["total"]["inputs"].update(values="nowhere"), "no such stage"),
+    (lambda d: d["stages"]["parse"]["inputs"].update(source="total"), "cycle"),
+    (lambda d: d["stages"]["scale"].pop("for_each"), "add 'for_each: value'"),
+    (lambda d: d["stages"]["parse"]["inputs"].update(source="dataset:motion"), "takes blob"),
+])
+def test_validation_errors_before_anything_runs(cat, change, message):
+    import copy
+
+    doc = copy.deepcopy(THREE_STAGES)
+    change(doc)
+    with pytest.raises(WorkflowError) as info:
+        parse_workflow(doc, "three.yaml")
+    assert message in str(info.value)
+    assert cat.runs() == []
+
+
+def test_set_overrides_and_yaml_line_numbers(tmp_path):
+    from workflows import load_workflow
+
+    path = tmp_path / "wf.yaml"
+    path.write_text("name: wf\nstages:\n  parse:\n    stage: t_parse\n    for_each: source\n"
+                    "    inputs: {source: 'dataset:blob'}\n  scale:\n    stage: t_scale\n    for_each: value\n"
+                    "    inputs: {value: parse}\n")
+    wf = load_workflow(path, ["scale.factor=4"])
+    assert wf.stages["scale"].params == {"factor": 4} and wf.order == ["parse", "scale"]
+    with pytest.raises(WorkflowError, match=r"wf\.yaml:7: stage 'scale': .*must be a number"):
+        load_workflow(path, ["scale.factor=[1]"])
+    with pytest.raises(WorkflowError, match="no stage 'nope'"):
+        load_workflow(path, ["nope.x=1"])
+
+
+def test_empty_dataset_is_a_clear_error(cat):
+    with pytest.raises(WorkflowError, match="empty in dataset 'ds'"):
+        run_workflow(cat, workflow(), "ds", dry_run=True)
+
+
+def test_demo_workflow_on_ingested_samples(cat, dask_client):
+    from ingest.samples import sample_paths
+    from workflows import load_workflow
+    from workflows.ingest import ingest_paths
+
+    files = sample_paths()[:3]
+    report = ingest_paths(cat, files, "cmu", client=dask_client)
+    assert not report.failed and len(report.ingested) == 3
+    result = run_workflow(cat, load_workflow("demo"), "cmu", client=dask_client)
+    assert result.status == "succeeded" and result.ran == 5
+    rows = cat.sql("SELECT clip, frames, dofs FROM motion_summary ORDER BY clip").to_pylist()
+    assert [r["clip"] for r in rows] == ["131_01", "131_02", "131_03"]
+    assert [r["frames"] for r in rows] == [994, 1247, 1102]
+    [report_art] = result.outputs("report")
+    assert cat.get_bytes(report_art)[:8] == b"\x89PNG\r\n\x1a\n"
+    t0 = time.perf_counter()
+    again = run_workflow(cat, load_workflow("demo"), "cmu")  # no client: all cached, no cluster started
+    assert again.ran == 0 and time.perf_counter() - t0 < 5
