@@ -255,7 +255,7 @@ class FsspecObjectStore(ObjectStore):
     def iter_digests(self) -> Iterator[str]:
         for entry in sorted(self.fs.find(self.root)):
             name = entry.rsplit("/", 1)[-1]
-            if len(name) == 64 and set(name) <= _HEX and not entry.rsplit("/", 2)[-2] == "tmp":
+            if len(name) == 64 and set(name) <= _HEX and entry.rsplit("/", 2)[-2] != "tmp":
                 yield name
 
     def stale_temporaries(self, older_than_s: float = 3600.0) -> list[str]:

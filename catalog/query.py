@@ -40,10 +40,10 @@ def _artifact_snapshot(cat: Catalog):
     types = [pa.int64(), pa.string(), pa.string(), pa.int64(), pa.string(), pa.string(),
              pa.int64(), pa.string(), pa.string(), pa.string(), pa.string(), pa.string(),
              pa.string(), pa.int64(), pa.string(), pa.bool_()]
-    columns = list(zip(*rows)) if rows else [[] for _ in names]
+    columns = list(zip(*rows, strict=True)) if rows else [[] for _ in names]
     return pa.table(
         {n: pa.array([bool(v) for v in c] if t == pa.bool_() else list(c), type=t)
-         for n, c, t in zip(names, columns, types)}
+         for n, c, t in zip(names, columns, types, strict=True)}
     )
 
 

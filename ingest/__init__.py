@@ -31,7 +31,13 @@ from .errors import (
     SegFileError,
     UnsupportedError,
 )
-from .features import FeatureView, exponential_map, feature_view, features_to_table, table_to_features
+from .features import (
+    FeatureView,
+    exponential_map,
+    feature_view,
+    features_to_table,
+    table_to_features,
+)
 from .manifest import labels_for, read_manifest
 from .motion import EndSite, Motion, Skeleton, continuous_quaternions
 from .normalize import (

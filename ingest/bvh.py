@@ -358,14 +358,17 @@ def _parse_values_fast(block: bytes, n_channels: int) -> np.ndarray | None:
 def _parse_values_exact(block: bytes, n_channels: int, first_lineno: int, source: str) -> np.ndarray:
     """Line-by-line scan: the reference behaviour, and the one that names the bad line."""
     rows = []
-    for offset, raw in enumerate(block.split(b"\n")):
+    lines = block.split(b"\n")
+    last = max((i for i, raw in enumerate(lines) if raw.strip()), default=-1)
+    for offset, raw in enumerate(lines):
         lineno = first_lineno + offset
         tokens = raw.split()
         if not tokens:
             continue
         if len(tokens) != n_channels:
+            hint = "; the file ends here: truncated?" if offset == last and len(tokens) < n_channels else ""
             raise BvhDataError(
-                f"expected {n_channels} channel values, found {len(tokens)} (row {len(rows) + 1})",
+                f"expected {n_channels} channel values, found {len(tokens)} (row {len(rows) + 1}{hint})",
                 source=source, line=lineno)
         try:
             row = [float(t) for t in tokens]

@@ -6,6 +6,10 @@ on past pi instead of folding back). Why not Euler angles: they jump by 360 degr
 +-180 and degenerate at gimbal lock, which puts spurious steps into distances and
 velocities; the exponential map is continuous for the rotations joints make and is
 Euclidean near the rest pose, which is what Isomap's neighbourhoods assume.
+
+Its limit: a rotation that keeps turning past a full turn from rest (a root spinning
+through 360 degrees) still wraps there. That is why derive's features leave the root's
+global orientation out by default (``include_root=False``).
 """
 
 from __future__ import annotations

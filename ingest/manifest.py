@@ -39,7 +39,7 @@ def read_manifest(path: str | os.PathLike) -> dict[str, dict]:
             continue
         if len(row) != len(header):
             raise ManifestError(f"expected {len(header)} columns, found {len(row)}", source=path, line=lineno)
-        record = dict(zip(header, (c.strip() for c in row)))
+        record = dict(zip(header, (c.strip() for c in row), strict=True))
         rel = record.pop(key)
         labels = {k: _typed(v) for k, v in record.items() if k}
         out[os.path.normpath(os.path.join(base, rel))] = labels

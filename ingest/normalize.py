@@ -60,7 +60,7 @@ def resample(motion: Motion, frame_rate: float) -> Motion:
     meta = _with_step(
         motion.metadata,
         f"resampled {motion.frame_rate:g} -> {frame_rate:g} fps "
-        f"({'every %dth frame' % int(round(ratio)) if exact else 'slerp rotations, linear translations'})",
+        f"({f'every {int(round(ratio))}th frame' if exact else 'slerp rotations, linear translations'})",
         frame_rate=float(frame_rate),
     )
     return Motion(motion.skeleton, continuous_quaternions(rotations), translations, float(frame_rate), meta)

@@ -38,7 +38,8 @@ def dask_client():
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=50)
     client = Client(cluster)
-    client.run(lambda p=str(Path(__file__).resolve().parent): sys.path.insert(0, p))
+    tests_dir = str(Path(__file__).resolve().parent)
+    client.run(lambda: sys.path.insert(0, tests_dir))
     yield client
     client.close()
     cluster.close()

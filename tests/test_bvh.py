@@ -48,7 +48,7 @@ Frame Time: 0.0333333
 def _round_trip(bvh, precision=6):
     again = parse_bvh(format_bvh(bvh, precision), "rt")
     assert [(j.name, j.parent, j.channels) for j in again.joints] == [(j.name, j.parent, j.channels) for j in bvh.joints]
-    for a, b in zip(again.joints, bvh.joints):
+    for a, b in zip(again.joints, bvh.joints, strict=True):
         np.testing.assert_allclose(a.offset, b.offset, atol=0.5 * 10**-precision * 1.0001)
     assert len(again.end_sites) == len(bvh.end_sites)
     np.testing.assert_allclose(again.values, bvh.values, rtol=0, atol=0.5 * 10**-precision * 1.0001)
@@ -77,7 +77,8 @@ def test_every_shared_file_parses_and_round_trips(path):
 def test_manifest_frame_counts_and_rates_match():
     import csv
 
-    rows = list(csv.DictReader(open(SHARED_DATA / "MANIFEST.tsv"), delimiter="\t"))
+    with open(SHARED_DATA / "MANIFEST.tsv") as f:
+        rows = list(csv.DictReader(f, delimiter="\t"))
     assert len(rows) == 181
     for row in rows[::9]:
         bvh = read_bvh(SHARED_DATA / row["path"])

@@ -89,7 +89,8 @@ def test_verify_catches_flipped_byte_and_missing_object(cat):
     b = cat.put_bytes("ds", "b", b"b" * 1000, kind="blob")
     assert cat.verify().ok
     path = cat.location(a)
-    data = bytearray(open(path, "rb").read())
+    with open(path, "rb") as f:
+        data = bytearray(f.read())
     data[500] ^= 0x01
     os.chmod(path, 0o644)
     with open(path, "wb") as f:

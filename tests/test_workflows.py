@@ -107,7 +107,7 @@ def test_worker_killed_mid_run_is_survived(cat, tmp_path):
     marker = tmp_path / "killed"
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                       silence_logs=50) as cluster, Client(cluster) as client:
-        client.run(lambda p=str(TESTS): sys.path.insert(0, p))
+        client.run(lambda: sys.path.insert(0, str(TESTS)))
         result = run_workflow(cat, workflow(kill_once=str(marker)), "ds", client=client)
     assert marker.exists(), "no worker was killed"
     assert result.status == "succeeded" and total_of(cat, result)["total"] == 3 * 6

@@ -19,8 +19,8 @@ from catalog import Catalog, CatalogError, parse_ref
 from .errors import RunFailed, WorkflowError
 
 log = logging.getLogger("pdbv")
-out = Console()
-err = Console(stderr=True)
+out = Console(soft_wrap=True)
+err = Console(stderr=True, soft_wrap=True)
 
 DEFAULT_CATALOG = ".pdbv"
 DEMO_CATALOG = "pdbv-demo"

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from catalog import ArtifactSpec, Catalog, sanitize_name
-
 from ingest import labels_for, read_manifest
 
 from .errors import WorkflowError
@@ -66,7 +65,7 @@ def member_names(files: Sequence[Path]) -> list[str]:
     """A unique, valid member name per file: its stem, prefixed with its folder on a clash."""
     stems = [sanitize_name(p.stem) for p in files]
     names = []
-    for p, stem in zip(files, stems):
+    for p, stem in zip(files, stems, strict=True):
         if stems.count(stem) > 1:
             stem = sanitize_name(f"{p.parent.name}-{p.stem}")
         names.append(stem)
@@ -101,7 +100,7 @@ def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str,
     names = member_names([p for p, _ in sources])
     labels = read_manifest(manifest) if manifest else {}
     items: list[Item] = []
-    for (path, kind), member in zip(sources, names):
+    for (path, kind), member in zip(sources, names, strict=True):
         meta = {"source_path": str(path), "file_name": path.name}
         file_labels = labels_for(labels, path) if labels else {}
         if file_labels:

@@ -376,7 +376,7 @@ class Runner:
                                 arts[i].metadata, artifact=arts[i]) for o, i in index.items()}
 
     def _adopt_pending(self, pending: list[ArtifactSpec], arts: list[Artifact]) -> None:
-        by_key = {spec.key: art for spec, art in zip(pending, arts)}
+        by_key = {spec.key: art for spec, art in zip(pending, arts, strict=False)}
         for items in self.external.values():
             for item in items:
                 if item.pending is not None and item.pending.key in by_key:

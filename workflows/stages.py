@@ -100,7 +100,7 @@ class SummaryParams:
 
 def _views(features: list, ctx: StageContext):
     members = ctx.input_names["features"]
-    for name, table in zip(members, features):
+    for name, table in zip(members, features, strict=True):
         yield name.rsplit(".", 1)[0], table_to_features(table)
 
 
@@ -115,7 +115,7 @@ def motion_summary(*, features: list, params: SummaryParams, ctx: StageContext) 
         z = z_function(view.values, view.frame_rate, params.lowpass_hz)
         steps = np.linalg.norm(np.diff(view.end_effectors, axis=0), axis=-1) if len(view.values) > 1 \
             else np.zeros((0, len(view.end_effector_names)))
-        path = dict(zip(view.end_effector_names, steps.sum(axis=0)))
+        path = dict(zip(view.end_effector_names, steps.sum(axis=0), strict=True))
         rows.append(dict(
             clip=clip, frames=int(view.values.shape[0]), frame_rate=float(view.frame_rate),
             seconds=float((view.values.shape[0] - 1) / view.frame_rate), dofs=len(view.dof_names),

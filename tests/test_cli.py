@@ -1,0 +1,149 @@
+"""The pdbv command line, run as users run it (subprocesses for anything that starts dask)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from conftest import SHARED_DATA, needs_shared_data
+
+from ingest import read_bvh
+from ingest.samples import sample_paths
+from workflows.cli import main
+
+PDBV = str(Path(sys.executable).parent / "pdbv")
+
+
+def pdbv(*args, cwd, check=True, env=None):
+    proc = subprocess.run([PDBV, *args], cwd=cwd, capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ, **(env or {})), stdin=subprocess.DEVNULL)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"pdbv {' '.join(args)} exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def _commands(group, prefix=()):
+    import click
+
+    for name, cmd in group.commands.items():
+        yield (*prefix, name)
+        if isinstance(cmd, click.Group):
+            yield from _commands(cmd, (*prefix, name))
+
+
+@pytest.mark.parametrize("command", [(), *_commands(main)], ids=lambda c: " ".join(c) or "pdbv")
+def test_every_command_has_help_that_teaches(command):
+    result = CliRunner().invoke(main, [*command, "--help"])
+    assert result.exit_code == 0, result.output
+    assert "Usage:" in result.output and len(result.output.splitlines()) >= 4
+
+
+@pytest.fixture(scope="module")
+def ingested(tmp_path_factory):
+    """Samples, a DeepMimic clip and one broken file ingested through the real CLI."""
+    work = tmp_path_factory.mktemp("cli")
+    data = work / "takes"
+    data.mkdir()
+    for p in sample_paths()[:2]:
+        (data / p.name).write_bytes(p.read_bytes())
+    broken = sample_paths()[2].read_bytes()
+    (data / "broken.bvh").write_bytes(broken[: len(broken) // 2])  # truncated mid MOTION
+    (data / "MANIFEST.tsv").write_text("path\tlabel\tstyle\n131_01.bvh\twalk\tnormal\n131_02.bvh\thop\tsad\n")
+    from ingest import deepmimic_clips
+
+    proc = pdbv("ingest", str(data), deepmimic_clips()["walk"], "--dataset", "takes", "--workers", "2",
+                cwd=work, check=False)
+    return work, proc
+
+
+def test_ingest_reports_the_bad_file_and_keeps_the_good_ones(ingested):
+    work, proc = ingested
+    assert proc.returncode == 1
+    assert "ingested 3 file(s) into takes (3 new, 0 unchanged); 1 failed." in proc.stdout
+    assert "broken.bvh" in proc.stderr and "truncated" in proc.stderr and "Traceback" not in proc.stderr
+    listing = json.loads(pdbv("catalog", "ls", "takes", "--json", cwd=work).stdout)
+    names = sorted(a["name"] for a in listing)
+    assert names == ["131_01.bvh", "131_01.motion", "131_02.bvh", "131_02.motion",
+                     "humanoid3d_walk.deepmimic", "humanoid3d_walk.motion"]
+    assert not any("broken" in a["name"] for a in listing)
+    # The broken file's bytes were removed again: the catalog holds nothing of it.
+    assert "would remove 0 unreferenced" in pdbv("catalog", "gc", cwd=work).stdout
+
+
+def test_labels_from_manifest_are_queryable(ingested):
+    work, _ = ingested
+    rows = json.loads(pdbv("catalog", "query",
+                           "SELECT name, metadata->>'label' AS label FROM artifacts WHERE kind = 'bvh' ORDER BY name",
+                           "--json", cwd=work).stdout)
+    assert rows == [{"name": "131_01.bvh", "label": "walk"}, {"name": "131_02.bvh", "label": "hop"}]
+    hop = json.loads(pdbv("catalog", "ls", "takes", "--where", "label=hop", "--json", cwd=work).stdout)
+    assert [a["name"] for a in hop] == ["131_02.bvh", "131_02.motion"]  # motions carry their labels
+
+
+def test_reingest_changes_nothing_and_export_round_trips(ingested):
+    work, _ = ingested
+    proc = pdbv("ingest", str(sample_paths()[0]), "--dataset", "takes", "--no-manifest", "--workers", "1", cwd=work,
+                check=False)
+    assert proc.returncode == 0 and "(0 new, 1 unchanged)" in proc.stdout
+    out = work / "131_01.bvh"
+    proc = pdbv("export", "bvh", "takes/131_01.motion", "-o", str(out), cwd=work)
+    assert "994 frames" in proc.stdout
+    exported, original = read_bvh(out), read_bvh(sample_paths()[0])
+    assert exported.n_frames == original.n_frames and exported.frame_rate == 120.0
+    assert [j.name for j in exported.joints] == [j.name for j in original.joints]
+
+
+def test_catalog_commands(ingested):
+    work, _ = ingested
+    show = json.loads(pdbv("catalog", "show", "takes/131_01.motion", "--json", cwd=work).stdout)
+    assert show["parents"] == [{"ref": "takes/131_01.bvh@1", "role": "source"}]
+    assert show["metadata"]["frames"] == 994 and show["metadata"]["skeleton_family"] == "cmu-31"
+    lineage = pdbv("catalog", "lineage", "takes/131_01.bvh", "--down", cwd=work).stdout
+    assert "takes/131_01.motion@1" in lineage
+    assert "takes/131_01.motion@1 -> version 1" not in pdbv("catalog", "tag", "takes/131_01.motion@1", "good",
+                                                             cwd=work).stdout
+    assert json.loads(pdbv("catalog", "log", "takes/131_01.motion", "--json", cwd=work).stdout)[0]["tags"] == ["good"]
+    assert "verify ok" in pdbv("catalog", "verify", cwd=work).stdout
+    runs = json.loads(pdbv("runs", "ls", "--json", cwd=work).stdout)
+    assert runs[0]["workflow"] == "ingest"
+    shown = pdbv("runs", "show", str(runs[-1]["id"]), cwd=work).stdout
+    assert "broken" in shown and "failed" in shown
+
+
+def test_errors_are_one_clear_line_and_nonzero(tmp_path):
+    proc = pdbv("catalog", "show", "../etc/passwd", cwd=tmp_path, check=False, env={"PDBV_CATALOG": str(tmp_path / "c")})
+    assert proc.returncode != 0
+    assert "pdbv: error:" in proc.stderr and "Traceback" not in proc.stderr
+    proc = pdbv("run", "no-such-workflow", "--dataset", "x", cwd=tmp_path, check=False)
+    assert proc.returncode == 2 and "no workflow 'no-such-workflow'" in proc.stderr
+    proc = pdbv("--debug", "catalog", "show", "x/y", cwd=tmp_path, check=False, env={"PDBV_CATALOG": str(tmp_path / "c")})
+    assert "Traceback" in proc.stderr
+
+
+def test_demo_runs_and_rerun_changes_nothing(tmp_path):
+    first = pdbv("demo", "--workers", "2", cwd=tmp_path)
+    assert "ingested 7 motions (7 new)" in first.stdout
+    assert "9 task(s) ran, 0 cached" in first.stdout and "131_01" in first.stdout
+    assert (tmp_path / "pdbv-demo" / "catalog.sqlite").exists()
+    again = pdbv("demo", cwd=tmp_path)
+    assert "nothing changed: 0 tasks ran, 9 cached." in again.stdout
+    plan = pdbv("--catalog", "pdbv-demo", "run", "demo", "-d", "cmu-sample", "--set", "summary.lowpass_hz=2.0",
+                "--dry-run", cwd=tmp_path).stdout
+    assert "1 task(s) would run, 8 cached." in plan
+
+
+@needs_shared_data
+def test_ingest_bandai_with_options(tmp_path):
+    files = sorted((SHARED_DATA / "bandai-namco-1").glob("dataset-1_bow_*.bvh"))[:2]
+    pdbv("ingest", *map(str, files), "-d", "bn", "--frame-rate", "15", "--dofs", "body", "--canonical",
+         "--workers", "1", cwd=tmp_path)
+    arts = json.loads(pdbv("catalog", "ls", "bn", "--kind", "motion", "--json", cwd=tmp_path).stdout)
+    assert len(arts) == 2 and all(a["metadata"]["frame_rate"] == 15.0 for a in arts)
+    assert arts[0]["metadata"]["label"] == "bow" and arts[0]["parameters"]["canonical"] is True
+    cols = json.loads(pdbv("catalog", "query", "SELECT * FROM motion LIMIT 1", "--json", cwd=tmp_path).stdout)[0]
+    assert "left_shoulder.qw" in cols and "UpperArm_L.qw" not in cols

@@ -1,0 +1,206 @@
+"""Normalization: Parquet motions, resampling, DOF presets, canonical names, features, DeepMimic, .seg."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+from conftest import SHARED_DATA, needs_shared_data
+
+from ingest import (
+    MotionError,
+    NormalizeParams,
+    SegFileError,
+    Segment,
+    canonical_names,
+    check_segments,
+    deepmimic_clips,
+    exponential_map,
+    feature_view,
+    format_seg,
+    load_bvh,
+    motion_to_table,
+    normalize,
+    parse_deepmimic,
+    parse_seg,
+    preset_joints,
+    read_deepmimic,
+    resample,
+    select_joints,
+    table_to_motion,
+)
+from ingest.errors import DeepMimicError
+from ingest.samples import sample_paths
+
+
+@pytest.fixture(scope="module")
+def cmu():
+    return load_bvh(sample_paths()[0])  # 131_01: CMU 31-joint, 120 fps
+
+
+@pytest.fixture(scope="module")
+def iclone():
+    return load_bvh(sample_paths()[3])  # cmu_002_01: IClone CMU character, 60 fps
+
+
+def test_parquet_motion_is_readable_without_pdbv(cmu, tmp_path):
+    import duckdb
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    path = tmp_path / "m.parquet"
+    pq.write_table(motion_to_table(cmu), path)
+    df = pd.read_parquet(path)
+    assert len(df) == cmu.n_frames and {"frame", "time", "Hips.tx", "Hips.qw", "LeftKnee.qx"} <= set(df.columns)
+    row = duckdb.sql(f"SELECT max(time) AS t, avg(\"Hips.ty\") AS y FROM '{path}'").fetchall()[0]
+    assert row[0] == pytest.approx(cmu.duration) and 0.5 < row[1] < 1.2
+    import json
+
+    meta = json.loads(pq.read_schema(path).metadata[b"pdbv.motion"])
+    assert meta["skeleton"]["names"][0] == "Hips" and meta["metadata"]["units"] == "cmu"
+    assert meta["skeleton"]["channels"][1] == ["Zrotation", "Yrotation", "Xrotation"]
+    back = table_to_motion(pq.read_table(path))
+    np.testing.assert_array_equal(back.rotations, cmu.rotations)
+    np.testing.assert_array_equal(back.translations, cmu.translations)
+
+
+def test_resample_120_to_30_keeps_poses_at_shared_timestamps(cmu):
+    low = resample(cmu, 30.0)
+    assert low.frame_rate == 30.0 and low.n_frames == (cmu.n_frames - 1) // 4 + 1
+    np.testing.assert_allclose(low.joint_positions(), cmu.joint_positions()[::4], atol=1e-12)
+    assert "resampled 120 -> 30 fps" in low.metadata["steps"][-1]
+
+
+def test_resample_to_a_non_divisor_rate_interpolates(iclone):
+    up = resample(iclone, 100.0)
+    src_t, new_t = iclone.times, up.times
+    shared = [i for i, t in enumerate(new_t) if np.isclose(t * 60, round(t * 60))]
+    assert len(shared) > 10
+    for i in shared:
+        j = int(round(new_t[i] * 60))
+        dots = np.abs(np.sum(up.rotations[i] * iclone.rotations[j], axis=-1))
+        np.testing.assert_allclose(dots, 1.0, atol=1e-9)
+    assert new_t[-1] <= src_t[-1] + 1e-12
+
+
+def test_body_preset_drops_fingers_toes_and_dummy_joints_keeping_world_positions(iclone):
+    names = preset_joints(iclone.skeleton, "body")
+    assert "CC_Base_L_Index1" not in names and "CC_Base_L_ToeBase" not in names and "RL_BoneRoot" not in names
+    body = select_joints(iclone, names)
+    assert body.skeleton.n_joints == len(names) == 20  # 6 trunk/head, 4 per arm, 3 per leg
+    before = iclone.joint_positions()
+    after = body.joint_positions()
+    for k, name in enumerate(body.skeleton.names):
+        np.testing.assert_allclose(after[:, k], before[:, iclone.skeleton.index(name)], atol=1e-9)
+
+
+def test_upper_body_and_global_motion_variants(cmu):
+    upper = normalize(cmu, NormalizeParams(dofs="upper-body"))
+    assert "LeftKnee" not in upper.skeleton.names and "LeftElbow" in upper.skeleton.names
+    fixed = normalize(cmu, NormalizeParams(dofs="body", global_motion=False))
+    assert np.ptp(fixed.translations[:, 0], axis=0).max() == 0
+    full = feature_view(normalize(cmu, NormalizeParams(dofs="body")), include_root=True)
+    local = feature_view(fixed, include_root=False)
+    assert full.values.shape[1] == local.values.shape[1] + 6  # root rotation (3) + position (3): 48 vs 42 idea
+
+
+@needs_shared_data
+def test_canonical_names_unify_sources(cmu, iclone):
+    bandai = load_bvh(SHARED_DATA / "bandai-namco-1" / "dataset-1_walk_normal_001.bvh")
+    from ingest import read_deepmimic
+
+    dm = read_deepmimic(deepmimic_clips()["walk"])
+    for motion, source_name in [(cmu, "LeftShoulder"), (iclone, "CC_Base_L_Upperarm"), (bandai, "UpperArm_L"),
+                                (dm, "left_shoulder")]:
+        canon = canonical_names(motion)
+        k = canon.skeleton.index("left_shoulder")
+        np.testing.assert_array_equal(canon.rotations[:, k], motion.rotations[:, motion.skeleton.index(source_name)])
+    with pytest.raises(MotionError, match="known skeleton"):
+        canonical_names(select_joints(load_bvh(sample_paths()[0]), ["Hips", "LHipJoint"]).__class__(
+            motion.skeleton.renamed({n: f"x{i}" for i, n in enumerate(motion.skeleton.names)}),
+            motion.rotations, motion.translations, motion.frame_rate))
+
+
+def test_feature_view_has_no_wraparound_jumps():
+    from scipy.spatial.transform import Rotation
+
+    from ingest import continuous_quaternions
+
+    # A joint turning through +-180 degrees about z: Euler angles (and scipy's rotvec) jump,
+    # the exponential map of the continuous quaternions does not (up to a full turn).
+    angles = np.linspace(0, 1.9 * np.pi, 400)
+    q = continuous_quaternions(Rotation.from_euler("z", angles[:, None]).as_quat())
+    rv = exponential_map(q)
+    assert np.abs(np.diff(rv, axis=0)).max() < 0.05
+    np.testing.assert_allclose(np.linalg.norm(rv, axis=1), angles, atol=1e-9)
+    euler = Rotation.from_quat(q).as_euler("zyx")
+    assert np.abs(np.diff(euler[:, 0])).max() > 6
+    assert np.abs(np.diff(Rotation.from_quat(q).as_rotvec(), axis=0)).max() > 6
+
+
+def test_feature_view_end_effectors(cmu):
+    view = feature_view(cmu)
+    assert view.end_effector_names == ["left_wrist", "right_wrist", "left_ankle", "right_ankle", "head"]
+    np.testing.assert_allclose(view.end_effectors[:, 0], cmu.joint_positions()[:, cmu.skeleton.index("LeftWrist")])
+    assert view.values.shape == (cmu.n_frames, len(view.dof_names))
+
+
+def test_deepmimic_clips_import_and_stand_at_plausible_height():
+    clips = deepmimic_clips()
+    assert {"walk", "run", "jump", "backflip"} <= set(clips)
+    walk = read_deepmimic(clips["walk"])
+    assert walk.skeleton.names[0] == "root" and walk.frame_rate == pytest.approx(30.0, rel=1e-3)
+    pos = walk.joint_positions()
+    feet = [walk.skeleton.index("left_ankle"), walk.skeleton.index("right_ankle")]
+    assert 0.0 < pos[:, feet, 1].min() < 0.15
+    assert 1.2 < pos[:, walk.skeleton.index("neck"), 1].max() < 1.6
+    legs = np.linalg.norm(walk.skeleton.offsets[walk.skeleton.index("left_knee")])
+    assert legs == pytest.approx(1.686184 * 0.25)
+
+
+def test_deepmimic_bad_input():
+    with pytest.raises(DeepMimicError, match="not JSON"):
+        parse_deepmimic(b"{nope", "x.txt")
+    with pytest.raises(DeepMimicError, match="expected 44 numbers"):
+        parse_deepmimic(b'{"Frames": [[0.1, 1, 2]]}', "x.txt")
+    with pytest.raises(DeepMimicError, match="Frames"):
+        parse_deepmimic(b'{"Loop": "wrap"}', "x.txt")
+
+
+def test_seg_round_trip_and_errors():
+    text = "# comment\n0 120 reach\n\n120 245   # trailing comment\n245\t400 wave hello\n"
+    segs = parse_seg(text, "a.seg")
+    assert segs == [Segment(0, 120, "reach"), Segment(120, 245), Segment(245, 400, "wave hello")]
+    assert parse_seg(format_seg(segs)) == segs
+    for bad, line, words in [("0 10\n5 20\n", 2, "overlaps"), ("10 5\n", 1, "start < end"),
+                             ("a b\n", 1, "integers"), ("7\n", 1, "start end"), ("# only\n", None, "no intervals")]:
+        with pytest.raises(SegFileError, match=words) as info:
+            parse_seg(bad, "b.seg")
+        assert info.value.line == line
+    with pytest.raises(SegFileError, match="past"):
+        check_segments(segs, 300)
+
+
+def test_manifest_labels(tmp_path):
+    from ingest import labels_for, read_manifest
+
+    (tmp_path / "m.tsv").write_text("path\tlabel\tframes\nsub/a.bvh\twalk\t10\n")
+    manifest = read_manifest(tmp_path / "m.tsv")
+    assert labels_for(manifest, tmp_path / "sub" / "a.bvh") == {"label": "walk", "frames": 10}
+    assert labels_for(manifest, "/elsewhere/a.bvh") == {"label": "walk", "frames": 10}
+    assert labels_for(manifest, "b.bvh") == {}
+
+
+def test_motion_validation():
+    from ingest import Motion, Skeleton
+
+    sk = Skeleton(("a",), np.array([-1]), np.zeros((1, 3)), ((),))
+    with pytest.raises(MotionError):
+        Motion(sk, np.zeros((3, 2, 4)), np.zeros((3, 2, 3)), 30.0)
+    with pytest.raises(MotionError):
+        Motion(sk, np.zeros((3, 1, 4)), np.zeros((3, 1, 3)), 0.0)
+    with pytest.raises(MotionError):
+        Skeleton(("a", "b"), np.array([-1, 1]), np.zeros((2, 3)), ((), ()))
+    buf = io.BytesIO()
+    assert buf.getvalue() == b""
