@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from . import quaternion
 from .errors import MotionError
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
@@ -216,6 +217,33 @@ class Motion:
         """Translation of the first root joint, shape (F, 3), metres."""
         return self.translations[:, 0]
 
+    def world_quaternions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Forward kinematics: world rotations (quaternions) and positions of every joint.
+
+        Returns
+        -------
+        rotations : ndarray, shape (F, J, 4)
+        positions : ndarray, shape (F, J, 3), metres
+        """
+        f, j = self.rotations.shape[:2]
+        world_q = np.empty((f, j, 4))
+        world_p = np.empty((f, j, 3))
+        # Joint by joint over contiguous (F, 4) slices: small arrays stay in cache.
+        local = np.ascontiguousarray(np.swapaxes(self.rotations, 0, 1))
+        trans = np.ascontiguousarray(np.swapaxes(self.translations, 0, 1))
+        wq = np.empty((j, f, 4))
+        wp = np.empty((j, f, 3))
+        for k, p in enumerate(self.skeleton.parents):
+            if p < 0:
+                wq[k] = local[k]
+                wp[k] = trans[k]
+            else:
+                wq[k] = quaternion.multiply(wq[p], local[k])
+                wp[k] = wp[p] + quaternion.rotate(wq[p], trans[k])
+        world_q[:] = np.swapaxes(wq, 0, 1)
+        world_p[:] = np.swapaxes(wp, 0, 1)
+        return world_q, world_p
+
     def world_transforms(self) -> tuple[np.ndarray, np.ndarray]:
         """Forward kinematics: world rotation matrices and positions of every joint.
 
@@ -224,22 +252,13 @@ class Motion:
         rotations : ndarray, shape (F, J, 3, 3)
         positions : ndarray, shape (F, J, 3), metres
         """
-        f, j = self.rotations.shape[:2]
-        local = Rotation.from_quat(self.rotations.reshape(-1, 4)).as_matrix().reshape(f, j, 3, 3)
-        world_r = np.empty_like(local)
-        world_p = np.empty((f, j, 3))
-        for k, p in enumerate(self.skeleton.parents):
-            if p < 0:
-                world_r[:, k] = local[:, k]
-                world_p[:, k] = self.translations[:, k]
-            else:
-                world_r[:, k] = world_r[:, p] @ local[:, k]
-                world_p[:, k] = world_p[:, p] + np.einsum("fab,fb->fa", world_r[:, p], self.translations[:, k])
-        return world_r, world_p
+        q, p = self.world_quaternions()
+        return quaternion.to_matrix(q), p
 
     def joint_positions(self) -> np.ndarray:
         """World positions of every joint, shape (F, J, 3), metres."""
-        return self.world_transforms()[1]
+        return self.world_quaternions()[1]
+
 
     def end_site_positions(self) -> np.ndarray:
         """World positions of every end site, shape (F, E, 3), metres."""

@@ -204,3 +204,37 @@ def test_motion_validation():
         Skeleton(("a", "b"), np.array([-1, 1]), np.zeros((2, 3)), ((), ()))
     buf = io.BytesIO()
     assert buf.getvalue() == b""
+
+
+def test_fast_quaternion_paths_match_scipy():
+    from scipy.spatial.transform import Rotation
+
+    from ingest import quaternion, read_bvh
+
+    for path in sample_paths():
+        bvh = read_bvh(path)
+        m = load_bvh(path)
+        col = 0
+        for k, joint in enumerate(bvh.joints):
+            cols = [col + i for i, c in enumerate(joint.channels) if c.endswith("rotation")]
+            col += len(joint.channels)
+            if cols:
+                ref = Rotation.from_euler(m.skeleton.rotation_order(k), bvh.values[:, cols], degrees=True).as_quat()
+                np.testing.assert_allclose(np.abs(np.sum(ref * m.rotations[:, k], axis=1)), 1.0, atol=1e-12)
+        # FK with scipy matrices, the slow obvious way, for reference.
+        mats = Rotation.from_quat(m.rotations.reshape(-1, 4)).as_matrix().reshape(m.n_frames, -1, 3, 3)
+        world_r = np.empty_like(mats)
+        world_p = np.empty(m.translations.shape)
+        for k, p in enumerate(m.skeleton.parents):
+            if p < 0:
+                world_r[:, k], world_p[:, k] = mats[:, k], m.translations[:, k]
+            else:
+                world_r[:, k] = world_r[:, p] @ mats[:, k]
+                world_p[:, k] = world_p[:, p] + np.einsum("fab,fb->fa", world_r[:, p], m.translations[:, k])
+        rot, pos = m.world_transforms()
+        np.testing.assert_allclose(pos, world_p, atol=1e-9)
+        np.testing.assert_allclose(rot, world_r, atol=1e-9)
+    q = Rotation.random(50, random_state=3).as_quat()
+    v = np.random.default_rng(3).normal(size=(50, 3))
+    np.testing.assert_allclose(quaternion.rotate(q, v), Rotation.from_quat(q).apply(v), atol=1e-12)
+    np.testing.assert_allclose(quaternion.to_matrix(q), Rotation.from_quat(q).as_matrix(), atol=1e-12)
