@@ -30,11 +30,14 @@ CREATE TABLE IF NOT EXISTS artifacts (
     created TEXT NOT NULL,
     metadata TEXT NOT NULL DEFAULT '{}',
     identity TEXT NOT NULL,
+    -- 1 on the highest version of each (dataset, name): derived, kept in the insert's transaction
+    latest INTEGER NOT NULL DEFAULT 1,
     UNIQUE (dataset_id, name, version),
     UNIQUE (dataset_id, name, identity)
 );
 CREATE INDEX IF NOT EXISTS artifacts_kind ON artifacts (dataset_id, kind);
 CREATE INDEX IF NOT EXISTS artifacts_digest ON artifacts (digest);
+CREATE INDEX IF NOT EXISTS artifacts_latest ON artifacts (dataset_id, latest, name);
 CREATE TABLE IF NOT EXISTS lineage (
     child_id INTEGER NOT NULL REFERENCES artifacts(id),
     parent_id INTEGER NOT NULL REFERENCES artifacts(id),

@@ -44,7 +44,7 @@ def canonical_json(value: Any) -> str:
         raise CatalogError(f"value is not plain JSON data: {exc}") from None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Artifact:
     """One immutable version of an artifact, as recorded in the catalog."""
 
@@ -70,7 +70,7 @@ class Artifact:
         return f"{self.dataset}/{self.name}@{self.version}"
 
     def to_dict(self) -> dict:
-        d = dict(self.__dict__)
+        d = {f: getattr(self, f) for f in self.__dataclass_fields__}
         d["ref"] = self.ref
         return d
 
@@ -128,13 +128,24 @@ _ARTIFACT_COLUMNS = (
 )
 
 
+def _loads(text: str) -> dict:
+    return {} if text == "{}" else json.loads(text)
+
+
 def _artifact(row: Sequence) -> Artifact:
-    return Artifact(
-        id=row[0], dataset=row[1], name=row[2], version=row[3], kind=row[4], media_type=row[5],
-        size=row[6], digest=row[7], member=row[8], parameters=json.loads(row[9]),
-        producer=row[10], code_version=row[11], run_id=row[12], created=row[13],
-        metadata=json.loads(row[14]),
-    )
+    return Artifact(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8],
+                    _loads(row[9]), row[10], row[11], row[12], row[13], _loads(row[14]))
+
+
+def _artifacts(rows: Sequence[Sequence]) -> list[Artifact]:
+    """Many rows at once: one JSON parse for all their parameters and metadata (the
+    per-call cost of json.loads dominated listing 10,000 artifacts)."""
+    if not rows:
+        return []
+    params = json.loads("[" + ",".join(r[9] for r in rows) + "]")
+    metas = json.loads("[" + ",".join(r[14] for r in rows) + "]")
+    return [Artifact(r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], p, r[10], r[11], r[12], r[13], m)
+            for r, p, m in zip(rows, params, metas, strict=True)]
 
 
 def parse_ref(ref: str) -> tuple[str, str, int | str | None]:
@@ -398,6 +409,8 @@ class Catalog:
             "SELECT COALESCE(MAX(version), 0) + 1 FROM artifacts WHERE dataset_id = ? AND name = ?",
             (dataset_id, spec.name),
         ).fetchone()[0]
+        cur.execute("UPDATE artifacts SET latest = 0 WHERE dataset_id = ? AND name = ? AND latest = 1",
+                    (dataset_id, spec.name))
         cur.execute(
             "INSERT INTO artifacts (dataset_id, name, version, kind, media_type, size, digest, "
             "member, parameters, producer, code_version, run_id, created, metadata, identity) "
@@ -510,10 +523,7 @@ class Catalog:
             clauses.append(f"json_extract({column}, ?) = ?")
             params.extend([f"$.{key}", value if not isinstance(value, bool) else int(value)])
         if not all_versions:
-            clauses.append(
-                "a.version = (SELECT MAX(b.version) FROM artifacts b "
-                "WHERE b.dataset_id = a.dataset_id AND b.name = a.name)"
-            )
+            clauses.append("a.latest = 1")
         sql = f"SELECT {_ARTIFACT_COLUMNS} FROM artifacts a JOIN datasets d ON d.id = a.dataset_id"
         if clauses:
             sql += " WHERE " + " AND ".join(clauses)
@@ -521,7 +531,7 @@ class Catalog:
         if limit is not None:
             sql += " LIMIT ?"
             params.append(int(limit))
-        return [_artifact(r) for r in self._read(sql, params)]
+        return _artifacts(self._read(sql, params))
 
     def log(self, dataset: str, name: str) -> list[Artifact]:
         """Every version of ``dataset/name``, oldest first."""

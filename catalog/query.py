@@ -31,8 +31,7 @@ def _artifact_snapshot(cat: Catalog):
     rows = cat._read(
         "SELECT a.id, d.name, a.name, a.version, a.kind, a.media_type, a.size, a.digest, "
         "a.member, a.parameters, a.metadata, a.producer, a.code_version, a.run_id, a.created, "
-        "a.version = (SELECT MAX(b.version) FROM artifacts b WHERE b.dataset_id = a.dataset_id "
-        "AND b.name = a.name) FROM artifacts a JOIN datasets d ON d.id = a.dataset_id"
+        "a.latest FROM artifacts a JOIN datasets d ON d.id = a.dataset_id"
     )
     names = ["id", "dataset", "name", "version", "kind", "media_type", "size", "digest",
              "member", "parameters", "metadata", "producer", "code_version", "run_id",
@@ -49,8 +48,6 @@ def _artifact_snapshot(cat: Catalog):
 
 def run_sql(cat: Catalog, query: str, params: Sequence | None = None, *, all_versions: bool = False):
     """See :meth:`catalog.Catalog.sql`."""
-    import json
-
     import duckdb
     import pyarrow as pa
 
@@ -66,17 +63,24 @@ def run_sql(cat: Catalog, query: str, params: Sequence | None = None, *, all_ver
             "metadata, producer, code_version, run_id, CAST(created AS TIMESTAMPTZ) AS created, "
             "latest FROM _artifacts"
         )
-        tables: dict[str, list[dict]] = {}
-        for row in snapshot.to_pylist():
-            if row["media_type"] != PARQUET or not (all_versions or row["latest"]):
-                continue
-            table = view_name(json.loads(row["metadata"]).get("table") or row["kind"])
-            if _IDENT.fullmatch(table) and table != "artifacts":
-                tables.setdefault(table, []).append(row)
+        latest = "" if all_versions else " AND a.latest = 1"
+        table_expr = "COALESCE(json_extract(a.metadata, '$.table'), a.kind)"
         # Only views the query names are built: reading Parquet footers of every table costs.
+        wanted = [t for (t,) in cat._read(f"SELECT DISTINCT {table_expr} FROM artifacts a WHERE a.media_type = ?",
+                                           (PARQUET,))
+                  if re.search(rf"\b{re.escape(view_name(t))}\b", query, flags=re.IGNORECASE)]
+        tables: dict[str, list[dict]] = {}
+        if wanted:
+            marks = ",".join("?" * len(wanted))
+            for table, dataset, name, version, member, digest in cat._read(
+                    f"SELECT {table_expr}, d.name, a.name, a.version, a.member, a.digest FROM artifacts a "
+                    f"JOIN datasets d ON d.id = a.dataset_id WHERE a.media_type = ?{latest} "
+                    f"AND {table_expr} IN ({marks})", (PARQUET, *wanted)):
+                table = view_name(table)
+                if _IDENT.fullmatch(table) and table != "artifacts":
+                    tables.setdefault(table, []).append(
+                        dict(dataset=dataset, name=name, version=version, member=member, digest=digest))
         for table, rows in tables.items():
-            if not re.search(rf"\b{re.escape(table)}\b", query, flags=re.IGNORECASE):
-                continue
             locations = {}
             for row in rows:
                 locations.setdefault(cat.objects.location(row["digest"]), []).append(row)

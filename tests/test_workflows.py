@@ -188,6 +188,19 @@ def test_set_overrides_and_yaml_line_numbers(tmp_path):
         load_workflow(path, ["nope.x=1"])
 
 
+def test_several_artifacts_of_a_kind_per_member_need_a_selector(cat, dask_client):
+    fill(cat, 2)
+    cat.put_bytes("ds", "m0.extra", b"7", kind="blob", member="m0")
+    with pytest.raises(WorkflowError, match=r"member 'm0' has 2 blob artifacts .*dataset:blob\?name="):
+        run_workflow(cat, workflow(), "ds", dry_run=True)
+    import copy
+
+    doc = copy.deepcopy(THREE_STAGES)
+    doc["stages"]["parse"]["inputs"]["source"] = "dataset:blob?name=m[0-9]"
+    result = run_workflow(cat, parse_workflow(doc, "three.yaml"), "ds", client=dask_client)
+    assert total_of(cat, result)["total"] == 3 * (1 + 2)
+
+
 def test_empty_dataset_is_a_clear_error(cat):
     with pytest.raises(WorkflowError, match="empty in dataset 'ds'"):
         run_workflow(cat, workflow(), "ds", dry_run=True)

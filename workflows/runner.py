@@ -21,6 +21,7 @@ A rerun resumes: finished tasks are cache hits.
 
 from __future__ import annotations
 
+import fnmatch
 import importlib
 import logging
 import os
@@ -178,12 +179,26 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
 
 # -- on the driver -------------------------------------------------------------------------
 
-def dataset_items(cat: Catalog, dataset: str, kind: str) -> list[Item]:
-    """The latest artifact of each name of ``kind`` in ``dataset``, as input items."""
-    return [
+def dataset_items(cat: Catalog, dataset: str, source: str) -> list[Item]:
+    """Input items of a ``dataset:KIND[?name=GLOB]`` source: the latest artifact of each
+    name of that kind in ``dataset`` (whose name matches GLOB), one per member."""
+    kind, _, query = source[len("dataset:"):].partition("?")
+    pattern = query[len("name="):] if query.startswith("name=") else None
+    items = [
         Item(a.member or a.name, a.kind, a.digest, a.size, a.name, a.metadata, artifact=a)
         for a in cat.ls(dataset, kind=kind)
+        if pattern is None or fnmatch.fnmatchcase(a.name, pattern)
     ]
+    by_member: dict[str, list[str]] = {}
+    for item in items:
+        by_member.setdefault(item.member, []).append(item.name)
+    clash = {m: names for m, names in by_member.items() if len(names) > 1}
+    if clash:
+        member, names = next(iter(sorted(clash.items())))
+        raise WorkflowError(
+            f"member {member!r} has {len(names)} {kind} artifacts in dataset {dataset!r} ({', '.join(names)}): "
+            f"choose with dataset:{kind}?name=GLOB (for example dataset:{kind}?name=*.{names[0].rsplit('.', 1)[-1]})")
+    return items
 
 
 class Runner:
@@ -210,8 +225,7 @@ class Runner:
             if source == "files":
                 items = self.files
             else:
-                kind = source[len("dataset:"):]
-                items = dataset_items(self.cat, self.dataset, kind)
+                items = dataset_items(self.cat, self.dataset, source)
             self.external[source] = items
         return self.external[source]
 

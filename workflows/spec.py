@@ -19,7 +19,8 @@ A workflow is a YAML (or TOML) file::
           features: features        # all outputs of stage 'features' (a gather)
 
 Input sources: ``dataset:KIND`` (the latest version of each artifact of that kind in the
-run's dataset), ``files`` (source files given to ``pdbv ingest``), or the name of another
+run's dataset, one per member; ``dataset:KIND?name=GLOB`` keeps only names matching the
+glob, for a dataset with several artifacts of a kind per member), ``files`` (source files given to ``pdbv ingest``), or the name of another
 stage (``STAGE`` or ``STAGE.OUTPUT``). ``for_each`` names one input or a list of inputs
 whose items are matched by member.
 
@@ -224,7 +225,9 @@ def _validate(wf: Workflow) -> None:
             if source == "files":
                 continue
             if source.startswith("dataset:"):
-                kind = source[len("dataset:"):]
+                kind, _, query = source[len("dataset:"):].partition("?")
+                if query and not query.startswith("name="):
+                    raise WorkflowError(f"{where}input {input_name!r}: {source!r}: the only selector is ?name=GLOB")
                 if kind not in kinds:
                     raise WorkflowError(f"{where}input {input_name!r} takes {'|'.join(kinds)}, but {source!r} gives {kind}")
                 continue
