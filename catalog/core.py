@@ -202,6 +202,7 @@ class Catalog:
         self._db.execute("PRAGMA foreign_keys = ON")
         # executescript() would commit on its own; run the schema inside our transaction.
         with self._write() as cur:
+            _migrate(cur)
             for statement in SCHEMA.split(";"):
                 if statement.strip():
                     cur.execute(statement)
@@ -413,8 +414,8 @@ class Catalog:
                     (dataset_id, spec.name))
         cur.execute(
             "INSERT INTO artifacts (dataset_id, name, version, kind, media_type, size, digest, "
-            "member, parameters, producer, code_version, run_id, created, metadata, identity) "
-            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            "member, parameters, producer, code_version, run_id, created, metadata, identity, latest) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 1)",
             (dataset_id, spec.name, version, spec.kind, spec.media_type, int(spec.size),
              spec.digest, spec.member, parameters, spec.producer, spec.code_version, run_id,
              utcnow(), canonical_json(spec.metadata), identity),
@@ -784,6 +785,15 @@ class Catalog:
         from .query import run_sql
 
         return run_sql(self, query, params, all_versions=all_versions)
+
+
+def _migrate(cur: sqlite3.Cursor) -> None:
+    """Bring catalogs made by earlier pdbv versions up to the current schema."""
+    columns = {r[1] for r in cur.execute("PRAGMA table_info(artifacts)").fetchall()}
+    if columns and "latest" not in columns:
+        cur.execute("ALTER TABLE artifacts ADD COLUMN latest INTEGER NOT NULL DEFAULT 0")
+        cur.execute("UPDATE artifacts SET latest = (version = (SELECT MAX(b.version) FROM artifacts b "
+                    "WHERE b.dataset_id = artifacts.dataset_id AND b.name = artifacts.name))")
 
 
 def table_to_parquet_bytes(table) -> bytes:

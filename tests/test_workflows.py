@@ -224,3 +224,30 @@ def test_demo_workflow_on_ingested_samples(cat, dask_client):
     t0 = time.perf_counter()
     again = run_workflow(cat, load_workflow("demo"), "cmu")  # no client: all cached, no cluster started
     assert again.ran == 0 and time.perf_counter() - t0 < 5
+
+
+def test_derive_workflow_on_real_takes(cat, dask_client):
+    from ingest.samples import sample_paths
+    from workflows import load_workflow
+    from workflows.ingest import ingest_paths
+
+    ingest_paths(cat, sample_paths()[:3], "cmu131", client=dask_client)  # one skeleton: the CMU 31-joint takes
+    result = run_workflow(cat, load_workflow("derive", ["groups.c_sap=0.05"]), "cmu131", client=dask_client)
+    assert result.status == "succeeded" and result.ran == 5
+    seg = cat.sql("SELECT _member, count(*) AS n, min(start) AS s0, max(\"end\") AS e1 FROM segments "
+                  "GROUP BY 1 ORDER BY 1").to_pylist()
+    assert [r["_member"] for r in seg] == ["131_01", "131_02", "131_03"]
+    assert all(r["n"] >= 3 and r["s0"] == 0 for r in seg)
+    assert [r["e1"] for r in seg] == [994, 1247, 1102]  # clip ends are segment boundaries
+    emb = cat.get("cmu131/embedding.embedding")
+    assert emb.metadata["method"] == "st-isomap" and emb.metadata["graph_components"] >= 1
+    assert len(emb.metadata["eigenvalues"]) == 15
+    groups = cat.sql("SELECT count(DISTINCT level1) AS g, count(*) AS n FROM groups").to_pylist()[0]
+    assert 1 <= groups["g"] <= groups["n"] == sum(r["n"] for r in seg)
+    probs = cat.sql("SELECT from_group, sum(probability) AS p FROM transitions WHERE level = 1 GROUP BY 1").to_pylist()
+    assert all(abs(r["p"] - 1.0) < 1e-9 for r in probs)
+    assert cat.get_bytes("cmu131/groups.report")[:4] == b"\x89PNG"
+    # A different embedding method reruns only the embedding and grouping.
+    again = run_workflow(cat, load_workflow("derive", ["groups.c_sap=0.05", "embedding.method=pca"]), "cmu131",
+                         client=dask_client)
+    assert {s.stage for s in again.slots if s.status == "done"} == {"embedding", "groups"}

@@ -47,6 +47,22 @@ def _json_encode(value) -> bytes:
     return json.dumps(value, sort_keys=True, indent=1, allow_nan=False).encode()
 
 
+def _npz_encode(arrays: dict) -> bytes:
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    return buf.getvalue()
+
+
+def _npz_decode(data: bytes) -> dict:
+    import numpy as np
+
+    # allow_pickle=False: object arrays are refused, so loading can never run code.
+    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+        return {k: npz[k] for k in npz.files}
+
+
 def _identity(data: bytes) -> bytes:
     return bytes(data)
 
@@ -60,6 +76,9 @@ CODECS: dict[str, Codec] = {
     "features": _TABLE,
     "table": _TABLE,
     "segments": _TABLE,
+    "embedding": _TABLE,
+    "groups": _TABLE,
+    "array": Codec("application/x-npz", _npz_encode, _npz_decode),
     "json": Codec("application/json", _json_encode, json.loads),
     "report": Codec("image/png", _identity, _identity),
     "blob": Codec(OCTET, _identity, _identity),

@@ -43,6 +43,7 @@ class StageContext:
     input_names: Mapping[str, Any] = field(default_factory=dict)
     input_kinds: Mapping[str, Any] = field(default_factory=dict)
     input_digests: Mapping[str, Any] = field(default_factory=dict)
+    input_members: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass

@@ -157,7 +157,8 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
 
     ctx = StageContext(stage=payload["workflow_stage"], member=payload["member"],
                        input_metadata=field_of("metadata"), input_names=field_of("name"),
-                       input_kinds=field_of("kind"), input_digests=field_of("digest"))
+                       input_kinds=field_of("kind"), input_digests=field_of("digest"),
+                       input_members=field_of("member"))
     params = definition.make_params(payload["params"])
     result = definition.func(**decoded, params=params, ctx=ctx)
     if not isinstance(result, Mapping) or set(result) != set(definition.outputs):

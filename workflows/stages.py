@@ -169,3 +169,258 @@ def feature_report(*, features: list, params: SummaryParams, ctx: StageContext) 
     fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)
     return {"report": Output(buf.getvalue(), {"clips": len(views)}, media_type="image/png")}
+
+
+# -- derive: segmentation, embeddings, groups ----------------------------------------------
+
+@dataclass
+class SegmentParams:
+    """Options of the ``segment_motion`` stage (seed 4.2).
+
+    Attributes
+    ----------
+    method : str
+        ``zfunction`` or ``kinematic-centroid``.
+    dofs : str
+        Joint preset whose angles feed the z-function (``body``, ``upper-body``, ``full``).
+    lowpass_hz, threshold_stat, threshold_factor :
+        Z-function options (seed: 2 x mean).
+    substructures : list of str
+        Kinematic-centroid substructures in processing order (seed: right arm, left arm).
+    tau : float
+        Kinematic-centroid distance threshold, metres.
+    epsilon : int
+        Kinematic-centroid window half-width, frames.
+    idle_pass : bool
+        Kinematic-centroid final idle-detection pass.
+    min_length : int
+        Shortest segment, frames.
+    """
+
+    method: str = "kinematic-centroid"
+    dofs: str = "body"
+    lowpass_hz: float = 3.0
+    threshold_stat: str = "mean"
+    threshold_factor: float = 2.0
+    substructures: list = field(default_factory=lambda: ["right_arm", "left_arm"])
+    tau: float = 0.1
+    epsilon: int = 10
+    idle_pass: bool = False
+    min_length: int = 5
+
+
+def _canonical_positions(motion) -> dict:
+    """World positions by canonical joint name (for kinematic substructures)."""
+    from ingest.skeletons import family_of
+
+    pos = motion.joint_positions()
+    family = family_of(motion.skeleton.names, motion.metadata)
+    names = motion.skeleton.names
+    if motion.metadata.get("canonical_names") or family is None:
+        mapping = {n: n for n in names}
+    else:
+        mapping = {s: c for s, c in family.canonical.items() if s in names}
+    return {canon: pos[:, names.index(src)] for src, canon in mapping.items()}
+
+
+@stage("segment_motion", inputs={"motion": "motion"}, outputs={"segments": "segments"},
+       params=SegmentParams, version="1")
+def segment_motion(*, motion, params: SegmentParams, ctx: StageContext) -> dict:
+    """Segment one clip by z-function or kinematic centroid (clip ends are boundaries)."""
+    from derive.segmentation import (
+        KinematicCentroidParams,
+        ZFunctionParams,
+        segment_kinematic_centroid,
+        segment_zfunction,
+    )
+
+    clip = ctx.member or "clip"
+    extra = {}
+    if params.method == "zfunction":
+        joints = preset_joints(motion.skeleton, params.dofs, motion.metadata)
+        view = feature_view(motion, joints=joints, include_root=False)
+        zp = ZFunctionParams(params.lowpass_hz, params.threshold_stat, params.threshold_factor, params.min_length)
+        intervals, z, threshold = segment_zfunction(clip, view.values, motion.frame_rate, zp)
+        extra = {"threshold": threshold, "z_mean": float(z.mean())}
+    elif params.method == "kinematic-centroid":
+        kp = KinematicCentroidParams(list(params.substructures), params.tau, params.epsilon, params.min_length,
+                                     params.idle_pass)
+        ee = feature_view(motion).end_effectors if params.idle_pass else None
+        intervals = segment_kinematic_centroid(clip, _canonical_positions(motion), motion.frame_rate, kp, ee)
+    else:
+        from derive.errors import DeriveError
+
+        raise DeriveError(f"unknown segmentation method {params.method!r} (zfunction, kinematic-centroid)")
+    table = pa.table({
+        "clip": [iv.clip for iv in intervals], "start": [iv.start for iv in intervals],
+        "end": [iv.end for iv in intervals], "method": [params.method] * len(intervals),
+    })
+    meta = {"table": "segments", "segments": len(intervals), "frames": motion.n_frames,
+            "mean_length": float(np.mean([iv.length for iv in intervals])), **extra}
+    return {"segments": Output(table, meta)}
+
+
+@dataclass
+class EmbedParams:
+    """Options of the ``embed_segments`` stage (seed 3.3.5, 4.2, 5.1).
+
+    Attributes
+    ----------
+    method : str
+        ``st-isomap`` (sequentially segmented), ``isomap`` (spatial) or ``pca``.
+    dofs : str
+        Joint preset of the segment features (``upper-body``, ``body``, ``full``).
+    include_root : bool
+        Include global position and orientation (the seed's 48 vs 42 DOF).
+    length : int
+        Time-normalization samples per segment, l (seed: 100).
+    n_neighbors : int
+        K (seed: 5).
+    c_ctn, c_atn : float
+        Seed: 10 and 1.
+    n_components : int
+        Seed: 15.
+    components : str
+        ``link`` or ``separate`` for disconnected graphs.
+    """
+
+    method: str = "st-isomap"
+    dofs: str = "body"
+    include_root: bool = False
+    length: int = 100
+    n_neighbors: int = 5
+    c_ctn: float = 10.0
+    c_atn: float = 1.0
+    n_components: int = 15
+    components: str = "link"
+
+
+def _by_member(ctx: StageContext, name: str, values: list) -> dict:
+    return dict(zip(ctx.input_members[name], values, strict=True))
+
+
+@stage("embed_segments", inputs={"motions": "list[motion]", "segments": "list[segments]"},
+       outputs={"embedding": "embedding", "distances": "array"}, params=EmbedParams, version="1")
+def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: StageContext) -> dict:
+    """Time-normalize every segment of the dataset (one stream; clips are hard boundaries)
+    and embed them with segmented ST-Isomap, spatial Isomap or PCA."""
+    from derive.errors import DeriveError
+    from derive.isomap import embed
+    from derive.segmentation import Interval
+    from derive.timenorm import time_normalize
+
+    by_clip = _by_member(ctx, "motions", motions)
+    rows, clip_col, start_col, end_col = [], [], [], []
+    dof_names = None
+    for member, table in sorted(_by_member(ctx, "segments", segments).items()):
+        if member not in by_clip:
+            raise DeriveError(f"segments of {member!r} have no motion")
+        motion = by_clip[member]
+        joints = preset_joints(motion.skeleton, params.dofs, motion.metadata)
+        view = feature_view(motion, joints=joints, include_root=params.include_root)
+        if dof_names is not None and view.dof_names != dof_names:
+            raise DeriveError(f"clip {member!r} has DOF {view.dof_names[:3]}... unlike the other clips "
+                              f"({dof_names[:3]}...): use one skeleton per dataset, or canonical names with a preset")
+        dof_names = view.dof_names
+        ivs = [Interval(member, s, e) for s, e in zip(table.column("start").to_pylist(),
+                                                      table.column("end").to_pylist(), strict=True)]
+        matrix, _ = time_normalize(view.values, ivs, params.length, view.dof_names)
+        rows.append(matrix)
+        clip_col += [member] * len(ivs)
+        start_col += [iv.start for iv in ivs]
+        end_col += [iv.end for iv in ivs]
+    X = np.vstack(rows)
+    clips = np.array(clip_col)
+    kwargs = dict(n_components=params.n_components)
+    if params.method == "st-isomap":
+        kwargs.update(n_neighbors=params.n_neighbors, c_ctn=params.c_ctn, c_atn=params.c_atn,
+                      components=params.components)
+    elif params.method == "isomap":
+        kwargs.update(n_neighbors=params.n_neighbors, components=params.components)
+    model = embed(params.method, X, clips, **kwargs)
+    Y = model.embedding_
+    cols = {"segment": np.arange(len(Y)), "clip": clip_col, "start": start_col, "end": end_col}
+    cols.update({f"y{k}": Y[:, k] for k in range(Y.shape[1])})
+    meta = {"table": "embedding", "method": params.method, "segments": int(len(Y)), "dofs": len(dof_names or []),
+            "eigenvalues": [float(v) for v in model.eigenvalues_],
+            "residual_variance": float(getattr(model, "residual_variance_", float("nan")))
+            if hasattr(model, "residual_variance_") else None,
+            "graph_components": int(getattr(model, "n_graph_components_", 1)),
+            "ctn_pairs": int(len(getattr(model, "ctn_pairs_", []))),
+            "linked_edges": len(getattr(model, "linked_edges_", []))}
+    arrays = {"eigenvalues": np.asarray(model.eigenvalues_), "embedding": Y}
+    if getattr(model, "dist_matrix_", None) is not None:
+        arrays["geodesic"] = model.dist_matrix_
+    if getattr(model, "ctn_pairs_", None) is not None:
+        arrays["ctn_pairs"] = model.ctn_pairs_
+    return {"embedding": Output(pa.table(cols), meta), "distances": Output(arrays, {"method": params.method})}
+
+
+@dataclass
+class GroupParams:
+    """Options of the ``group_segments`` stage (seed 4.3, 4.5).
+
+    Attributes
+    ----------
+    c_sap : float
+        Sweep-and-prune separation as a fraction of the embedding's bounding-box diagonal
+        (seed: 0.01).
+    eps : float or None
+        An absolute separation instead.
+    meta_levels : int
+        Meta levels above the primitives (0 for none).
+    meta_components, meta_c_ctn, meta_c_atn :
+        Seed: 5, 30, 500.
+    meta_c_sap : float
+    """
+
+    c_sap: float = 0.01
+    eps: float | None = None
+    meta_levels: int = 3
+    meta_components: int = 5
+    meta_c_ctn: float = 30.0
+    meta_c_atn: float = 500.0
+    meta_c_sap: float = 0.05
+
+
+@stage("group_segments", inputs={"embedding": "embedding", "distances": "array"},
+       outputs={"groups": "groups", "transitions": "table", "report": "report"}, params=GroupParams, version="1")
+def group_segments(*, embedding, distances, params: GroupParams, ctx: StageContext) -> dict:
+    """Sweep-and-prune primitive groups, their transition model, meta levels, and a picture."""
+    from derive.grouping import MetaLevels, sap_epsilon, sweep_and_prune, transition_model
+    from derive.report import derivation_report
+
+    ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
+    Y = np.column_stack([embedding.column(c).to_numpy() for c in ycols])
+    clips = np.array(embedding.column("clip").to_pylist())
+    eps = sap_epsilon(Y, params.c_sap, params.eps)
+    labels = sweep_and_prune(Y, eps)
+    model = transition_model(labels, clips)
+    levels = [labels]
+    level_info = []
+    if params.meta_levels > 0 and labels.max() > 0:
+        meta = MetaLevels(params.meta_levels, params.meta_components, params.meta_c_ctn, params.meta_c_atn,
+                          params.meta_c_sap).fit(Y, labels, clips)
+        for lv in meta.levels_:
+            levels.append(lv.labels)
+            level_info.append({"level": lv.level, "groups": lv.n_groups, "converged": lv.converged})
+    cols = {"segment": embedding.column("segment").to_numpy(), "clip": clips.tolist(),
+            "start": embedding.column("start").to_numpy(), "end": embedding.column("end").to_numpy()}
+    for k, lab in enumerate(levels, 1):
+        cols[f"level{k}"] = lab
+    trans_rows = []
+    for k, lab in enumerate(levels, 1):
+        tm = model if k == 1 else transition_model(lab, clips)
+        for a, b in zip(*np.nonzero(tm.counts), strict=True):
+            trans_rows.append({"level": k, "from_group": int(a), "to_group": int(b), "count": int(tm.counts[a, b]),
+                               "probability": float(tm.probabilities[a, b])})
+    png = derivation_report(Y, labels, clips, distances.get("geodesic"), distances.get("ctn_pairs"),
+                            model.probabilities, f"{embedding.num_rows} segments -> {labels.max() + 1} primitives",
+                            levels)
+    meta = {"table": "groups", "primitives": int(labels.max() + 1), "eps": eps, "levels": level_info,
+            "initial": [float(v) for v in model.initial]}
+    return {"groups": Output(pa.table(cols), meta),
+            "transitions": Output(pa.Table.from_pylist(trans_rows) if trans_rows else
+                                  pa.table({"level": [], "from_group": [], "to_group": [], "count": [], "probability": []}),
+                                  {"table": "transitions"}),
+            "report": Output(png, {"primitives": int(labels.max() + 1)}, media_type="image/png")}

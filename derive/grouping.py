@@ -1,0 +1,265 @@
+"""Exemplar grouping and meta levels (Jenkins 2003, sections 4.3 and 4.5).
+
+- :func:`sweep_and_prune`: clusters separable by axis-aligned gaps; the separation is
+  ``c_sap`` x the diagonal of the embedding's bounding box (seed 0.01) or absolute.
+- :func:`transition_model`: transition counts and probabilities between the groups of
+  consecutive segments within clips, and initial-state probabilities from populations.
+- :class:`MetaLevels`: segmented ST-Isomap applied again to the previous level's embedding
+  with neighbourhoods restricted to one feature group (radius: the group's bounding-sphere
+  radius), so every group is one CTN component and stays whole; strong transitions merge
+  groups through ATN reduction. Iterated for m levels with convergence reported per level.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
+
+from .errors import DeriveError
+from .isomap import classical_mds, link_components, pairwise_distances, symmetric_graph
+
+
+def sap_epsilon(Y: np.ndarray, c_sap: float = 0.01, eps: float | None = None) -> float:
+    """The sweep-and-prune separation: ``eps`` if given, else ``c_sap`` x bounding-box diagonal."""
+    if eps is not None:
+        if eps <= 0:
+            raise DeriveError(f"eps must be positive, got {eps}")
+        return float(eps)
+    diag = float(np.linalg.norm(Y.max(axis=0) - Y.min(axis=0))) if len(Y) else 0.0
+    return c_sap * diag
+
+
+def sweep_and_prune(Y: np.ndarray, eps: float) -> np.ndarray:
+    """Sweep-and-prune clustering (seed 4.3).
+
+    Every list of points is sorted along each axis in turn and cut wherever consecutive
+    values differ by more than ``eps``; the axes are swept again over the resulting lists
+    until no list splits. Labels are numbered by first appearance (in point order, i.e. time).
+
+    Parameters
+    ----------
+    Y : ndarray, shape (N, d)
+    eps : float
+        Separation distance (embedding units).
+
+    Returns
+    -------
+    labels : ndarray of int, shape (N,)
+
+    A degenerate embedding (all points coincident, as for motionless input, where the
+    relative ``eps`` is 0) is one group: gaps at round-off level never split.
+    """
+    Y = np.asarray(Y, dtype=np.float64)
+    if Y.ndim != 2:
+        raise DeriveError(f"embedding must be 2-D, got shape {Y.shape}")
+    if not np.isfinite(Y).all():
+        raise DeriveError("embedding contains NaN or infinity")
+    scale = float(np.abs(Y).max()) if Y.size else 0.0
+    eps = max(float(eps), 1e-9 * max(scale, 1e-300), 1e-12)
+    lists = [np.arange(len(Y))]
+    changed = True
+    while changed:
+        changed = False
+        for axis in range(Y.shape[1]):
+            nxt = []
+            for members in lists:
+                if len(members) < 2:
+                    nxt.append(members)
+                    continue
+                order = members[np.argsort(Y[members, axis], kind="stable")]
+                gaps = np.flatnonzero(np.diff(Y[order, axis]) > eps)
+                if len(gaps):
+                    changed = True
+                    nxt.extend(np.split(order, gaps + 1))
+                else:
+                    nxt.append(members)
+            lists = nxt
+    labels = np.empty(len(Y), dtype=np.int64)
+    for i, members in enumerate(sorted(lists, key=lambda m: m.min())):
+        labels[members] = i
+    return labels
+
+
+@dataclass
+class TransitionModel:
+    """Group transitions (an HMM without observations, seed 4.3).
+
+    Attributes
+    ----------
+    counts : ndarray (G, G)
+        ``counts[a, b]``: consecutive segments (same clip) going from group a to group b.
+    probabilities : ndarray (G, G)
+        Row-normalized counts (a row with no outgoing transition is all zeros).
+    initial : ndarray (G,)
+        Group populations over the total.
+    """
+
+    counts: np.ndarray
+    probabilities: np.ndarray
+    initial: np.ndarray
+
+
+def transition_model(labels: np.ndarray, clips: np.ndarray, n_groups: int | None = None) -> TransitionModel:
+    """Transition counts and probabilities between consecutive segments' groups within clips."""
+    labels = np.asarray(labels)
+    clips = np.asarray(clips)
+    g = int(n_groups if n_groups is not None else (labels.max() + 1 if len(labels) else 0))
+    counts = np.zeros((g, g), dtype=np.int64)
+    same = clips[1:] == clips[:-1]
+    np.add.at(counts, (labels[:-1][same], labels[1:][same]), 1)
+    rows = counts.sum(axis=1, keepdims=True)
+    probs = np.divide(counts, rows, out=np.zeros((g, g)), where=rows > 0)
+    initial = np.bincount(labels, minlength=g) / max(len(labels), 1)
+    return TransitionModel(counts, probs, initial)
+
+
+def group_radii(Y: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Radius of each group's bounding sphere (about its centroid; an upper bound of the
+    minimal sphere, which is what the seed's neighbourhood radius needs)."""
+    radii = np.zeros(labels.max() + 1)
+    for g in range(len(radii)):
+        pts = Y[labels == g]
+        radii[g] = np.linalg.norm(pts - pts.mean(axis=0), axis=1).max() if len(pts) else 0.0
+    return radii
+
+
+def merge_to_lower(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Keep lower-level groups whole: each lower group joins the upper group most of its
+    members fell into. Returns relabelled upper labels (numbered by first appearance)."""
+    out = np.empty_like(upper)
+    for g in np.unique(lower):
+        members = lower == g
+        out[members] = np.bincount(upper[members]).argmax()
+    _, first = np.unique(out, return_index=True)
+    order = {v: i for i, v in enumerate(out[np.sort(first)])}
+    return np.array([order[v] for v in out])
+
+
+@dataclass
+class LevelResult:
+    """One meta level: its embedding, groups and whether assignments stopped changing."""
+
+    level: int
+    embedding: np.ndarray
+    labels: np.ndarray
+    n_groups: int
+    converged: bool
+    eps: float
+    eigenvalues: np.ndarray
+
+
+class MetaLevels:
+    """Meta-level behaviours by iterated segmented ST-Isomap (seed 4.5, 5.2.2.3).
+
+    Parameters
+    ----------
+    n_levels : int
+        How many meta levels to compute above the primitive level (m - 1).
+    n_components : int
+        Embedding dimensions of each meta level (seed: 5).
+    c_ctn : float
+        Divisor for the within-group neighbourhood distances (seed: 30).
+    c_atn : float
+        Divisor for adjacent temporal neighbours (seed: 500).
+    c_sap : float
+        Sweep-and-prune separation as a fraction of the bounding-box diagonal.
+    eps : float, optional
+        An absolute separation instead.
+    stop_when_converged : bool
+        Stop at the first level whose assignments equal the previous level's.
+
+    Attributes
+    ----------
+    levels_ : list of LevelResult
+    converged_ : bool
+    """
+
+    def __init__(self, n_levels: int = 3, n_components: int = 5, c_ctn: float = 30.0, c_atn: float = 500.0,
+                 c_sap: float = 0.01, eps: float | None = None, stop_when_converged: bool = True):
+        self.n_levels = n_levels
+        self.n_components = n_components
+        self.c_ctn = c_ctn
+        self.c_atn = c_atn
+        self.c_sap = c_sap
+        self.eps = eps
+        self.stop_when_converged = stop_when_converged
+
+    def fit(self, Y: np.ndarray, labels: np.ndarray, clips: np.ndarray) -> MetaLevels:
+        """Start from the primitive level's embedding ``Y (N, d)`` and groups ``labels``."""
+        Y = np.asarray(Y, dtype=np.float64)
+        labels = np.asarray(labels)
+        clips = np.asarray(clips)
+        if len(Y) != len(labels) or len(Y) != len(clips):
+            raise DeriveError("embedding, labels and clips must have one entry per segment")
+        self.levels_ = []
+        self.converged_ = False
+        current_y, current = Y, labels
+        for level in range(2, self.n_levels + 2):
+            new_y, w = self._embed_level(current_y, current, clips)
+            eps = sap_epsilon(new_y, self.c_sap, self.eps)
+            raw = sweep_and_prune(new_y, eps)
+            merged = merge_to_lower(current, raw)
+            converged = _same_partition(merged, current)
+            self.levels_.append(LevelResult(level, new_y, merged, int(merged.max() + 1), converged, eps, w))
+            current_y, current = new_y, merged
+            if converged:
+                self.converged_ = True
+                if self.stop_when_converged:
+                    break
+        return self
+
+    def _embed_level(self, Y: np.ndarray, labels: np.ndarray, clips: np.ndarray):
+        n = len(Y)
+        D = pairwise_distances(Y)
+        radii = group_radii(Y, labels)
+        same_group = labels[:, None] == labels[None, :]
+        within = same_group & (radii[labels][:, None] + 1e-12 >= D)
+        np.fill_diagonal(within, False)
+        r, c = np.nonzero(within)
+        same = clips[1:] == clips[:-1]
+        ai = np.flatnonzero(same)
+        rows = np.concatenate([r, ai])
+        cols = np.concatenate([c, ai + 1])
+        w = np.concatenate([D[r, c] / self.c_ctn, D[ai, ai + 1] / self.c_atn])
+        graph = symmetric_graph(n, rows, cols, w)
+        graph, self.n_graph_components_, _ = link_components(graph, D=D)
+        geo = dijkstra(graph, directed=False)
+        return classical_mds(geo, min(self.n_components, n - 1))
+
+
+def _same_partition(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two labelings describe the same partition (label names aside)."""
+    pairs = set(zip(a.tolist(), b.tolist(), strict=True))
+    return len(pairs) == len(set(a.tolist())) == len(set(b.tolist()))
+
+
+def weighted_purity(labels: np.ndarray, truth: np.ndarray) -> float:
+    """Share of points whose group's majority label is their own label."""
+    labels = np.asarray(labels)
+    truth = np.asarray(truth)
+    total = 0
+    for g in np.unique(labels):
+        _, counts = np.unique(truth[labels == g], return_counts=True)
+        total += counts.max()
+    return total / max(len(labels), 1)
+
+
+def adjusted_rand_index(a: np.ndarray, b: np.ndarray) -> float:
+    """Adjusted Rand index of two labelings (Hubert and Arabie)."""
+    from scipy.special import comb
+
+    _, ai = np.unique(a, return_inverse=True)
+    _, bi = np.unique(b, return_inverse=True)
+    table = np.zeros((ai.max() + 1, bi.max() + 1), dtype=np.int64)
+    np.add.at(table, (ai, bi), 1)
+    sum_comb = comb(table, 2).sum()
+    rows = comb(table.sum(axis=1), 2).sum()
+    cols = comb(table.sum(axis=0), 2).sum()
+    total = comb(len(a), 2)
+    expected = rows * cols / total if total else 0.0
+    maximum = 0.5 * (rows + cols)
+    if maximum == expected:
+        return 1.0
+    return float((sum_comb - expected) / (maximum - expected))

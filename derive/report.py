@@ -1,0 +1,121 @@
+"""Pictures of a derivation, rendered to PNG bytes (matplotlib, no display).
+
+Modelled on the seed's figures: the distance matrix with its CTN structure (Fig. 5.2),
+the 3-D embedding with groups coloured and transitions drawn, the transition matrix, and
+segment assignments across meta levels (Fig. 5.13).
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def _figure(*args, **kwargs):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt, plt.figure(*args, **kwargs)
+
+
+def _png(plt, fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def derivation_report(embedding: np.ndarray, labels: np.ndarray, clips: np.ndarray, distances: np.ndarray | None,
+                      ctn_pairs: np.ndarray | None, transitions: np.ndarray, title: str,
+                      levels: Sequence[np.ndarray] = ()) -> bytes:
+    """One PNG with four panels: distances (CTN pairs marked), embedding, transitions, levels.
+
+    Parameters
+    ----------
+    embedding : ndarray (N, d)
+    labels : ndarray (N,)
+        Primitive group of each segment.
+    clips : ndarray (N,)
+    distances : ndarray (N, N) or None
+        Geodesic distances (shown with segments in temporal order).
+    ctn_pairs : ndarray (P, 2) or None
+    transitions : ndarray (G, G)
+        Transition probabilities.
+    title : str
+    levels : sequence of ndarray (N,)
+        Group labels per meta level (primitive level first).
+    """
+    plt, fig = _figure(figsize=(15, 11))
+    n_groups = int(labels.max() + 1) if len(labels) else 0
+    cmap = plt.get_cmap("tab20" if n_groups > 10 else "tab10")
+    colors = cmap(np.arange(n_groups) % cmap.N)
+
+    ax = fig.add_subplot(2, 2, 1)
+    if distances is not None:
+        shown = np.where(np.isfinite(distances), distances, np.nan)
+        im = ax.imshow(shown, cmap="viridis", interpolation="nearest")
+        fig.colorbar(im, ax=ax, fraction=0.046, label="geodesic distance")
+        if ctn_pairs is not None and len(ctn_pairs):
+            ax.scatter(ctn_pairs[:, 1], ctn_pairs[:, 0], s=3, c="red", marker="s", label="CTN pairs")
+            ax.scatter(ctn_pairs[:, 0], ctn_pairs[:, 1], s=3, c="red", marker="s")
+            ax.legend(loc="upper right", fontsize=7, markerscale=3)
+        ax.set_title("distance matrix (segments in time order)", fontsize=10)
+    else:
+        ax.text(0.5, 0.5, "landmark embedding:\nno N x N matrix", ha="center", va="center")
+        ax.set_axis_off()
+
+    ax = fig.add_subplot(2, 2, 2, projection="3d")
+    y = embedding[:, :3] if embedding.shape[1] >= 3 else np.hstack([embedding, np.zeros((len(embedding), 3 - embedding.shape[1]))])
+    same = np.flatnonzero(clips[1:] == clips[:-1])
+    for i in same:
+        ax.plot(y[[i, i + 1], 0], y[[i, i + 1], 1], y[[i, i + 1], 2], color="0.75", lw=0.5, zorder=1)
+    ax.scatter(y[:, 0], y[:, 1], y[:, 2], c=colors[labels], s=18, depthshade=False, zorder=2)
+    ax.set_title(f"embedding (first 3 of {embedding.shape[1]} dims): {n_groups} groups, transitions in grey",
+                 fontsize=10)
+
+    ax = fig.add_subplot(2, 2, 3)
+    im = ax.imshow(transitions, cmap="magma", vmin=0, vmax=1, interpolation="nearest")
+    fig.colorbar(im, ax=ax, fraction=0.046, label="P(next group | group)")
+    ax.set_xlabel("to group")
+    ax.set_ylabel("from group")
+    ax.set_title("transition probabilities", fontsize=10)
+
+    ax = fig.add_subplot(2, 2, 4)
+    rows = list(levels) or [labels]
+    grid = np.array(rows, dtype=float)
+    ax.imshow(grid, aspect="auto", cmap="tab20", interpolation="nearest")
+    ax.set_yticks(range(len(rows)))
+    ax.set_yticklabels(["primitives"] + [f"meta level {k}" for k in range(2, len(rows) + 1)], fontsize=8)
+    ax.set_xlabel("segment (time order)")
+    for b in np.flatnonzero(clips[1:] != clips[:-1]):
+        ax.axvline(b + 0.5, color="black", lw=0.6)
+    ax.set_title("group assignments across levels (clip boundaries black)", fontsize=10)
+    fig.suptitle(title, fontsize=12)
+    return _png(plt, fig)
+
+
+def segmentation_report(clips: Sequence[str], z_curves: Sequence[np.ndarray | None], thresholds: Sequence[float | None],
+                        boundaries: Sequence[Sequence[int]], frame_rates: Sequence[float], title: str,
+                        max_clips: int = 12) -> bytes:
+    """Per clip: the z-function (if computed), its threshold and the segment boundaries."""
+    shown = list(range(min(len(clips), max_clips)))
+    plt, fig = _figure(figsize=(12, 1.8 * len(shown) + 0.8))
+    for row, k in enumerate(shown):
+        ax = fig.add_subplot(len(shown), 1, row + 1)
+        rate = frame_rates[k]
+        if z_curves[k] is not None:
+            t = np.arange(len(z_curves[k])) / rate
+            ax.plot(t, z_curves[k], lw=0.8)
+            if thresholds[k] is not None:
+                ax.axhline(thresholds[k], color="tab:red", lw=0.7, ls="--")
+        for b in boundaries[k]:
+            ax.axvline(b / rate, color="black", lw=0.6)
+        ax.set_title(f"{clips[k]}: {len(boundaries[k]) + 1} segments", fontsize=8, loc="left")
+        ax.tick_params(labelsize=7)
+    fig.suptitle(title + (f" (first {max_clips} of {len(clips)} clips)" if len(clips) > max_clips else ""), fontsize=10)
+    fig.tight_layout()
+    return _png(plt, fig)

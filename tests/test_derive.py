@@ -1,0 +1,286 @@
+"""Derive I: segmentation, time normalization, (ST-)Isomap, sweep-and-prune, meta levels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from derive.errors import DeriveError
+from derive.grouping import (
+    MetaLevels,
+    adjusted_rand_index,
+    sap_epsilon,
+    sweep_and_prune,
+    transition_model,
+    weighted_purity,
+)
+from derive.isomap import (
+    ContinuousSTIsomap,
+    PCAEmbedding,
+    SegmentedSTIsomap,
+    SpatialIsomap,
+    classical_mds,
+    knn,
+    knn_from_distances,
+    landmark_mds,
+    link_components,
+    maxmin_landmarks,
+    nontrivial_neighbors,
+    pairwise_distances,
+    segmented_ctn,
+    symmetric_graph,
+    temporal_windows,
+)
+from derive.segmentation import (
+    Interval,
+    KinematicCentroidParams,
+    ZFunctionParams,
+    segment_kinematic_centroid,
+    segment_manual,
+    segment_zfunction,
+)
+from derive.synthetic import abc_stream
+from derive.timenorm import time_normalize
+
+
+def abc_segments(seed: int, **kw):
+    angles, _, intervals, truth = abc_stream(seed=seed, **kw)
+    X = np.vstack([time_normalize(angles[a:b], [Interval("s", 0, b - a)], 20)[0] for _, a, b in intervals])
+    clips = np.array([c for c, _, _ in intervals])
+    return X, clips, truth
+
+
+def test_st_isomap_recovers_abc_structure_where_spatial_isomap_and_pca_do_not():
+    """Distal correspondence + proximal disambiguation (seed 3.3): A, B, C are each found whole."""
+    st_scores, iso_scores, pca_scores = [], [], []
+    for seed in range(6):
+        X, clips, truth = abc_segments(seed, n_cycles=60, amplitude=(0.3, 2.0), jitter=0.02)
+        Y = SegmentedSTIsomap(n_neighbors=6, c_ctn=100, c_atn=1).fit_transform(X, clips)
+        st_scores.append(adjusted_rand_index(sweep_and_prune(Y, sap_epsilon(Y, 0.1)), truth))
+        Yi = SpatialIsomap(n_neighbors=6).fit_transform(X)
+        iso_scores.append(adjusted_rand_index(sweep_and_prune(Yi, sap_epsilon(Yi, 0.1)), truth))
+        Yp = PCAEmbedding().fit_transform(X)
+        pca_scores.append(adjusted_rand_index(sweep_and_prune(Yp, sap_epsilon(Yp, 0.1)), truth))
+    assert sum(s == 1.0 for s in st_scores) >= 4, st_scores  # exact recovery on most seeds
+    assert min(st_scores) > 0.9, st_scores
+    # The baselines merge or shatter the primitives on most seeds (measured: spatial Isomap
+    # 0 of 6, PCA 2 of 6 exact).
+    assert np.mean(iso_scores) < 0.5 and np.mean(pca_scores) < 0.5, (iso_scores, pca_scores)
+    assert np.mean(st_scores) > np.mean(pca_scores) + 0.4
+
+
+def test_sctn_pairs_follow_the_definition():
+    # nbhd(0) = {2}, nbhd(1) = {3}: 0 and 2 are SCTN because 1 = 0+1 and 3 = 2+1 are neighbours.
+    neighbors = np.array([[2], [3], [0], [1], [0]])
+    clips = np.array([0, 0, 0, 0, 1])
+    assert segmented_ctn(neighbors, clips).tolist() == [[0, 2]]
+    # Across a clip boundary there is no "next" segment.
+    assert segmented_ctn(neighbors, np.array([0, 1, 0, 1, 2])).tolist() == []
+
+
+def test_ctn_components_collapse_under_shortest_paths():
+    X, clips, truth = abc_segments(2, n_cycles=20, amplitude=(0.5, 2.0), jitter=0.02)
+    model = SegmentedSTIsomap(n_neighbors=6, c_ctn=1000).fit(X, clips)
+    pairs = model.ctn_pairs_
+    assert len(pairs) and np.all(truth[pairs[:, 0]] == truth[pairs[:, 1]])  # no false correspondences
+    D = model.dist_matrix_
+    ctn_d = D[pairs[:, 0], pairs[:, 1]]
+    assert np.median(ctn_d) < 0.05 * np.median(model.input_distances_[pairs[:, 0], pairs[:, 1]])
+    assert model.residual_variance_ < 0.5 and model.n_graph_components_ == 1
+
+
+def test_knn_matches_brute_force_and_rejects_k_ge_n():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(300, 40))
+    i1, d1 = knn(X, 7, block=64)
+    i2, d2 = knn_from_distances(pairwise_distances(X), 7)
+    assert (i1 == i2).all() and np.allclose(d1, d2)
+    with pytest.raises(DeriveError, match="smaller than the number of points"):
+        knn(X[:5], 5)
+
+
+def test_classical_mds_recovers_euclidean_configuration():
+    rng = np.random.default_rng(1)
+    P = rng.normal(size=(600, 3)) * [5, 2, 1]
+    Y, w = classical_mds(pairwise_distances(P), 3)
+    assert np.allclose(pairwise_distances(Y), pairwise_distances(P), atol=1e-6)
+    assert w[0] > w[1] > w[2] > 0
+
+
+def test_landmark_mds_matches_exact_mds():
+    rng = np.random.default_rng(2)
+    P = np.cumsum(rng.normal(size=(1500, 4)), axis=0)
+    D = pairwise_distances(P)
+    rows = np.repeat(np.arange(len(P)), 8)
+    idx, dist = knn(P, 8)
+    graph, _, _ = link_components(symmetric_graph(len(P), rows, idx.ravel(), dist.ravel()), X=P)
+    lm, lmd = maxmin_landmarks(graph, 150, seed=0)
+    assert len(set(lm.tolist())) == 150
+    Yl, _ = landmark_mds(lmd, lm, 3)
+    from scipy.sparse.csgraph import dijkstra
+
+    Ye, _ = classical_mds(dijkstra(graph, directed=False), 3)
+    for k in range(2):
+        assert abs(np.corrcoef(Yl[:, k], Ye[:, k])[0, 1]) > 0.99
+    assert D.shape == (1500, 1500)
+
+
+def test_disconnected_spatial_isomap_is_linked_or_separated_never_nan():
+    rng = np.random.default_rng(3)
+    X = np.vstack([rng.normal(size=(60, 5)), rng.normal(size=(60, 5)) + 100.0])
+    linked = SpatialIsomap(n_neighbors=5, n_components=3).fit(X)
+    assert linked.n_graph_components_ == 2 and len(linked.linked_edges_) == 1
+    assert np.isfinite(linked.embedding_).all()
+    separate = SpatialIsomap(n_neighbors=5, n_components=3, components="separate").fit(X)
+    assert separate.n_graph_components_ == 2 and np.isfinite(separate.embedding_).all()
+    labels = sweep_and_prune(separate.embedding_, sap_epsilon(separate.embedding_, 0.05))
+    assert adjusted_rand_index(labels, np.repeat([0, 1], 60)) == 1.0
+
+
+def test_st_isomap_over_several_clips_reports_components():
+    X, clips, _ = abc_segments(0, n_cycles=6, n_clips=3, amplitude=(0.5, 2.0))
+    model = SegmentedSTIsomap(n_neighbors=3).fit(X, clips)
+    assert model.n_graph_components_ >= 1 and np.isfinite(model.embedding_).all()
+    atn = model.atn_pairs_
+    assert np.all(clips[atn[:, 0]] == clips[atn[:, 1]])  # no ATN across clips
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.zeros((3, 4)), "need more segments than neighbours"),
+    (np.full((20, 4), np.nan), "NaN"),
+    (np.zeros(10), "2-D"),
+])
+def test_bad_input_to_embeddings(bad, match):
+    with pytest.raises(DeriveError, match=match):
+        SegmentedSTIsomap(n_neighbors=5).fit(bad)
+
+
+def test_motionless_input_does_not_produce_garbage():
+    X = np.zeros((30, 6))
+    model = SegmentedSTIsomap(n_neighbors=4).fit(X)
+    assert np.isfinite(model.embedding_).all() and np.allclose(model.embedding_, 0)
+    labels = sweep_and_prune(model.embedding_, sap_epsilon(model.embedding_, 0.01))
+    assert labels.max() == 0  # one group, not N
+
+
+def test_sweep_and_prune_splits_on_gaps_in_any_axis_and_repeats():
+    Y = np.array([[0, 0], [0.1, 0], [0.2, 5], [0.3, 5.1], [10, 0], [10.1, 5]])
+    labels = sweep_and_prune(Y, 1.0)
+    assert labels.tolist() == [0, 0, 1, 1, 2, 3]
+    assert sap_epsilon(Y, 0.01) == pytest.approx(0.01 * np.hypot(10.1, 5.1))
+    assert sap_epsilon(Y, eps=0.3) == 0.3
+
+
+def test_transition_model_counts_only_within_clips():
+    labels = np.array([0, 1, 2, 0, 1, 0, 1])
+    clips = np.array([0, 0, 0, 0, 0, 1, 1])
+    tm = transition_model(labels, clips)
+    assert tm.counts.tolist() == [[0, 3, 0], [0, 0, 1], [1, 0, 0]]
+    assert np.allclose(tm.probabilities.sum(axis=1), 1.0)
+    assert np.allclose(tm.initial, [3 / 7, 3 / 7, 1 / 7])
+
+
+def test_meta_levels_keep_groups_whole_and_report_convergence():
+    X, clips, truth = abc_segments(2, n_cycles=20, amplitude=(0.5, 2.0), jitter=0.02)
+    Y = SegmentedSTIsomap(n_neighbors=6, c_ctn=100).fit_transform(X, clips)
+    labels = sweep_and_prune(Y, sap_epsilon(Y, 0.02))
+    meta = MetaLevels(n_levels=3).fit(Y, labels, clips)
+    previous = labels
+    for level in meta.levels_:
+        for g in np.unique(previous):  # every lower group falls entirely in one upper group
+            assert len(np.unique(level.labels[previous == g])) == 1
+        assert level.n_groups <= len(np.unique(previous))
+        previous = level.labels
+    assert meta.levels_[-1].converged == meta.converged_
+
+
+def test_time_normalization_shapes_and_values():
+    t = np.linspace(0, 1, 50)
+    values = np.stack([np.sin(2 * np.pi * t), t], axis=1)
+    matrix, names = time_normalize(values, [Interval("c", 0, 25), Interval("c", 25, 50)], 10, ["a", "b"])
+    assert matrix.shape == (2, 20) and names[:3] == ["a@0", "b@0", "a@1"]
+    assert matrix[0, 0] == pytest.approx(values[0, 0]) and matrix[1, -1] == pytest.approx(values[49, 1])
+    with pytest.raises(DeriveError, match="1 frame"):
+        time_normalize(values, [Interval("c", 3, 4)], 10)
+
+
+def test_zfunction_segmentation_finds_pauses():
+    rate = 60.0
+    t = np.arange(0, 6, 1 / rate)
+    # Three strokes separated by stillness.
+    motion = np.where((t % 2) < 1.0, np.sin(np.pi * (t % 2)) ** 2, 0.0)
+    angles = np.stack([np.cumsum(motion) / rate, np.zeros_like(t)], axis=1)
+    intervals, z, threshold = segment_zfunction("c", angles, rate, ZFunctionParams(lowpass_hz=5.0))
+    assert 5 <= len(intervals) <= 7 and threshold == pytest.approx(2 * z.mean())
+    assert intervals[0].start == 0 and intervals[-1].end == len(t)
+    still, _, _ = segment_zfunction("still", np.zeros((100, 3)), rate)
+    assert [(iv.start, iv.end) for iv in still] == [(0, 100)]
+    with pytest.raises(DeriveError, match="NaN"):
+        segment_zfunction("nan", np.full((50, 2), np.nan), rate)
+
+
+def test_kinematic_centroid_segmentation_places_boundaries_at_swing_ends():
+    rate = 30.0
+    n = 300
+    t = np.arange(n)
+    swing = 0.4 * np.abs(np.sin(np.pi * t / 60))  # out (frames 0-30) and back (30-60), repeated
+    shoulder = np.zeros((n, 3))
+    elbow = np.stack([swing, np.zeros(n), np.zeros(n)], axis=1)
+    wrist = 2 * elbow
+    pos = {"right_shoulder": shoulder, "right_elbow": elbow, "right_wrist": wrist}
+    params = KinematicCentroidParams(substructures=["right_arm"], tau=0.1, epsilon=10)
+    intervals = segment_kinematic_centroid("c", pos, rate, params)
+    cuts = [iv.start for iv in intervals[1:]]
+    # A boundary ends every swing: at each extreme out (frames 30, 90, ...) and back at rest (60, ...).
+    assert cuts == list(range(30, n, 30))
+    with pytest.raises(DeriveError, match="needs joints"):
+        segment_kinematic_centroid("c", pos, rate, KinematicCentroidParams(substructures=["left_arm"]))
+
+
+def test_manual_segments_checked_against_clip():
+    from ingest import Segment
+
+    assert segment_manual("c", 100, [Segment(0, 50), Segment(50, 100)])[1] == Interval("c", 50, 100)
+    with pytest.raises(DeriveError, match="past"):
+        segment_manual("c", 80, [Segment(0, 90)])
+
+
+def test_continuous_st_isomap_exact_and_landmark():
+    angles, clip_of_frame, intervals, truth = abc_stream(n_cycles=8, frames_per_segment=30, amplitude=(0.5, 2.0),
+                                                          jitter=0.02, seed=4)
+    frame_truth = np.concatenate([np.full(b - a, t) for (_, a, b), t in zip(intervals, truth, strict=True)])
+    exact = ContinuousSTIsomap(n_neighbors=5, n_components=5, window=4, eps_tv=10, exact_max=10_000).fit(
+        angles, clip_of_frame)
+    assert exact.dist_matrix_ is not None and np.isfinite(exact.embedding_).all()
+    assert len(exact.ctn_pairs_) > 0
+    # KNTN never pairs a frame with its own temporal vicinity.
+    p = exact.ctn_pairs_
+    assert np.all(np.abs(p[:, 0] - p[:, 1]) >= 10)
+    lm = ContinuousSTIsomap(n_neighbors=5, n_components=5, window=4, eps_tv=10, landmarks=120, exact_max=100).fit(
+        angles, clip_of_frame)
+    assert lm.dist_matrix_ is None and lm.landmark_distances_.shape == (120, len(angles))
+    for k in range(2):
+        assert abs(np.corrcoef(lm.embedding_[:, k], exact.embedding_[:, k])[0, 1]) > 0.95
+    assert weighted_purity(frame_truth, frame_truth) == 1.0
+
+
+def test_temporal_windows_clamp_at_clip_ends():
+    X = np.arange(10, dtype=float)[:, None]
+    clips = np.array([0] * 5 + [1] * 5)
+    W = temporal_windows(X, clips, 1)
+    assert W[0].tolist() == [0, 0, 1] and W[4].tolist() == [3, 4, 4] and W[5].tolist() == [5, 5, 6]
+
+
+def test_nontrivial_neighbours_drop_temporal_vicinity_matches():
+    clips = np.zeros(40, dtype=int)
+    cand = np.array([[1, 2, 20, 21, 30]] + [[0, 1, 2, 3, 4]] * 39)
+    dist = np.array([[0.1, 0.2, 0.3, 0.35, 0.5]] + [[1, 1, 1, 1, 1]] * 39, dtype=float)
+    pairs, _ = nontrivial_neighbors(cand[:1], dist[:1], clips, 2, eps_tv=5)
+    # 1 and 2 are in 0's own vicinity; 21 is trivial next to the closer 20; so 20 and 30.
+    assert pairs.tolist() == [[0, 20], [0, 30]]
+
+
+def test_purity_and_ari():
+    assert weighted_purity(np.array([0, 0, 1, 1]), np.array([5, 5, 6, 7])) == 0.75
+    assert adjusted_rand_index(np.array([0, 0, 1, 1]), np.array([1, 1, 0, 0])) == 1.0
+    assert abs(adjusted_rand_index(np.array([0, 1, 0, 1]), np.array([0, 0, 1, 1]))) < 0.6
