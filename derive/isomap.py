@@ -120,31 +120,28 @@ def symmetric_graph(n: int, rows, cols, weights) -> csr_matrix:
 
 def link_components(graph: csr_matrix, X: np.ndarray | None = None, D: np.ndarray | None = None
                     ) -> tuple[csr_matrix, int, list[tuple[int, int]]]:
-    """Connect a graph's components by their shortest Euclidean edges.
+    """Connect a graph's components: every pair of components gets its shortest Euclidean
+    edge (as scikit-learn's Isomap does), so no geodesic has to detour through a third one.
 
     Returns the connected graph, the number of components before, and the added edges.
     """
     n_comp, labels = connected_components(graph, directed=False)
     if n_comp == 1:
         return graph, 1, []
-    added = []
-    g = graph.tolil()
-    while True:
-        n_now, labels = connected_components(g.tocsr(), directed=False)
-        if n_now == 1:
-            break
-        sizes = np.bincount(labels)
-        main = int(np.argmax(sizes))
-        inside = np.flatnonzero(labels == main)
-        outside = np.flatnonzero(labels != main)
-        d = D[np.ix_(inside, outside)] if D is not None else pairwise_distances(X[inside], X[outside])
-        i, j = np.unravel_index(int(np.argmin(d)), d.shape)
-        a, b = int(inside[i]), int(outside[j])
-        w = max(float(d[i, j]), 1e-12)
-        g[a, b] = w
-        g[b, a] = w
-        added.append((a, b))
-    return g.tocsr(), n_comp, added
+    members = [np.flatnonzero(labels == c) for c in range(n_comp)]
+    rows, cols, weights = [], [], []
+    for a in range(n_comp):
+        for b in range(a + 1, n_comp):
+            ia, ib = members[a], members[b]
+            d = D[np.ix_(ia, ib)] if D is not None else pairwise_distances(X[ia], X[ib])
+            i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+            rows.append(int(ia[i]))
+            cols.append(int(ib[j]))
+            weights.append(float(d[i, j]))
+    coo = graph.tocoo()
+    linked = symmetric_graph(graph.shape[0], np.concatenate([coo.row, rows]), np.concatenate([coo.col, cols]),
+                             np.concatenate([coo.data, weights]))
+    return linked, n_comp, list(zip(rows, cols, strict=True))
 
 
 def _fix_signs(vectors: np.ndarray) -> np.ndarray:

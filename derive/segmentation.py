@@ -51,22 +51,17 @@ def _check_lengths(n_frames: int, clip: str, min_frames: int = 2) -> None:
 
 
 def intervals_from_boundaries(clip: str, n_frames: int, boundaries: Sequence[int], min_length: int = 1) -> list[Interval]:
-    """Intervals between sorted boundary frames (clip start and end added), short ones merged.
+    """Intervals between boundary frames (clip start and end added).
 
-    A segment shorter than ``min_length`` frames is merged into the segment before it (or
-    after it, for the first one).
+    A boundary closer than ``min_length`` frames to the previous kept one (or to the clip's
+    end) is dropped, so no segment is shorter than ``min_length`` (unless the clip is).
     """
-    cuts = sorted({int(b) for b in boundaries if 0 < b < n_frames})
-    edges = [0, *cuts, n_frames]
-    merged = [edges[0]]
-    for e in edges[1:]:
-        if e - merged[-1] < min_length and len(merged) > 1 and e != n_frames:
-            continue
-        if e - merged[-1] < min_length and e == n_frames and len(merged) > 1:
-            merged[-1] = e
-            continue
-        merged.append(e)
-    return [Interval(clip, a, b) for a, b in zip(merged[:-1], merged[1:], strict=True) if b > a]
+    kept = [0]
+    for cut in sorted({int(b) for b in boundaries if 0 < b < n_frames}):
+        if cut - kept[-1] >= min_length and n_frames - cut >= min_length:
+            kept.append(cut)
+    edges = [*kept, n_frames]
+    return [Interval(clip, a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
 
 def segment_manual(clip: str, n_frames: int, segments: Sequence) -> list[Interval]:

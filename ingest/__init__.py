@@ -33,6 +33,7 @@ from .errors import (
 )
 from .features import (
     FeatureView,
+    canonical_joint_positions,
     exponential_map,
     feature_view,
     features_to_table,
@@ -59,7 +60,7 @@ __all__ = [
     "BvhSyntaxError", "DeepMimicError", "EndSite", "FeatureView", "IngestError",
     "ManifestError", "Motion", "MotionError", "NormalizeParams", "NotTextError", "SegFileError",
     "Segment", "Skeleton", "SkeletonFamily", "UnsupportedError", "bvh_to_motion",
-    "canonical_names", "check_segments", "continuous_quaternions", "deepmimic_clips",
+    "canonical_joint_positions", "canonical_names", "check_segments", "continuous_quaternions", "deepmimic_clips",
     "detect_family", "drop_global_motion", "exponential_map", "feature_view", "features_to_table", "table_to_features", "format_bvh",
     "format_seg", "humanoid_skeleton", "labels_for", "load_bvh", "motion_to_bvh",
     "motion_to_table", "normalize", "parse_bvh", "parse_deepmimic", "parse_seg",

@@ -159,3 +159,16 @@ def table_to_features(table) -> FeatureView:
                    for n in meta["end_effector_names"]], axis=1) if meta["end_effector_names"] \
         else np.zeros((table.num_rows, 0, 3))
     return FeatureView(values, meta["dof_names"], ee, meta["end_effector_names"], meta["frame_rate"])
+
+
+def canonical_joint_positions(motion: Motion) -> dict[str, np.ndarray]:
+    """World positions (F, 3) by canonical joint name, for every joint that has one (joints
+    of an unknown skeleton keep their names)."""
+    pos = motion.joint_positions()
+    names = motion.skeleton.names
+    family = family_of(names, motion.metadata)
+    if motion.metadata.get("canonical_names") or family is None:
+        mapping = {n: n for n in names}
+    else:
+        mapping = {src: canon for src, canon in family.canonical.items() if src in names}
+    return {canon: pos[:, names.index(src)] for src, canon in mapping.items()}

@@ -130,6 +130,8 @@ def test_disconnected_spatial_isomap_is_linked_or_separated_never_nan():
     X = np.vstack([rng.normal(size=(60, 5)), rng.normal(size=(60, 5)) + 100.0])
     linked = SpatialIsomap(n_neighbors=5, n_components=3).fit(X)
     assert linked.n_graph_components_ == 2 and len(linked.linked_edges_) == 1
+    three = SpatialIsomap(n_neighbors=5, n_components=3).fit(np.vstack([X, rng.normal(size=(60, 5)) - 100.0]))
+    assert three.n_graph_components_ == 3 and len(three.linked_edges_) == 3  # every pair of components
     assert np.isfinite(linked.embedding_).all()
     separate = SpatialIsomap(n_neighbors=5, n_components=3, components="separate").fit(X)
     assert separate.n_graph_components_ == 2 and np.isfinite(separate.embedding_).all()

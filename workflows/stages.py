@@ -15,6 +15,7 @@ import pyarrow as pa
 from ingest import (
     NormalizeParams,
     bvh_to_motion,
+    canonical_joint_positions,
     feature_view,
     features_to_table,
     normalize,
@@ -209,20 +210,6 @@ class SegmentParams:
     min_length: int = 5
 
 
-def _canonical_positions(motion) -> dict:
-    """World positions by canonical joint name (for kinematic substructures)."""
-    from ingest.skeletons import family_of
-
-    pos = motion.joint_positions()
-    family = family_of(motion.skeleton.names, motion.metadata)
-    names = motion.skeleton.names
-    if motion.metadata.get("canonical_names") or family is None:
-        mapping = {n: n for n in names}
-    else:
-        mapping = {s: c for s, c in family.canonical.items() if s in names}
-    return {canon: pos[:, names.index(src)] for src, canon in mapping.items()}
-
-
 @stage("segment_motion", inputs={"motion": "motion"}, outputs={"segments": "segments"},
        params=SegmentParams, version="1")
 def segment_motion(*, motion, params: SegmentParams, ctx: StageContext) -> dict:
@@ -246,7 +233,7 @@ def segment_motion(*, motion, params: SegmentParams, ctx: StageContext) -> dict:
         kp = KinematicCentroidParams(list(params.substructures), params.tau, params.epsilon, params.min_length,
                                      params.idle_pass)
         ee = feature_view(motion).end_effectors if params.idle_pass else None
-        intervals = segment_kinematic_centroid(clip, _canonical_positions(motion), motion.frame_rate, kp, ee)
+        intervals = segment_kinematic_centroid(clip, canonical_joint_positions(motion), motion.frame_rate, kp, ee)
     else:
         from derive.errors import DeriveError
 
