@@ -286,3 +286,13 @@ def test_purity_and_ari():
     assert weighted_purity(np.array([0, 0, 1, 1]), np.array([5, 5, 6, 7])) == 0.75
     assert adjusted_rand_index(np.array([0, 0, 1, 1]), np.array([1, 1, 0, 0])) == 1.0
     assert abs(adjusted_rand_index(np.array([0, 1, 0, 1]), np.array([0, 0, 1, 1]))) < 0.6
+
+
+def test_clip_shorter_than_a_window_is_clamped_not_an_error():
+    rng = np.random.default_rng(5)
+    X = np.cumsum(rng.normal(size=(203, 4)), axis=0)
+    clips = np.array([0] * 100 + [1] * 3 + [2] * 100)  # the middle clip is shorter than the window
+    model = ContinuousSTIsomap(n_neighbors=4, n_components=3, window=5, eps_tv=5).fit(X, clips)
+    assert np.isfinite(model.embedding_).all()
+    W = temporal_windows(X, clips, 5)
+    assert np.array_equal(W[100].reshape(11, 4)[0], X[100]) and np.array_equal(W[102].reshape(11, 4)[-1], X[102])

@@ -251,3 +251,38 @@ def test_derive_workflow_on_real_takes(cat, dask_client):
     again = run_workflow(cat, load_workflow("derive", ["groups.c_sap=0.05", "embedding.method=pca"]), "cmu131",
                          client=dask_client)
     assert {s.stage for s in again.slots if s.status == "done"} == {"embedding", "groups"}
+
+
+def test_manual_segmentation_through_seg_files(cat, dask_client, tmp_path):
+    from ingest import Segment, write_seg
+    from ingest.samples import sample_paths
+    from workflows import load_workflow
+    from workflows.ingest import ingest_paths
+
+    takes = sample_paths()[:2]
+    for take in takes:
+        write_seg([Segment(s, s + 100) for s in range(0, 900, 100)], tmp_path / f"{take.stem}.seg")
+    (tmp_path / "bad.seg").write_text("10 5\n")
+    report = ingest_paths(cat, [*takes, tmp_path / "131_01.seg", tmp_path / "131_02.seg", tmp_path / "bad.seg"],
+                          "manual", client=dask_client)
+    assert [p for p, _ in report.failed] == [str(tmp_path / "bad.seg")] and "start < end" in report.failed[0][1]
+    assert {a.name for a in cat.ls("manual", kind="seg")} == {"131_01.seg", "131_02.seg"}
+    result = run_workflow(cat, load_workflow("derive-manual", ["groups.c_sap=0.05"]), "manual", client=dask_client)
+    assert result.status == "succeeded"
+    rows = cat.sql("SELECT _member, count(*) AS n, max(\"end\") AS e FROM segments GROUP BY 1 ORDER BY 1").to_pylist()
+    assert rows == [{"_member": "131_01", "n": 9, "e": 900}, {"_member": "131_02", "n": 9, "e": 900}]
+    assert cat.get("manual/embedding.embedding").metadata["segments"] == 18
+
+
+def test_continuous_embedding_workflow(cat, dask_client):
+    from ingest.samples import sample_paths
+    from workflows import load_workflow
+    from workflows.ingest import ingest_paths
+
+    ingest_paths(cat, sample_paths()[:1], "cont", client=dask_client, overrides=["motion.frame_rate=30"])
+    result = run_workflow(cat, load_workflow("derive-continuous", ["frames.exact_max=100", "frames.landmarks=60"]),
+                          "cont", client=dask_client)
+    art = cat.get("cont/frames.embedding")
+    assert result.status == "succeeded" and art.metadata["landmarks"] == 60
+    assert art.metadata["frames"] == 249 and art.metadata["ctn_pairs"] > 0
+    assert cat.sql("SELECT count(*) AS n FROM frame_embedding").to_pylist() == [{"n": 249}]

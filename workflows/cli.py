@@ -261,10 +261,10 @@ def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no
         report = ingest_paths(cat, paths, dataset, overrides=overrides, manifest=manifest, scheduler=scheduler,
                               workers=workers, progress=None if dry_run else progress, dry_run=dry_run)
     if as_json:
-        _json(dict(run_id=report.result.run_id if report.result else None,
+        _json(dict(run_id=report.result.run_id if report.result and not report.result.dry_run else None,
                    ingested=[dict(path=p, motion=r, cached=c) for p, r, c in report.ingested],
                    failed=[dict(path=p, error=e) for p, e in report.failed]))
-    elif dry_run:
+    elif dry_run and report.result is not None:
         _print_result(report.result, "ingest")
     else:
         new = sum(1 for _, _, c in report.ingested if not c)

@@ -21,8 +21,9 @@ from .errors import WorkflowError
 from .runner import Item, RunResult, run_workflow
 from .spec import load_workflow
 
-SOURCE_SUFFIXES = {".bvh": "bvh", ".txt": "deepmimic", ".json": "deepmimic"}
-MEDIA_TYPES = {"bvh": "text/plain; format=bvh", "deepmimic": "application/json; format=deepmimic"}
+SOURCE_SUFFIXES = {".bvh": "bvh", ".txt": "deepmimic", ".json": "deepmimic", ".seg": "seg"}
+MEDIA_TYPES = {"bvh": "text/plain; format=bvh", "deepmimic": "application/json; format=deepmimic",
+               "seg": "text/plain; format=seg"}
 
 
 @dataclass
@@ -37,22 +38,22 @@ class IngestReport:
 def collect_sources(paths: Sequence[str | os.PathLike]) -> list[tuple[Path, str]]:
     """Files to ingest with their kinds: given files, and folders searched recursively.
 
-    In folders, ``*.bvh`` files are taken, and ``humanoid3d_*.txt`` (DeepMimic clips);
-    a file named explicitly is taken by its suffix.
+    In folders, ``*.bvh`` and ``*.seg`` files are taken, and ``humanoid3d_*.txt`` (DeepMimic
+    clips); a file named explicitly is taken by its suffix.
     """
     out: list[tuple[Path, str]] = []
     for raw in paths:
         path = Path(raw)
         if path.is_dir():
             for p in sorted(path.rglob("*")):
-                if p.is_file() and p.suffix.lower() == ".bvh":
-                    out.append((p, "bvh"))
+                if p.is_file() and p.suffix.lower() in (".bvh", ".seg"):
+                    out.append((p, p.suffix.lower()[1:]))
                 elif p.is_file() and p.suffix.lower() == ".txt" and p.name.startswith("humanoid3d_"):
                     out.append((p, "deepmimic"))
         elif path.is_file():
             kind = SOURCE_SUFFIXES.get(path.suffix.lower())
             if kind is None:
-                raise WorkflowError(f"{path}: not a source file pdbv ingests (.bvh, DeepMimic .txt/.json)")
+                raise WorkflowError(f"{path}: not a source file pdbv ingests (.bvh, .seg, DeepMimic .txt/.json)")
             out.append((path, kind))
         else:
             raise WorkflowError(f"{path}: no such file or folder")
@@ -96,7 +97,14 @@ def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str,
     ``normalize_source`` stage (units, frame_rate, dofs, joints, global_motion, canonical).
     """
     wf = load_workflow("ingest", overrides)
-    sources = collect_sources(paths)
+    collected = collect_sources(paths)
+    seg_files = [p for p, kind in collected if kind == "seg"]
+    sources = [(p, kind) for p, kind in collected if kind != "seg"]
+    report_segs = _ingest_seg_files(cat, seg_files, dataset, dry_run)
+    if not sources:
+        report = IngestReport(None)
+        report.ingested, report.failed = report_segs
+        return report
     names = member_names([p for p, _ in sources])
     labels = read_manifest(manifest) if manifest else {}
     items: list[Item] = []
@@ -121,6 +129,7 @@ def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str,
                           dry_run=dry_run, keep_going=True, progress=progress,
                           run_parameters={"paths": [str(p) for p in paths], "overrides": list(overrides)})
     report = IngestReport(result)
+    report.ingested, report.failed = list(report_segs[0]), list(report_segs[1])
     by_member = {i.member: i for i in items}
     for slot in result.slots:
         item = by_member[slot.member]
@@ -133,3 +142,27 @@ def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str,
     if not dry_run:
         cat.discard_unreferenced(i.digest for i in items if i.artifact is None)
     return report
+
+
+def _ingest_seg_files(cat: Catalog, files: Sequence[Path], dataset: str, dry_run: bool) -> tuple[list, list]:
+    """Validate and register manual segmentation files as ``<member>.seg`` artifacts (their
+    member is the file stem, which should be the stem of the motion they segment)."""
+    from ingest import IngestError, parse_seg
+
+    ingested, failed = [], []
+    for path, member in zip(files, member_names(files), strict=True):
+        data = path.read_bytes()
+        try:
+            segments = parse_seg(data, source=str(path))
+        except IngestError as exc:
+            failed.append((str(path), f"{type(exc).__name__}: {exc}"))
+            continue
+        if dry_run:
+            ingested.append((str(path), None, False))
+            continue
+        before = {a.digest for a in cat.ls(dataset, name=f"{member}.seg")}
+        art = cat.put_bytes(dataset, f"{member}.seg", data, kind="seg", media_type=MEDIA_TYPES["seg"], member=member,
+                            producer="pdbv ingest",
+                            metadata={"source_path": str(path), "segments": len(segments)})
+        ingested.append((str(path), art.ref, art.digest in before))
+    return ingested, failed

@@ -238,13 +238,41 @@ def segment_motion(*, motion, params: SegmentParams, ctx: StageContext) -> dict:
         from derive.errors import DeriveError
 
         raise DeriveError(f"unknown segmentation method {params.method!r} (zfunction, kinematic-centroid)")
-    table = pa.table({
-        "clip": [iv.clip for iv in intervals], "start": [iv.start for iv in intervals],
-        "end": [iv.end for iv in intervals], "method": [params.method] * len(intervals),
-    })
+    from dataclasses import asdict
+
+    table = _segments_table(intervals, params.method, asdict(params))
     meta = {"table": "segments", "segments": len(intervals), "frames": motion.n_frames,
             "mean_length": float(np.mean([iv.length for iv in intervals])), **extra}
     return {"segments": Output(table, meta)}
+
+
+@dataclass
+class ManualSegmentParams:
+    """Options of ``segment_manual``: none; the ``.seg`` file is the segmentation."""
+
+
+@stage("segment_manual", inputs={"motion": "motion", "seg": "seg"}, outputs={"segments": "segments"},
+       params=ManualSegmentParams, version="1")
+def segment_manual_stage(*, motion, seg: bytes, params, ctx: StageContext) -> dict:
+    """Segments from a manual ``.seg`` file (seed 4.2.1), checked against the clip's frames."""
+    from derive.segmentation import segment_manual
+    from ingest import parse_seg
+
+    source = ctx.input_metadata["seg"].get("source_path", ctx.input_names["seg"])
+    intervals = segment_manual(ctx.member or "clip", motion.n_frames, parse_seg(seg, source=source))
+    return {"segments": Output(_segments_table(intervals, "manual"),
+                               {"table": "segments", "segments": len(intervals), "frames": motion.n_frames,
+                                "mean_length": float(np.mean([iv.length for iv in intervals]))})}
+
+
+def _segments_table(intervals, method: str, parameters: dict | None = None) -> pa.Table:
+    import json
+
+    return pa.table({
+        "clip": [iv.clip for iv in intervals], "start": [iv.start for iv in intervals],
+        "end": [iv.end for iv in intervals], "method": [method] * len(intervals),
+        "parameters": [json.dumps(parameters or {}, sort_keys=True)] * len(intervals),
+    })
 
 
 @dataclass
@@ -411,3 +439,67 @@ def group_segments(*, embedding, distances, params: GroupParams, ctx: StageConte
                                   pa.table({"level": [], "from_group": [], "to_group": [], "count": [], "probability": []}),
                                   {"table": "transitions"}),
             "report": Output(png, {"primitives": int(labels.max() + 1)}, media_type="image/png")}
+
+
+@dataclass
+class FrameEmbedParams:
+    """Options of ``embed_frames``: sequentially continuous ST-Isomap (seed 3.3.4).
+
+    Attributes
+    ----------
+    dofs : str
+    include_root : bool
+    n_neighbors, n_components, window, eps_tv, c_ctn, c_atn :
+        See ``derive.isomap.ContinuousSTIsomap``.
+    landmarks : str or int
+        ``auto`` or a number of MaxMin landmarks (above ``exact_max`` frames).
+    exact_max : int
+    store_distances : bool
+        Keep the (landmark) geodesic distances in the ``distances`` artifact (M x N floats).
+    """
+
+    dofs: str = "upper-body"
+    include_root: bool = False
+    n_neighbors: int = 5
+    n_components: int = 15
+    window: int = 5
+    eps_tv: int = 15
+    c_ctn: float = 10.0
+    c_atn: float = 1.0
+    landmarks: str | int = "auto"
+    exact_max: int = 3000
+    store_distances: bool = False
+
+
+@stage("embed_frames", inputs={"motions": "list[motion]"}, outputs={"embedding": "embedding", "distances": "array"},
+       params=FrameEmbedParams, version="1")
+def embed_frames(*, motions: list, params: FrameEmbedParams, ctx: StageContext) -> dict:
+    """Embed every frame of the dataset (one stream; clips are hard boundaries) with
+    sequentially continuous ST-Isomap and Landmark MDS."""
+    from derive.isomap import ContinuousSTIsomap
+
+    parts, clip_col, frame_col = [], [], []
+    for member, motion in sorted(_by_member(ctx, "motions", motions).items()):
+        joints = preset_joints(motion.skeleton, params.dofs, motion.metadata)
+        view = feature_view(motion, joints=joints, include_root=params.include_root)
+        parts.append(view.values)
+        clip_col += [member] * len(view.values)
+        frame_col += list(range(len(view.values)))
+    X = np.vstack(parts)
+    clips = np.array(clip_col)
+    landmarks = params.landmarks if params.landmarks == "auto" else int(params.landmarks)
+    model = ContinuousSTIsomap(params.n_neighbors, params.n_components, params.window, params.eps_tv, params.c_ctn,
+                               params.c_atn, landmarks, params.exact_max).fit(X, clips)
+    Y = model.embedding_
+    cols = {"frame": frame_col, "clip": clip_col, **{f"y{k}": Y[:, k] for k in range(Y.shape[1])}}
+    meta = {"table": "frame_embedding", "method": "continuous-st-isomap", "frames": int(len(Y)),
+            "eigenvalues": [float(v) for v in model.eigenvalues_], "residual_variance": float(model.residual_variance_),
+            "graph_components": int(model.n_graph_components_), "ctn_pairs": int(len(model.ctn_pairs_)),
+            "landmarks": None if model.landmark_indices_ is None else int(len(model.landmark_indices_))}
+    arrays = {"eigenvalues": np.asarray(model.eigenvalues_), "ctn_pairs": model.ctn_pairs_}
+    if model.landmark_indices_ is not None:
+        arrays["landmarks"] = model.landmark_indices_
+    if params.store_distances:
+        arrays["geodesic" if model.dist_matrix_ is not None else "landmark_distances"] = (
+            model.dist_matrix_ if model.dist_matrix_ is not None else model.landmark_distances_)
+    return {"embedding": Output(pa.table(cols), meta), "distances": Output(arrays, {"method": "continuous-st-isomap"})}
