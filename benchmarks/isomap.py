@@ -54,13 +54,15 @@ def main() -> None:
         t_iso, ours = timed(SpatialIsomap(n_neighbors=10, n_components=15), X)
         t_lm, _ = timed(SpatialIsomap(n_neighbors=10, n_components=15, landmarks=500), X)
         t_st, _ = timed(SegmentedSTIsomap(n_neighbors=10, n_components=15), X, clips)
+        t_stl, _ = timed(SegmentedSTIsomap(n_neighbors=10, n_components=15, landmarks=500), X, clips)
         # Same answer as scikit-learn (up to sign and rotation within equal eigenvalues).
         agree = min(abs(np.corrcoef(sk.embedding_[:, k], ours.embedding_[:, k])[0, 1]) for k in range(3))
-        rows.append([n, f"{t_sk:.2f}", f"{t_ska:.2f}", f"{t_iso:.2f}", f"{t_lm:.2f}", f"{t_st:.2f}",
-                     f"{t_sk / t_iso:.1f}x", f"{t_sk / t_lm:.1f}x", f"{agree:.4f}"])
+        rows.append([n, f"{t_sk:.2f}", f"{t_ska:.2f}", f"{t_iso:.2f}", f"{t_lm:.2f}", f"{t_st:.2f}", f"{t_stl:.2f}",
+                     f"{t_sk / t_iso:.1f}x", f"{t_sk / t_lm:.1f}x", f"{t_sk / t_stl:.1f}x", f"{agree:.4f}"])
     print_table("Isomap, K=10, 15 components, dimension 300 (seconds; speed-up against sklearn defaults)",
                 ["N", "sklearn default", "sklearn arpack", "pdbv isomap", "pdbv L-isomap(500)", "pdbv ST-isomap",
-                 "vs default", "L vs default", "|corr| axes 1-3"], rows)
+                 "pdbv L-ST-isomap(500)", "exact vs default", "L vs default", "L-ST vs default", "|corr| axes 1-3"],
+                rows)
 
 
 if __name__ == "__main__":

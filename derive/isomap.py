@@ -442,8 +442,6 @@ class SegmentedSTIsomap(_EmbeddingMixin):
     ctn_pairs_ : ndarray (P, 2)
         SCTN pairs (i < j).
     atn_pairs_ : ndarray (Q, 2)
-    input_distances_ : ndarray (N, N)
-        Euclidean distances between segments.
     """
 
     def __init__(self, n_neighbors: int = 5, n_components: int = 15, c_ctn: float = 10.0, c_atn: float = 1.0,
@@ -466,29 +464,34 @@ class SegmentedSTIsomap(_EmbeddingMixin):
             raise DeriveError(f"c_ctn and c_atn must be positive, got {self.c_ctn}, {self.c_atn}")
         n = len(X)
         clips = _check_clips(clips, n)
-        D = pairwise_distances(X)
-        self.input_distances_ = D
-        idx, _ = knn_from_distances(D, self.n_neighbors)
+        idx, dist = knn(X, self.n_neighbors)
         self.neighbors_ = idx
         atn = _atn_pairs(clips)
         self.atn_pairs_ = atn
         self.ctn_pairs_ = segmented_ctn(idx, clips)
-        self.embedding_ = self._embed(self._graph(D, idx, atn, self.ctn_pairs_), X, D)
+        self.embedding_ = self._embed(self._graph(X, idx, dist, atn, self.ctn_pairs_), X, None)
         return self
 
-    def _graph(self, D, idx, atn, ctn) -> csr_matrix:
-        n = len(D)
+    def _graph(self, X, idx, dist, atn, ctn) -> csr_matrix:
+        n = len(X)
         rows = np.repeat(np.arange(n), idx.shape[1])
         cols = idx.ravel()
-        w = D[rows, cols].copy()
+        w = dist.ravel().copy()
         if self.accentuate:
             special = set(map(tuple, np.sort(ctn, axis=1).tolist())) | set(map(tuple, atn.tolist()))
             plain = np.array([(min(a, b), max(a, b)) not in special for a, b in zip(rows, cols, strict=True)])
             w[plain] *= self.accentuate
         r = [rows, ctn[:, 0], atn[:, 0]]
         c = [cols, ctn[:, 1], atn[:, 1]]
-        ww = [w, D[ctn[:, 0], ctn[:, 1]] / self.c_ctn, D[atn[:, 0], atn[:, 1]] / self.c_atn]
+        ww = [w, _pair_distances(X, ctn) / self.c_ctn, _pair_distances(X, atn) / self.c_atn]
         return symmetric_graph(n, np.concatenate(r), np.concatenate(c), np.concatenate(ww))
+
+
+def _pair_distances(X: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Euclidean distances of the given row pairs, (P,)."""
+    if len(pairs) == 0:
+        return np.zeros(0)
+    return np.linalg.norm(X[pairs[:, 0]] - X[pairs[:, 1]], axis=1)
 
 
 def segmented_ctn(neighbors: np.ndarray, clips: np.ndarray) -> np.ndarray:

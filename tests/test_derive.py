@@ -85,7 +85,7 @@ def test_ctn_components_collapse_under_shortest_paths():
     assert len(pairs) and np.all(truth[pairs[:, 0]] == truth[pairs[:, 1]])  # no false correspondences
     D = model.dist_matrix_
     ctn_d = D[pairs[:, 0], pairs[:, 1]]
-    assert np.median(ctn_d) < 0.05 * np.median(model.input_distances_[pairs[:, 0], pairs[:, 1]])
+    assert np.median(ctn_d) < 0.05 * np.median(pairwise_distances(X)[pairs[:, 0], pairs[:, 1]])
     assert model.residual_variance_ < 0.5 and model.n_graph_components_ == 1
 
 
