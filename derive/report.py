@@ -96,26 +96,3 @@ def derivation_report(embedding: np.ndarray, labels: np.ndarray, clips: np.ndarr
     ax.set_title("group assignments across levels (clip boundaries black)", fontsize=10)
     fig.suptitle(title, fontsize=12)
     return _png(plt, fig)
-
-
-def segmentation_report(clips: Sequence[str], z_curves: Sequence[np.ndarray | None], thresholds: Sequence[float | None],
-                        boundaries: Sequence[Sequence[int]], frame_rates: Sequence[float], title: str,
-                        max_clips: int = 12) -> bytes:
-    """Per clip: the z-function (if computed), its threshold and the segment boundaries."""
-    shown = list(range(min(len(clips), max_clips)))
-    plt, fig = _figure(figsize=(12, 1.8 * len(shown) + 0.8))
-    for row, k in enumerate(shown):
-        ax = fig.add_subplot(len(shown), 1, row + 1)
-        rate = frame_rates[k]
-        if z_curves[k] is not None:
-            t = np.arange(len(z_curves[k])) / rate
-            ax.plot(t, z_curves[k], lw=0.8)
-            if thresholds[k] is not None:
-                ax.axhline(thresholds[k], color="tab:red", lw=0.7, ls="--")
-        for b in boundaries[k]:
-            ax.axvline(b / rate, color="black", lw=0.6)
-        ax.set_title(f"{clips[k]}: {len(boundaries[k]) + 1} segments", fontsize=8, loc="left")
-        ax.tick_params(labelsize=7)
-    fig.suptitle(title + (f" (first {max_clips} of {len(clips)} clips)" if len(clips) > max_clips else ""), fontsize=10)
-    fig.tight_layout()
-    return _png(plt, fig)

@@ -297,6 +297,8 @@ class EmbedParams:
         Seed: 15.
     components : str
         ``link`` or ``separate`` for disconnected graphs.
+    landmarks : int or None
+        Landmark MDS with this many MaxMin landmarks (None: exact shortest paths and MDS).
     """
 
     method: str = "st-isomap"
@@ -308,6 +310,7 @@ class EmbedParams:
     c_atn: float = 1.0
     n_components: int = 15
     components: str = "link"
+    landmarks: int | None = None
 
 
 def _by_member(ctx: StageContext, name: str, values: list) -> dict:
@@ -349,9 +352,9 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
     kwargs = dict(n_components=params.n_components)
     if params.method == "st-isomap":
         kwargs.update(n_neighbors=params.n_neighbors, c_ctn=params.c_ctn, c_atn=params.c_atn,
-                      components=params.components)
+                      components=params.components, landmarks=params.landmarks)
     elif params.method == "isomap":
-        kwargs.update(n_neighbors=params.n_neighbors, components=params.components)
+        kwargs.update(n_neighbors=params.n_neighbors, components=params.components, landmarks=params.landmarks)
     model = embed(params.method, X, clips, **kwargs)
     Y = model.embedding_
     cols = {"segment": np.arange(len(Y)), "clip": clip_col, "start": start_col, "end": end_col}
@@ -366,6 +369,9 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
     arrays = {"eigenvalues": np.asarray(model.eigenvalues_), "embedding": Y}
     if getattr(model, "dist_matrix_", None) is not None:
         arrays["geodesic"] = model.dist_matrix_
+    if getattr(model, "landmark_indices_", None) is not None:
+        arrays["landmarks"] = model.landmark_indices_
+        arrays["landmark_distances"] = model.landmark_distances_
     if getattr(model, "ctn_pairs_", None) is not None:
         arrays["ctn_pairs"] = model.ctn_pairs_
     return {"embedding": Output(pa.table(cols), meta), "distances": Output(arrays, {"method": params.method})}
