@@ -1,0 +1,313 @@
+"""Primitive behaviours: eager evaluation and flowfield forward models (Jenkins 2003, 4.4, 5.3.5).
+
+- :func:`shepard_interpolate` (inverse-distance weighting, exact at the exemplars) and
+  :func:`rbf_interpolate` (scipy's radial basis functions) map exemplar-space points into
+  the segment input space.
+- :class:`EagerEvaluation` samples a primitive's exemplar space inside the hyperellipsoid of
+  its exemplars' 3 major principal components (``n_samples`` points drawn uniformly in the
+  unit ball, seeded) and interpolates each into a trajectory.
+- :class:`Flowfield` is the forward model built from those trajectories: postures with
+  their gradients; :meth:`Flowfield.predict` averages the gradients of the nearest
+  flowfield points (cKDTree), distance-weighted, and steps by the previous step's length.
+  Outside the support volume it returns no prediction (a dead end), never an extrapolation.
+- :func:`out_of_sample` places new segments into an existing embedding (seed App. B style:
+  Shepard interpolation from input space to embedding through the nearest exemplars).
+
+Degenerate groups are handled, not crashed on: a group of one exemplar has no principal
+axes, so its samples are that exemplar; a flat group (all exemplars equal, or spanning fewer
+than 3 dimensions) samples only along the axes it has.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import DeriveError
+
+
+def shepard_interpolate(query: np.ndarray, points: np.ndarray, values: np.ndarray, power: float = 2.0) -> np.ndarray:
+    """Shepard (inverse-distance-weighted) interpolation.
+
+    Parameters
+    ----------
+    query : ndarray (Q, d)
+    points : ndarray (E, d)
+        Exemplar locations.
+    values : ndarray (E, D)
+        Values at the exemplars.
+    power : float
+        Distance exponent (2 is Shepard's).
+
+    Returns
+    -------
+    ndarray (Q, D); exactly ``values[i]`` where a query coincides with ``points[i]``.
+    """
+    query = np.atleast_2d(np.asarray(query, dtype=np.float64))
+    points = np.asarray(points, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    if len(points) == 0:
+        raise DeriveError("Shepard interpolation needs at least one exemplar")
+    d = np.linalg.norm(query[:, None, :] - points[None, :, :], axis=2)
+    exact = d < 1e-12
+    with np.errstate(divide="ignore"):
+        w = 1.0 / np.power(d, power)
+    w[exact.any(axis=1)] = exact[exact.any(axis=1)].astype(float)
+    w /= w.sum(axis=1, keepdims=True)
+    return w @ values
+
+
+def rbf_interpolate(query: np.ndarray, points: np.ndarray, values: np.ndarray, kernel: str = "thin_plate_spline"
+                    ) -> np.ndarray:
+    """Radial-basis interpolation (scipy ``RBFInterpolator``), the alternative to Shepard's.
+
+    Falls back to Shepard's where the exemplars are too few or degenerate for the kernel.
+    """
+    from scipy.interpolate import RBFInterpolator
+
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < points.shape[1] + 2:
+        return shepard_interpolate(query, points, values)
+    try:
+        return RBFInterpolator(points, values, kernel=kernel)(np.atleast_2d(query))
+    except (np.linalg.LinAlgError, ValueError):
+        return shepard_interpolate(query, points, values)
+
+
+def unit_ball(n: int, dims: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` points uniform in the ``dims``-dimensional unit ball."""
+    direction = rng.normal(size=(n, dims))
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
+    radius = rng.uniform(size=(n, 1)) ** (1.0 / max(dims, 1))
+    return direction * radius
+
+
+@dataclass
+class EagerResult:
+    """One primitive's eager evaluation.
+
+    Attributes
+    ----------
+    samples : ndarray (n_samples, d)
+        Sample points in exemplar (embedding) space.
+    trajectories : ndarray (n_samples, length, D)
+        Interpolated trajectories in joint-angle space.
+    axes : ndarray (k, d)
+        The principal axes used (k <= 3).
+    radii : ndarray (k,)
+        Half-extents of the sampling hyperellipsoid along those axes.
+    """
+
+    samples: np.ndarray
+    trajectories: np.ndarray
+    axes: np.ndarray
+    radii: np.ndarray
+
+
+class EagerEvaluation:
+    """Eager evaluation of a primitive (seed 4.4).
+
+    Parameters
+    ----------
+    n_samples : int
+        N_sam, points drawn in the sampling space.
+    n_axes : int
+        Major principal components spanning the sampling space (seed: 3).
+    coverage : float
+        Half-extent of the hyperellipsoid along each axis, in standard deviations of the
+        exemplars' projections (2 covers about 95% of a Gaussian group).
+    method : str
+        ``shepard`` or ``rbf``.
+    power : float
+        Shepard power.
+    random_state : int
+    """
+
+    def __init__(self, n_samples: int = 30, n_axes: int = 3, coverage: float = 2.0, method: str = "shepard",
+                 power: float = 2.0, random_state: int = 0):
+        self.n_samples = n_samples
+        self.n_axes = n_axes
+        self.coverage = coverage
+        self.method = method
+        self.power = power
+        self.random_state = random_state
+
+    def evaluate(self, exemplar_coords: np.ndarray, exemplar_segments: np.ndarray, length: int) -> EagerResult:
+        """Sample a primitive from its exemplars' embedding coordinates (E, d) and their
+        time-normalized segments (E, length * D)."""
+        Y = np.asarray(exemplar_coords, dtype=np.float64)
+        X = np.asarray(exemplar_segments, dtype=np.float64)
+        if len(Y) == 0:
+            raise DeriveError("a primitive with no exemplars cannot be evaluated")
+        if len(Y) != len(X):
+            raise DeriveError("exemplar coordinates and segments differ in number")
+        if self.method not in ("shepard", "rbf"):
+            raise DeriveError(f"interpolation method must be shepard or rbf, got {self.method!r}")
+        d = X.shape[1] // length
+        rng = np.random.default_rng(self.random_state)
+        mean = Y.mean(axis=0)
+        if len(Y) == 1:
+            axes, radii = np.zeros((0, Y.shape[1])), np.zeros(0)
+        else:
+            _, s, vt = np.linalg.svd(Y - mean, full_matrices=False)
+            std = s / np.sqrt(len(Y) - 1)
+            keep = [k for k in range(min(self.n_axes, len(std))) if std[k] > 1e-12 * max(std[0], 1e-300)]
+            axes, radii = vt[keep], self.coverage * std[keep]
+        if len(axes):
+            ball = unit_ball(self.n_samples, len(axes), rng)
+            samples = mean + (ball * radii) @ axes
+        else:
+            samples = np.repeat(mean[None], self.n_samples, axis=0)
+        interp = shepard_interpolate(samples, Y, X, self.power) if self.method == "shepard" \
+            else rbf_interpolate(samples, Y, X)
+        return EagerResult(samples, interp.reshape(self.n_samples, length, d), axes, radii)
+
+
+@dataclass
+class Prediction:
+    """A flowfield's answer: the next posture, or a dead end (``posture is None``)."""
+
+    posture: np.ndarray | None
+    progress: float | None
+    distance: float
+
+    @property
+    def dead_end(self) -> bool:
+        return self.posture is None
+
+
+class Flowfield:
+    """A primitive's forward model (seed 4.4, eq. 4.4; 5.3.5.1).
+
+    Parameters
+    ----------
+    k : int
+        Flowfield neighbours averaged per prediction.
+    support_factor : float
+        A posture farther than ``support_factor`` x the flowfield's typical point spacing
+        (median nearest-neighbour distance between flowfield points, but at least the
+        median step) from every flowfield point is outside the support volume.
+    condition_quantile : float
+        Pre/post-condition regions: the start (end) postures of the trajectories, with a
+        radius covering this quantile of their distances to their centroid.
+
+    Attributes (after :meth:`fit`)
+    ----------
+    points_ : ndarray (P, D)
+    gradients_ : ndarray (P, D)
+    progress_ : ndarray (P,)
+        0 at a trajectory's start, 1 at its end.
+    support_radius_ : float
+    precondition_ : (centre (D,), radius)
+    postcondition_ : (centre (D,), radius)
+    """
+
+    def __init__(self, k: int = 8, support_factor: float = 3.0, condition_quantile: float = 0.9):
+        self.k = k
+        self.support_factor = support_factor
+        self.condition_quantile = condition_quantile
+
+    def fit(self, trajectories: np.ndarray) -> Flowfield:
+        """Build from trajectories (T, length, D): exemplars and eager samples alike."""
+        traj = np.asarray(trajectories, dtype=np.float64)
+        if traj.ndim != 3 or traj.shape[1] < 2 or len(traj) == 0:
+            raise DeriveError(f"flowfield needs trajectories (T, length >= 2, D), got shape {traj.shape}")
+        if not np.isfinite(traj).all():
+            raise DeriveError("flowfield trajectories contain NaN or infinity")
+        t, length, _ = traj.shape
+        self.points_ = traj[:, :-1].reshape(-1, traj.shape[2])
+        self.gradients_ = np.diff(traj, axis=1).reshape(-1, traj.shape[2])
+        self.progress_ = np.tile(np.arange(length - 1) / (length - 1), t)
+        self.tree_ = cKDTree(self.points_)
+        spacing = self.tree_.query(self.points_, k=2)[0][:, 1] if len(self.points_) > 1 else np.zeros(1)
+        steps = np.linalg.norm(self.gradients_, axis=1)
+        scale = max(float(np.median(spacing)), float(np.median(steps)), 1e-9)
+        self.support_radius_ = self.support_factor * scale
+        self.mean_step_ = float(np.mean(steps))
+        self.precondition_ = self._region(traj[:, 0])
+        self.postcondition_ = self._region(traj[:, -1])
+        self.trajectories_ = traj
+        return self
+
+    def _region(self, postures: np.ndarray) -> tuple[np.ndarray, float]:
+        centre = postures.mean(axis=0)
+        d = np.linalg.norm(postures - centre, axis=1)
+        radius = float(np.quantile(d, self.condition_quantile)) if len(d) > 1 else 0.0
+        return centre, max(radius, self.support_radius_)
+
+    def in_support(self, posture: np.ndarray) -> bool:
+        """Whether a posture lies inside the flowfield's support volume."""
+        d, _ = self.tree_.query(np.asarray(posture, dtype=np.float64), k=1)
+        return bool(d <= self.support_radius_)
+
+    def progress(self, posture: np.ndarray) -> float | None:
+        """How far through the primitive a posture is (0 start, 1 end), or None outside support."""
+        d, i = self.tree_.query(np.asarray(posture, dtype=np.float64), k=min(self.k, len(self.points_)))
+        d, i = np.atleast_1d(d), np.atleast_1d(i)
+        if d[0] > self.support_radius_:
+            return None
+        w = 1.0 / np.maximum(d, 1e-12)
+        return float(np.sum(w * self.progress_[i]) / np.sum(w))
+
+    def predict(self, posture: np.ndarray, step_length: float | None = None) -> Prediction:
+        """The next posture from ``posture`` (D,).
+
+        ``step_length`` is the magnitude of the previous step (seed: the difference of the two
+        previous states); None uses the neighbours' mean gradient length.
+        """
+        x = np.asarray(posture, dtype=np.float64)
+        d, i = self.tree_.query(x, k=min(self.k, len(self.points_)))
+        d, i = np.atleast_1d(d), np.atleast_1d(i)
+        if d[0] > self.support_radius_:
+            return Prediction(None, None, float(d[0]))
+        w = 1.0 / np.maximum(d, 1e-12)
+        g = np.sum(w[:, None] * self.gradients_[i], axis=0) / np.sum(w)
+        norm = np.linalg.norm(g)
+        if norm < 1e-15:
+            return Prediction(x.copy(), float(np.sum(w * self.progress_[i]) / np.sum(w)), float(d[0]))
+        length = step_length if step_length is not None else float(np.mean(np.linalg.norm(self.gradients_[i], axis=1)))
+        nxt = x + g / norm * length
+        return Prediction(nxt, float(np.sum(w * self.progress_[i]) / np.sum(w)), float(d[0]))
+
+    def rollout(self, start: np.ndarray, max_steps: int, step_length: float | None = None,
+                keep_speed: bool = False) -> tuple[np.ndarray, bool]:
+        """Follow the flowfield from ``start`` until it reaches its end, a dead end, or
+        ``max_steps``.
+
+        With ``keep_speed`` every step has the previous step's length (the seed's rule,
+        starting from ``step_length``); otherwise each step takes the local gradients'
+        length, which follows the primitive's own speed profile.
+
+        Returns the postures (S, D) and whether it stopped at a dead end.
+        """
+        path = [np.asarray(start, dtype=np.float64)]
+        prev = step_length
+        last = (self.trajectories_.shape[1] - 2) / (self.trajectories_.shape[1] - 1)
+        for _ in range(max_steps):
+            p = self.predict(path[-1], prev if keep_speed else None)
+            if p.dead_end:
+                return np.array(path), True
+            prev = float(np.linalg.norm(p.posture - path[-1])) or prev
+            path.append(p.posture)
+            if p.progress is not None and p.progress >= last - 1e-9:
+                break
+        return np.array(path), False
+
+
+def out_of_sample(new_segments: np.ndarray, segments: np.ndarray, embedding: np.ndarray, k: int = 5,
+                  power: float = 2.0) -> np.ndarray:
+    """Embed new segments (M, l*D) into an existing embedding by Shepard interpolation of
+    the embedding coordinates of their ``k`` nearest training segments."""
+    tree = cKDTree(np.asarray(segments, dtype=np.float64))
+    d, idx = tree.query(np.asarray(new_segments, dtype=np.float64), k=min(k, len(segments)))
+    d, idx = np.atleast_2d(d), np.atleast_2d(idx)
+    return np.array([_idw(d[r], embedding[idx[r]], power) for r in range(len(idx))])
+
+
+def _idw(distances: np.ndarray, values: np.ndarray, power: float) -> np.ndarray:
+    if distances[0] < 1e-12:
+        return values[0]
+    w = 1.0 / np.power(distances, power)
+    return (w[:, None] * values).sum(axis=0) / w.sum()
