@@ -96,3 +96,51 @@ def derivation_report(embedding: np.ndarray, labels: np.ndarray, clips: np.ndarr
     ax.set_title("group assignments across levels (clip boundaries black)", fontsize=10)
     fig.suptitle(title, fontsize=12)
     return _png(plt, fig)
+
+
+def vocabulary_report(vocabulary, length: int, dof_names: Sequence[str], base_motion, title: str,
+                      max_primitives: int = 6) -> bytes:
+    """Flowfields in their first three principal components (seed Figs. 5.7-5.12: black to
+    red along the flow, exemplars blue) and interpolated hand paths against the exemplars'
+    (Fig. 5.20), for the primitives with the most exemplars."""
+    from ingest import features_to_motion
+    from ingest.features import end_effector_indices
+
+    prims = vocabulary.primitives.to_pylist()
+    prims = sorted(prims, key=lambda r: -r["exemplars"])[:max_primitives]
+    plt, fig = _figure(figsize=(4.2 * len(prims), 8.2))
+    red = plt.get_cmap("autumn_r")
+    D = len(dof_names)
+    for col, row in enumerate(prims):
+        p = row["primitive"]
+        ff = vocabulary.models[p]
+        traj = ff.trajectories_
+        n_ex = row["exemplars"]
+        flat = traj.reshape(-1, D)
+        mean = flat.mean(axis=0)
+        _, _, vt = np.linalg.svd(flat - mean, full_matrices=False)
+        axes3 = vt[:3] if len(vt) >= 3 else np.vstack([vt, np.zeros((3 - len(vt), D))])
+        ax = fig.add_subplot(2, len(prims), col + 1, projection="3d")
+        for t, tr in enumerate(traj):
+            pc = (tr - mean) @ axes3.T
+            if t < n_ex:
+                ax.plot(pc[:, 0], pc[:, 1], pc[:, 2], color="tab:blue", lw=1.2)
+            else:
+                ax.scatter(pc[:, 0], pc[:, 1], pc[:, 2], c=red(np.linspace(0, 1, len(pc))), s=2, depthshade=False)
+        ax.set_title(f"primitive {p}: {n_ex} exemplars, {len(traj) - n_ex} samples", fontsize=9)
+        ax.tick_params(labelsize=6)
+        ax2 = fig.add_subplot(2, len(prims), len(prims) + col + 1)
+        idx, names = end_effector_indices(base_motion)
+        wrist = [i for i, n in zip(idx, names, strict=True) if n == "right_wrist"] or idx[:1]
+        if wrist:
+            for t, tr in enumerate(traj):
+                m = features_to_motion(tr, dof_names, base_motion)
+                w = m.joint_positions()[:, wrist[0]]
+                ax2.plot(w[:, 0], w[:, 1], color="tab:blue" if t < n_ex else "tab:red",
+                         lw=1.2 if t < n_ex else 0.5, alpha=1.0 if t < n_ex else 0.5)
+            ax2.set_aspect("equal", adjustable="datalim")
+        ax2.set_title("right hand path (x, y; m): exemplars blue, samples red", fontsize=8)
+        ax2.tick_params(labelsize=6)
+    fig.suptitle(title, fontsize=12)
+    del length
+    return _png(plt, fig)

@@ -311,3 +311,141 @@ def _idw(distances: np.ndarray, values: np.ndarray, power: float) -> np.ndarray:
         return values[0]
     w = 1.0 / np.power(distances, power)
     return (w[:, None] * values).sum(axis=0) / w.sum()
+
+
+@dataclass
+class VocabularyParams:
+    """Parameters of :func:`derive_vocabulary`.
+
+    Attributes
+    ----------
+    n_samples : int
+        N_sam per primitive (eager evaluation).
+    n_axes : int
+        Principal axes of the sampling space (seed: 3).
+    coverage : float
+        Sampling hyperellipsoid half-extent, in standard deviations.
+    method : str
+        ``shepard`` or ``rbf``.
+    power : float
+        Shepard power.
+    k : int
+        Flowfield neighbours per prediction.
+    support_factor : float
+        Support-volume radius in units of the flowfield's point spacing.
+    store_stride : int
+        Keep every n-th flowfield point in the stored table (all are used in memory).
+    random_state : int
+    """
+
+    n_samples: int = 30
+    n_axes: int = 3
+    coverage: float = 2.0
+    method: str = "shepard"
+    power: float = 2.0
+    k: int = 8
+    support_factor: float = 3.0
+    store_stride: int = 2
+    random_state: int = 0
+
+
+@dataclass
+class Vocabulary:
+    """A derived vocabulary in memory: tables (pyarrow) and the flowfield models."""
+
+    primitives: object
+    exemplars: object
+    transitions: object
+    meta_levels: object
+    flowfields: object
+    models: dict
+    samples: dict
+
+
+def _transition_rows(labels, clips, members, level, behavior):
+    """Transition counts among ``members`` (consecutive segments of one clip, both members),
+    row-normalized: a meta-level behaviour's own transition model."""
+    idx = np.flatnonzero(np.isin(labels, members))
+    rows = []
+    counts: dict[tuple[int, int], int] = {}
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
+        if b == a + 1 and clips[a] == clips[b]:
+            counts[(int(labels[a]), int(labels[b]))] = counts.get((int(labels[a]), int(labels[b])), 0) + 1
+    totals: dict[int, int] = {}
+    for (a, _), c in counts.items():
+        totals[a] = totals.get(a, 0) + c
+    for (a, b), c in sorted(counts.items()):
+        rows.append(dict(level=level, behavior=behavior, from_primitive=a, to_primitive=b, count=c,
+                         probability=c / totals[a]))
+    return rows
+
+
+def derive_vocabulary(X: np.ndarray, Y: np.ndarray, clips: np.ndarray, starts, ends, levels: list[np.ndarray],
+                      length: int, params: VocabularyParams | None = None) -> Vocabulary:
+    """Primitives (eager evaluation + flowfields) and meta-level behaviours from grouped segments.
+
+    Parameters
+    ----------
+    X : ndarray (N, length * D)
+        Time-normalized segments.
+    Y : ndarray (N, d)
+        Their embedding.
+    clips, starts, ends : per-segment clip and frame interval
+    levels : list of ndarray (N,)
+        Group labels: primitives first, then each meta level.
+    length : int
+    params : VocabularyParams
+    """
+    import pyarrow as pa
+
+    params = params or VocabularyParams()
+    labels = np.asarray(levels[0])
+    clips = np.asarray(clips)
+    n_prim = int(labels.max() + 1) if len(labels) else 0
+    D = X.shape[1] // length
+    prim_rows, ex_rows, flow_rows = [], [], []
+    models, samples = {}, {}
+    for p in range(n_prim):
+        members = np.flatnonzero(labels == p)
+        if len(members) == 0:
+            continue  # an empty group: nothing to evaluate
+        ev = EagerEvaluation(params.n_samples, params.n_axes, params.coverage, params.method, params.power,
+                             params.random_state + p).evaluate(Y[members], X[members], length)
+        exemplar_traj = X[members].reshape(len(members), length, D)
+        ff = Flowfield(params.k, params.support_factor).fit(np.concatenate([exemplar_traj, ev.trajectories]))
+        models[p] = ff
+        samples[p] = ev
+        durations = np.asarray(ends)[members] - np.asarray(starts)[members]
+        prim_rows.append(dict(
+            primitive=p, exemplars=int(len(members)), mean_frames=float(durations.mean()),
+            initial_probability=float(len(members) / len(labels)), sampling_axes=int(len(ev.axes)),
+            support_radius=float(ff.support_radius_), flow_points=int(len(ff.points_)),
+            **{f"level{k + 2}": int(np.asarray(lv)[members[0]]) for k, lv in enumerate(levels[1:])}))
+        for m in members:
+            ex_rows.append(dict(primitive=p, segment=int(m), clip=str(clips[m]), start=int(starts[m]), end=int(ends[m]),
+                                **{f"y{k}": float(Y[m, k]) for k in range(min(3, Y.shape[1]))}))
+        for t, traj in enumerate(np.concatenate([exemplar_traj, ev.trajectories])):
+            kind = "exemplar" if t < len(members) else "sample"
+            for step in range(0, length - 1, max(1, params.store_stride)):
+                flow_rows.append(dict(primitive=p, trajectory=t, kind=kind, step=step,
+                                      progress=step / (length - 1), posture=traj[step].tolist(),
+                                      gradient=(traj[step + 1] - traj[step]).tolist()))
+    trans_rows = _transition_rows(labels, clips, np.arange(n_prim), 1, -1)
+    meta_rows = []
+    for k, lv in enumerate(levels[1:], start=2):
+        lv = np.asarray(lv)
+        for b in np.unique(lv):
+            member_prims = np.unique(labels[lv == b])
+            pops = np.array([np.sum(labels == q) for q in member_prims], dtype=float)
+            for q, pop in zip(member_prims, pops, strict=True):
+                meta_rows.append(dict(level=k, behavior=int(b), primitive=int(q), initial_probability=float(pop / pops.sum())))
+            trans_rows += _transition_rows(labels, clips, member_prims, k, int(b))
+    empty_trans = {"level": [], "behavior": [], "from_primitive": [], "to_primitive": [], "count": [], "probability": []}
+    return Vocabulary(
+        primitives=pa.Table.from_pylist(prim_rows),
+        exemplars=pa.Table.from_pylist(ex_rows),
+        transitions=pa.Table.from_pylist(trans_rows) if trans_rows else pa.table(empty_trans),
+        meta_levels=pa.Table.from_pylist(meta_rows) if meta_rows else pa.table(
+            {"level": [], "behavior": [], "primitive": [], "initial_probability": []}),
+        flowfields=pa.Table.from_pylist(flow_rows),
+        models=models, samples=samples)

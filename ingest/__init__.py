@@ -36,7 +36,9 @@ from .features import (
     canonical_joint_positions,
     exponential_map,
     feature_view,
+    features_to_motion,
     features_to_table,
+    rotation_vectors_to_quaternions,
     table_to_features,
 )
 from .manifest import labels_for, read_manifest
@@ -61,7 +63,8 @@ __all__ = [
     "ManifestError", "Motion", "MotionError", "NormalizeParams", "NotTextError", "SegFileError",
     "Segment", "Skeleton", "SkeletonFamily", "UnsupportedError", "bvh_to_motion",
     "canonical_joint_positions", "canonical_names", "check_segments", "continuous_quaternions", "deepmimic_clips",
-    "detect_family", "drop_global_motion", "exponential_map", "feature_view", "features_to_table", "table_to_features", "format_bvh",
+    "detect_family", "drop_global_motion", "exponential_map", "feature_view", "features_to_motion", "features_to_table",
+    "rotation_vectors_to_quaternions", "table_to_features", "format_bvh",
     "format_seg", "humanoid_skeleton", "labels_for", "load_bvh", "motion_to_bvh",
     "motion_to_table", "normalize", "parse_bvh", "parse_deepmimic", "parse_seg",
     "preset_joints", "read_bvh", "read_deepmimic", "read_manifest", "read_seg", "resample",

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import MotionError
-from .motion import Motion
+from .motion import Motion, continuous_quaternions
 from .skeletons import END_EFFECTORS, family_of
 
 
@@ -172,3 +172,48 @@ def canonical_joint_positions(motion: Motion) -> dict[str, np.ndarray]:
     else:
         mapping = {src: canon for src, canon in family.canonical.items() if src in names}
     return {canon: pos[:, names.index(src)] for src, canon in mapping.items()}
+
+
+def rotation_vectors_to_quaternions(v: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`exponential_map`: rotation vectors (..., 3) to quaternions (..., 4)."""
+    v = np.asarray(v, dtype=np.float64)
+    theta = np.linalg.norm(v, axis=-1, keepdims=True)
+    half = 0.5 * theta
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(theta > 1e-12, np.sin(half) / np.where(theta > 1e-12, theta, 1.0), 0.5)
+    return np.concatenate([v * scale, np.cos(half)], axis=-1)
+
+
+def features_to_motion(values: np.ndarray, dof_names: Sequence[str], base: Motion, frame_rate: float | None = None
+                       ) -> Motion:
+    """A Motion on ``base``'s skeleton whose feature DOF take ``values`` (F, D).
+
+    DOF ``"<joint>.rx|ry|rz"`` set that joint's rotation (exponential map); ``"<joint>.tx|ty|tz"``
+    its translation. Joints not named keep ``base``'s first-frame pose, so an upper-body
+    trajectory stands on the performer's own legs.
+    """
+    values = np.atleast_2d(np.asarray(values, dtype=np.float64))
+    if values.shape[1] != len(dof_names):
+        raise MotionError(f"{values.shape[1]} values per frame but {len(dof_names)} DOF names")
+    sk = base.skeleton
+    f = len(values)
+    rotations = np.repeat(base.rotations[:1], f, axis=0)
+    translations = np.repeat(base.translations[:1], f, axis=0)
+    groups: dict[tuple[str, str], dict[str, int]] = {}
+    for col, name in enumerate(dof_names):
+        joint, _, comp = name.rpartition(".")
+        if len(comp) != 2 or comp[0] not in "rt" or comp[1] not in "xyz":
+            raise MotionError(f"not a feature DOF name: {name!r} (expected <joint>.rx or <joint>.tx)")
+        groups.setdefault((joint, comp[0]), {})[comp[1]] = col
+    for (joint, kind), cols in groups.items():
+        k = sk.index(joint)
+        if set(cols) != {"x", "y", "z"}:
+            raise MotionError(f"joint {joint!r} needs all three of .{kind}x .{kind}y .{kind}z")
+        vec = values[:, [cols["x"], cols["y"], cols["z"]]]
+        if kind == "r":
+            rotations[:, k] = rotation_vectors_to_quaternions(vec)
+        else:
+            translations[:, k] = vec
+    meta = {k: v for k, v in base.metadata.items() if k in ("units", "skeleton_family", "canonical_names", "source")}
+    meta["steps"] = ["built from feature values (exponential map) on the source skeleton"]
+    return Motion(sk, continuous_quaternions(rotations), translations, frame_rate or base.frame_rate, meta)

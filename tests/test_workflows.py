@@ -244,7 +244,7 @@ def test_derive_workflow_on_real_takes(cat, dask_client):
     assert len(emb.metadata["eigenvalues"]) == 15
     groups = cat.sql("SELECT count(DISTINCT level1) AS g, count(*) AS n FROM groups").to_pylist()[0]
     assert 1 <= groups["g"] <= groups["n"] == sum(r["n"] for r in seg)
-    probs = cat.sql("SELECT from_group, sum(probability) AS p FROM transitions WHERE level = 1 GROUP BY 1").to_pylist()
+    probs = cat.sql("SELECT from_group, sum(probability) AS p FROM group_transitions WHERE level = 1 GROUP BY 1").to_pylist()
     assert all(abs(r["p"] - 1.0) < 1e-9 for r in probs)
     assert cat.get_bytes("cmu131/groups.report")[:4] == b"\x89PNG"
     # A different embedding method reruns only the embedding and grouping.

@@ -78,6 +78,7 @@ CODECS: dict[str, Codec] = {
     "segments": _TABLE,
     "embedding": _TABLE,
     "groups": _TABLE,
+    "vocabulary": _TABLE,
     "array": Codec("application/x-npz", _npz_encode, _npz_decode),
     "json": Codec("application/json", _json_encode, json.loads),
     "report": Codec("image/png", _identity, _identity),

@@ -317,38 +317,54 @@ def _by_member(ctx: StageContext, name: str, values: list) -> dict:
     return dict(zip(ctx.input_members[name], values, strict=True))
 
 
+def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool, length: int):
+    """Time-normalized segments of every clip, in clip order then time order.
+
+    Returns the (N_s, length * D) matrix, the clip of each segment, starts, ends, the DOF
+    names, and the feature views by clip.
+    """
+    from derive.errors import DeriveError
+    from derive.segmentation import Interval
+    from derive.timenorm import time_normalize
+
+    rows, clip_col, start_col, end_col, views = [], [], [], [], {}
+    dof_names = None
+    for member, table in sorted(segments.items()):
+        if member not in motions:
+            raise DeriveError(f"segments of {member!r} have no motion")
+        motion = motions[member]
+        joints = preset_joints(motion.skeleton, dofs, motion.metadata)
+        view = feature_view(motion, joints=joints, include_root=include_root)
+        if dof_names is not None and view.dof_names != dof_names:
+            raise DeriveError(f"clip {member!r} has DOF {view.dof_names[:3]}... unlike the other clips "
+                              f"({dof_names[:3]}...): derive needs one skeleton per dataset")
+        dof_names = view.dof_names
+        views[member] = view
+        ivs = [Interval(member, a, b) for a, b in zip(table.column("start").to_pylist(),
+                                                      table.column("end").to_pylist(), strict=True)]
+        matrix, _ = time_normalize(view.values, ivs, length, view.dof_names)
+        rows.append(matrix)
+        clip_col += [member] * len(ivs)
+        start_col += [iv.start for iv in ivs]
+        end_col += [iv.end for iv in ivs]
+    if not rows:
+        raise DeriveError("no segments to embed")
+    return np.vstack(rows), np.array(clip_col), start_col, end_col, dof_names, views
+
+
 @stage("embed_segments", inputs={"motions": "list[motion]", "segments": "list[segments]"},
        outputs={"embedding": "embedding", "distances": "array"}, params=EmbedParams, version="1")
 def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: StageContext) -> dict:
     """Time-normalize every segment of the dataset (one stream; clips are hard boundaries)
     and embed them with segmented ST-Isomap, spatial Isomap or PCA."""
-    from derive.errors import DeriveError
-    from derive.isomap import embed
-    from derive.segmentation import Interval
-    from derive.timenorm import time_normalize
+    from dataclasses import asdict
 
-    by_clip = _by_member(ctx, "motions", motions)
-    rows, clip_col, start_col, end_col = [], [], [], []
-    dof_names = None
-    for member, table in sorted(_by_member(ctx, "segments", segments).items()):
-        if member not in by_clip:
-            raise DeriveError(f"segments of {member!r} have no motion")
-        motion = by_clip[member]
-        joints = preset_joints(motion.skeleton, params.dofs, motion.metadata)
-        view = feature_view(motion, joints=joints, include_root=params.include_root)
-        if dof_names is not None and view.dof_names != dof_names:
-            raise DeriveError(f"clip {member!r} has DOF {view.dof_names[:3]}... unlike the other clips "
-                              f"({dof_names[:3]}...): use one skeleton per dataset, or canonical names with a preset")
-        dof_names = view.dof_names
-        ivs = [Interval(member, s, e) for s, e in zip(table.column("start").to_pylist(),
-                                                      table.column("end").to_pylist(), strict=True)]
-        matrix, _ = time_normalize(view.values, ivs, params.length, view.dof_names)
-        rows.append(matrix)
-        clip_col += [member] * len(ivs)
-        start_col += [iv.start for iv in ivs]
-        end_col += [iv.end for iv in ivs]
-    X = np.vstack(rows)
-    clips = np.array(clip_col)
+    from derive.isomap import embed
+
+    X, clips, start_col, end_col, dof_names, _ = segment_matrix(
+        _by_member(ctx, "motions", motions), _by_member(ctx, "segments", segments), params.dofs,
+        params.include_root, params.length)
+    clip_col = clips.tolist()
     kwargs = dict(n_components=params.n_components)
     if params.method == "st-isomap":
         kwargs.update(n_neighbors=params.n_neighbors, c_ctn=params.c_ctn, c_atn=params.c_atn,
@@ -360,6 +376,7 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
     cols = {"segment": np.arange(len(Y)), "clip": clip_col, "start": start_col, "end": end_col}
     cols.update({f"y{k}": Y[:, k] for k in range(Y.shape[1])})
     meta = {"table": "embedding", "method": params.method, "segments": int(len(Y)), "dofs": len(dof_names or []),
+            "parameters": asdict(params), "dof_names": dof_names,
             "eigenvalues": [float(v) for v in model.eigenvalues_],
             "residual_variance": float(getattr(model, "residual_variance_", float("nan")))
             if hasattr(model, "residual_variance_") else None,
@@ -438,12 +455,15 @@ def group_segments(*, embedding, distances, params: GroupParams, ctx: StageConte
     png = derivation_report(Y, labels, clips, distances.get("geodesic"), distances.get("ctn_pairs"),
                             model.probabilities, f"{embedding.num_rows} segments -> {labels.max() + 1} primitives",
                             levels)
+    from dataclasses import asdict
+
     meta = {"table": "groups", "primitives": int(labels.max() + 1), "eps": eps, "levels": level_info,
+            "parameters": asdict(params),
             "initial": [float(v) for v in model.initial]}
     return {"groups": Output(pa.table(cols), meta),
             "transitions": Output(pa.Table.from_pylist(trans_rows) if trans_rows else
                                   pa.table({"level": [], "from_group": [], "to_group": [], "count": [], "probability": []}),
-                                  {"table": "transitions"}),
+                                  {"table": "group_transitions"}),
             "report": Output(png, {"primitives": int(labels.max() + 1)}, media_type="image/png")}
 
 
@@ -509,3 +529,66 @@ def embed_frames(*, motions: list, params: FrameEmbedParams, ctx: StageContext) 
         arrays["geodesic" if model.dist_matrix_ is not None else "landmark_distances"] = (
             model.dist_matrix_ if model.dist_matrix_ is not None else model.landmark_distances_)
     return {"embedding": Output(pa.table(cols), meta), "distances": Output(arrays, {"method": "continuous-st-isomap"})}
+
+
+@dataclass
+class VocabularyStageParams:
+    """Options of ``build_vocabulary`` (seed 4.4-4.5); see ``derive.vocabulary.VocabularyParams``."""
+
+    n_samples: int = 30
+    n_axes: int = 3
+    coverage: float = 2.0
+    method: str = "shepard"
+    power: float = 2.0
+    k: int = 8
+    support_factor: float = 3.0
+    store_stride: int = 2
+    random_state: int = 0
+
+
+@stage("build_vocabulary",
+       inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "embedding", "groups": "groups"},
+       outputs={"primitives": "vocabulary", "exemplars": "vocabulary", "transitions": "vocabulary",
+                "meta_levels": "vocabulary", "flowfields": "vocabulary", "report": "report"},
+       params=VocabularyStageParams, version="1")
+def build_vocabulary(*, motions: list, segments: list, embedding, groups, params: VocabularyStageParams,
+                     ctx: StageContext) -> dict:
+    """Eager evaluation and flowfields per primitive, meta-level behaviours, and the vocabulary tables."""
+    from dataclasses import asdict
+
+    from derive.report import vocabulary_report
+    from derive.vocabulary import VocabularyParams, derive_vocabulary
+
+    emb_meta = ctx.input_metadata["embedding"]
+    emb_params = emb_meta.get("parameters", {})
+    length = int(emb_params.get("length", 100))
+    by_motion = _by_member(ctx, "motions", motions)
+    X, clips, starts, ends, dof_names, _ = segment_matrix(
+        by_motion, _by_member(ctx, "segments", segments), emb_params.get("dofs", "body"),
+        bool(emb_params.get("include_root", False)), length)
+    ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
+    Y = np.column_stack([embedding.column(c).to_numpy() for c in ycols])
+    level_cols = sorted((c for c in groups.column_names if c.startswith("level")), key=lambda c: int(c[5:]))
+    levels = [groups.column(c).to_numpy() for c in level_cols]
+    vocab = derive_vocabulary(X, Y, clips, starts, ends, levels, length, VocabularyParams(**asdict(params)))
+    seg_method = segments[0].column("method")[0].as_py() if segments and segments[0].num_rows else None
+    provenance = {"segmentation": seg_method, "embedding_method": emb_meta.get("method"),
+                  "n_neighbors": emb_params.get("n_neighbors"), "c_ctn": emb_params.get("c_ctn"),
+                  "c_atn": emb_params.get("c_atn"), "c_sap": ctx.input_metadata["groups"].get("parameters", {}).get("c_sap")}
+    prim = vocab.primitives
+    for key, value in provenance.items():
+        prim = prim.append_column(key, pa.array([value] * prim.num_rows))
+    base = by_motion[sorted(by_motion)[0]]
+    png = vocabulary_report(vocab, length, dof_names, base,
+                            f"{prim.num_rows} primitives, {len(levels) - 1} meta level(s) "
+                            f"({provenance['segmentation']}, {provenance['embedding_method']})")
+    shared = {"dof_names": dof_names, "length": length, "skeleton_clip": sorted(by_motion)[0], **provenance}
+    return {
+        "primitives": Output(prim, {"table": "primitives", "primitives": prim.num_rows, **shared}),
+        "exemplars": Output(vocab.exemplars, {"table": "exemplars"}),
+        "transitions": Output(vocab.transitions, {"table": "transitions"}),
+        "meta_levels": Output(vocab.meta_levels, {"table": "meta_levels", "levels": len(levels) - 1}),
+        "flowfields": Output(vocab.flowfields, {"table": "flowfields", "stride": params.store_stride,
+                                                "dof_names": dof_names}),
+        "report": Output(png, {"primitives": prim.num_rows}, media_type="image/png"),
+    }
