@@ -127,11 +127,23 @@ def test_errors_are_one_clear_line_and_nonzero(tmp_path):
 
 def test_demo_runs_and_rerun_changes_nothing(tmp_path):
     first = pdbv("demo", "--workers", "2", cwd=tmp_path)
-    assert "ingested 7 motions (7 new)" in first.stdout
+    assert "ingested 7 motions into cmu-sample (7 new)" in first.stdout
     assert "9 task(s) ran, 0 cached" in first.stdout and "131_01" in first.stdout
+    assert "vocabulary of cmu-131: " in first.stdout and "primitives" in first.stdout
     assert (tmp_path / "pdbv-demo" / "catalog.sqlite").exists()
     again = pdbv("demo", cwd=tmp_path)
-    assert "nothing changed: 0 tasks ran, 9 cached." in again.stdout
+    assert again.stdout.count("nothing changed: 0 tasks ran, 9 cached.") == 2
+    listing = json.loads(pdbv("--catalog", "pdbv-demo", "vocab", "ls", "--json", cwd=tmp_path).stdout)
+    assert [(v["dataset"], v["segmentation"]) for v in listing] == [("cmu-131", "kinematic-centroid")]
+    prims = json.loads(pdbv("--catalog", "pdbv-demo", "vocab", "primitives", "cmu-131", "--json", cwd=tmp_path).stdout)
+    assert sum(p["exemplars"] for p in prims) == json.loads(pdbv(
+        "--catalog", "pdbv-demo", "catalog", "query", "SELECT count(*) AS n FROM segments WHERE _dataset = 'cmu-131'",
+        "--json", cwd=tmp_path).stdout)[0]["n"]
+    out = pdbv("--catalog", "pdbv-demo", "vocab", "export", "cmu-131", "0", "-o", str(tmp_path / "p0"), "--samples", "2",
+               cwd=tmp_path)
+    files = sorted((tmp_path / "p0").glob("*.bvh"))
+    assert len(files) == prims[0]["exemplars"] + 2 and "wrote" in out.stdout
+    assert all(read_bvh(f).n_frames > 1 for f in files)
     plan = pdbv("--catalog", "pdbv-demo", "run", "demo", "-d", "cmu-sample", "--set", "summary.lowpass_hz=2.0",
                 "--dry-run", cwd=tmp_path).stdout
     assert "1 task(s) would run, 8 cached." in plan

@@ -25,6 +25,7 @@ err = Console(stderr=True, soft_wrap=True)
 DEFAULT_CATALOG = ".pdbv"
 DEMO_CATALOG = "pdbv-demo"
 DEMO_DATASET = "cmu-sample"
+VOCAB_DATASET = "cmu-131"
 EXIT_FAILED = 1
 EXIT_USAGE = 2
 
@@ -631,6 +632,121 @@ def _cell(value):
     return value
 
 
+# -- vocabularies ----------------------------------------------------------------------------
+
+@main.group("vocab")
+def vocab_group():
+    """Query derived behaviour vocabularies: primitives, transitions, meta levels, exports.
+
+    \b
+    SQL across all vocabularies works too (views primitives, exemplars, transitions,
+    meta_levels, flowfields), for example:
+      pdbv catalog query "SELECT _dataset, primitive, exemplars FROM primitives WHERE exemplars >= 10 AND c_ctn = 10"
+      pdbv catalog query "SELECT to_primitive, probability FROM transitions WHERE level = 1 AND from_primitive = 5"
+      pdbv catalog query "SELECT segmentation, count(*) FROM primitives GROUP BY 1"
+    """
+
+
+@vocab_group.command("ls")
+@click.option("--dataset", "-d", help="Only this dataset.")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def vocab_ls(ctx: Context, dataset, as_json):
+    """List vocabularies (latest versions)."""
+    from .vocab import list_vocabularies
+
+    rows = list_vocabularies(ctx.open(), dataset)
+    if as_json:
+        return _json(rows)
+    _table(None, ["dataset", "vocabulary", "version", "primitives", "segmentation", "embedding", "created"],
+           [[r["dataset"], r["name"], r["version"], r["primitives"], r["segmentation"], r["embedding"],
+             r["created"][:19]] for r in rows])
+
+
+@vocab_group.command("show")
+@click.argument("dataset")
+@click.option("--name", default="vocabulary", show_default=True, help="The stage that built it.")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def vocab_show(ctx: Context, dataset, name, as_json):
+    """Summarize a dataset's vocabulary: primitives, meta levels, provenance, picture."""
+    from .vocab import VocabularyRef
+
+    v = VocabularyRef(ctx.open(), dataset, name)
+    prims = v.primitives().to_pylist()
+    meta = v.table("meta_levels").to_pylist()
+    levels = sorted({m["level"] for m in meta})
+    info = dict(dataset=dataset, vocabulary=name, primitives=len(prims),
+                exemplars=sum(p["exemplars"] for p in prims),
+                meta_levels={lv: len({m["behavior"] for m in meta if m["level"] == lv}) for lv in levels},
+                provenance={k: v.metadata.get(k) for k in ("segmentation", "embedding_method", "n_neighbors", "c_ctn",
+                                                           "c_atn", "c_sap")},
+                report=v.report_location())
+    if as_json:
+        return _json(info)
+    out.print(f"[bold]{dataset}/{name}[/bold]: {info['primitives']} primitives from {info['exemplars']} exemplars")
+    for lv, n in info["meta_levels"].items():
+        out.print(f"  meta level {lv}: {n} behaviour(s)")
+    out.print("  derived with " + ", ".join(f"{k}={val}" for k, val in info["provenance"].items()))
+    out.print(f"  picture: {info['report']}", soft_wrap=True)
+
+
+@vocab_group.command("primitives")
+@click.argument("dataset")
+@click.option("--name", default="vocabulary", show_default=True)
+@click.option("--min-exemplars", type=int, default=0, help="Only primitives with at least this many exemplars.")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def vocab_primitives(ctx: Context, dataset, name, min_exemplars, as_json):
+    """List a vocabulary's primitives."""
+    from .vocab import VocabularyRef
+
+    rows = [r for r in VocabularyRef(ctx.open(), dataset, name).primitives().to_pylist() if r["exemplars"] >= min_exemplars]
+    if as_json:
+        return _json(rows)
+    levels = sorted(k for k in (rows[0] if rows else {}) if k.startswith("level"))
+    _table(None, ["primitive", "exemplars", "mean frames", "P(initial)", "support radius", *levels],
+           [[r["primitive"], r["exemplars"], f"{r['mean_frames']:.1f}", f"{r['initial_probability']:.3f}",
+             f"{r['support_radius']:.3g}", *[r[k] for k in levels]] for r in rows])
+
+
+@vocab_group.command("transitions")
+@click.argument("dataset")
+@click.option("--name", default="vocabulary", show_default=True)
+@click.option("--from", "from_primitive", type=int, help="Only transitions out of this primitive.")
+@click.option("--level", type=int, default=1, show_default=True, help="1: between primitives; 2+: within meta behaviours.")
+@click.option("--json", "as_json", is_flag=True)
+@pass_ctx
+def vocab_transitions(ctx: Context, dataset, name, from_primitive, level, as_json):
+    """Transition counts and probabilities between primitives (which primitives follow which)."""
+    from .vocab import VocabularyRef
+
+    rows = [r for r in VocabularyRef(ctx.open(), dataset, name).transitions().to_pylist()
+            if r["level"] == level and (from_primitive is None or r["from_primitive"] == from_primitive)]
+    if as_json:
+        return _json(rows)
+    _table(None, ["level", "behaviour", "from", "to", "count", "probability"],
+           [[r["level"], r["behavior"], r["from_primitive"], r["to_primitive"], r["count"], f"{r['probability']:.3f}"]
+            for r in rows])
+
+
+@vocab_group.command("export")
+@click.argument("dataset")
+@click.argument("primitive", type=int)
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False), help="Folder for the BVH files.")
+@click.option("--name", default="vocabulary", show_default=True)
+@click.option("--samples", type=click.IntRange(0), default=5, show_default=True, help="Sampled trajectories to write.")
+@pass_ctx
+def vocab_export(ctx: Context, dataset, primitive, output, name, samples):
+    """Write a primitive's exemplars and sampled trajectories as BVH on the source skeleton."""
+    from .vocab import VocabularyRef
+
+    paths = VocabularyRef(ctx.open(), dataset, name).export_bvh(primitive, output, samples)
+    out.print(f"wrote {len(paths)} BVH file(s) to {output}")
+    for p in paths:
+        out.print(f"  {p.name}")
+
+
 # -- demo ------------------------------------------------------------------------------------
 
 @main.command("demo")
@@ -639,16 +755,23 @@ def _cell(value):
 @click.option("--scheduler", metavar="ADDRESS", help="Run on an existing dask cluster.")
 @click.pass_context
 def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
-    """Ingest the bundled CMU sample motions and run the demo workflow on them.
+    """Ingest the bundled CMU sample motions and derive a behaviour vocabulary from them.
 
-    Uses the catalog at --catalog / $PDBV_CATALOG if given, else ./pdbv-demo (created
-    fresh). Running it again changes nothing and says so: every task is a cache hit.
+    Two datasets: cmu-sample (all 7 bundled takes: features, a summary table and a z-function
+    picture, the `demo` workflow) and cmu-131 (the three takes of CMU subject 131, which share
+    one skeleton: the full `pdbv` workflow, from BVH to vocabulary). Uses the catalog at
+    --catalog / $PDBV_CATALOG if given, else ./pdbv-demo (created fresh). Running it again
+    computes nothing and says so: every task is a cache hit.
     """
+    import time
+
     from ingest.samples import SAMPLES_DIR, sample_paths
 
     from .ingest import ingest_paths
     from .progress import RunProgress
+    from .vocab import VocabularyRef
 
+    t_start = time.perf_counter()
     ctx: Context = click_ctx.obj
     if ctx.catalog_location is None and not os.environ.get("PDBV_CATALOG"):
         ctx.catalog_location = DEMO_CATALOG
@@ -658,31 +781,81 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
         err.print(f"removed the earlier demo catalog {location}", style="dim")
     cat = ctx.open(create=True)
     files = sample_paths()
-    out.print(f"[bold]pdbv demo[/bold]: {len(files)} CMU motion files bundled with pdbv ({SAMPLES_DIR / 'cmu'}),"
-              f" catalog {cat.root}")
-    with RunProgress(len(files), f"ingest into {DEMO_DATASET}") as progress:
-        report = ingest_paths(cat, files, DEMO_DATASET, progress=progress, workers=workers, scheduler=scheduler)
-    if report.failed:
-        raise WorkflowError("the bundled samples failed to ingest: " + "; ".join(e for _, e in report.failed))
-    new = sum(1 for *_, cached in report.ingested if not cached)
-    out.print(f"ingested {len(report.ingested)} motions ({new} new) as {DEMO_DATASET}/<clip>.motion")
-    result = _run(ctx, "demo", DEMO_DATASET, (), scheduler, workers, False, False)
-    _print_result(result, "demo")
+    out.print(f"[bold]pdbv demo[/bold]: {len(files)} CMU motion files bundled with pdbv ({SAMPLES_DIR / 'cmu'}), "
+              f"catalog {cat.root}", soft_wrap=True)
+    client = _demo_client(scheduler, workers)
+    try:
+        timings = {}
+        for dataset, takes in ((DEMO_DATASET, files), (VOCAB_DATASET, [p for p in files if p.name.startswith("131_")])):
+            t0 = time.perf_counter()
+            with RunProgress(len(takes), f"ingest into {dataset}") as progress:
+                report = ingest_paths(cat, takes, dataset, progress=progress, client=client)
+            if report.failed:
+                raise WorkflowError("the bundled samples failed to ingest: " + "; ".join(e for _, e in report.failed))
+            new = sum(1 for *_, cached in report.ingested if not cached)
+            out.print(f"ingested {len(report.ingested)} motions into {dataset} ({new} new)")
+            timings[f"ingest {dataset}"] = time.perf_counter() - t0
+        results = {}
+        for workflow, dataset in (("demo", DEMO_DATASET), ("pdbv", VOCAB_DATASET)):
+            t0 = time.perf_counter()
+            results[workflow] = _run_on(ctx, workflow, dataset, client)
+            _print_result(results[workflow], workflow)
+            timings[f"{workflow} on {dataset}"] = time.perf_counter() - t0
+    finally:
+        client.close()
+        cluster = getattr(client, "_pdbv_cluster", None)
+        if cluster is not None:
+            cluster.close()
     summary = cat.sql("SELECT clip, frames, frame_rate AS fps, round(seconds, 2) AS seconds, dofs, "
-                      "round(z_mean, 2) AS z_mean, round(right_hand_path_m, 2) AS right_hand_m "
-                      "FROM motion_summary ORDER BY clip")
+                      "round(z_mean, 2) AS z_mean FROM motion_summary WHERE _dataset = ? ORDER BY clip", [DEMO_DATASET])
     _table("motion_summary (DuckDB over the catalog)", summary.column_names,
            [[_cell(v) for v in r.values()] for r in summary.to_pylist()])
-    report_art = result.outputs("report")[0]
-    out.print(f"z-function report: {cat.location(report_art)}  ({report_art.ref})", soft_wrap=True)
+    vocab = VocabularyRef(cat, VOCAB_DATASET)
+    prims = vocab.primitives().to_pylist()
+    meta = vocab.table("meta_levels").to_pylist()
+    segs = cat.sql("SELECT count(*) AS n FROM segments WHERE _dataset = ?", [VOCAB_DATASET]).to_pylist()[0]["n"]
+    out.print(f"\n[bold]vocabulary of {VOCAB_DATASET}[/bold]: {segs} segments -> {len(prims)} primitives "
+              f"(largest: {max(p['exemplars'] for p in prims)} exemplars)")
+    for lv in sorted({m["level"] for m in meta}):
+        out.print(f"  meta level {lv}: {len({m['behavior'] for m in meta if m['level'] == lv})} behaviour(s)")
+    out.print("pictures:")
+    for ref in (f"{DEMO_DATASET}/report", f"{VOCAB_DATASET}/groups.report", f"{VOCAB_DATASET}/vocabulary.report"):
+        out.print(f"  {ref}: {cat.location(ref)}", soft_wrap=True, highlight=False)
     prefix = "pdbv" if ctx.catalog_location is None else f"pdbv --catalog {ctx.location}"
-    out.print("\nnext:")
-    for cmd in (f"{prefix} catalog ls {DEMO_DATASET}",
-                f"{prefix} catalog lineage {report_art.dataset}/{report_art.name}",
-                f"{prefix} catalog query \"SELECT kind, count(*) AS n FROM artifacts GROUP BY kind\"",
-                f"{prefix} run demo --dataset {DEMO_DATASET} --set summary.lowpass_hz=2.0",
-                f"{prefix} export bvh {DEMO_DATASET}/131_01.motion -o 131_01.bvh"):
+    out.print("\nqueries to try:")
+    for cmd in (f"{prefix} vocab primitives {VOCAB_DATASET} --min-exemplars 2",
+                f"{prefix} catalog query \"SELECT to_primitive, probability FROM transitions WHERE level = 1 "
+                f"AND from_primitive = 0 ORDER BY probability DESC\"",
+                f"{prefix} catalog query \"SELECT segmentation, count(*) AS primitives FROM primitives GROUP BY 1\"",
+                f"{prefix} vocab export {VOCAB_DATASET} 0 -o primitive0"):
         out.print(f"  {cmd}", highlight=False, soft_wrap=True)
+    total = time.perf_counter() - t_start
+    out.print("\ntimings: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()) + f"; total {total:.1f} s")
+
+
+def _demo_client(scheduler: str | None, workers: int | None):
+    """One dask client for the whole demo (a cluster started once, not per run)."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler, timeout="20s")
+    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                           dashboard_address=":0", silence_logs=logging.CRITICAL)
+    client = Client(cluster)
+    client._pdbv_cluster = cluster
+    return client
+
+
+def _run_on(ctx: Context, name: str, dataset: str, client):
+    from .progress import RunProgress
+    from .runner import Runner
+    from .spec import load_workflow
+
+    wf = load_workflow(name)
+    runner = Runner(ctx.open(create=True), wf, dataset, client=client)
+    with RunProgress(len(runner.slots), f"{wf.name} on {dataset}") as progress:
+        runner.progress = progress
+        return runner.run({"workflow_file": wf.path})
 
 
 if __name__ == "__main__":
