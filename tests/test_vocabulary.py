@@ -86,8 +86,9 @@ def test_pre_and_post_conditions(abc_vocab):
     _, _, _, _, _, vocab = abc_vocab
     model = vocab.models[1]
     (c0, r0), (c1, r1) = model.precondition_, model.postcondition_
-    starts = model.trajectories_[:, 0]
+    starts, ends = model.trajectories_[:, 0], model.trajectories_[:, -1]
     assert np.mean(np.linalg.norm(starts - c0, axis=1) <= r0) >= 0.85
+    assert np.mean(np.linalg.norm(ends - c1, axis=1) <= r1) >= 0.85
 
 
 def test_shepard_reproduces_exemplars_and_interpolates_between():
