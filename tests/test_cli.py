@@ -139,6 +139,15 @@ def test_demo_runs_and_rerun_changes_nothing(tmp_path):
     assert sum(p["exemplars"] for p in prims) == json.loads(pdbv(
         "--catalog", "pdbv-demo", "catalog", "query", "SELECT count(*) AS n FROM segments WHERE _dataset = 'cmu-131'",
         "--json", cwd=tmp_path).stdout)[0]["n"]
+    def query(sql):
+        return json.loads(pdbv("--catalog", "pdbv-demo", "catalog", "query", sql, "--json", cwd=tmp_path).stdout)
+
+    big = query("SELECT primitive FROM primitives WHERE _dataset = 'cmu-131' AND exemplars >= 2 AND c_ctn = 10")
+    assert sorted(r["primitive"] for r in big) == sorted(p["primitive"] for p in prims if p["exemplars"] >= 2)
+    follow = query("SELECT to_primitive, probability FROM transitions WHERE level = 1 AND from_primitive = 0")
+    assert follow and abs(sum(r["probability"] for r in follow) - 1.0) < 1e-9
+    assert query("SELECT segmentation, count(*) AS n FROM primitives GROUP BY 1") == [
+        {"segmentation": "kinematic-centroid", "n": len(prims)}]
     out = pdbv("--catalog", "pdbv-demo", "vocab", "export", "cmu-131", "0", "-o", str(tmp_path / "p0"), "--samples", "2",
                cwd=tmp_path)
     files = sorted((tmp_path / "p0").glob("*.bvh"))
