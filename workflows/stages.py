@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyarrow as pa
 
+from derive.vocabulary import VocabularyParams
 from ingest import (
     NormalizeParams,
     bvh_to_motion,
@@ -531,33 +532,16 @@ def embed_frames(*, motions: list, params: FrameEmbedParams, ctx: StageContext) 
     return {"embedding": Output(pa.table(cols), meta), "distances": Output(arrays, {"method": "continuous-st-isomap"})}
 
 
-@dataclass
-class VocabularyStageParams:
-    """Options of ``build_vocabulary`` (seed 4.4-4.5); see ``derive.vocabulary.VocabularyParams``."""
-
-    n_samples: int = 30
-    n_axes: int = 3
-    coverage: float = 2.0
-    method: str = "shepard"
-    power: float = 2.0
-    k: int = 8
-    support_factor: float = 3.0
-    store_stride: int = 2
-    random_state: int = 0
-
-
 @stage("build_vocabulary",
        inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "embedding", "groups": "groups"},
        outputs={"primitives": "vocabulary", "exemplars": "vocabulary", "transitions": "vocabulary",
                 "meta_levels": "vocabulary", "flowfields": "vocabulary", "report": "report"},
-       params=VocabularyStageParams, version="1")
-def build_vocabulary(*, motions: list, segments: list, embedding, groups, params: VocabularyStageParams,
+       params=VocabularyParams, version="1")
+def build_vocabulary(*, motions: list, segments: list, embedding, groups, params: VocabularyParams,
                      ctx: StageContext) -> dict:
     """Eager evaluation and flowfields per primitive, meta-level behaviours, and the vocabulary tables."""
-    from dataclasses import asdict
-
     from derive.report import vocabulary_report
-    from derive.vocabulary import VocabularyParams, derive_vocabulary
+    from derive.vocabulary import derive_vocabulary
 
     emb_meta = ctx.input_metadata["embedding"]
     emb_params = emb_meta.get("parameters", {})
@@ -570,7 +554,7 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
     Y = np.column_stack([embedding.column(c).to_numpy() for c in ycols])
     level_cols = sorted((c for c in groups.column_names if c.startswith("level")), key=lambda c: int(c[5:]))
     levels = [groups.column(c).to_numpy() for c in level_cols]
-    vocab = derive_vocabulary(X, Y, clips, starts, ends, levels, length, VocabularyParams(**asdict(params)))
+    vocab = derive_vocabulary(X, Y, clips, starts, ends, levels, length, params)
     seg_method = segments[0].column("method")[0].as_py() if segments and segments[0].num_rows else None
     provenance = {"segmentation": seg_method, "embedding_method": emb_meta.get("method"),
                   "n_neighbors": emb_params.get("n_neighbors"), "c_ctn": emb_params.get("c_ctn"),
