@@ -475,13 +475,19 @@ class Catalog:
 
     def read_table(self, ref: str | Artifact | int):
         """A Parquet artifact as a :class:`pyarrow.Table`."""
+        import pyarrow as pa
         import pyarrow.parquet as pq
 
         art = self.get(ref)
         if art.media_type != PARQUET:
             raise CatalogError(f"{art.ref} is {art.media_type}, not Parquet")
-        with self.objects.open(art.digest) as f:
-            return pq.read_table(f)
+        # Not through a Python file object: pyarrow's reader threads can still hold one when
+        # the interpreter exits, which aborts the process (seen with pyarrow 26).
+        if "://" not in self.objects_url:
+            if not self.objects.exists(art.digest):
+                raise NotFoundError(f"object {art.digest} of {art.ref} is missing from {self.objects_url}")
+            return pq.read_table(self.objects.location(art.digest))
+        return pq.read_table(pa.BufferReader(self.objects.get_bytes(art.digest)))
 
     def location(self, ref: str | Artifact | int) -> str:
         """Where an artifact's bytes are (a local path or a URL)."""

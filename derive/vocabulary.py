@@ -449,3 +449,22 @@ def derive_vocabulary(X: np.ndarray, Y: np.ndarray, clips: np.ndarray, starts, e
             {"level": [], "behavior": [], "primitive": [], "initial_probability": []}),
         flowfields=pa.Table.from_pylist(flow_rows),
         models=models, samples=samples)
+
+
+def trajectories_from_table(flowfields) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Per primitive, the stored trajectories (T, steps, D) and their kinds, from a
+    ``flowfields`` table (primitive, trajectory, kind, step, posture)."""
+    prim = np.asarray(flowfields.column("primitive").to_pylist())
+    traj = np.asarray(flowfields.column("trajectory").to_pylist())
+    step = np.asarray(flowfields.column("step").to_pylist())
+    kinds = flowfields.column("kind").to_pylist()
+    postures = np.asarray(flowfields.column("posture").to_pylist(), dtype=np.float64)
+    out = {}
+    for p in np.unique(prim):
+        rows = np.flatnonzero(prim == p)
+        order = rows[np.lexsort((step[rows], traj[rows]))]
+        ids = np.unique(traj[rows])
+        per = len(order) // len(ids)
+        kind_of = {int(traj[r]): kinds[r] for r in rows}
+        out[int(p)] = (postures[order].reshape(len(ids), per, -1), np.array([kind_of[int(t)] for t in ids]))
+    return out

@@ -28,7 +28,9 @@ class Codec:
 
 
 def _parquet_decode(data: bytes) -> pa.Table:
-    return pq.read_table(io.BytesIO(data))
+    # A native buffer, not io.BytesIO: pyarrow's threads holding a Python file object at
+    # interpreter exit abort the process.
+    return pq.read_table(pa.BufferReader(data))
 
 
 def _motion_encode(motion) -> bytes:

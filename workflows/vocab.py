@@ -73,22 +73,12 @@ class VocabularyRef:
 
     def trajectories(self, primitive: int) -> tuple[np.ndarray, np.ndarray]:
         """A primitive's stored flowfield trajectories (T, steps, D) and their kinds."""
-        import pyarrow.compute as pc
+        from derive.vocabulary import trajectories_from_table
 
-        flows = self.table("flowfields")
-        flows = flows.filter(pc.equal(flows.column("primitive"), primitive))
-        if flows.num_rows == 0:
+        found = trajectories_from_table(self.table("flowfields")).get(int(primitive))
+        if found is None:
             raise NotFoundError(f"vocabulary {self.dataset}/{self.name} has no primitive {primitive}")
-        traj = np.array(flows.column("trajectory").to_pylist())
-        steps = np.array(flows.column("step").to_pylist())
-        postures = np.array(flows.column("posture").to_pylist())
-        kinds = flows.column("kind").to_pylist()
-        order = np.lexsort((steps, traj))
-        ids = np.unique(traj)
-        per = len(order) // len(ids)
-        stacked = postures[order].reshape(len(ids), per, -1)
-        kind_of = {int(t): k for t, k in zip(traj, kinds, strict=True)}
-        return stacked, np.array([kind_of[int(t)] for t in ids])
+        return found
 
     def flowfield(self, primitive: int, **kwargs):
         """The primitive's flowfield forward model, rebuilt from the stored trajectories."""
