@@ -33,12 +33,18 @@ class SynthesisResult:
         ``{"frame", "primitive", "reason"}`` when synthesis stopped early.
     switches : list of (frame, primitive)
         Where each primitive began.
+    jumps : list of (frame, distance)
+        Forward synthesis: switches that jumped to the successor's nearest start.
+    dead_ends : list of dict
+        Every dead end met (with ``restart`` synthesis went on after each).
     """
 
     postures: np.ndarray
     primitive: np.ndarray
     dead_end: dict | None = None
     switches: list = field(default_factory=list)
+    jumps: list = field(default_factory=list)
+    dead_ends: list = field(default_factory=list)
 
     @property
     def n_frames(self) -> int:
@@ -125,8 +131,8 @@ def concatenation_synthesis(trajectories: Mapping[int, np.ndarray], initial: Map
 
 
 def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[int, float], transitions: np.ndarray,
-                            n_frames: int, seed: int = 0, end_progress: float = 0.95, max_steps_per_primitive: int = 2000
-                            ) -> SynthesisResult:
+                            n_frames: int, seed: int = 0, end_progress: float = 0.95, max_steps_per_primitive: int = 2000,
+                            speed: str = "local", max_jump: float = 0.0, restart: bool = False) -> SynthesisResult:
     """Drive the flowfields frame by frame (seed 6.1, 5.2.4).
 
     Parameters
@@ -140,6 +146,18 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
         A primitive has reached the end of its flowfield at this progress.
     max_steps_per_primitive : int
         A primitive that never reaches its end (a fixed point) is a dead end after this.
+    speed : str
+        ``previous``: every step as long as the previous one (the seed's rule); ``local``: as
+        long as the nearby flowfield gradients (follows the primitive's own speed profile and
+        drifts out of the support volume less).
+    max_jump : float
+        At a switch, a successor whose flowfield does not cover the posture may still be
+        entered if one of its trajectory starts lies within ``max_jump`` (joint-angle units):
+        synthesis jumps there, and the jump is recorded (it shows in the jerk). 0: never.
+    restart : bool
+        At a dead end, begin a new performance (a primitive by initial probabilities, one
+        of its starts) instead of stopping, as a new take would; each restart is recorded
+        in ``dead_ends`` and the result's ``dead_end`` is the first one.
     """
     rng = np.random.default_rng(seed)
     prims = sorted(flowfields)
@@ -152,33 +170,78 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
     step = None
     steps_here = 0
     dead = None
+    jumps: list[tuple[int, float]] = []
+    dead_ends: list[dict] = []
     while len(postures) < n_frames:
         ff = flowfields[current]
         pred = ff.predict(x, step)
         if pred.dead_end:
-            dead = {"frame": len(postures), "primitive": int(current),
-                    "reason": f"posture left primitive {current}'s support volume (distance {pred.distance:.3g} > "
-                              f"{ff.support_radius_:.3g})"}
-            break
+            event = {"frame": len(postures), "primitive": int(current),
+                     "reason": f"posture left primitive {current}'s support volume (distance {pred.distance:.3g} > "
+                               f"{ff.support_radius_:.3g})"}
+            dead_ends.append(event)
+            if not restart:
+                dead = event
+                break
+            current = _choose(rng, prims, np.array([initial.get(p, 0.0) for p in prims]))
+            starts = flowfields[current].trajectories_[:, 0]
+            x = starts[rng.integers(len(starts))]
+            switches.append((len(postures), int(current)))
+            postures.append(x)
+            labels.append(current)
+            steps_here, step = 0, None
+            continue
         steps_here += 1
-        at_end = pred.progress is not None and pred.progress >= end_progress
+        # A flowfield's last points have progress (L-2)/(L-1): never demand more than it has.
+        at_end = pred.progress is not None and pred.progress >= min(end_progress, float(ff.progress_.max()) - 1e-9)
         if at_end or steps_here >= max_steps_per_primitive:
             order = [b for b in prims if transitions[current, b] > 0 and flowfields[b].in_support(pred.posture)]
+            jump_to = None
+            if not order and max_jump > 0:
+                near = {}
+                for b in prims:
+                    if transitions[current, b] > 0:
+                        starts = flowfields[b].trajectories_[:, 0]
+                        d = np.linalg.norm(starts - pred.posture, axis=1)
+                        if d.min() <= max_jump:
+                            near[b] = starts[int(np.argmin(d))]
+                order = sorted(near)
+                jump_to = near
             nxt = _choose(rng, order, np.array([transitions[current, b] for b in order]))
             if nxt is None:
                 why = "reached its end" if at_end else f"did not reach its end in {max_steps_per_primitive} steps"
-                dead = {"frame": len(postures), "primitive": int(current),
-                        "reason": f"primitive {current} {why} and no successor's flowfield covers the posture"}
+                successors = [b for b in prims if transitions[current, b] > 0]
+                what = (f"no successor's flowfield covers the posture (successors {successors})" if successors else
+                        "it has no successor in the vocabulary (it only ended performances)")
+                event = {"frame": len(postures), "primitive": int(current), "reason": f"primitive {current} {why}; {what}"}
+                dead_ends.append(event)
                 postures.append(pred.posture)
                 labels.append(current)
-                break
+                if not restart:
+                    dead = event
+                    break
+                current = _choose(rng, prims, np.array([initial.get(p, 0.0) for p in prims]))
+                starts = flowfields[current].trajectories_[:, 0]
+                x = starts[rng.integers(len(starts))]
+                switches.append((len(postures), int(current)))
+                postures.append(x)
+                labels.append(current)
+                steps_here, step = 0, None
+                continue
             current = nxt
             switches.append((len(postures), int(nxt)))
             steps_here = 0
             step = None  # the new primitive sets its own pace
-        else:
+            if jump_to:
+                jumps.append((len(postures), float(np.linalg.norm(jump_to[nxt] - pred.posture))))
+                pred.posture = jump_to[nxt]
+        elif speed == "previous":
             step = float(np.linalg.norm(pred.posture - x)) or step
         x = pred.posture
         postures.append(x)
         labels.append(current)
-    return SynthesisResult(np.array(postures), np.array(labels), dead, switches)
+    out = SynthesisResult(np.array(postures)[:n_frames], np.array(labels)[:n_frames], dead, switches, jumps)
+    out.dead_ends = dead_ends
+    if dead is None and dead_ends:
+        out.dead_end = None
+    return out

@@ -87,3 +87,18 @@ def test_encoding_marks_uncovered_postures_unknown(abc_vocab):  # noqa: F811
     assert controller_encoding(enc.labels) == []
     with pytest.raises(ValueError):
         trajectory_encoding(far, vocab.models, interval=0)
+
+
+def test_restart_turns_dead_ends_into_new_performances():
+    from derive.vocabulary import Flowfield
+
+    a = np.linspace(0, 1, 20)[None, :, None] * np.ones((3, 1, 2))
+    b = 5 + a  # far from a's end: a has no covered successor
+    models = {0: Flowfield().fit(a), 1: Flowfield().fit(b)}
+    trans = np.array([[0.0, 1.0], [0.0, 0.0]])  # 1 has no successor at all
+    stop = forward_model_synthesis(models, {0: 1.0, 1: 0.0}, trans, 500, max_jump=0.0)
+    assert stop.dead_end is not None and "successors [1]" in stop.dead_end["reason"]
+    go = forward_model_synthesis(models, {0: 1.0, 1: 0.0}, trans, 500, max_jump=10.0, restart=True)
+    assert go.n_frames == 500 and go.dead_end is None and len(go.dead_ends) > 3
+    assert go.jumps and all(d > 0 for _, d in go.jumps)
+    assert "no successor in the vocabulary" in go.dead_ends[0]["reason"]

@@ -286,3 +286,37 @@ def test_continuous_embedding_workflow(cat, dask_client):
     assert result.status == "succeeded" and art.metadata["landmarks"] == 60
     assert art.metadata["frames"] == 249 and art.metadata["ctn_pairs"] > 0
     assert cat.sql("SELECT count(*) AS n FROM frame_embedding").to_pylist() == [{"n": 249}]
+
+
+def test_synthesize_and_classify_through_the_cli(tmp_path):
+    import subprocess
+
+    from ingest.samples import sample_paths
+
+    pdbv = str(Path(sys.executable).parent / "pdbv")
+    env = dict(os.environ, PDBV_CATALOG=str(tmp_path / "cat"))
+
+    def run(*args):
+        proc = subprocess.run([pdbv, *args], capture_output=True, text=True, env=env, timeout=300,
+                              stdin=subprocess.DEVNULL)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        return proc.stdout
+
+    run("ingest", *map(str, sample_paths()[:3]), "-d", "v", "--workers", "2")
+    run("run", "pdbv", "-d", "v", "--workers", "2")
+    out = run("synthesize", "v", "--frames", "3000", "--restart", "--workers", "1")
+    assert "3000 of 3000 frames" in out
+    out = run("synthesize", "v", "--frames", "300", "--method", "concatenation", "--validity", "5", "--name", "concat",
+              "--workers", "1")
+    assert "v/concat.motion@1" in out
+    out = run("classify", "v", "131_02.motion", "--workers", "1")
+    assert "controller: [" in out and "end-effector error" in out
+    run("export", "bvh", "v/synthesis.motion", "-o", str(tmp_path / "s.bvh"))
+    from catalog import Catalog
+    from ingest import read_bvh
+
+    assert read_bvh(tmp_path / "s.bvh").n_frames == 3000
+    cat = Catalog(tmp_path / "cat")
+    synth = cat.get("v/synthesis.motion")
+    assert {p.name.rsplit(".", 1)[-1] for p, _ in cat.parents(synth)} >= {"primitives", "transitions", "flowfields"}
+    assert cat.sql("SELECT count(DISTINCT primitive) AS n FROM synthesis").to_pylist()[0]["n"] >= 1

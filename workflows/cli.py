@@ -299,7 +299,7 @@ def export_bvh(ctx: Context, ref, output, units, precision):
 
     cat = ctx.open()
     art = cat.get(ref)
-    if art.kind != "motion":
+    if art.kind not in ("motion", "synthesis"):
         raise CatalogError(f"{art.ref} is a {art.kind}, not a motion")
     motion = table_to_motion(cat.read_table(art))
     write_bvh(motion_to_bvh(motion, units=units), output, precision=precision)
@@ -745,6 +745,117 @@ def vocab_export(ctx: Context, dataset, primitive, output, name, samples):
     out.print(f"wrote {len(paths)} BVH file(s) to {output}")
     for p in paths:
         out.print(f"  {p.name}")
+
+
+# -- synthesize / classify -------------------------------------------------------------------
+
+def _vocab_inputs(name: str) -> dict:
+    return {t: f"dataset:vocabulary?name={name}.{t}" for t in ("primitives", "transitions", "flowfields")}
+
+
+def _run_doc(ctx: Context, doc: dict, dataset: str, scheduler, workers):
+    from .progress import RunProgress
+    from .runner import Runner
+    from .spec import parse_workflow
+
+    wf = parse_workflow(doc, f"<pdbv {doc['name']}>")
+    runner = Runner(ctx.open(), wf, dataset, scheduler=scheduler, workers=workers)
+    try:
+        with RunProgress(len(runner.slots), f"{wf.name} on {dataset}") as progress:
+            runner.progress = progress
+            return runner.run({"workflow": doc})
+    finally:
+        runner.close()
+
+
+@main.command("synthesize")
+@click.argument("dataset")
+@click.option("--frames", type=click.IntRange(1), default=1000, show_default=True)
+@click.option("--method", type=click.Choice(["forward", "concatenation"]), default="forward", show_default=True,
+              help="forward: flowfields with a random-walk arbitrator; concatenation: eagerly evaluated trajectories.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--validity", type=float, default=0.5, show_default=True, help="Concatenation: transition-validity distance (rad).")
+@click.option("--max-jump", type=float, default=0.5, show_default=True, help="Forward: largest jump to a successor's start (rad).")
+@click.option("--restart", is_flag=True, help="Forward: at a dead end begin a new performance instead of stopping.")
+@click.option("--vocabulary", "vocab_name", default="vocabulary", show_default=True, help="The stage that built the vocabulary.")
+@click.option("--name", "out_name", default="synthesis", show_default=True, help="Name of the result (a workflow stage name).")
+@click.option("--scheduler", metavar="ADDRESS")
+@click.option("--workers", type=click.IntRange(1))
+@pass_ctx
+def synthesize_cmd(ctx: Context, dataset, frames, method, seed, validity, max_jump, restart, vocab_name, out_name,
+                   scheduler, workers):
+    """Synthesize a motion from DATASET's vocabulary (versioned, with lineage to the vocabulary).
+
+    \b
+    Examples:
+      pdbv synthesize cmu-131 --frames 2000
+      pdbv synthesize cmu-131 --method concatenation --seed 3
+      pdbv export bvh cmu-131/synthesis.motion -o synth.bvh
+    """
+    doc = {"name": "synthesize", "stages": {out_name: {
+        "stage": "synthesize_motion", "inputs": {**_vocab_inputs(vocab_name), "motions": "dataset:motion"},
+        "params": {"method": method, "frames": frames, "seed": seed, "validity": validity, "max_jump": max_jump,
+                   "restart": restart}}}}
+    result = _run_doc(ctx, doc, dataset, scheduler, workers)
+    _print_result(result, "synthesize")
+    cat = ctx.open()
+    art = cat.get(f"{dataset}/{out_name}.motion")
+    m = art.metadata
+    out.print(f"{art.ref}: {m['frames']} of {m['requested_frames']} frames, {m['switches']} primitive(s) in sequence, "
+              f"jerk p95 {m['jerk']['p95']:.3g}", highlight=False)
+    if m.get("restarts"):
+        out.print(f"{m['restarts']} dead end(s), each followed by a new performance; first: "
+                  f"{m['first_dead_ends'][0]['reason']}", highlight=False)
+    if m.get("dead_end"):
+        d = m["dead_end"]
+        out.print(f"[yellow]dead end[/yellow] at frame {d['frame']} (primitive {d['primitive']}): {d['reason']}",
+                  highlight=False)
+    out.print(f"picture: {cat.location(f'{dataset}/{out_name}.report')}", soft_wrap=True)
+
+
+@main.command("classify")
+@click.argument("dataset")
+@click.argument("motion")
+@click.option("--interval", type=click.IntRange(1), default=10, show_default=True, help="Decision interval, frames.")
+@click.option("--horizon", type=click.IntRange(1), default=10, show_default=True, help="Prediction horizon, frames.")
+@click.option("--space", type=click.Choice(["hands", "joints"]), default="hands", show_default=True,
+              help="Match predicted and observed hand positions (the seed's), or joint angles.")
+@click.option("--vocabulary", "vocab_name", default="vocabulary", show_default=True)
+@click.option("--scheduler", metavar="ADDRESS")
+@click.option("--workers", type=click.IntRange(1))
+@pass_ctx
+def classify_cmd(ctx: Context, dataset, motion, interval, horizon, space, vocab_name, scheduler, workers):
+    """Classify and encode MOTION (an artifact name in DATASET, e.g. 131_02.motion) with the vocabulary.
+
+    Prints the controller string (the winning primitives with repeats merged) and the
+    end-effector error of the encoded trajectory; the encoding, the encoded motion and a
+    picture are stored with lineage.
+
+    \b
+    Example:
+      pdbv classify cmu-131 131_02.motion --interval 10 --horizon 10
+    """
+    from catalog import validate_name
+
+    validate_name(motion, "artifact")
+    member = motion.rsplit(".", 1)[0]
+    stage_name = f"classify-{member}".replace(".", "-")
+    doc = {"name": "classify", "stages": {stage_name: {
+        "stage": "classify_motion",
+        "inputs": {"primitives": f"dataset:vocabulary?name={vocab_name}.primitives",
+                   "flowfields": f"dataset:vocabulary?name={vocab_name}.flowfields",
+                   "motion": f"dataset:motion?name={motion}", "motions": "dataset:motion"},
+        "for_each": "motion",
+        "params": {"interval": interval, "horizon": horizon, "space": space}}}}
+    result = _run_doc(ctx, doc, dataset, scheduler, workers)
+    _print_result(result, "classify")
+    cat = ctx.open()
+    art = cat.get(f"{dataset}/{member}.{stage_name}.encoding")
+    m = art.metadata
+    out.print(f"controller: {m['controller']}", highlight=False)
+    out.print(f"end-effector error {m['end_effector_error_cm']:.1f} cm; {m['unknown_intervals']} of {m['intervals']} "
+              "interval(s) no primitive could predict", highlight=False)
+    out.print(f"picture: {cat.location(f'{dataset}/{member}.{stage_name}.report')}", soft_wrap=True)
 
 
 # -- demo ------------------------------------------------------------------------------------

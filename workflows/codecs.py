@@ -81,6 +81,7 @@ CODECS: dict[str, Codec] = {
     "embedding": _TABLE,
     "groups": _TABLE,
     "vocabulary": _TABLE,
+    "synthesis": _TABLE,
     "array": Codec("application/x-npz", _npz_encode, _npz_decode),
     "json": Codec("application/json", _json_encode, json.loads),
     "report": Codec("image/png", _identity, _identity),

@@ -576,3 +576,201 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
                                                 "dof_names": dof_names}),
         "report": Output(png, {"primitives": prim.num_rows}, media_type="image/png"),
     }
+
+
+# -- synthesize: synthesis, classification -------------------------------------------------
+
+def _only(items: list, what: str):
+    from derive.errors import DeriveError
+
+    if len(items) != 1:
+        raise DeriveError(f"expected one {what} artifact, found {len(items)}: choose with dataset:KIND?name=GLOB")
+    return items[0]
+
+
+def _vocabulary_models(primitives, transitions, flowfields, k: int = 8, support_factor: float = 3.0):
+    """Flowfield models, initial probabilities and the primitive transition matrix of stored tables."""
+    from derive.vocabulary import Flowfield, trajectories_from_table
+
+    models = {p: Flowfield(k, support_factor).fit(traj) for p, (traj, _) in trajectories_from_table(flowfields).items()}
+    prims = primitives.to_pylist()
+    initial = {r["primitive"]: r["initial_probability"] for r in prims}
+    g = max(r["primitive"] for r in prims) + 1
+    trans = np.zeros((g, g))
+    for r in transitions.to_pylist():
+        if r["level"] == 1:
+            trans[r["from_primitive"], r["to_primitive"]] = r["probability"]
+    return models, initial, trans
+
+
+def _base_motion(motions: list, ctx: StageContext, clip: str | None):
+    by = _by_member(ctx, "motions", motions)
+    return by.get(clip) or by[sorted(by)[0]]
+
+
+def _end_effector_fn(base, dof_names):
+    from ingest import features_to_motion
+    from ingest.features import end_effector_indices
+
+    idx, names = end_effector_indices(base)
+    hands = [i for i, n in zip(idx, names, strict=True) if n.endswith("wrist")] or idx
+
+    def positions(postures: np.ndarray) -> np.ndarray:
+        return features_to_motion(postures, dof_names, base).joint_positions()[:, hands]
+
+    return positions, [n for i, n in zip(idx, names, strict=True) if i in hands]
+
+
+@dataclass
+class SynthesisParams:
+    """Options of ``synthesize_motion`` (seed 6.1).
+
+    Attributes
+    ----------
+    method : str
+        ``forward`` (flowfield forward models with an arbitrator) or ``concatenation``.
+    frames : int
+        Frames to synthesize.
+    validity : float
+        Concatenation: transition-validity distance (joint-angle units, radians).
+    end_progress : float
+        Forward: progress at which a primitive has reached its flowfield's end.
+    seed : int
+    speed : str
+        Forward: ``local`` (step by the local flowfield gradient) or ``previous`` (the
+        seed's previous-step length).
+    max_jump : float
+        Forward: at a switch, jump at most this far (radians) to the successor's nearest
+        start when its flowfield does not cover the posture (0: a dead end instead).
+    restart : bool
+        Forward: at a dead end start a new performance instead of stopping (each counted).
+    frame_rate : float or None
+        Frame rate of the result (default: the source motions').
+    """
+
+    method: str = "forward"
+    frames: int = 1000
+    validity: float = 0.5
+    end_progress: float = 0.95
+    seed: int = 0
+    speed: str = "local"
+    max_jump: float = 0.5
+    restart: bool = False
+    frame_rate: float | None = None
+
+
+@stage("synthesize_motion",
+       inputs={"primitives": "list[vocabulary]", "transitions": "list[vocabulary]", "flowfields": "list[vocabulary]",
+               "motions": "list[motion]"},
+       outputs={"motion": "synthesis", "report": "report"}, params=SynthesisParams, version="1")
+def synthesize_motion(*, primitives, transitions, flowfields, motions, params: SynthesisParams, ctx: StageContext):
+    """Synthesize a motion from a vocabulary: a posture per frame and its active primitive."""
+    from derive.errors import DeriveError
+    from ingest import features_to_motion, motion_to_table
+    from synthesize.report import end_effector_report
+    from synthesize.synthesis import concatenation_synthesis, forward_model_synthesis
+
+    prim_meta = _only(ctx.input_metadata["primitives"], "primitives")
+    prim_t, trans_t, flow_t = (_only(primitives, "primitives"), _only(transitions, "transitions"),
+                               _only(flowfields, "flowfields"))
+    models, initial, trans = _vocabulary_models(prim_t, trans_t, flow_t)
+    if params.method == "forward":
+        result = forward_model_synthesis(models, initial, trans, params.frames, params.seed, params.end_progress,
+                                         speed=params.speed, max_jump=params.max_jump, restart=params.restart)
+    elif params.method == "concatenation":
+        result = concatenation_synthesis({p: m.trajectories_ for p, m in models.items()}, initial, trans,
+                                         params.frames, params.validity, params.seed)
+    else:
+        raise DeriveError(f"unknown synthesis method {params.method!r} (forward, concatenation)")
+    dof_names = prim_meta["dof_names"]
+    base = _base_motion(motions, ctx, prim_meta.get("skeleton_clip"))
+    rate = params.frame_rate or base.frame_rate
+    motion = features_to_motion(result.postures, dof_names, base, frame_rate=rate)
+    motion.metadata["steps"].append(f"{params.method} synthesis of {result.n_frames} frames")
+    table = motion_to_table(motion)
+    table = table.append_column("primitive", pa.array(result.primitive.astype(np.int32)))
+    positions, names = _end_effector_fn(base, dof_names)
+    png = end_effector_report(np.arange(result.n_frames) / rate, positions(result.postures), names, result.primitive,
+                              f"{params.method} synthesis: {result.n_frames} frames, {len(result.switches)} primitives"
+                              + (f"; dead end at frame {result.dead_end['frame']}" if result.dead_end else ""))
+    counts = result.transition_counts(len(trans))
+    meta = {"table": "synthesis", "frames": result.n_frames, "requested_frames": params.frames,
+            "method": params.method, "dead_end": result.dead_end, "switches": len(result.switches),
+            "jumps": len(result.jumps), "max_jump": max((d for _, d in result.jumps), default=0.0),
+            "restarts": len(result.dead_ends) if params.restart else 0,
+            "first_dead_ends": result.dead_ends[:5],
+            "jerk": result.jerk(rate), "transition_counts": counts.tolist(), "frame_rate": rate}
+    return {"motion": Output(table, meta), "report": Output(png, {"frames": result.n_frames}, media_type="image/png")}
+
+
+@dataclass
+class ClassifyParams:
+    """Options of ``classify_motion`` (seed 6.2).
+
+    Attributes
+    ----------
+    interval : int
+        Decision interval, frames.
+    horizon : int
+        Prediction horizon, frames.
+    space : str
+        ``hands`` (end-effector positions, the seed's match) or ``joints``.
+    """
+
+    interval: int = 10
+    horizon: int = 10
+    space: str = "hands"
+
+
+@stage("classify_motion",
+       inputs={"primitives": "list[vocabulary]", "flowfields": "list[vocabulary]", "motion": "motion|synthesis",
+               "motions": "list[motion]"},
+       outputs={"encoding": "table", "encoded": "synthesis", "report": "report"}, params=ClassifyParams, version="1")
+def classify_motion(*, primitives, flowfields, motion, motions, params: ClassifyParams, ctx: StageContext):
+    """Trajectory encoding of a motion by a vocabulary: per-interval primitive labels, match
+    scores, the controller string and the encoded trajectory."""
+    from derive.errors import DeriveError
+    from ingest import features_to_motion, motion_to_table
+    from synthesize.encoding import controller_encoding, trajectory_encoding
+    from synthesize.report import end_effector_report
+
+    prim_meta = _only(ctx.input_metadata["primitives"], "primitives")
+    dof_names = prim_meta["dof_names"]
+    models, _, _ = _vocabulary_models(_only(primitives, "primitives"), _empty_transitions(),
+                                      _only(flowfields, "flowfields"))
+    names = [n.rsplit(".", 1)[0] for n in dof_names[::3]]
+    try:
+        view = feature_view(motion, joints=names, include_root=any(n.endswith(".tx") for n in dof_names))
+    except Exception as exc:
+        raise DeriveError(f"the motion lacks the vocabulary's joints ({exc})") from None
+    if view.dof_names != dof_names:
+        raise DeriveError("the motion's features do not match the vocabulary's DOF")
+    base = _base_motion(motions, ctx, prim_meta.get("skeleton_clip"))
+    positions, ee_names = _end_effector_fn(base, dof_names)
+    if params.space not in ("hands", "joints"):
+        raise DeriveError(f"space must be hands or joints, got {params.space!r}")
+    enc = trajectory_encoding(view.values, models, params.interval, params.horizon,
+                              positions if params.space == "hands" else None)
+    controller = controller_encoding(enc.labels)
+    observed_ee = positions(view.values)
+    encoded_ee = positions(enc.encoded)
+    error_cm = float(np.mean(np.linalg.norm(encoded_ee - observed_ee, axis=-1)) * 100)
+    per_frame = np.full(len(view.values), -1)
+    for s, lab in zip(enc.starts, enc.labels, strict=True):
+        per_frame[s:s + params.interval] = lab
+    rows = {"start": enc.starts.astype(np.int64), "primitive": enc.labels.astype(np.int64),
+            "score": [float(np.min(r)) if np.isfinite(r).any() else float("nan") for r in enc.scores]}
+    encoded_motion = features_to_motion(enc.encoded, dof_names, motion)
+    table = motion_to_table(encoded_motion).append_column("primitive", pa.array(per_frame.astype(np.int32)))
+    png = end_effector_report(np.arange(len(per_frame)) / motion.frame_rate, encoded_ee, ee_names, per_frame,
+                              f"trajectory encoding: controller {controller[:20]}{'...' if len(controller) > 20 else ''};"
+                              f" end-effector error {error_cm:.1f} cm", reference=observed_ee)
+    meta = {"table": "encoding", "controller": controller, "end_effector_error_cm": error_cm,
+            "unknown_intervals": int(np.sum(enc.labels < 0)), "intervals": int(len(enc.labels))}
+    return {"encoding": Output(pa.table(rows), meta), "encoded": Output(table, {"table": "encoded", **meta}),
+            "report": Output(png, {"end_effector_error_cm": error_cm}, media_type="image/png")}
+
+
+def _empty_transitions():
+    return pa.table({"level": pa.array([], pa.int64()), "from_primitive": pa.array([], pa.int64()),
+                     "to_primitive": pa.array([], pa.int64()), "probability": pa.array([], pa.float64())})
