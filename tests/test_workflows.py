@@ -320,3 +320,20 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
     synth = cat.get("v/synthesis.motion")
     assert {p.name.rsplit(".", 1)[-1] for p, _ in cat.parents(synth)} >= {"primitives", "transitions", "flowfields"}
     assert cat.sql("SELECT count(DISTINCT primitive) AS n FROM synthesis").to_pylist()[0]["n"] >= 1
+
+
+def test_feedback_property_workflow(cat, dask_client):
+    from ingest.samples import sample_paths
+    from workflows import load_workflow
+    from workflows.ingest import ingest_paths
+
+    ingest_paths(cat, sample_paths()[:3], "fb", client=dask_client)
+    assert run_workflow(cat, load_workflow("pdbv", ["groups.c_sap=0.05"]), "fb", client=dask_client).status == "succeeded"
+    result = run_workflow(cat, load_workflow("feedback", ["synthesis.frames=1500"]), "fb", client=dask_client)
+    assert result.status == "succeeded"
+    [row] = cat.sql("SELECT * FROM feedback").to_pylist()
+    assert row["original_primitives"] == cat.get("fb/vocabulary.primitives").metadata["primitives"]
+    assert 1 <= row["derived_primitives"] and 0 <= row["matched_primitives"] <= row["derived_primitives"]
+    assert 0 <= row["transitions_in_original"] <= row["mappable_transitions"] <= row["derived_transitions"]
+    synth = cat.get("fb/synthesis.motion")
+    assert synth.kind == "synthesis" and synth.metadata["frames"] == 1500

@@ -81,7 +81,8 @@ CODECS: dict[str, Codec] = {
     "embedding": _TABLE,
     "groups": _TABLE,
     "vocabulary": _TABLE,
-    "synthesis": _TABLE,
+    # A motion table with a per-frame `primitive` column; read back as a Motion.
+    "synthesis": Codec(PARQUET, table_to_parquet_bytes, _motion_decode),
     "array": Codec("application/x-npz", _npz_encode, _npz_decode),
     "json": Codec("application/json", _json_encode, json.loads),
     "report": Codec("image/png", _identity, _identity),

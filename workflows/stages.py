@@ -211,7 +211,7 @@ class SegmentParams:
     min_length: int = 5
 
 
-@stage("segment_motion", inputs={"motion": "motion"}, outputs={"segments": "segments"},
+@stage("segment_motion", inputs={"motion": "motion|synthesis"}, outputs={"segments": "segments"},
        params=SegmentParams, version="1")
 def segment_motion(*, motion, params: SegmentParams, ctx: StageContext) -> dict:
     """Segment one clip by z-function or kinematic centroid (clip ends are boundaries)."""
@@ -353,7 +353,7 @@ def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool,
     return np.vstack(rows), np.array(clip_col), start_col, end_col, dof_names, views
 
 
-@stage("embed_segments", inputs={"motions": "list[motion]", "segments": "list[segments]"},
+@stage("embed_segments", inputs={"motions": "list[motion|synthesis]", "segments": "list[segments]"},
        outputs={"embedding": "embedding", "distances": "array"}, params=EmbedParams, version="1")
 def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: StageContext) -> dict:
     """Time-normalize every segment of the dataset (one stream; clips are hard boundaries)
@@ -533,7 +533,8 @@ def embed_frames(*, motions: list, params: FrameEmbedParams, ctx: StageContext) 
 
 
 @stage("build_vocabulary",
-       inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "embedding", "groups": "groups"},
+       inputs={"motions": "list[motion|synthesis]", "segments": "list[segments]", "embedding": "embedding",
+               "groups": "groups"},
        outputs={"primitives": "vocabulary", "exemplars": "vocabulary", "transitions": "vocabulary",
                 "meta_levels": "vocabulary", "flowfields": "vocabulary", "report": "report"},
        params=VocabularyParams, version="1")
@@ -774,3 +775,68 @@ def classify_motion(*, primitives, flowfields, motion, motions, params: Classify
 def _empty_transitions():
     return pa.table({"level": pa.array([], pa.int64()), "from_primitive": pa.array([], pa.int64()),
                      "to_primitive": pa.array([], pa.int64()), "probability": pa.array([], pa.float64())})
+
+
+@dataclass
+class CompareParams:
+    """Options of ``compare_vocabularies`` (the feedback property, seed 5.2.5).
+
+    Attributes
+    ----------
+    match_distance : float or None
+        A derived primitive matches an original one when their mean trajectories are closer
+        than this (radians, RMS over samples and DOF); None: the original vocabulary's median
+        nearest-neighbour distance between its own primitives.
+    """
+
+    match_distance: float | None = None
+
+
+def _mean_trajectories(flowfields) -> dict:
+    from derive.vocabulary import trajectories_from_table
+
+    return {p: traj.mean(axis=0) for p, (traj, _) in trajectories_from_table(flowfields).items()}
+
+
+@stage("compare_vocabularies",
+       inputs={"primitives": "list[vocabulary]", "transitions": "list[vocabulary]", "flowfields": "list[vocabulary]",
+               "derived_primitives": "vocabulary", "derived_transitions": "vocabulary", "derived_flowfields": "vocabulary"},
+       outputs={"comparison": "table"}, params=CompareParams, version="1")
+def compare_vocabularies(*, primitives, transitions, flowfields, derived_primitives, derived_transitions,
+                         derived_flowfields, params: CompareParams, ctx: StageContext) -> dict:
+    """The feedback property: does a vocabulary derived from synthesized motion resemble the
+    original? Numbers of primitives, matched primitives (mean trajectories), transitions kept."""
+    orig = _mean_trajectories(_only(flowfields, "flowfields"))
+    new = _mean_trajectories(derived_flowfields)
+    steps = min(min(t.shape[0] for t in orig.values()), min(t.shape[0] for t in new.values()))
+
+    def resample(t):
+        idx = np.linspace(0, len(t) - 1, steps)
+        return np.stack([np.interp(idx, np.arange(len(t)), t[:, d]) for d in range(t.shape[1])], axis=1)
+
+    o_keys, n_keys = sorted(orig), sorted(new)
+    original = np.stack([resample(orig[k]) for k in o_keys])
+    derived = np.stack([resample(new[k]) for k in n_keys])
+    dist = np.sqrt(((derived[:, None] - original[None]) ** 2).mean(axis=(2, 3)))  # (derived, original) RMS
+    if params.match_distance is None:
+        own = np.sqrt(((original[:, None] - original[None]) ** 2).mean(axis=(2, 3)))
+        np.fill_diagonal(own, np.inf)
+        threshold = float(np.median(own.min(axis=1))) if len(original) > 1 else float("inf")
+    else:
+        threshold = float(params.match_distance)
+    nearest = dist.argmin(axis=1)
+    matched = dist.min(axis=1) <= threshold
+    mapping = {n_keys[i]: o_keys[nearest[i]] for i in range(len(n_keys)) if matched[i]}
+    orig_edges = {(r["from_primitive"], r["to_primitive"]) for r in _only(transitions, "transitions").to_pylist()
+                  if r["level"] == 1}
+    new_edges = [(r["from_primitive"], r["to_primitive"]) for r in derived_transitions.to_pylist() if r["level"] == 1]
+    mapped = [(mapping[a], mapping[b]) for a, b in new_edges if a in mapping and b in mapping]
+    kept = sum(1 for e in mapped if e in orig_edges)
+    row = {
+        "original_primitives": len(o_keys), "derived_primitives": len(n_keys),
+        "matched_primitives": int(matched.sum()), "original_primitives_covered": len(set(mapping.values())),
+        "match_distance": threshold, "median_nearest_distance": float(np.median(dist.min(axis=1))),
+        "derived_transitions": len(new_edges), "mappable_transitions": len(mapped),
+        "transitions_in_original": kept,
+    }
+    return {"comparison": Output(pa.Table.from_pylist([row]), {"table": "feedback", **row})}

@@ -1,0 +1,52 @@
+name: feedback
+description: >
+  The feedback property (seed 5.2.5): synthesize motion from the dataset's vocabulary,
+  derive a vocabulary from that motion with the same stages, and compare the two
+  (number of primitives, matched primitives, transition structure).
+stages:
+  synthesis:
+    stage: synthesize_motion
+    inputs:
+      primitives: dataset:vocabulary?name=vocabulary.primitives
+      transitions: dataset:vocabulary?name=vocabulary.transitions
+      flowfields: dataset:vocabulary?name=vocabulary.flowfields
+      motions: dataset:motion
+    params:
+      method: forward
+      frames: 5000
+      restart: true
+      seed: 0
+  fsegments:
+    stage: segment_motion
+    inputs:
+      motion: synthesis.motion
+    params:
+      method: kinematic-centroid
+  fembedding:
+    stage: embed_segments
+    inputs:
+      motions: synthesis.motion
+      segments: fsegments
+  fgroups:
+    stage: group_segments
+    inputs:
+      embedding: fembedding.embedding
+      distances: fembedding.distances
+    params:
+      c_sap: 0.05
+  fvocabulary:
+    stage: build_vocabulary
+    inputs:
+      motions: synthesis.motion
+      segments: fsegments
+      embedding: fembedding.embedding
+      groups: fgroups.groups
+  compare:
+    stage: compare_vocabularies
+    inputs:
+      primitives: dataset:vocabulary?name=vocabulary.primitives
+      transitions: dataset:vocabulary?name=vocabulary.transitions
+      flowfields: dataset:vocabulary?name=vocabulary.flowfields
+      derived_primitives: fvocabulary.primitives
+      derived_transitions: fvocabulary.transitions
+      derived_flowfields: fvocabulary.flowfields
