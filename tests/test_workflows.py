@@ -333,7 +333,7 @@ def test_feedback_property_workflow(cat, dask_client):
     assert result.status == "succeeded"
     [row] = cat.sql("SELECT * FROM feedback").to_pylist()
     assert row["original_primitives"] == cat.get("fb/vocabulary.primitives").metadata["primitives"]
-    assert 1 <= row["derived_primitives"] and 0 <= row["matched_primitives"] <= row["derived_primitives"]
+    assert row["derived_primitives"] >= 1 and 0 <= row["matched_primitives"] <= row["derived_primitives"]
     assert 0 <= row["transitions_in_original"] <= row["mappable_transitions"] <= row["derived_transitions"]
     synth = cat.get("fb/synthesis.motion")
     assert synth.kind == "synthesis" and synth.metadata["frames"] == 1500
