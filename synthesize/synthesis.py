@@ -161,11 +161,16 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
     """
     rng = np.random.default_rng(seed)
     prims = sorted(flowfields)
-    current = _choose(rng, prims, np.array([initial.get(p, 0.0) for p in prims]))
-    if current is None:
-        raise ValueError("no primitive has a positive initial probability")
-    starts = flowfields[current].trajectories_[:, 0]
-    x = starts[rng.integers(len(starts))]
+
+    def begin() -> tuple[int, np.ndarray]:
+        """A new performance: a primitive by initial probabilities, one of its starts."""
+        first = _choose(rng, prims, np.array([initial.get(p, 0.0) for p in prims]))
+        if first is None:
+            raise ValueError("no primitive has a positive initial probability")
+        starts = flowfields[first].trajectories_[:, 0]
+        return first, starts[rng.integers(len(starts))]
+
+    current, x = begin()
     postures, labels, switches = [x], [current], [(0, current)]
     step = None
     steps_here = 0
@@ -183,9 +188,7 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
             if not restart:
                 dead = event
                 break
-            current = _choose(rng, prims, np.array([initial.get(p, 0.0) for p in prims]))
-            starts = flowfields[current].trajectories_[:, 0]
-            x = starts[rng.integers(len(starts))]
+            current, x = begin()
             switches.append((len(postures), int(current)))
             postures.append(x)
             labels.append(current)
@@ -220,9 +223,7 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
                 if not restart:
                     dead = event
                     break
-                current = _choose(rng, prims, np.array([initial.get(p, 0.0) for p in prims]))
-                starts = flowfields[current].trajectories_[:, 0]
-                x = starts[rng.integers(len(starts))]
+                current, x = begin()
                 switches.append((len(postures), int(current)))
                 postures.append(x)
                 labels.append(current)
