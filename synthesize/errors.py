@@ -1,0 +1,5 @@
+"""Typed errors of the synthesize package."""
+
+
+class SynthesizeError(ValueError):
+    """Input that synthesis, encoding or imitation cannot work with, and why."""

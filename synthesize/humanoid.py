@@ -1,0 +1,285 @@
+"""Imitation by the pybullet DeepMimic humanoid: kinematic replay and PD-servo tracking.
+
+The humanoid is ``pybullet_data/humanoid/humanoid.urdf`` loaded with ``globalScaling=0.25``
+(Y up, facing +x; spherical chest, neck, hips, ankles, shoulders; revolute knees and
+elbows; fixed wrists). Everything runs in DIRECT mode (no display).
+
+Modes (``TrackingParams.mode``):
+
+- ``replay``: the reference is written into the joints each frame (kinematics only);
+- ``pinned``: the torso is pinned to the reference root by a fixed constraint (the seed's
+  Adonis setting) and the joints track with stable PD and reference velocities;
+- ``free``: a floating base, optionally held up by a capped root-assist force (reported),
+  with fall detection (root height, or a non-foot link touching the ground).
+
+Gains and torque limits are named per joint, DeepMimic's values by default. The motion to
+track must be on the humanoid's skeleton (a DeepMimic clip, or a motion retargeted to it).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ingest import Motion, quaternion, rotation_vectors_to_quaternions
+
+from .errors import SynthesizeError
+
+SPHERICAL = ("chest", "neck", "right_hip", "right_ankle", "right_shoulder", "left_hip", "left_ankle", "left_shoulder")
+REVOLUTE = ("right_knee", "right_elbow", "left_knee", "left_elbow")
+END_EFFECTORS = {"right_hand": "right_wrist", "left_hand": "left_wrist", "right_foot": "right_ankle",
+                 "left_foot": "left_ankle", "head": "neck"}
+FEET = ("right_ankle", "left_ankle")
+# DeepMimic humanoid3d gains (kp; kd = kp / 10) and torque limits (N m).
+KP = {"chest": 1000, "neck": 100, "right_hip": 500, "right_knee": 500, "right_ankle": 400, "right_shoulder": 400,
+      "right_elbow": 300, "left_hip": 500, "left_knee": 500, "left_ankle": 400, "left_shoulder": 400, "left_elbow": 300}
+MAX_FORCE = {"chest": 200, "neck": 50, "right_hip": 200, "right_knee": 150, "right_ankle": 90, "right_shoulder": 100,
+             "right_elbow": 60, "left_hip": 200, "left_knee": 150, "left_ankle": 90, "left_shoulder": 100,
+             "left_elbow": 60}
+
+
+@dataclass
+class TrackingParams:
+    """How to track a motion.
+
+    Attributes
+    ----------
+    mode : str
+        ``replay``, ``pinned`` or ``free``.
+    sim_rate : float
+        Physics steps per second (a multiple of the motion's frame rate works best).
+    kp, kd, max_force : dict
+        Per-joint position gains, velocity gains (default kp / 10) and torque limits.
+    root_assist : float
+        Free mode: the largest force (N) pulling the root toward the reference (0: none).
+    assist_gain : float
+        Free mode: N per metre of root error, before the cap.
+    fall_height : float
+        Free mode: a fall when the root is lower than this fraction of the reference's.
+    """
+
+    mode: str = "pinned"
+    sim_rate: float = 240.0
+    kp: dict = field(default_factory=lambda: dict(KP))
+    kd: dict = field(default_factory=dict)
+    max_force: dict = field(default_factory=lambda: dict(MAX_FORCE))
+    root_assist: float = 0.0
+    assist_gain: float = 2000.0
+    fall_height: float = 0.6
+
+
+@dataclass
+class Rollout:
+    """A tracking rollout: per frame states and the metrics."""
+
+    times: np.ndarray
+    joint_errors: np.ndarray          # (F, J) radians
+    link_positions: np.ndarray        # (F, L, 3) world frames of the links, metres
+    link_orientations: np.ndarray     # (F, L, 4)
+    link_names: list
+    reference_positions: np.ndarray   # (F, L, 3)
+    root_positions: np.ndarray        # (F, 3)
+    assist_forces: np.ndarray         # (F,)
+    fell_at: float | None
+    metrics: dict
+    joint_names: list = field(default_factory=list)
+    tracked: Motion | None = None
+
+
+class Humanoid:
+    """A pybullet DIRECT session with the plane and the DeepMimic humanoid."""
+
+    def __init__(self, time_step: float = 1.0 / 240.0):
+        import pybullet as pb
+        import pybullet_data
+
+        self.pb = pb
+        self.client = pb.connect(pb.DIRECT)
+        pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        pb.setGravity(0, -9.8, 0, physicsClientId=self.client)
+        pb.setTimeStep(time_step, physicsClientId=self.client)
+        # The humanoid is Y-up: turn the Z-up plane to face +y.
+        self.plane = pb.loadURDF("plane_implicit.urdf", [0, 0, 0], pb.getQuaternionFromEuler([-np.pi / 2, 0, 0]),
+                                 useMaximalCoordinates=True, physicsClientId=self.client)
+        self.body = pb.loadURDF("humanoid/humanoid.urdf", [0, 0.9, 0], globalScaling=0.25, useFixedBase=False,
+                                flags=pb.URDF_MAINTAIN_LINK_ORDER, physicsClientId=self.client)
+        self.joints = {}
+        for j in range(pb.getNumJoints(self.body, physicsClientId=self.client)):
+            info = pb.getJointInfo(self.body, j, physicsClientId=self.client)
+            self.joints[info[1].decode()] = j
+        for j in self.joints.values():  # no default velocity motors fighting the controller
+            pb.setJointMotorControl2(self.body, j, pb.POSITION_CONTROL, targetPosition=0, force=0,
+                                     physicsClientId=self.client)
+            pb.setJointMotorControlMultiDof(self.body, j, pb.POSITION_CONTROL, targetPosition=[0, 0, 0, 1],
+                                            force=[0, 0, 0], physicsClientId=self.client)
+        pb.changeDynamics(self.plane, -1, lateralFriction=0.9, physicsClientId=self.client)
+        self.constraint = None
+
+    def close(self) -> None:
+        self.pb.disconnect(self.client)
+
+    def __enter__(self) -> Humanoid:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def set_pose(self, root_pos, root_quat, quats: dict, angles: dict) -> None:
+        pb = self.pb
+        pb.resetBasePositionAndOrientation(self.body, root_pos, root_quat, physicsClientId=self.client)
+        for name, q in quats.items():
+            pb.resetJointStateMultiDof(self.body, self.joints[name], list(q), [0, 0, 0], physicsClientId=self.client)
+        for name, a in angles.items():
+            pb.resetJointState(self.body, self.joints[name], float(a), 0.0, physicsClientId=self.client)
+
+    def link_frames(self, names) -> tuple[np.ndarray, np.ndarray]:
+        pos, orn = [], []
+        for name in names:
+            if name == "root":
+                p, o = self.pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+            else:
+                s = self.pb.getLinkState(self.body, self.joints[name], computeForwardKinematics=True,
+                                         physicsClientId=self.client)
+                p, o = s[4], s[5]
+            pos.append(p)
+            orn.append(o)
+        return np.array(pos), np.array(orn)
+
+    def joint_state(self) -> tuple[dict, dict]:
+        quats, angles = {}, {}
+        for name in SPHERICAL:
+            quats[name] = np.array(self.pb.getJointStateMultiDof(self.body, self.joints[name],
+                                                                 physicsClientId=self.client)[0])
+        for name in REVOLUTE:
+            angles[name] = self.pb.getJointState(self.body, self.joints[name], physicsClientId=self.client)[0]
+        return quats, angles
+
+
+def reference_pose(motion: Motion, k: int) -> tuple[np.ndarray, np.ndarray, dict, dict]:
+    """Root position, root quaternion, spherical joint quaternions and hinge angles of frame k."""
+    sk = motion.skeleton
+    quats = {n: motion.rotations[k, sk.index(n)] for n in SPHERICAL}
+    angles = {}
+    for n in REVOLUTE:
+        q = motion.rotations[k, sk.index(n)]
+        angles[n] = float(2.0 * np.arctan2(q[2], q[3]))  # rotation about the joint's z axis
+    return motion.translations[k, 0], motion.rotations[k, 0], quats, angles
+
+
+def _check_skeleton(motion: Motion) -> None:
+    names = set(motion.skeleton.names)
+    missing = [n for n in ("root", *SPHERICAL, *REVOLUTE) if n not in names]
+    if missing:
+        raise SynthesizeError(
+            f"the motion is not on the DeepMimic humanoid's skeleton (missing {missing[:4]}...): "
+            "track DeepMimic clips, or retarget the motion to the humanoid first")
+
+
+def _quat_angle(a: np.ndarray, b: np.ndarray) -> float:
+    return float(2.0 * np.arccos(min(1.0, abs(float(np.dot(a, b))))))
+
+
+def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
+    """Track ``motion`` (on the humanoid's skeleton) with the humanoid; see the module docstring."""
+    params = params or TrackingParams()
+    if params.mode not in ("replay", "pinned", "free"):
+        raise SynthesizeError(f"mode must be replay, pinned or free, got {params.mode!r}")
+    _check_skeleton(motion)
+    rate = motion.frame_rate
+    substeps = max(1, int(round(params.sim_rate / rate)))
+    names = ["root", *SPHERICAL, *REVOLUTE, "right_wrist", "left_wrist"]
+    ref_world = motion.joint_positions()
+    ref_idx = [motion.skeleton.index(n) for n in names]
+    kd = {n: params.kd.get(n, params.kp[n] / 10.0) for n in params.kp}
+    wall0 = time.perf_counter()
+    with Humanoid(1.0 / (rate * substeps)) as h:
+        pb = h.pb
+        root0, rq0, q0, a0 = reference_pose(motion, 0)
+        h.set_pose(root0, rq0, q0, a0)
+        if params.mode == "pinned":
+            # Pinned, the body hangs in the reference's place: ground contacts would only fight
+            # the constraint (the feet of a lunge push against a torso that cannot move).
+            for link in [-1, *h.joints.values()]:
+                pb.setCollisionFilterPair(h.body, h.plane, link, -1, 0, physicsClientId=h.client)
+            h.constraint = pb.createConstraint(h.body, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], list(root0),
+                                               childFrameOrientation=list(rq0), physicsClientId=h.client)
+        n = motion.n_frames
+        errors = np.zeros((n, len(SPHERICAL) + len(REVOLUTE)))
+        positions = np.zeros((n, len(names), 3))
+        orientations = np.zeros((n, len(names), 4))
+        roots = np.zeros((n, 3))
+        assist = np.zeros(n)
+        fell_at = None
+        ref_height = float(np.median(motion.translations[:, 0, 1]))
+        foot_links = {h.joints[f] for f in FEET}
+        for k in range(n):
+            if k > 0:
+                root, rq, quats, angles = reference_pose(motion, k)
+                if params.mode == "replay":
+                    h.set_pose(root, rq, quats, angles)
+                else:
+                    _, _, pq, pa = reference_pose(motion, k - 1)
+                    idx = [h.joints[nm] for nm in (*SPHERICAL, *REVOLUTE)]
+                    kps = [params.kp[nm] for nm in (*SPHERICAL, *REVOLUTE)]
+                    kds = [kd[nm] for nm in (*SPHERICAL, *REVOLUTE)]
+                    forces = [[params.max_force[nm]] * 3 for nm in SPHERICAL] + \
+                             [[params.max_force[nm]] for nm in REVOLUTE]
+                    rels = {nm: Rotation.from_quat(pq[nm]).inv() * Rotation.from_quat(quats[nm]) for nm in SPHERICAL}
+                    vels = [list(rels[nm].as_rotvec() * rate) for nm in SPHERICAL] + \
+                           [[(angles[nm] - pa[nm]) * rate] for nm in REVOLUTE]
+                    q_prev = np.array([pq[nm] for nm in SPHERICAL])
+                    rv = np.array([rels[nm].as_rotvec() for nm in SPHERICAL])
+                    a_prev = np.array([pa[nm] for nm in REVOLUTE])
+                    a_next = np.array([angles[nm] for nm in REVOLUTE])
+                    for sub in range(substeps):
+                        u = (sub + 1) / substeps  # the reference between frames k-1 and k, as DeepMimic does
+                        q_u = quaternion.multiply(q_prev, rotation_vectors_to_quaternions(rv * u))
+                        targets = q_u.tolist() + [[a] for a in (a_prev + u * (a_next - a_prev)).tolist()]
+                        # Stable PD is computed from the state at each call: once per physics step.
+                        pb.setJointMotorControlMultiDofArray(h.body, idx, pb.STABLE_PD_CONTROL, targetPositions=targets,
+                                                             targetVelocities=vels, positionGains=kps,
+                                                             velocityGains=kds, forces=forces, physicsClientId=h.client)
+                        if params.mode == "pinned":
+                            r_u = np.asarray(root0 if k == 0 else reference_pose(motion, k - 1)[0]) * (1 - u) + \
+                                np.asarray(root) * u
+                            pb.changeConstraint(h.constraint, list(r_u), list(rq), maxForce=1e6,
+                                                physicsClientId=h.client)
+                        elif params.root_assist > 0:
+                            base = np.array(pb.getBasePositionAndOrientation(h.body, physicsClientId=h.client)[0])
+                            f = params.assist_gain * (np.asarray(root) - base)
+                            norm = np.linalg.norm(f)
+                            if norm > params.root_assist:
+                                f *= params.root_assist / norm
+                            assist[k] = max(assist[k], float(np.linalg.norm(f)))
+                            pb.applyExternalForce(h.body, -1, list(f), list(base), pb.WORLD_FRAME,
+                                                  physicsClientId=h.client)
+                        pb.stepSimulation(physicsClientId=h.client)
+            pos, orn = h.link_frames(names)
+            positions[k], orientations[k], roots[k] = pos, orn, pos[0]
+            quats_now, angles_now = h.joint_state()
+            _, _, rq_ref, ra_ref = reference_pose(motion, k)
+            errors[k] = [_quat_angle(quats_now[nm], rq_ref[nm]) for nm in SPHERICAL] + \
+                        [abs(angles_now[nm] - ra_ref[nm]) for nm in REVOLUTE]
+            if params.mode == "free" and fell_at is None:
+                low = pos[0, 1] < params.fall_height * ref_height
+                touching = any(c[3] not in foot_links for c in pb.getContactPoints(h.body, h.plane,
+                                                                                    physicsClientId=h.client))
+                if low or touching:
+                    fell_at = k / rate
+    wall = time.perf_counter() - wall0
+    ee = [names.index(v) for v in END_EFFECTORS.values()]
+    ref = ref_world[:, ref_idx]
+    ee_err = np.linalg.norm(positions[:, ee] - ref[:, ee], axis=-1)
+    metrics = {
+        "mode": params.mode, "frames": int(motion.n_frames), "mean_joint_error_rad": float(errors.mean()),
+        "max_joint_error_rad": float(errors.max()), "mean_end_effector_error_m": float(ee_err.mean()),
+        "max_end_effector_error_m": float(ee_err.max()),
+        "root_error_m": float(np.linalg.norm(roots - ref[:, 0], axis=1).mean()),
+        "time_to_fall_s": fell_at, "mean_assist_force_n": float(assist.mean()), "max_assist_force_n": float(assist.max()),
+        "real_time_factor": float(motion.duration / wall) if wall > 0 else None,
+    }
+    return Rollout(np.arange(motion.n_frames) / rate, errors, positions, orientations, names, ref, roots, assist,
+                   fell_at, metrics, joint_names=[*SPHERICAL, *REVOLUTE])
