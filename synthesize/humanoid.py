@@ -22,9 +22,8 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from ingest import Motion, quaternion, rotation_vectors_to_quaternions
+from ingest import Motion, exponential_map, quaternion, rotation_vectors_to_quaternions
 
 from .errors import SynthesizeError
 
@@ -58,7 +57,11 @@ class TrackingParams:
     assist_gain : float
         Free mode: N per metre of root error, before the cap.
     fall_height : float
-        Free mode: a fall when the root is lower than this fraction of the reference's.
+        Free mode: a fall when the root is lower than this fraction of the reference's root
+        height at that frame, or when a link other than a foot touches the ground while the
+        reference holds that link higher than ``contact_margin`` (so a crawl is no fall).
+    contact_margin : float
+        Metres.
     """
 
     mode: str = "pinned"
@@ -69,6 +72,7 @@ class TrackingParams:
     root_assist: float = 0.0
     assist_gain: float = 2000.0
     fall_height: float = 0.6
+    contact_margin: float = 0.15
 
 
 @dataclass
@@ -136,25 +140,20 @@ class Humanoid:
             pb.resetJointState(self.body, self.joints[name], float(a), 0.0, physicsClientId=self.client)
 
     def link_frames(self, names) -> tuple[np.ndarray, np.ndarray]:
-        pos, orn = [], []
-        for name in names:
-            if name == "root":
-                p, o = self.pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
-            else:
-                s = self.pb.getLinkState(self.body, self.joints[name], computeForwardKinematics=True,
-                                         physicsClientId=self.client)
-                p, o = s[4], s[5]
-            pos.append(p)
-            orn.append(o)
-        return np.array(pos), np.array(orn)
+        """World position and orientation of each named link frame (``root``: the base)."""
+        base_p, base_o = self.pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+        links = [self.joints[n] for n in names if n != "root"]
+        states = self.pb.getLinkStates(self.body, links, computeForwardKinematics=True, physicsClientId=self.client)
+        by_name = {n: (st[4], st[5]) for n, st in zip([n for n in names if n != "root"], states, strict=True)}
+        by_name["root"] = (base_p, base_o)
+        return np.array([by_name[n][0] for n in names]), np.array([by_name[n][1] for n in names])
 
     def joint_state(self) -> tuple[dict, dict]:
-        quats, angles = {}, {}
-        for name in SPHERICAL:
-            quats[name] = np.array(self.pb.getJointStateMultiDof(self.body, self.joints[name],
-                                                                 physicsClientId=self.client)[0])
-        for name in REVOLUTE:
-            angles[name] = self.pb.getJointState(self.body, self.joints[name], physicsClientId=self.client)[0]
+        """Spherical joint quaternions and hinge angles, by name."""
+        ids = [self.joints[n] for n in (*SPHERICAL, *REVOLUTE)]
+        states = self.pb.getJointStatesMultiDof(self.body, ids, physicsClientId=self.client)
+        quats = {n: np.array(st[0]) for n, st in zip(SPHERICAL, states, strict=False)}
+        angles = {n: st[0][0] for n, st in zip(REVOLUTE, states[len(SPHERICAL):], strict=True)}
         return quats, angles
 
 
@@ -194,7 +193,6 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
     ref_world = motion.joint_positions()
     ref_idx = [motion.skeleton.index(n) for n in names]
     kd = {n: params.kd.get(n, params.kp[n] / 10.0) for n in params.kp}
-    wall0 = time.perf_counter()
     with Humanoid(1.0 / (rate * substeps)) as h:
         pb = h.pb
         root0, rq0, q0, a0 = reference_pose(motion, 0)
@@ -213,8 +211,15 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
         roots = np.zeros((n, 3))
         assist = np.zeros(n)
         fell_at = None
-        ref_height = float(np.median(motion.translations[:, 0, 1]))
         foot_links = {h.joints[f] for f in FEET}
+        link_joint = {j: nm for nm, j in h.joints.items()}
+
+        def link_height_ref(k: int, link: int) -> float:
+            name = link_joint.get(link, "root")
+            idx = motion.skeleton.index(name) if name in motion.skeleton.names else 0
+            return float(ref_world[k, idx, 1])
+
+        wall0 = time.perf_counter()  # the real-time factor counts the simulation loop, not loading
         for k in range(n):
             if k > 0:
                 root, rq, quats, angles = reference_pose(motion, k)
@@ -227,27 +232,28 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
                     kds = [kd[nm] for nm in (*SPHERICAL, *REVOLUTE)]
                     forces = [[params.max_force[nm]] * 3 for nm in SPHERICAL] + \
                              [[params.max_force[nm]] for nm in REVOLUTE]
-                    rels = {nm: Rotation.from_quat(pq[nm]).inv() * Rotation.from_quat(quats[nm]) for nm in SPHERICAL}
-                    vels = [list(rels[nm].as_rotvec() * rate) for nm in SPHERICAL] + \
-                           [[(angles[nm] - pa[nm]) * rate] for nm in REVOLUTE]
                     q_prev = np.array([pq[nm] for nm in SPHERICAL])
-                    rv = np.array([rels[nm].as_rotvec() for nm in SPHERICAL])
+                    q_next = np.array([quats[nm] for nm in SPHERICAL])
+                    rel = quaternion.multiply(quaternion.conjugate(q_prev), q_next)
+                    rel *= np.where(rel[:, 3:4] < 0, -1.0, 1.0)  # the short way round
+                    rv = exponential_map(rel)  # child-frame rotation from frame k-1 to k
+                    vels = (rv * rate).tolist() + [[(angles[nm] - pa[nm]) * rate] for nm in REVOLUTE]
                     a_prev = np.array([pa[nm] for nm in REVOLUTE])
                     a_next = np.array([angles[nm] for nm in REVOLUTE])
+                    # The reference between frames k-1 and k at every physics step, as DeepMimic does.
+                    us = (np.arange(substeps) + 1.0) / substeps
+                    q_all = quaternion.multiply(q_prev[None], rotation_vectors_to_quaternions(rv[None] * us[:, None, None]))
+                    a_all = a_prev[None] + us[:, None] * (a_next - a_prev)[None]
+                    target_lists = [q_all[i].tolist() + [[a] for a in a_all[i].tolist()] for i in range(substeps)]
+                    if params.mode == "pinned":  # the torso goes where the reference's goes this frame
+                        pb.changeConstraint(h.constraint, list(root), list(rq), maxForce=1e6, physicsClientId=h.client)
                     for sub in range(substeps):
-                        u = (sub + 1) / substeps  # the reference between frames k-1 and k, as DeepMimic does
-                        q_u = quaternion.multiply(q_prev, rotation_vectors_to_quaternions(rv * u))
-                        targets = q_u.tolist() + [[a] for a in (a_prev + u * (a_next - a_prev)).tolist()]
+                        targets = target_lists[sub]
                         # Stable PD is computed from the state at each call: once per physics step.
                         pb.setJointMotorControlMultiDofArray(h.body, idx, pb.STABLE_PD_CONTROL, targetPositions=targets,
                                                              targetVelocities=vels, positionGains=kps,
                                                              velocityGains=kds, forces=forces, physicsClientId=h.client)
-                        if params.mode == "pinned":
-                            r_u = np.asarray(root0 if k == 0 else reference_pose(motion, k - 1)[0]) * (1 - u) + \
-                                np.asarray(root) * u
-                            pb.changeConstraint(h.constraint, list(r_u), list(rq), maxForce=1e6,
-                                                physicsClientId=h.client)
-                        elif params.root_assist > 0:
+                        if params.mode == "free" and params.root_assist > 0:
                             base = np.array(pb.getBasePositionAndOrientation(h.body, physicsClientId=h.client)[0])
                             f = params.assist_gain * (np.asarray(root) - base)
                             norm = np.linalg.norm(f)
@@ -264,12 +270,12 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
             errors[k] = [_quat_angle(quats_now[nm], rq_ref[nm]) for nm in SPHERICAL] + \
                         [abs(angles_now[nm] - ra_ref[nm]) for nm in REVOLUTE]
             if params.mode == "free" and fell_at is None:
-                low = pos[0, 1] < params.fall_height * ref_height
-                touching = any(c[3] not in foot_links for c in pb.getContactPoints(h.body, h.plane,
-                                                                                    physicsClientId=h.client))
+                low = pos[0, 1] < params.fall_height * ref_world[k, ref_idx[0], 1]
+                touching = any(c[3] not in foot_links and link_height_ref(k, c[3]) > params.contact_margin
+                               for c in pb.getContactPoints(h.body, h.plane, physicsClientId=h.client))
                 if low or touching:
                     fell_at = k / rate
-    wall = time.perf_counter() - wall0
+        wall = time.perf_counter() - wall0
     ee = [names.index(v) for v in END_EFFECTORS.values()]
     ref = ref_world[:, ref_idx]
     ee_err = np.linalg.norm(positions[:, ee] - ref[:, ee], axis=-1)
