@@ -610,6 +610,11 @@ def motion_to_bvh(motion: Motion, units: str | None = None) -> BvhFile:
         if not channels:
             channels = (POSITION_CHANNELS if sk.parents[k] < 0 else ()) + ("Zrotation", "Xrotation", "Yrotation")
         order = "".join(c[0] for c in channels if c in ROTATION_CHANNELS)
+        if 0 < len(order) < 3:
+            # A hinge (one rotation channel) may have turned about other axes after tracking
+            # or retargeting: write all three, keeping the original axes first.
+            order += "".join(a for a in "ZXY" if a not in order)
+            channels = tuple(c for c in channels if c in POSITION_CHANNELS) + tuple(f"{a}rotation" for a in order)
         euler = motion.euler_degrees(k, order) if order else None
         for c in channels:
             if c in POSITION_CHANNELS:

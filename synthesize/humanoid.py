@@ -62,6 +62,8 @@ class TrackingParams:
         reference holds that link higher than ``contact_margin`` (so a crawl is no fall).
     contact_margin : float
         Metres.
+    filmstrip_frames : int
+        Render this many evenly spaced frames with pybullet's TinyRenderer (headless).
     """
 
     mode: str = "pinned"
@@ -73,6 +75,7 @@ class TrackingParams:
     assist_gain: float = 2000.0
     fall_height: float = 0.6
     contact_margin: float = 0.15
+    filmstrip_frames: int = 0
 
 
 @dataclass
@@ -90,7 +93,9 @@ class Rollout:
     fell_at: float | None
     metrics: dict
     joint_names: list = field(default_factory=list)
-    tracked: Motion | None = None
+    joint_quaternions: np.ndarray | None = None  # (F, len(SPHERICAL), 4)
+    hinge_angles: np.ndarray | None = None       # (F, len(REVOLUTE))
+    images: list = field(default_factory=list)   # (frame, RGB array) pairs
 
 
 class Humanoid:
@@ -130,6 +135,15 @@ class Humanoid:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    def render(self, target, width: int = 240, height: int = 240) -> np.ndarray:
+        """An RGB image (H, W, 3) from pybullet's TinyRenderer (no display), looking at ``target``."""
+        pb = self.pb
+        view = pb.computeViewMatrixFromYawPitchRoll(cameraTargetPosition=[float(target[0]), 0.8, float(target[2])],
+                                                    distance=3.0, yaw=0, pitch=-10, roll=0, upAxisIndex=1)
+        proj = pb.computeProjectionMatrixFOV(fov=50, aspect=width / height, nearVal=0.1, farVal=20)
+        img = pb.getCameraImage(width, height, view, proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=self.client)
+        return np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))[:, :, :3]
 
     def set_pose(self, root_pos, root_quat, quats: dict, angles: dict) -> None:
         pb = self.pb
@@ -205,6 +219,11 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
             h.constraint = pb.createConstraint(h.body, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], list(root0),
                                                childFrameOrientation=list(rq0), physicsClientId=h.client)
         n = motion.n_frames
+        film = set(np.linspace(0, n - 1, params.filmstrip_frames).round().astype(int).tolist()) \
+            if params.filmstrip_frames else set()
+        images = []
+        joint_q = np.zeros((n, len(SPHERICAL), 4))
+        hinge = np.zeros((n, len(REVOLUTE)))
         errors = np.zeros((n, len(SPHERICAL) + len(REVOLUTE)))
         positions = np.zeros((n, len(names), 3))
         orientations = np.zeros((n, len(names), 4))
@@ -266,6 +285,10 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
             pos, orn = h.link_frames(names)
             positions[k], orientations[k], roots[k] = pos, orn, pos[0]
             quats_now, angles_now = h.joint_state()
+            joint_q[k] = [quats_now[nm] for nm in SPHERICAL]
+            hinge[k] = [angles_now[nm] for nm in REVOLUTE]
+            if k in film:
+                images.append((k, h.render(pos[0])))
             _, _, rq_ref, ra_ref = reference_pose(motion, k)
             errors[k] = [_quat_angle(quats_now[nm], rq_ref[nm]) for nm in SPHERICAL] + \
                         [abs(angles_now[nm] - ra_ref[nm]) for nm in REVOLUTE]
@@ -288,4 +311,93 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
         "real_time_factor": float(motion.duration / wall) if wall > 0 else None,
     }
     return Rollout(np.arange(motion.n_frames) / rate, errors, positions, orientations, names, ref, roots, assist,
-                   fell_at, metrics, joint_names=[*SPHERICAL, *REVOLUTE])
+                   fell_at, metrics, joint_names=[*SPHERICAL, *REVOLUTE], joint_quaternions=joint_q,
+                   hinge_angles=hinge, images=images)
+
+
+def tracked_motion(rollout: Rollout, reference: Motion) -> Motion:
+    """The motion the humanoid actually performed, on the humanoid's skeleton (BVH-exportable)."""
+    from ingest import continuous_quaternions
+
+    sk = reference.skeleton
+    f = len(rollout.times)
+    rotations = np.zeros((f, sk.n_joints, 4))
+    rotations[..., 3] = 1.0
+    translations = np.broadcast_to(sk.offsets, (f, sk.n_joints, 3)).copy()
+    translations[:, 0] = rollout.root_positions
+    rotations[:, 0] = rollout.link_orientations[:, rollout.link_names.index("root")]
+    for i, name in enumerate(SPHERICAL):
+        rotations[:, sk.index(name)] = rollout.joint_quaternions[:, i]
+    for i, name in enumerate(REVOLUTE):
+        half = rollout.hinge_angles[:, i] / 2.0
+        rotations[:, sk.index(name), 2] = np.sin(half)
+        rotations[:, sk.index(name), 3] = np.cos(half)
+    meta = {k: v for k, v in reference.metadata.items() if k in ("units", "skeleton_family", "up_axis")}
+    meta["steps"] = [f"tracked by the pybullet humanoid ({rollout.metrics['mode']})"]
+    return Motion(sk, continuous_quaternions(rotations), translations, reference.frame_rate, meta)
+
+
+def rollout_table(rollout: Rollout):
+    """Per frame: time, each link frame's position and orientation, joint errors, assist force."""
+    import pyarrow as pa
+
+    cols = {"frame": np.arange(len(rollout.times), dtype=np.int32), "time": rollout.times}
+    for li, name in enumerate(rollout.link_names):
+        for a, axis in enumerate("xyz"):
+            cols[f"{name}.p{axis}"] = rollout.link_positions[:, li, a]
+        for a, axis in enumerate("xyzw"):
+            cols[f"{name}.q{axis}"] = rollout.link_orientations[:, li, a]
+    for ji, name in enumerate(rollout.joint_names):
+        cols[f"{name}.error"] = rollout.joint_errors[:, ji]
+    cols["assist_force"] = rollout.assist_forces
+    return pa.table(cols)
+
+
+def rollout_mcap(rollout: Rollout) -> bytes:
+    """An MCAP file of foxglove.FrameTransform messages (world -> every link, per frame) on
+    topic ``/tf``; it opens in Foxglove."""
+    import io
+
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+    from google.protobuf.timestamp_pb2 import Timestamp
+    from mcap_protobuf.writer import Writer
+
+    buf = io.BytesIO()
+    with Writer(buf) as writer:
+        for k, t in enumerate(rollout.times):
+            ns = int(round(t * 1e9))
+            stamp = Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
+            for li, name in enumerate(rollout.link_names):
+                p = rollout.link_positions[k, li]
+                q = rollout.link_orientations[k, li]
+                msg = FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id=name,
+                                     translation=Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                                     rotation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+                writer.write_message("/tf", msg, log_time=ns, publish_time=ns)
+    return buf.getvalue()
+
+
+def filmstrip_png(rollout: Rollout, title: str = "") -> bytes:
+    """The rendered frames side by side, with their times, as PNG."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not rollout.images:
+        raise SynthesizeError("no frames were rendered (set filmstrip_frames)")
+    fig, axes = plt.subplots(1, len(rollout.images), figsize=(2.6 * len(rollout.images), 3.2), squeeze=False)
+    for ax, (k, img) in zip(axes[0], rollout.images, strict=True):
+        ax.imshow(img)
+        ax.set_title(f"t = {rollout.times[k]:.2f} s", fontsize=8)
+        ax.set_axis_off()
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    out = io.BytesIO()
+    fig.savefig(out, format="png", dpi=80)
+    plt.close(fig)
+    return out.getvalue()

@@ -42,3 +42,43 @@ def test_other_skeletons_need_retargeting_first():
         track(load_bvh(sample_paths()[0]))
     with pytest.raises(SynthesizeError, match="mode"):
         track(read_deepmimic(deepmimic_clips()["walk"]), TrackingParams(mode="fly"))
+
+
+def test_imitate_cli_stores_rollout_motion_mcap_and_filmstrip(tmp_path):
+    import io
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from mcap.reader import make_reader
+
+    from catalog import Catalog
+    from ingest import read_bvh
+
+    pdbv = str(Path(sys.executable).parent / "pdbv")
+    env = dict(os.environ, PDBV_CATALOG=str(tmp_path / "cat"))
+
+    def run(*args):
+        proc = subprocess.run([pdbv, *args], capture_output=True, text=True, env=env, timeout=300,
+                              stdin=subprocess.DEVNULL)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        return proc.stdout
+
+    run("ingest", deepmimic_clips()["walk"], "-d", "clips", "--workers", "1")
+    out = run("imitate", "clips/humanoid3d_walk.motion", "--mode", "pinned", "--filmstrip", "3", "--workers", "1")
+    assert "pinned: mean joint error" in out
+    cat = Catalog(tmp_path / "cat")
+    rollout = cat.get("clips/humanoid3d_walk.imitate-pinned.rollout")
+    assert rollout.metadata["mean_joint_error_rad"] < 0.05
+    assert [p.ref for p, _ in cat.parents(rollout)] == ["clips/humanoid3d_walk.motion@1"]
+    table = cat.read_table(rollout)
+    assert table.num_rows == 39 and "left_wrist.px" in table.column_names
+    reader = make_reader(io.BytesIO(cat.get_bytes("clips/humanoid3d_walk.imitate-pinned.mcap")))
+    schemas = {s.name for s in reader.get_summary().schemas.values()}
+    assert schemas == {"foxglove.FrameTransform"} and reader.get_summary().statistics.message_count == 39 * 15
+    assert cat.get_bytes("clips/humanoid3d_walk.imitate-pinned.filmstrip")[:4] == b"\x89PNG"
+    run("export", "bvh", "clips/humanoid3d_walk.imitate-pinned.tracked", "-o", str(tmp_path / "tracked.bvh"))
+    assert read_bvh(tmp_path / "tracked.bvh").n_frames == 39
+    assert json.loads(run("catalog", "query", "SELECT count(*) AS n FROM rollout", "--json"))[0]["n"] == 39

@@ -238,3 +238,11 @@ def test_fast_quaternion_paths_match_scipy():
     v = np.random.default_rng(3).normal(size=(50, 3))
     np.testing.assert_allclose(quaternion.rotate(q, v), Rotation.from_quat(q).apply(v), atol=1e-12)
     np.testing.assert_allclose(quaternion.to_matrix(q), Rotation.from_quat(q).as_matrix(), atol=1e-12)
+
+
+def test_deepmimic_motion_exports_to_bvh_and_back():
+    from ingest import bvh_to_motion, format_bvh, motion_to_bvh, parse_bvh
+
+    walk = read_deepmimic(deepmimic_clips()["walk"])
+    again = bvh_to_motion(parse_bvh(format_bvh(motion_to_bvh(walk), precision=None)), units="m")
+    np.testing.assert_allclose(again.joint_positions(), walk.joint_positions(), atol=1e-9)

@@ -858,6 +858,50 @@ def classify_cmd(ctx: Context, dataset, motion, interval, horizon, space, vocab_
     out.print(f"picture: {cat.location(f'{dataset}/{member}.{stage_name}.report')}", soft_wrap=True)
 
 
+@main.command("imitate")
+@click.argument("ref")
+@click.option("--mode", type=click.Choice(["replay", "pinned", "free"]), default="pinned", show_default=True,
+              help="replay: kinematics; pinned: torso pinned, stable PD; free: floating base.")
+@click.option("--assist", type=float, default=0.0, show_default=True, help="Free mode: root-assist force cap (N).")
+@click.option("--filmstrip", type=click.IntRange(0), default=6, show_default=True, help="Frames in the filmstrip PNG.")
+@click.option("--scheduler", metavar="ADDRESS")
+@click.option("--workers", type=click.IntRange(1))
+@pass_ctx
+def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
+    """Track motion REF (dataset/name) with the pybullet DeepMimic humanoid, headless.
+
+    Stores the rollout (per-frame link poses and joint errors, Parquet), the performed
+    motion (BVH-exportable), an MCAP of foxglove.FrameTransform messages per link (opens in
+    Foxglove) and a filmstrip PNG, with lineage to REF. The motion must be on the humanoid's
+    skeleton: a DeepMimic clip (`pdbv ingest .../humanoid3d_walk.txt -d clips`).
+
+    \b
+    Example:
+      pdbv imitate clips/humanoid3d_walk.motion --mode pinned
+    """
+    dataset, name, _ = parse_ref(ref)
+    art = ctx.open().get(ref)
+    member = art.member or name.rsplit(".", 1)[0]
+    stage_name = f"imitate-{mode}"
+    doc = {"name": "imitate", "stages": {stage_name: {
+        "stage": "imitate_motion", "for_each": "motion", "inputs": {"motion": f"dataset:{art.kind}?name={art.name}"},
+        "params": {"mode": mode, "root_assist": assist, "filmstrip_frames": filmstrip}}}}
+    result = _run_doc(ctx, doc, dataset, scheduler, workers)
+    _print_result(result, "imitate")
+    cat = ctx.open()
+    out_art = cat.get(f"{dataset}/{member}.{stage_name}.rollout")
+    m = out_art.metadata
+    out.print(f"{mode}: mean joint error {m['mean_joint_error_rad']:.3f} rad (max {m['max_joint_error_rad']:.2f}), "
+              f"end effectors {m['mean_end_effector_error_m'] * 100:.1f} cm, root {m['root_error_m'] * 100:.1f} cm, "
+              f"{m['real_time_factor']:.0f}x real time"
+              + (f", fell at {m['time_to_fall_s']:.2f} s" if m.get("time_to_fall_s") is not None else "")
+              + (f", assist up to {m['max_assist_force_n']:.0f} N" if m.get("max_assist_force_n") else ""),
+              highlight=False)
+    for kind in ("mcap", "filmstrip", "tracked"):
+        a = cat.get(f"{dataset}/{member}.{stage_name}.{kind}")
+        out.print(f"  {kind}: {a.ref}  {cat.location(a)}", soft_wrap=True, highlight=False)
+
+
 # -- demo ------------------------------------------------------------------------------------
 
 @main.command("demo")

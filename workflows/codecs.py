@@ -87,6 +87,8 @@ CODECS: dict[str, Codec] = {
     "json": Codec("application/json", _json_encode, json.loads),
     "report": Codec("image/png", _identity, _identity),
     "blob": Codec(OCTET, _identity, _identity),
+    "mcap": Codec("application/x-mcap", _identity, _identity),
+    "rollout": _TABLE,
 }
 
 

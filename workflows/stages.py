@@ -840,3 +840,59 @@ def compare_vocabularies(*, primitives, transitions, flowfields, derived_primiti
         "transitions_in_original": kept,
     }
     return {"comparison": Output(pa.Table.from_pylist([row]), {"table": "feedback", **row})}
+
+
+# -- imitation -----------------------------------------------------------------------------
+
+@dataclass
+class ImitateParams:
+    """Options of ``imitate_motion``; see ``synthesize.humanoid.TrackingParams``.
+
+    Attributes
+    ----------
+    mode : str
+        ``replay``, ``pinned`` or ``free``.
+    root_assist : float
+        Free mode: cap of the root-assist force, N (0: none).
+    sim_rate : float
+        Physics steps per second.
+    filmstrip_frames : int
+        Frames in the PNG filmstrip.
+    """
+
+    mode: str = "pinned"
+    root_assist: float = 0.0
+    sim_rate: float = 240.0
+    filmstrip_frames: int = 6
+
+
+@stage("imitate_motion", inputs={"motion": "motion|synthesis"},
+       outputs={"rollout": "rollout", "tracked": "synthesis", "mcap": "mcap", "filmstrip": "report"},
+       params=ImitateParams, version="1")
+def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
+    """Track a motion with the pybullet DeepMimic humanoid (DIRECT mode): per-frame link poses
+    and errors, the performed motion, an MCAP of FrameTransforms, and a filmstrip."""
+    from ingest import motion_to_table
+    from synthesize.humanoid import (
+        TrackingParams,
+        filmstrip_png,
+        rollout_mcap,
+        rollout_table,
+        track,
+        tracked_motion,
+    )
+
+    rollout = track(motion, TrackingParams(mode=params.mode, root_assist=params.root_assist, sim_rate=params.sim_rate,
+                                           filmstrip_frames=params.filmstrip_frames))
+    metrics = {k: v for k, v in rollout.metrics.items()}
+    tracked = tracked_motion(rollout, motion)
+    outputs = {
+        "rollout": Output(rollout_table(rollout), {"table": "rollout", **metrics}),
+        "tracked": Output(motion_to_table(tracked), {"table": "tracked", **metrics}),
+        "mcap": Output(rollout_mcap(rollout), {"topic": "/tf", "schema": "foxglove.FrameTransform",
+                                              "frames": len(rollout.times)}),
+    }
+    png = filmstrip_png(rollout, f"{ctx.member or 'motion'}: {params.mode}, joint error "
+                                 f"{metrics['mean_joint_error_rad']:.3f} rad") if rollout.images else b""
+    outputs["filmstrip"] = Output(png, {"frames": len(rollout.images)}, media_type="image/png")
+    return outputs
