@@ -188,7 +188,7 @@ def _check_skeleton(motion: Motion) -> None:
     if missing:
         raise SynthesizeError(
             f"the motion is not on the DeepMimic humanoid's skeleton (missing {missing[:4]}...): "
-            "track DeepMimic clips, or retarget the motion to the humanoid first")
+            "track DeepMimic clips, or retarget the motion first (synthesize.retarget.retarget_to_humanoid)")
 
 
 def _quat_angle(a: np.ndarray, b: np.ndarray) -> float:

@@ -82,3 +82,33 @@ def test_imitate_cli_stores_rollout_motion_mcap_and_filmstrip(tmp_path):
     run("export", "bvh", "clips/humanoid3d_walk.imitate-pinned.tracked", "-o", str(tmp_path / "tracked.bvh"))
     assert read_bvh(tmp_path / "tracked.bvh").n_frames == 39
     assert json.loads(run("catalog", "query", "SELECT count(*) AS n FROM rollout", "--json"))[0]["n"] == 39
+
+
+@pytest.mark.parametrize("source", ["cmu", "iclone", "bandai"])
+def test_retargeting_keeps_leg_joints_and_grounds_the_feet(source):
+    from conftest import SHARED_DATA
+
+    from synthesize.retarget import retarget_metrics, retarget_to_humanoid
+
+    if source == "bandai":
+        path = SHARED_DATA / "bandai-namco-1" / "dataset-1_walk_normal_001.bvh"
+        if not path.exists():
+            pytest.skip(f"real motion data not found at {SHARED_DATA}")
+        motion = load_bvh(path)
+    else:
+        motion = load_bvh(sample_paths()[0 if source == "cmu" else 3])
+    humanoid = retarget_to_humanoid(motion)
+    m = retarget_metrics(motion, humanoid)
+    # Measured: leg joints 0.9-2.0 cm (mean), <= 2.6 cm (max) from the scaled source.
+    assert m["leg_joint_error_mean_m"] < 0.03 and m["leg_joint_error_max_m"] < 0.05, m
+    assert abs(m["foot_height_p5_m"] - 0.053) < 1e-6 and m["foot_height_p50_m"] < 0.15
+    tracked = track(humanoid, TrackingParams(mode="pinned")).metrics
+    assert tracked["mean_joint_error_rad"] < 0.25 and np.isfinite(tracked["mean_end_effector_error_m"])
+
+
+def test_retargeting_the_humanoid_to_itself_changes_nothing(walk):
+    from synthesize.retarget import retarget_metrics, retarget_to_humanoid
+
+    again = retarget_to_humanoid(walk)
+    m = retarget_metrics(walk, again)
+    assert m["leg_joint_error_max_m"] < 1e-6 and m["arm_joint_error_max_m"] < 1e-6

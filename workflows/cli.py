@@ -872,12 +872,14 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
 
     Stores the rollout (per-frame link poses and joint errors, Parquet), the performed
     motion (BVH-exportable), an MCAP of foxglove.FrameTransform messages per link (opens in
-    Foxglove) and a filmstrip PNG, with lineage to REF. The motion must be on the humanoid's
-    skeleton: a DeepMimic clip (`pdbv ingest .../humanoid3d_walk.txt -d clips`).
+    Foxglove) and a filmstrip PNG, with lineage to REF. DeepMimic clips are tracked as they
+    are; CMU, Bandai Namco and IClone motions are retargeted to the humanoid first (the
+    retargeting's joint-position error, foot heights and sliding are in the metadata).
 
     \b
-    Example:
+    Examples:
       pdbv imitate clips/humanoid3d_walk.motion --mode pinned
+      pdbv imitate cmu-131/131_01.motion --mode free --assist 300
     """
     dataset, name, _ = parse_ref(ref)
     art = ctx.open().get(ref)
@@ -897,6 +899,12 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
               + (f", fell at {m['time_to_fall_s']:.2f} s" if m.get("time_to_fall_s") is not None else "")
               + (f", assist up to {m['max_assist_force_n']:.0f} N" if m.get("max_assist_force_n") else ""),
               highlight=False)
+    if "retarget_leg_joint_error_mean_m" in m:
+        out.print(f"retargeted: leg joints {m['retarget_leg_joint_error_mean_m'] * 100:.1f} cm from the scaled source, "
+                  f"arms {m['retarget_arm_joint_error_mean_m'] * 100:.1f} cm; ankle heights p5/p50/p95 "
+                  f"{m['retarget_foot_height_p5_m']:.3f}/{m['retarget_foot_height_p50_m']:.3f}/"
+                  f"{m['retarget_foot_height_p95_m']:.3f} m; foot sliding {m['retarget_foot_sliding_m_per_s']:.3f} m/s",
+                  highlight=False)
     for kind in ("mcap", "filmstrip", "tracked"):
         a = cat.get(f"{dataset}/{member}.{stage_name}.{kind}")
         out.print(f"  {kind}: {a.ref}  {cat.location(a)}", soft_wrap=True, highlight=False)

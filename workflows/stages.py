@@ -858,12 +858,15 @@ class ImitateParams:
         Physics steps per second.
     filmstrip_frames : int
         Frames in the PNG filmstrip.
+    retarget : bool
+        Retarget a motion of another skeleton (CMU, Bandai Namco, IClone) to the humanoid first.
     """
 
     mode: str = "pinned"
     root_assist: float = 0.0
     sim_rate: float = 240.0
     filmstrip_frames: int = 6
+    retarget: bool = True
 
 
 @stage("imitate_motion", inputs={"motion": "motion|synthesis"},
@@ -881,10 +884,16 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
         track,
         tracked_motion,
     )
+    from synthesize.retarget import retarget_metrics, retarget_to_humanoid
 
+    extra = {}
+    if params.retarget and "right_knee" not in motion.skeleton.names:
+        source = motion
+        motion = retarget_to_humanoid(source)
+        extra = {f"retarget_{k}": v for k, v in retarget_metrics(source, motion).items()}
     rollout = track(motion, TrackingParams(mode=params.mode, root_assist=params.root_assist, sim_rate=params.sim_rate,
                                            filmstrip_frames=params.filmstrip_frames))
-    metrics = {k: v for k, v in rollout.metrics.items()}
+    metrics = {**rollout.metrics, **extra}
     tracked = tracked_motion(rollout, motion)
     outputs = {
         "rollout": Output(rollout_table(rollout), {"table": "rollout", **metrics}),
