@@ -2,8 +2,9 @@
 
 Pinned: the torso follows the reference by a fixed constraint, the joints by stable PD
 with reference velocities (DeepMimic's gains). Free: a floating base with a root assist
-capped at --assist newtons (0 for none) and fall detection. Real takes from
-../shared/data need retargeting to the humanoid first, which this version does not do yet.
+capped at --assist newtons (0 for none) and fall detection. Then real takes (the bundled
+CMU files, Bandai Namco takes from ../shared/data when present), retargeted to the humanoid
+first, with the retargeting's own metrics.
 
     python benchmarks/imitation.py [--assist 300]
 """
@@ -17,9 +18,15 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import print_table  # noqa: E402
+from _data import BANDAI  # noqa: E402
 
-from ingest import deepmimic_clips, read_deepmimic  # noqa: E402
+from ingest import deepmimic_clips, load_bvh, read_deepmimic  # noqa: E402
+from ingest.samples import sample_paths  # noqa: E402
 from synthesize.humanoid import TrackingParams, track  # noqa: E402
+from synthesize.retarget import retarget_metrics, retarget_to_humanoid  # noqa: E402
+
+REAL = ["dataset-1_walk_normal_001.bvh", "dataset-1_bow_normal_001.bvh", "dataset-1_punch_normal_001.bvh",
+        "dataset-1_dance-short_normal_001.bvh"]
 
 
 def main() -> None:
@@ -27,8 +34,19 @@ def main() -> None:
     parser.add_argument("--assist", type=float, default=300.0)
     args = parser.parse_args()
     rows = []
-    for name, path in deepmimic_clips().items():
-        motion = read_deepmimic(path)
+    motions = [(name, read_deepmimic(path)) for name, path in deepmimic_clips().items()]
+    retarget_rows = []
+    real = [(p.stem, load_bvh(p)) for p in sample_paths()[:1] + sample_paths()[3:5]]
+    real += [(Path(n).stem.replace("dataset-1_", ""), load_bvh(BANDAI / n)) for n in REAL if (BANDAI / n).exists()]
+    for name, source in real:
+        humanoid = retarget_to_humanoid(source)
+        m = retarget_metrics(source, humanoid)
+        retarget_rows.append([name, source.metadata.get("skeleton_family"), f"{m['leg_joint_error_mean_m'] * 100:.1f}",
+                              f"{m['leg_joint_error_max_m'] * 100:.1f}", f"{m['arm_joint_error_mean_m'] * 100:.1f}",
+                              f"{m['foot_height_p5_m']:.3f}/{m['foot_height_p50_m']:.3f}/{m['foot_height_p95_m']:.3f}",
+                              f"{m['foot_sliding_m_per_s']:.3f}"])
+        motions.append((f"{name} (retargeted)", humanoid))
+    for name, motion in motions:
         for mode in ("pinned", "free"):
             m = track(motion, TrackingParams(mode=mode, root_assist=args.assist if mode == "free" else 0.0)).metrics
             rows.append([name, mode, motion.n_frames, f"{m['mean_joint_error_rad']:.3f}", f"{m['max_joint_error_rad']:.2f}",
@@ -38,6 +56,9 @@ def main() -> None:
     print_table(f"DeepMimic clips on the pybullet humanoid (free: root assist <= {args.assist:g} N)",
                 ["clip", "mode", "frames", "joint err (rad)", "max", "end-effector err (cm)", "root err (cm)",
                  "fell at (s)", "assist (N)", "real time"], rows)
+    print_table("retargeting to the humanoid", ["take", "skeleton", "leg err mean (cm)", "leg err max (cm)",
+                                                "arm err mean (cm)", "ankle height p5/p50/p95 (m)", "foot sliding (m/s)"],
+                retarget_rows)
 
 
 if __name__ == "__main__":

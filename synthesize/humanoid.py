@@ -291,7 +291,7 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
                 images.append((k, h.render(pos[0])))
             _, _, rq_ref, ra_ref = reference_pose(motion, k)
             errors[k] = [_quat_angle(quats_now[nm], rq_ref[nm]) for nm in SPHERICAL] + \
-                        [abs(angles_now[nm] - ra_ref[nm]) for nm in REVOLUTE]
+                        [abs((angles_now[nm] - ra_ref[nm] + np.pi) % (2 * np.pi) - np.pi) for nm in REVOLUTE]
             if params.mode == "free" and fell_at is None:
                 low = pos[0, 1] < params.fall_height * ref_world[k, ref_idx[0], 1]
                 touching = any(c[3] not in foot_links and link_height_ref(k, c[3]) > params.contact_margin

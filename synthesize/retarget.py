@@ -51,17 +51,27 @@ def _limb(upper: np.ndarray, lower: np.ndarray, side: np.ndarray):
     """World frames of an upper limb link and its hinge angle (F,).
 
     ``upper``: bone from the joint to the hinge; ``lower``: from the hinge to the end;
-    ``side``: the parent's right axis, which the hinge axis is signed to agree with.
+    ``side``: the parent's right axis. The hinge axis is the bending plane's normal, signed
+    to stay continuous from frame to frame (first: to agree with ``side``); where the limb is
+    nearly straight and the plane is undefined, the previous axis (or ``side``) is kept.
     """
     bend = np.cross(upper, lower)
-    strength = np.linalg.norm(bend, axis=-1, keepdims=True) / np.maximum(
-        np.linalg.norm(upper, axis=-1, keepdims=True) * np.linalg.norm(lower, axis=-1, keepdims=True), 1e-12)
-    sign = np.where(np.sum(bend * side, axis=-1, keepdims=True) < 0, -1.0, 1.0)
-    # A straight limb has no bending plane: keep the parent's side (no flips at full extension).
-    z_hint = np.where(strength > 0.05, _unit(bend) * sign, side)
-    frame = _frame(-upper, z_hint)  # the humanoid's limbs hang along -y at rest
+    strength = np.linalg.norm(bend, axis=-1) / np.maximum(
+        np.linalg.norm(upper, axis=-1) * np.linalg.norm(lower, axis=-1), 1e-12)
+    axis = _unit(bend)
+    z = np.empty_like(axis)
+    prev = None
+    for t in range(len(axis)):
+        reference = side[t] if prev is None else prev
+        if strength[t] > 0.05:
+            cand = axis[t] if np.dot(axis[t], reference) >= 0 else -axis[t]
+        else:
+            cand = reference
+        z[t] = cand
+        prev = cand
+    frame = _frame(-upper, z)  # the humanoid's limbs hang along -y at rest
     local = np.einsum("fji,fj->fi", frame, _unit(lower))
-    angle = np.arctan2(local[:, 0], -local[:, 1])
+    angle = np.unwrap(np.arctan2(local[:, 0], -local[:, 1]))  # no 2 pi jumps for the servos to chase
     return frame, angle
 
 
