@@ -172,11 +172,20 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
 
     current, x = begin()
     postures, labels, switches = [x], [current], [(0, current)]
+    dead_ends: list[dict] = []
+
+    def new_performance(event: dict) -> tuple[int, np.ndarray]:
+        """Record a dead end and begin a new performance after it."""
+        dead_ends.append(event)
+        first, start = begin()
+        switches.append((len(postures), int(first)))
+        postures.append(start)
+        labels.append(first)
+        return first, start
     step = None
     steps_here = 0
     dead = None
     jumps: list[tuple[int, float]] = []
-    dead_ends: list[dict] = []
     while len(postures) < n_frames:
         ff = flowfields[current]
         pred = ff.predict(x, step)
@@ -184,14 +193,11 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
             event = {"frame": len(postures), "primitive": int(current),
                      "reason": f"posture left primitive {current}'s support volume (distance {pred.distance:.3g} > "
                                f"{ff.support_radius_:.3g})"}
-            dead_ends.append(event)
             if not restart:
+                dead_ends.append(event)
                 dead = event
                 break
-            current, x = begin()
-            switches.append((len(postures), int(current)))
-            postures.append(x)
-            labels.append(current)
+            current, x = new_performance(event)
             steps_here, step = 0, None
             continue
         steps_here += 1
@@ -217,16 +223,13 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
                 what = (f"no successor's flowfield covers the posture (successors {successors})" if successors else
                         "it has no successor in the vocabulary (it only ended performances)")
                 event = {"frame": len(postures), "primitive": int(current), "reason": f"primitive {current} {why}; {what}"}
-                dead_ends.append(event)
                 postures.append(pred.posture)
                 labels.append(current)
                 if not restart:
+                    dead_ends.append(event)
                     dead = event
                     break
-                current, x = begin()
-                switches.append((len(postures), int(current)))
-                postures.append(x)
-                labels.append(current)
+                current, x = new_performance(event)
                 steps_here, step = 0, None
                 continue
             current = nxt

@@ -43,3 +43,15 @@ def dask_client():
     yield client
     client.close()
     cluster.close()
+
+
+def run_pdbv(*args, catalog, check=True, timeout=300):
+    """Run the installed ``pdbv`` command as a user would, against catalog ``catalog``."""
+    import subprocess
+
+    pdbv = str(Path(sys.executable).parent / "pdbv")
+    proc = subprocess.run([pdbv, *map(str, args)], capture_output=True, text=True, timeout=timeout,
+                          env=dict(os.environ, PDBV_CATALOG=str(catalog)), stdin=subprocess.DEVNULL)
+    if check:
+        assert proc.returncode == 0, f"pdbv {' '.join(map(str, args))}: {proc.stdout}{proc.stderr}"
+    return proc.stdout

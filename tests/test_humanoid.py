@@ -47,24 +47,15 @@ def test_other_skeletons_need_retargeting_first():
 def test_imitate_cli_stores_rollout_motion_mcap_and_filmstrip(tmp_path):
     import io
     import json
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
 
+    from conftest import run_pdbv
     from mcap.reader import make_reader
 
     from catalog import Catalog
     from ingest import read_bvh
 
-    pdbv = str(Path(sys.executable).parent / "pdbv")
-    env = dict(os.environ, PDBV_CATALOG=str(tmp_path / "cat"))
-
     def run(*args):
-        proc = subprocess.run([pdbv, *args], capture_output=True, text=True, env=env, timeout=300,
-                              stdin=subprocess.DEVNULL)
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        return proc.stdout
+        return run_pdbv(*args, catalog=tmp_path / "cat")
 
     run("ingest", deepmimic_clips()["walk"], "-d", "clips", "--workers", "1")
     out = run("imitate", "clips/humanoid3d_walk.motion", "--mode", "pinned", "--filmstrip", "3", "--workers", "1")

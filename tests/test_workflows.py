@@ -289,18 +289,12 @@ def test_continuous_embedding_workflow(cat, dask_client):
 
 
 def test_synthesize_and_classify_through_the_cli(tmp_path):
-    import subprocess
+    from conftest import run_pdbv
 
     from ingest.samples import sample_paths
 
-    pdbv = str(Path(sys.executable).parent / "pdbv")
-    env = dict(os.environ, PDBV_CATALOG=str(tmp_path / "cat"))
-
     def run(*args):
-        proc = subprocess.run([pdbv, *args], capture_output=True, text=True, env=env, timeout=300,
-                              stdin=subprocess.DEVNULL)
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        return proc.stdout
+        return run_pdbv(*args, catalog=tmp_path / "cat")
 
     run("ingest", *map(str, sample_paths()[:3]), "-d", "v", "--workers", "2")
     run("run", "pdbv", "-d", "v", "--workers", "2")
