@@ -13,20 +13,31 @@ from collections.abc import Sequence
 import numpy as np
 
 
-def _figure(*args, **kwargs):
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def png_bytes(fig, dpi: int = 90, tight: bool = False) -> bytes:
+    """A figure as PNG bytes; the figure is closed."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight" if tight else None)
+    pyplot().close(fig)
+    return buf.getvalue()
+
+
+def _figure(*args, **kwargs):
+    plt = pyplot()
     return plt, plt.figure(*args, **kwargs)
 
 
 def _png(plt, fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
+    return png_bytes(fig, tight=True)
 
 
 def derivation_report(embedding: np.ndarray, labels: np.ndarray, clips: np.ndarray, distances: np.ndarray | None,

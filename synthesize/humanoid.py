@@ -381,13 +381,9 @@ def rollout_mcap(rollout: Rollout) -> bytes:
 
 def filmstrip_png(rollout: Rollout, title: str = "") -> bytes:
     """The rendered frames side by side, with their times, as PNG."""
-    import io
+    from derive.report import png_bytes, pyplot
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     if not rollout.images:
         raise SynthesizeError("no frames were rendered (set filmstrip_frames)")
     fig, axes = plt.subplots(1, len(rollout.images), figsize=(2.6 * len(rollout.images), 3.2), squeeze=False)
@@ -397,7 +393,4 @@ def filmstrip_png(rollout: Rollout, title: str = "") -> bytes:
         ax.set_axis_off()
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    out = io.BytesIO()
-    fig.savefig(out, format="png", dpi=80)
-    plt.close(fig)
-    return out.getvalue()
+    return png_bytes(fig, dpi=80)

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import io
 from collections.abc import Sequence
 
 import numpy as np
@@ -13,11 +12,9 @@ def end_effector_report(times: np.ndarray, positions: np.ndarray, names: Sequenc
                         title: str, reference: np.ndarray | None = None) -> bytes:
     """PNG: each end effector's x, y, z over time on a background coloured by the active
     primitive; ``reference`` (same shape as ``positions``) is drawn dashed (the observed motion)."""
-    import matplotlib
+    from derive.report import png_bytes, pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     n = positions.shape[1]
     fig, axes = plt.subplots(n, 1, figsize=(12, 1.9 * n + 0.8), sharex=True, squeeze=False)
     cmap = plt.get_cmap("tab20")
@@ -40,7 +37,4 @@ def end_effector_report(times: np.ndarray, positions: np.ndarray, names: Sequenc
     axes[-1, 0].set_xlabel("time (s); background: active primitive" + ("; dashed: observed" if reference is not None else ""))
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    return buf.getvalue()
+    return png_bytes(fig)

@@ -73,6 +73,31 @@ def _choose(rng: np.random.Generator, options: list[int], weights: np.ndarray) -
     return options[int(rng.choice(len(options), p=weights / weights.sum()))]
 
 
+def _successor(rng, flowfields, transitions, current: int, posture: np.ndarray, max_jump: float, at_end: bool,
+               max_steps: int) -> tuple[int | None, np.ndarray | None, dict | None]:
+    """The arbitrator: the next primitive (by transition probability among those whose
+    flowfield covers ``posture``, or failing that whose nearest start lies within
+    ``max_jump``), the start to jump to (or None), or a dead end with its reason."""
+    prims = sorted(flowfields)
+    successors = [b for b in prims if transitions[current, b] > 0]
+    order = [b for b in successors if flowfields[b].in_support(posture)]
+    near: dict[int, np.ndarray] = {}
+    if not order and max_jump > 0:
+        for b in successors:
+            starts = flowfields[b].trajectories_[:, 0]
+            d = np.linalg.norm(starts - posture, axis=1)
+            if d.min() <= max_jump:
+                near[b] = starts[int(np.argmin(d))]
+        order = sorted(near)
+    nxt = _choose(rng, order, np.array([transitions[current, b] for b in order]))
+    if nxt is not None:
+        return nxt, near.get(nxt), None
+    why = "reached its end" if at_end else f"did not reach its end in {max_steps} steps"
+    what = (f"no successor's flowfield covers the posture (successors {successors})" if successors else
+            "it has no successor in the vocabulary (it only ended performances)")
+    return None, None, {"frame": None, "primitive": int(current), "reason": f"primitive {current} {why}; {what}"}
+
+
 def concatenation_synthesis(trajectories: Mapping[int, np.ndarray], initial: Mapping[int, float],
                             transitions: np.ndarray, n_frames: int, validity: float, seed: int = 0
                             ) -> SynthesisResult:
@@ -189,10 +214,31 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
     while len(postures) < n_frames:
         ff = flowfields[current]
         pred = ff.predict(x, step)
+        event = None
         if pred.dead_end:
             event = {"frame": len(postures), "primitive": int(current),
                      "reason": f"posture left primitive {current}'s support volume (distance {pred.distance:.3g} > "
                                f"{ff.support_radius_:.3g})"}
+        else:
+            steps_here += 1
+            # A flowfield's last points have progress (L-2)/(L-1): never demand more than it has.
+            at_end = pred.progress is not None and pred.progress >= min(end_progress, float(ff.progress_.max()) - 1e-9)
+            if at_end or steps_here >= max_steps_per_primitive:
+                nxt, target, event = _successor(rng, flowfields, transitions, current, pred.posture, max_jump,
+                                                at_end, max_steps_per_primitive)
+                if event is not None:  # the primitive's last posture stands before the dead end
+                    event["frame"] = len(postures)
+                    postures.append(pred.posture)
+                    labels.append(current)
+                else:
+                    current, steps_here, step = nxt, 0, None  # the new primitive sets its own pace
+                    switches.append((len(postures), int(nxt)))
+                    if target is not None:
+                        jumps.append((len(postures), float(np.linalg.norm(target - pred.posture))))
+                        pred.posture = target
+            elif speed == "previous":
+                step = float(np.linalg.norm(pred.posture - x)) or step
+        if event is not None:
             if not restart:
                 dead_ends.append(event)
                 dead = event
@@ -200,47 +246,6 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
             current, x = new_performance(event)
             steps_here, step = 0, None
             continue
-        steps_here += 1
-        # A flowfield's last points have progress (L-2)/(L-1): never demand more than it has.
-        at_end = pred.progress is not None and pred.progress >= min(end_progress, float(ff.progress_.max()) - 1e-9)
-        if at_end or steps_here >= max_steps_per_primitive:
-            order = [b for b in prims if transitions[current, b] > 0 and flowfields[b].in_support(pred.posture)]
-            jump_to = None
-            if not order and max_jump > 0:
-                near = {}
-                for b in prims:
-                    if transitions[current, b] > 0:
-                        starts = flowfields[b].trajectories_[:, 0]
-                        d = np.linalg.norm(starts - pred.posture, axis=1)
-                        if d.min() <= max_jump:
-                            near[b] = starts[int(np.argmin(d))]
-                order = sorted(near)
-                jump_to = near
-            nxt = _choose(rng, order, np.array([transitions[current, b] for b in order]))
-            if nxt is None:
-                why = "reached its end" if at_end else f"did not reach its end in {max_steps_per_primitive} steps"
-                successors = [b for b in prims if transitions[current, b] > 0]
-                what = (f"no successor's flowfield covers the posture (successors {successors})" if successors else
-                        "it has no successor in the vocabulary (it only ended performances)")
-                event = {"frame": len(postures), "primitive": int(current), "reason": f"primitive {current} {why}; {what}"}
-                postures.append(pred.posture)
-                labels.append(current)
-                if not restart:
-                    dead_ends.append(event)
-                    dead = event
-                    break
-                current, x = new_performance(event)
-                steps_here, step = 0, None
-                continue
-            current = nxt
-            switches.append((len(postures), int(nxt)))
-            steps_here = 0
-            step = None  # the new primitive sets its own pace
-            if jump_to:
-                jumps.append((len(postures), float(np.linalg.norm(jump_to[nxt] - pred.posture))))
-                pred.posture = jump_to[nxt]
-        elif speed == "previous":
-            step = float(np.linalg.norm(pred.posture - x)) or step
         x = pred.posture
         postures.append(x)
         labels.append(current)

@@ -303,6 +303,11 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
     out = run("synthesize", "v", "--frames", "300", "--method", "concatenation", "--validity", "5", "--name", "concat",
               "--workers", "1")
     assert "v/concat.motion@1" in out
+    run("synthesize", "v", "--frames", "200", "--method", "concatenation", "--validity", "5", "--name", "concat",
+        "--workers", "1")
+    again = run("synthesize", "v", "--frames", "300", "--method", "concatenation", "--validity", "5", "--name", "concat",
+                "--workers", "1")
+    assert "nothing changed" in again and "v/concat.motion@1" in again  # this run's (cached) result, not the latest
     out = run("classify", "v", "131_02.motion", "--workers", "1")
     assert "controller: [" in out and "end-effector error" in out
     run("export", "bvh", "v/synthesis.motion", "-o", str(tmp_path / "s.bvh"))

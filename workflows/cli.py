@@ -753,6 +753,12 @@ def _vocab_inputs(name: str) -> dict:
     return {t: f"dataset:vocabulary?name={name}.{t}" for t in ("primitives", "transitions", "flowfields")}
 
 
+def _outputs(result, stage: str) -> dict:
+    """This run's artifacts of ``stage`` by output name (cached ones too): not simply the
+    latest versions, which an earlier run with other parameters may have written."""
+    return {name: item.artifact for s in result.slots if s.stage == stage for name, item in s.outputs.items()}
+
+
 def _run_doc(ctx: Context, doc: dict, dataset: str, scheduler, workers):
     from .progress import RunProgress
     from .runner import Runner
@@ -799,7 +805,8 @@ def synthesize_cmd(ctx: Context, dataset, frames, method, seed, validity, max_ju
     result = _run_doc(ctx, doc, dataset, scheduler, workers)
     _print_result(result, "synthesize")
     cat = ctx.open()
-    art = cat.get(f"{dataset}/{out_name}.motion")
+    produced = _outputs(result, out_name)
+    art = produced["motion"]
     m = art.metadata
     out.print(f"{art.ref}: {m['frames']} of {m['requested_frames']} frames, {m['switches']} primitive(s) in sequence, "
               f"jerk p95 {m['jerk']['p95']:.3g}", highlight=False)
@@ -810,7 +817,7 @@ def synthesize_cmd(ctx: Context, dataset, frames, method, seed, validity, max_ju
         d = m["dead_end"]
         out.print(f"[yellow]dead end[/yellow] at frame {d['frame']} (primitive {d['primitive']}): {d['reason']}",
                   highlight=False)
-    out.print(f"picture: {cat.location(f'{dataset}/{out_name}.report')}", soft_wrap=True)
+    out.print(f"picture: {cat.location(produced['report'])}", soft_wrap=True)
 
 
 @main.command("classify")
@@ -850,12 +857,13 @@ def classify_cmd(ctx: Context, dataset, motion, interval, horizon, space, vocab_
     result = _run_doc(ctx, doc, dataset, scheduler, workers)
     _print_result(result, "classify")
     cat = ctx.open()
-    art = cat.get(f"{dataset}/{member}.{stage_name}.encoding")
+    produced = _outputs(result, stage_name)
+    art = produced["encoding"]
     m = art.metadata
     out.print(f"controller: {m['controller']}", highlight=False)
     out.print(f"end-effector error {m['end_effector_error_cm']:.1f} cm; {m['unknown_intervals']} of {m['intervals']} "
               "interval(s) no primitive could predict", highlight=False)
-    out.print(f"picture: {cat.location(f'{dataset}/{member}.{stage_name}.report')}", soft_wrap=True)
+    out.print(f"picture: {cat.location(produced['report'])}", soft_wrap=True)
 
 
 @main.command("imitate")
@@ -883,7 +891,6 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
     """
     dataset, name, _ = parse_ref(ref)
     art = ctx.open().get(ref)
-    member = art.member or name.rsplit(".", 1)[0]
     stage_name = f"imitate-{mode}"
     doc = {"name": "imitate", "stages": {stage_name: {
         "stage": "imitate_motion", "for_each": "motion", "inputs": {"motion": f"dataset:{art.kind}?name={art.name}"},
@@ -891,7 +898,8 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
     result = _run_doc(ctx, doc, dataset, scheduler, workers)
     _print_result(result, "imitate")
     cat = ctx.open()
-    out_art = cat.get(f"{dataset}/{member}.{stage_name}.rollout")
+    produced = _outputs(result, stage_name)
+    out_art = produced["rollout"]
     m = out_art.metadata
     out.print(f"{mode}: mean joint error {m['mean_joint_error_rad']:.3f} rad (max {m['max_joint_error_rad']:.2f}), "
               f"end effectors {m['mean_end_effector_error_m'] * 100:.1f} cm, root {m['root_error_m'] * 100:.1f} cm, "
@@ -906,7 +914,7 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
                   f"{m['retarget_foot_height_p95_m']:.3f} m; foot sliding {m['retarget_foot_sliding_m_per_s']:.3f} m/s",
                   highlight=False)
     for kind in ("mcap", "filmstrip", "tracked"):
-        a = cat.get(f"{dataset}/{member}.{stage_name}.{kind}")
+        a = produced[kind]
         out.print(f"  {kind}: {a.ref}  {cat.location(a)}", soft_wrap=True, highlight=False)
 
 

@@ -6,7 +6,6 @@ Each stage is one registered function (see :mod:`workflows.registry`). Later cap
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -133,12 +132,10 @@ def motion_summary(*, features: list, params: SummaryParams, ctx: StageContext) 
        params=SummaryParams, version="1")
 def feature_report(*, features: list, params: SummaryParams, ctx: StageContext) -> dict:
     """A PNG: each clip's z-function over time (where it pauses) and its hands' paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    from derive.report import png_bytes, pyplot
     from derive.zfunction import z_function
+
+    plt = pyplot()
 
     views = list(_views(features, ctx))
     fig, axes = plt.subplots(len(views), 2, figsize=(12, 2.2 * len(views) + 0.6), squeeze=False,
@@ -167,10 +164,7 @@ def feature_report(*, features: list, params: SummaryParams, ctx: StageContext) 
         ax2.tick_params(labelsize=6)
     fig.suptitle(f"{len(views)} motions: joint-angle speed (z-function) and hand paths", fontsize=11)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    return {"report": Output(buf.getvalue(), {"clips": len(views)}, media_type="image/png")}
+    return {"report": Output(png_bytes(fig), {"clips": len(views)}, media_type="image/png")}
 
 
 # -- derive: segmentation, embeddings, groups ----------------------------------------------
