@@ -6,7 +6,7 @@ capped at --assist newtons (0 for none) and fall detection. Then real takes (the
 CMU files, Bandai Namco takes from ../shared/data when present), retargeted to the humanoid
 first, with the retargeting's own metrics.
 
-    python benchmarks/imitation.py [--assist 300]
+    python benchmarks/imitation.py [--assist 300] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ REAL = ["dataset-1_walk_normal_001.bvh", "dataset-1_bow_normal_001.bvh", "datase
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--assist", type=float, default=300.0)
+    parser.add_argument("--repeats", type=int, default=5, help="runs per clip and mode; the best real-time factor is kept")
     args = parser.parse_args()
     rows = []
     motions = [(name, read_deepmimic(path)) for name, path in deepmimic_clips().items()]
@@ -46,9 +47,14 @@ def main() -> None:
                               f"{m['foot_height_p5_m']:.3f}/{m['foot_height_p50_m']:.3f}/{m['foot_height_p95_m']:.3f}",
                               f"{m['foot_sliding_m_per_s']:.3f}"])
         motions.append((f"{name} (retargeted)", humanoid))
+    track(motions[0][1], TrackingParams())  # warm-up: numpy's first calls cost more than a short clip's loop
     for name, motion in motions:
         for mode in ("pinned", "free"):
-            m = track(motion, TrackingParams(mode=mode, root_assist=args.assist if mode == "free" else 0.0)).metrics
+            params = TrackingParams(mode=mode, root_assist=args.assist if mode == "free" else 0.0)
+            # Timing on this shared 2-core VM varies by 1.5x between identical runs: the
+            # real-time factor is the best of --repeats (as timeit takes the minimum).
+            runs = [track(motion, params).metrics for _ in range(args.repeats)]
+            m = dict(runs[0], real_time_factor=max(r["real_time_factor"] for r in runs))
             rows.append([name, mode, motion.n_frames, f"{m['mean_joint_error_rad']:.3f}", f"{m['max_joint_error_rad']:.2f}",
                          f"{m['mean_end_effector_error_m'] * 100:.1f}", f"{m['root_error_m'] * 100:.1f}",
                          "-" if m["time_to_fall_s"] is None else f"{m['time_to_fall_s']:.2f}",

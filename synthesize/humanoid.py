@@ -32,7 +32,12 @@ REVOLUTE = ("right_knee", "right_elbow", "left_knee", "left_elbow")
 END_EFFECTORS = {"right_hand": "right_wrist", "left_hand": "left_wrist", "right_foot": "right_ankle",
                  "left_foot": "left_ankle", "head": "neck"}
 FEET = ("right_ankle", "left_ankle")
-# DeepMimic humanoid3d gains (kp; kd = kp / 10) and torque limits (N m).
+# DeepMimic humanoid3d gains (kp) and torque limits (N m). DeepMimic's own stable PD damps
+# with kd = kp / 10; pybullet's STABLE_PD_CONTROL with that ratio holds even a static pose
+# about 0.25 rad off at the chest whatever kp is (measured: the error follows the kd / kp
+# ratio, not the velocity targets), so the default ratio here is the one that tracked every
+# DeepMimic clip best in a scan of 1/10 .. 1/200 (benchmarks/README.md).
+KD_RATIO = 0.01
 KP = {"chest": 1000, "neck": 100, "right_hip": 500, "right_knee": 500, "right_ankle": 400, "right_shoulder": 400,
       "right_elbow": 300, "left_hip": 500, "left_knee": 500, "left_ankle": 400, "left_shoulder": 400, "left_elbow": 300}
 MAX_FORCE = {"chest": 200, "neck": 50, "right_hip": 200, "right_knee": 150, "right_ankle": 90, "right_shoulder": 100,
@@ -51,7 +56,9 @@ class TrackingParams:
     sim_rate : float
         Physics steps per second (a multiple of the motion's frame rate works best).
     kp, kd, max_force : dict
-        Per-joint position gains, velocity gains (default kp / 10) and torque limits.
+        Per-joint position gains, velocity gains (default ``kd_ratio * kp``) and torque limits.
+    kd_ratio : float
+        Velocity gain per unit position gain for joints not named in ``kd``.
     root_assist : float
         Free mode: the largest force (N) pulling the root toward the reference (0: none).
     assist_gain : float
@@ -64,18 +71,24 @@ class TrackingParams:
         Metres.
     filmstrip_frames : int
         Render this many evenly spaced frames with pybullet's TinyRenderer (headless).
+    solver_iterations : int or None
+        pybullet's constraint solver iterations; None: 8 when pinned (only the torso
+        constraint and joint limits to solve: errors unchanged from 50, measured), else
+        pybullet's default 50 (ground contacts need them).
     """
 
     mode: str = "pinned"
     sim_rate: float = 240.0
     kp: dict = field(default_factory=lambda: dict(KP))
     kd: dict = field(default_factory=dict)
+    kd_ratio: float = KD_RATIO
     max_force: dict = field(default_factory=lambda: dict(MAX_FORCE))
     root_assist: float = 0.0
     assist_gain: float = 2000.0
     fall_height: float = 0.6
     contact_margin: float = 0.15
     filmstrip_frames: int = 0
+    solver_iterations: int | None = None
 
 
 @dataclass
@@ -125,6 +138,7 @@ class Humanoid:
             pb.setJointMotorControlMultiDof(self.body, j, pb.POSITION_CONTROL, targetPosition=[0, 0, 0, 1],
                                             force=[0, 0, 0], physicsClientId=self.client)
         pb.changeDynamics(self.plane, -1, lateralFriction=0.9, physicsClientId=self.client)
+        self._servo_ids = [self.joints[n] for n in (*SPHERICAL, *REVOLUTE)]
         self.constraint = None
 
     def close(self) -> None:
@@ -162,24 +176,47 @@ class Humanoid:
         by_name["root"] = (base_p, base_o)
         return np.array([by_name[n][0] for n in names]), np.array([by_name[n][1] for n in names])
 
-    def joint_state(self) -> tuple[dict, dict]:
-        """Spherical joint quaternions and hinge angles, by name."""
-        ids = [self.joints[n] for n in (*SPHERICAL, *REVOLUTE)]
-        states = self.pb.getJointStatesMultiDof(self.body, ids, physicsClientId=self.client)
-        quats = {n: np.array(st[0]) for n, st in zip(SPHERICAL, states, strict=False)}
-        angles = {n: st[0][0] for n, st in zip(REVOLUTE, states[len(SPHERICAL):], strict=True)}
-        return quats, angles
+    def joint_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Spherical joint quaternions (len(SPHERICAL), 4) and hinge angles (len(REVOLUTE),)."""
+        states = self.pb.getJointStatesMultiDof(self.body, self._servo_ids, physicsClientId=self.client)
+        return np.array([st[0] for st in states[:len(SPHERICAL)]]), np.array([st[0][0] for st in states[len(SPHERICAL):]])
 
 
 def reference_pose(motion: Motion, k: int) -> tuple[np.ndarray, np.ndarray, dict, dict]:
     """Root position, root quaternion, spherical joint quaternions and hinge angles of frame k."""
     sk = motion.skeleton
     quats = {n: motion.rotations[k, sk.index(n)] for n in SPHERICAL}
-    angles = {}
-    for n in REVOLUTE:
-        q = motion.rotations[k, sk.index(n)]
-        angles[n] = float(2.0 * np.arctan2(q[2], q[3]))  # rotation about the joint's z axis
+    angles = dict(zip(REVOLUTE, _hinge_angles(motion, slice(k, k + 1))[0].tolist(), strict=True))
     return motion.translations[k, 0], motion.rotations[k, 0], quats, angles
+
+
+def _hinge_angles(motion: Motion, frames: slice = slice(None)) -> np.ndarray:
+    """Knee and elbow angles (F, len(REVOLUTE)): the rotation about each joint's z axis."""
+    q = motion.rotations[frames][:, [motion.skeleton.index(n) for n in REVOLUTE]]
+    return 2.0 * np.arctan2(q[..., 2], q[..., 3])
+
+
+def _servo_plan(motion: Motion, substeps: int) -> list:
+    """Per frame k >= 1, the servo targets of each physics step and the reference velocities.
+
+    The targets interpolate from frame k-1 to k at every physics step, as DeepMimic does;
+    the velocities are the spherical joints' child-frame rotation rates and the hinge rates.
+    Built before the loop as plain lists: per-step numpy work would cost as much as the physics.
+    """
+    rate = motion.frame_rate
+    q = motion.rotations[:, [motion.skeleton.index(n) for n in SPHERICAL]]
+    a = _hinge_angles(motion)
+    rel = quaternion.multiply(quaternion.conjugate(q[:-1]), q[1:])
+    rel *= np.where(rel[..., 3:4] < 0, -1.0, 1.0)  # the short way round
+    rv = exponential_map(rel)                        # (F-1, S, 3)
+    us = (np.arange(substeps) + 1.0) / substeps
+    q_all = quaternion.multiply(q[:-1, None], rotation_vectors_to_quaternions(rv[:, None] * us[None, :, None, None]))
+    a_all = a[:-1, None] + us[None, :, None] * (a[1:] - a[:-1])[:, None]
+    vel_sph = (rv * rate).tolist()
+    vel_hinge = ((a[1:] - a[:-1]) * rate)[..., None].tolist()
+    q_list, a_list = q_all.tolist(), a_all[..., None].tolist()
+    return [([q_list[k][i] + a_list[k][i] for i in range(substeps)], vel_sph[k] + vel_hinge[k])
+            for k in range(len(rv))]
 
 
 def _check_skeleton(motion: Motion) -> None:
@@ -189,10 +226,6 @@ def _check_skeleton(motion: Motion) -> None:
         raise SynthesizeError(
             f"the motion is not on the DeepMimic humanoid's skeleton (missing {missing[:4]}...): "
             "track DeepMimic clips, or retarget the motion first (synthesize.retarget.retarget_to_humanoid)")
-
-
-def _quat_angle(a: np.ndarray, b: np.ndarray) -> float:
-    return float(2.0 * np.arccos(min(1.0, abs(float(np.dot(a, b))))))
 
 
 def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
@@ -206,11 +239,13 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
     names = ["root", *SPHERICAL, *REVOLUTE, "right_wrist", "left_wrist"]
     ref_world = motion.joint_positions()
     ref_idx = [motion.skeleton.index(n) for n in names]
-    kd = {n: params.kd.get(n, params.kp[n] / 10.0) for n in params.kp}
+    kd = {n: params.kd.get(n, params.kp[n] * params.kd_ratio) for n in params.kp}
     with Humanoid(1.0 / (rate * substeps)) as h:
         pb = h.pb
         root0, rq0, q0, a0 = reference_pose(motion, 0)
         h.set_pose(root0, rq0, q0, a0)
+        iterations = params.solver_iterations or (8 if params.mode == "pinned" else 50)
+        pb.setPhysicsEngineParameter(numSolverIterations=int(iterations), physicsClientId=h.client)
         if params.mode == "pinned":
             # Pinned, the body hangs in the reference's place: ground contacts would only fight
             # the constraint (the feet of a lunge push against a torso that cannot move).
@@ -224,10 +259,8 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
         images = []
         joint_q = np.zeros((n, len(SPHERICAL), 4))
         hinge = np.zeros((n, len(REVOLUTE)))
-        errors = np.zeros((n, len(SPHERICAL) + len(REVOLUTE)))
         positions = np.zeros((n, len(names), 3))
         orientations = np.zeros((n, len(names), 4))
-        roots = np.zeros((n, 3))
         assist = np.zeros(n)
         fell_at = None
         foot_links = {h.joints[f] for f in FEET}
@@ -238,67 +271,57 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
             idx = motion.skeleton.index(name) if name in motion.skeleton.names else 0
             return float(ref_world[k, idx, 1])
 
-        wall0 = time.perf_counter()  # the real-time factor counts the simulation loop, not loading
+        wall0 = time.perf_counter()  # the real-time factor counts planning and simulation, not loading
+        plan = _servo_plan(motion, substeps) if params.mode != "replay" else None
+        idx = h._servo_ids
+        kps = [float(params.kp[nm]) for nm in (*SPHERICAL, *REVOLUTE)]
+        kds = [float(kd[nm]) for nm in (*SPHERICAL, *REVOLUTE)]
+        forces = [[float(params.max_force[nm])] * 3 for nm in SPHERICAL] + \
+                 [[float(params.max_force[nm])] for nm in REVOLUTE]
+        ref_root = motion.translations[:, 0].tolist()
+        ref_root_q = motion.rotations[:, 0].tolist()
+        contacts = params.mode == "free"
         for k in range(n):
             if k > 0:
-                root, rq, quats, angles = reference_pose(motion, k)
                 if params.mode == "replay":
-                    h.set_pose(root, rq, quats, angles)
+                    h.set_pose(*reference_pose(motion, k))
                 else:
-                    _, _, pq, pa = reference_pose(motion, k - 1)
-                    idx = [h.joints[nm] for nm in (*SPHERICAL, *REVOLUTE)]
-                    kps = [params.kp[nm] for nm in (*SPHERICAL, *REVOLUTE)]
-                    kds = [kd[nm] for nm in (*SPHERICAL, *REVOLUTE)]
-                    forces = [[params.max_force[nm]] * 3 for nm in SPHERICAL] + \
-                             [[params.max_force[nm]] for nm in REVOLUTE]
-                    q_prev = np.array([pq[nm] for nm in SPHERICAL])
-                    q_next = np.array([quats[nm] for nm in SPHERICAL])
-                    rel = quaternion.multiply(quaternion.conjugate(q_prev), q_next)
-                    rel *= np.where(rel[:, 3:4] < 0, -1.0, 1.0)  # the short way round
-                    rv = exponential_map(rel)  # child-frame rotation from frame k-1 to k
-                    vels = (rv * rate).tolist() + [[(angles[nm] - pa[nm]) * rate] for nm in REVOLUTE]
-                    a_prev = np.array([pa[nm] for nm in REVOLUTE])
-                    a_next = np.array([angles[nm] for nm in REVOLUTE])
-                    # The reference between frames k-1 and k at every physics step, as DeepMimic does.
-                    us = (np.arange(substeps) + 1.0) / substeps
-                    q_all = quaternion.multiply(q_prev[None], rotation_vectors_to_quaternions(rv[None] * us[:, None, None]))
-                    a_all = a_prev[None] + us[:, None] * (a_next - a_prev)[None]
-                    target_lists = [q_all[i].tolist() + [[a] for a in a_all[i].tolist()] for i in range(substeps)]
+                    targets_k, vels = plan[k - 1]
                     if params.mode == "pinned":  # the torso goes where the reference's goes this frame
-                        pb.changeConstraint(h.constraint, list(root), list(rq), maxForce=1e6, physicsClientId=h.client)
-                    for sub in range(substeps):
-                        targets = target_lists[sub]
+                        pb.changeConstraint(h.constraint, ref_root[k], ref_root_q[k], maxForce=1e6,
+                                            physicsClientId=h.client)
+                    for targets in targets_k:
                         # Stable PD is computed from the state at each call: once per physics step.
                         pb.setJointMotorControlMultiDofArray(h.body, idx, pb.STABLE_PD_CONTROL, targetPositions=targets,
                                                              targetVelocities=vels, positionGains=kps,
                                                              velocityGains=kds, forces=forces, physicsClientId=h.client)
-                        if params.mode == "free" and params.root_assist > 0:
+                        if contacts and params.root_assist > 0:
                             base = np.array(pb.getBasePositionAndOrientation(h.body, physicsClientId=h.client)[0])
-                            f = params.assist_gain * (np.asarray(root) - base)
+                            f = params.assist_gain * (np.asarray(ref_root[k]) - base)
                             norm = np.linalg.norm(f)
                             if norm > params.root_assist:
                                 f *= params.root_assist / norm
                             assist[k] = max(assist[k], float(np.linalg.norm(f)))
-                            pb.applyExternalForce(h.body, -1, list(f), list(base), pb.WORLD_FRAME,
+                            pb.applyExternalForce(h.body, -1, f.tolist(), base.tolist(), pb.WORLD_FRAME,
                                                   physicsClientId=h.client)
                         pb.stepSimulation(physicsClientId=h.client)
-            pos, orn = h.link_frames(names)
-            positions[k], orientations[k], roots[k] = pos, orn, pos[0]
-            quats_now, angles_now = h.joint_state()
-            joint_q[k] = [quats_now[nm] for nm in SPHERICAL]
-            hinge[k] = [angles_now[nm] for nm in REVOLUTE]
+            positions[k], orientations[k] = h.link_frames(names)
+            joint_q[k], hinge[k] = h.joint_arrays()
             if k in film:
-                images.append((k, h.render(pos[0])))
-            _, _, rq_ref, ra_ref = reference_pose(motion, k)
-            errors[k] = [_quat_angle(quats_now[nm], rq_ref[nm]) for nm in SPHERICAL] + \
-                        [abs((angles_now[nm] - ra_ref[nm] + np.pi) % (2 * np.pi) - np.pi) for nm in REVOLUTE]
-            if params.mode == "free" and fell_at is None:
-                low = pos[0, 1] < params.fall_height * ref_world[k, ref_idx[0], 1]
+                images.append((k, h.render(positions[k, 0])))
+            if contacts and fell_at is None:
+                low = positions[k, 0, 1] < params.fall_height * ref_world[k, ref_idx[0], 1]
                 touching = any(c[3] not in foot_links and link_height_ref(k, c[3]) > params.contact_margin
                                for c in pb.getContactPoints(h.body, h.plane, physicsClientId=h.client))
                 if low or touching:
                     fell_at = k / rate
         wall = time.perf_counter() - wall0
+    roots = positions[:, 0]
+    sk = motion.skeleton
+    ref_q = motion.rotations[:, [sk.index(nm) for nm in SPHERICAL]]
+    dots = np.clip(np.abs(np.einsum("fjc,fjc->fj", joint_q, ref_q)), 0.0, 1.0)
+    hinge_err = np.abs((hinge - _hinge_angles(motion) + np.pi) % (2 * np.pi) - np.pi)
+    errors = np.concatenate([2.0 * np.arccos(dots), hinge_err], axis=1)
     ee = [names.index(v) for v in END_EFFECTORS.values()]
     ref = ref_world[:, ref_idx]
     ee_err = np.linalg.norm(positions[:, ee] - ref[:, ee], axis=-1)

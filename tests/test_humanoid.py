@@ -23,11 +23,20 @@ def test_replay_reproduces_the_reference_exactly(walk):
     assert np.abs(r.link_positions - r.reference_positions).max() < 1e-6
 
 
-def test_pinned_stable_pd_tracks_the_deepmimic_walk(walk):
-    m = track(walk, TrackingParams(mode="pinned")).metrics
-    # Measured: 0.037 rad mean joint error, 3.2 cm mean end-effector error.
-    assert m["mean_joint_error_rad"] < 0.05 and m["mean_end_effector_error_m"] < 0.04
+@pytest.mark.parametrize("clip, joint_bound, ee_bound", [("walk", 0.03, 0.025), ("punch", 0.045, 0.045)])
+def test_pinned_stable_pd_tracks_deepmimic_clips(clip, joint_bound, ee_bound):
+    motion = read_deepmimic(deepmimic_clips()[clip])
+    m = track(motion, TrackingParams(mode="pinned")).metrics
+    # Measured: walk 0.022 rad and 1.9 cm, punch 0.038 rad and 3.8 cm mean errors.
+    assert m["mean_joint_error_rad"] < joint_bound and m["mean_end_effector_error_m"] < ee_bound
     assert m["root_error_m"] < 0.03 and m["time_to_fall_s"] is None
+
+
+def test_damping_ratio_is_what_pybullets_stable_pd_needs(walk):
+    # DeepMimic's kd = kp / 10 in pybullet's STABLE_PD_CONTROL leaves the joints lagging.
+    deepmimic = track(walk, TrackingParams(mode="pinned", kd_ratio=0.1)).metrics
+    default = track(walk, TrackingParams(mode="pinned")).metrics
+    assert default["mean_joint_error_rad"] < 0.75 * deepmimic["mean_joint_error_rad"]
 
 
 def test_free_base_without_assist_falls_and_is_detected(walk):

@@ -24,6 +24,7 @@ from ingest import (
     preset_joints,
     table_to_features,
 )
+from synthesize.humanoid import KD_RATIO
 
 from .registry import Output, StageContext, stage
 
@@ -850,6 +851,8 @@ class ImitateParams:
         Free mode: cap of the root-assist force, N (0: none).
     sim_rate : float
         Physics steps per second.
+    kd_ratio : float
+        Velocity gain per unit position gain (DeepMimic's kp are the position gains).
     filmstrip_frames : int
         Frames in the PNG filmstrip.
     retarget : bool
@@ -859,6 +862,7 @@ class ImitateParams:
     mode: str = "pinned"
     root_assist: float = 0.0
     sim_rate: float = 240.0
+    kd_ratio: float = KD_RATIO
     filmstrip_frames: int = 6
     retarget: bool = True
 
@@ -886,7 +890,7 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
         motion = retarget_to_humanoid(source)
         extra = {f"retarget_{k}": v for k, v in retarget_metrics(source, motion).items()}
     rollout = track(motion, TrackingParams(mode=params.mode, root_assist=params.root_assist, sim_rate=params.sim_rate,
-                                           filmstrip_frames=params.filmstrip_frames))
+                                           kd_ratio=params.kd_ratio, filmstrip_frames=params.filmstrip_frames))
     metrics = {**rollout.metrics, **extra}
     tracked = tracked_motion(rollout, motion)
     outputs = {
