@@ -1,6 +1,29 @@
 """Markerless motion capture from multi-camera sessions.
 
-Owns: silhouettes by background subtraction, voxel carving, nonlinear spherical shells
-(Isomap of volume points), the kinematic model and its motion, and synthetic capture
-sessions with ground truth. Pure compute over arrays; results are ``ingest.Motion`` objects.
+Owns: silhouettes by background subtraction (:mod:`capture.silhouettes`), voxel carving
+through a voxel-to-pixel lookup table (:mod:`capture.carving`), synthetic capture sessions
+with ground truth (:mod:`capture.body`, :mod:`capture.synthetic`) and their pictures
+(:mod:`capture.report`); then nonlinear spherical shells, the kinematic model and its motion.
+Pure compute over arrays; sessions are read by :func:`ingest.read_session`.
 """
+
+from .body import CapsuleBody, capsule_body
+from .carving import (
+    LookupTable,
+    VolumeSequence,
+    VoxelGrid,
+    build_lookup_table,
+    carve,
+    lookup_digest,
+    occupancy_iou,
+    occupied_points,
+    point_cloud_ply,
+)
+from .silhouettes import BackgroundModel, SilhouetteParams, clean_mask, session_silhouettes
+from .synthetic import SyntheticRig, SyntheticSession, render_session, rig_cameras
+
+__all__ = [
+    "BackgroundModel", "CapsuleBody", "LookupTable", "SilhouetteParams", "SyntheticRig", "SyntheticSession",
+    "VolumeSequence", "VoxelGrid", "build_lookup_table", "capsule_body", "carve", "clean_mask", "lookup_digest",
+    "occupancy_iou", "occupied_points", "point_cloud_ply", "render_session", "rig_cameras", "session_silhouettes",
+]

@@ -7,28 +7,11 @@ segment assignments across meta levels (Fig. 5.13).
 
 from __future__ import annotations
 
-import io
 from collections.abc import Sequence
 
 import numpy as np
 
-
-def pyplot():
-    """matplotlib.pyplot on the Agg backend (no display needed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def png_bytes(fig, dpi: int = 90, tight: bool = False) -> bytes:
-    """A figure as PNG bytes; the figure is closed."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight" if tight else None)
-    pyplot().close(fig)
-    return buf.getvalue()
+from ingest.figures import png_bytes, pyplot
 
 
 def _figure(*args, **kwargs):

@@ -3,7 +3,8 @@
 Owns: the :class:`Motion` / :class:`Skeleton` model and forward kinematics; BVH reading
 and writing; normalization (units, quaternions, resampling, DOF selection, canonical
 joint names) and the Parquet ``motion`` table; the joint-angle feature view for derive;
-DeepMimic clips; manual segmentation (``.seg``) files; label manifests. No compute beyond
+DeepMimic clips; manual segmentation (``.seg``) files; label manifests; capture sessions
+(MCAP) and camera calibrations. No compute beyond
 forward kinematics and resampling, and nothing else of pdbv imported.
 """
 
@@ -26,9 +27,15 @@ from .errors import (
     DeepMimicError,
     IngestError,
     ManifestError,
+    MissingCalibrationError,
     MotionError,
     NotTextError,
     SegFileError,
+    SessionCorruptError,
+    SessionError,
+    SessionMismatchError,
+    SessionTruncatedError,
+    UnknownEncodingError,
     UnsupportedError,
 )
 from .features import (
@@ -55,6 +62,7 @@ from .normalize import (
 )
 from .parquet import motion_to_table, table_to_motion
 from .seg import Segment, check_segments, format_seg, parse_seg, read_seg, write_seg
+from .session import Camera, CaptureSession, calibration_from_opencv, read_session, write_session
 from .skeletons import FAMILIES, UNIT_SCALE, SkeletonFamily, detect_family
 
 __all__ = [
@@ -69,4 +77,7 @@ __all__ = [
     "motion_to_table", "normalize", "parse_bvh", "parse_deepmimic", "parse_seg",
     "preset_joints", "read_bvh", "read_deepmimic", "read_manifest", "read_seg", "resample",
     "select_joints", "snap_frame_rate", "table_to_motion", "write_bvh", "write_seg",
+    "Camera", "CaptureSession", "MissingCalibrationError", "SessionCorruptError", "SessionError",
+    "SessionMismatchError", "SessionTruncatedError", "UnknownEncodingError", "calibration_from_opencv",
+    "read_session", "write_session",
 ]

@@ -76,3 +76,27 @@ class MotionError(IngestError):
 
 class ManifestError(IngestError):
     """A sidecar manifest (TSV/CSV of labels) that does not parse."""
+
+
+class SessionError(IngestError):
+    """A capture-session MCAP file is unusable."""
+
+
+class SessionTruncatedError(SessionError):
+    """The file ends before its records do (a cut-off copy or an unfinished recording)."""
+
+
+class SessionCorruptError(SessionError):
+    """Bad magic, a CRC mismatch, a record or message that does not parse."""
+
+
+class MissingCalibrationError(SessionError):
+    """A camera without its calibration, pose or background frames."""
+
+
+class UnknownEncodingError(SessionError):
+    """An image format, raw encoding, schema or distortion model pdbv does not read."""
+
+
+class SessionMismatchError(SessionError):
+    """Images whose size differs from the calibration, time stamps that do not increase, no complete frame set."""

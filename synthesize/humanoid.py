@@ -404,7 +404,7 @@ def rollout_mcap(rollout: Rollout) -> bytes:
 
 def filmstrip_png(rollout: Rollout, title: str = "") -> bytes:
     """The rendered frames side by side, with their times, as PNG."""
-    from derive.report import png_bytes, pyplot
+    from ingest.figures import png_bytes, pyplot
 
     plt = pyplot()
     if not rollout.images:

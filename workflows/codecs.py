@@ -88,6 +88,9 @@ CODECS: dict[str, Codec] = {
     "report": Codec("image/png", _identity, _identity),
     "blob": Codec(OCTET, _identity, _identity),
     "mcap": Codec("application/x-mcap", _identity, _identity),
+    "capture-session": Codec("application/x-mcap; profile=pdbv.session", _identity, _identity),
+    # Occupancy per frame, bit-packed, with its grid (capture.carving.VolumeSequence).
+    "volume-sequence": Codec("application/x-npz", _npz_encode, _npz_decode),
     "rollout": _TABLE,
 }
 

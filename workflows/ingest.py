@@ -21,9 +21,14 @@ from .errors import WorkflowError
 from .runner import Item, RunResult, run_workflow
 from .spec import load_workflow
 
-SOURCE_SUFFIXES = {".bvh": "bvh", ".txt": "deepmimic", ".json": "deepmimic", ".seg": "seg"}
+SOURCE_SUFFIXES = {".bvh": "bvh", ".txt": "deepmimic", ".json": "deepmimic", ".seg": "seg",
+                   ".mcap": "capture-session"}
 MEDIA_TYPES = {"bvh": "text/plain; format=bvh", "deepmimic": "application/json; format=deepmimic",
-               "seg": "text/plain; format=seg"}
+               "seg": "text/plain; format=seg", "capture-session": "application/x-mcap; profile=pdbv.session"}
+# Which bundled workflow ingests a source kind, and its output to report.
+WORKFLOWS = {"bvh": ("ingest", "motion"), "deepmimic": ("ingest", "motion"),
+             "capture-session": ("ingest-session", "calibration")}
+NAME_SUFFIX = {"capture-session": "mcap"}
 
 
 @dataclass
@@ -38,22 +43,23 @@ class IngestReport:
 def collect_sources(paths: Sequence[str | os.PathLike]) -> list[tuple[Path, str]]:
     """Files to ingest with their kinds: given files, and folders searched recursively.
 
-    In folders, ``*.bvh`` and ``*.seg`` files are taken, and ``humanoid3d_*.txt`` (DeepMimic
-    clips); a file named explicitly is taken by its suffix.
+    In folders, ``*.bvh``, ``*.seg`` and ``*.mcap`` (capture sessions) files are taken, and
+    ``humanoid3d_*.txt`` (DeepMimic clips); a file named explicitly is taken by its suffix.
     """
     out: list[tuple[Path, str]] = []
     for raw in paths:
         path = Path(raw)
         if path.is_dir():
             for p in sorted(path.rglob("*")):
-                if p.is_file() and p.suffix.lower() in (".bvh", ".seg"):
-                    out.append((p, p.suffix.lower()[1:]))
+                if p.is_file() and p.suffix.lower() in (".bvh", ".seg", ".mcap"):
+                    out.append((p, SOURCE_SUFFIXES[p.suffix.lower()]))
                 elif p.is_file() and p.suffix.lower() == ".txt" and p.name.startswith("humanoid3d_"):
                     out.append((p, "deepmimic"))
         elif path.is_file():
             kind = SOURCE_SUFFIXES.get(path.suffix.lower())
             if kind is None:
-                raise WorkflowError(f"{path}: not a source file pdbv ingests (.bvh, .seg, DeepMimic .txt/.json)")
+                raise WorkflowError(f"{path}: not a source file pdbv ingests (.bvh, .seg, .mcap capture sessions, "
+                                    "DeepMimic .txt/.json)")
             out.append((path, kind))
         else:
             raise WorkflowError(f"{path}: no such file or folder")
@@ -96,52 +102,56 @@ def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str,
     ``overrides`` are ``motion.param=value`` settings of the ingest workflow's
     ``normalize_source`` stage (units, frame_rate, dofs, joints, global_motion, canonical).
     """
-    wf = load_workflow("ingest", overrides)
+    load_workflow("ingest", overrides)  # bad --set values fail before anything is stored
     collected = collect_sources(paths)
     seg_files = [p for p, kind in collected if kind == "seg"]
     sources = [(p, kind) for p, kind in collected if kind != "seg"]
-    report_segs = _ingest_seg_files(cat, seg_files, dataset, dry_run)
+    report = IngestReport(None)
+    report.ingested, report.failed = (list(x) for x in _ingest_seg_files(cat, seg_files, dataset, dry_run))
     if not sources:
-        report = IngestReport(None)
-        report.ingested, report.failed = report_segs
         return report
-    names = member_names([p for p, _ in sources])
+    names = dict(zip([p for p, _ in sources], member_names([p for p, _ in sources]), strict=True))
     labels = read_manifest(manifest) if manifest else {}
-    items: list[Item] = []
-    for (path, kind), member in zip(sources, names, strict=True):
-        meta = {"source_path": str(path), "file_name": path.name}
-        file_labels = labels_for(labels, path) if labels else {}
-        if file_labels:
-            meta["labels"] = file_labels
-            meta.update({k: v for k, v in file_labels.items() if k not in meta})
-        if dry_run:
-            from catalog import sha256_file
-
-            digest, size = sha256_file(path), path.stat().st_size
-        else:
-            digest, size = cat.objects.put_file(path)
-        name = f"{member}.{kind}"
-        spec = ArtifactSpec(dataset=dataset, name=name, kind=kind, digest=digest, size=size,
-                            media_type=MEDIA_TYPES[kind], member=member, metadata=meta,
-                            producer="pdbv ingest", key=f"source:{member}")
-        items.append(Item(member, kind, digest, size, name, meta, pending=spec))
-    result = run_workflow(cat, wf, dataset, files=items, client=client, scheduler=scheduler, workers=workers,
-                          dry_run=dry_run, keep_going=True, progress=progress,
-                          run_parameters={"paths": [str(p) for p in paths], "overrides": list(overrides)})
-    report = IngestReport(result)
-    report.ingested, report.failed = list(report_segs[0]), list(report_segs[1])
-    by_member = {i.member: i for i in items}
-    for slot in result.slots:
-        item = by_member[slot.member]
-        path = item.metadata["source_path"]
-        if slot.status in ("done", "cached"):
-            art = slot.outputs["motion"].artifact
-            report.ingested.append((path, art.ref if art else None, slot.status == "cached"))
-        elif slot.status == "failed":
-            report.failed.append((path, slot.error))
-    if not dry_run:
-        cat.discard_unreferenced(i.digest for i in items if i.artifact is None)
+    for wf_name in dict.fromkeys(WORKFLOWS[kind][0] for _, kind in sources):
+        group = [(p, kind) for p, kind in sources if WORKFLOWS[kind][0] == wf_name]
+        wf = load_workflow(wf_name, overrides if wf_name == "ingest" else ())
+        items = [_source_item(cat, path, kind, names[path], dataset, labels, dry_run) for path, kind in group]
+        result = run_workflow(cat, wf, dataset, files=items, client=client, scheduler=scheduler, workers=workers,
+                              dry_run=dry_run, keep_going=True, progress=progress,
+                              run_parameters={"paths": [str(p) for p in paths], "overrides": list(overrides)})
+        report.result = result
+        by_member = {i.member: i for i in items}
+        for slot in result.slots:
+            item = by_member[slot.member]
+            path = item.metadata["source_path"]
+            if slot.status in ("done", "cached"):
+                art = slot.outputs[WORKFLOWS[item.kind][1]].artifact
+                report.ingested.append((path, art.ref if art else None, slot.status == "cached"))
+            elif slot.status == "failed":
+                report.failed.append((path, slot.error))
+        if not dry_run:
+            cat.discard_unreferenced(i.digest for i in items if i.artifact is None)
     return report
+
+
+def _source_item(cat: Catalog, path: Path, kind: str, member: str, dataset: str, labels: dict, dry_run: bool) -> Item:
+    """A source file as a pending artifact: its bytes stored, registered only if its task succeeds."""
+    meta = {"source_path": str(path), "file_name": path.name}
+    file_labels = labels_for(labels, path) if labels else {}
+    if file_labels:
+        meta["labels"] = file_labels
+        meta.update({k: v for k, v in file_labels.items() if k not in meta})
+    if dry_run:
+        from catalog import sha256_file
+
+        digest, size = sha256_file(path), path.stat().st_size
+    else:
+        digest, size = cat.objects.put_file(path)
+    name = f"{member}.{NAME_SUFFIX.get(kind, kind)}"
+    spec = ArtifactSpec(dataset=dataset, name=name, kind=kind, digest=digest, size=size,
+                        media_type=MEDIA_TYPES[kind], member=member, metadata=meta,
+                        producer="pdbv ingest", key=f"source:{member}")
+    return Item(member, kind, digest, size, name, meta, pending=spec)
 
 
 def _ingest_seg_files(cat: Catalog, files: Sequence[Path], dataset: str, dry_run: bool) -> tuple[list, list]:

@@ -34,8 +34,9 @@ from .errors import WorkflowError
 
 @dataclass(frozen=True)
 class StageContext:
-    """What a stage may know about where it runs: the member and its inputs' descriptors
-    (artifact metadata, names, kinds and digests; lists for list inputs)."""
+    """What a stage may know about where it runs: the member, its inputs' descriptors
+    (artifact metadata, names, kinds and digests; lists for list inputs) and, for a task of
+    a ``frames_per_task`` stage, its frame range."""
 
     stage: str
     member: str | None
@@ -44,6 +45,7 @@ class StageContext:
     input_kinds: Mapping[str, Any] = field(default_factory=dict)
     input_digests: Mapping[str, Any] = field(default_factory=dict)
     input_members: Mapping[str, Any] = field(default_factory=dict)
+    frames: tuple[int, int] | None = None  # a batched task's frame range [start, stop)
 
 
 @dataclass

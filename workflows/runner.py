@@ -74,6 +74,8 @@ class Slot:
     seconds: float | None = None
     error: str | None = None
     attempts: int = 0
+    base: str | None = None              # the member a frame batch belongs to
+    frames: tuple[int, int] | None = None
 
     @property
     def id(self) -> tuple[str, str | None]:
@@ -158,7 +160,8 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
     ctx = StageContext(stage=payload["workflow_stage"], member=payload["member"],
                        input_metadata=field_of("metadata"), input_names=field_of("name"),
                        input_kinds=field_of("kind"), input_digests=field_of("digest"),
-                       input_members=field_of("member"))
+                       input_members=field_of("member"),
+                       frames=tuple(payload["frames"]) if payload.get("frames") else None)
     params = definition.make_params(payload["params"])
     result = definition.func(**decoded, params=params, ctx=ctx)
     if not isinstance(result, Mapping) or set(result) != set(definition.outputs):
@@ -179,6 +182,10 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
 
 
 # -- on the driver -------------------------------------------------------------------------
+
+def _external(source: str) -> bool:
+    return source == "files" or source.startswith("dataset:")
+
 
 def dataset_items(cat: Catalog, dataset: str, source: str) -> list[Item]:
     """Input items of a ``dataset:KIND[?name=GLOB]`` source: the latest artifact of each
@@ -237,12 +244,32 @@ class Runner:
         up = source.split(".")[0]
         return [s.member for s in self.slots.values() if s.stage == up]
 
+    def _batched(self, stage: str) -> bool:
+        return any(s.frames is not None for s in self.slots.values() if s.stage == stage)
+
+    def _match(self, up: str, member: str | None, base: str | None) -> tuple:
+        """The slot of stage ``up`` for a member: the same member, else its batch's member."""
+        if (up, member) in self.slots:
+            return (up, member)
+        return (up, base)
+
+    def _batches(self, sname: str, member: str) -> list[tuple[str, tuple[int, int]]]:
+        spec = self.wf.stages[sname]
+        source = spec.inputs[spec.for_each[0]]
+        item = next(i for i in self._source_items(source) if i.member == member)
+        frames = item.metadata.get("frames")
+        if not isinstance(frames, int) or frames < 1:
+            raise WorkflowError(f"{self.wf.where(sname)}frames_per_task: {item.name} records no frame count")
+        n = spec.frames_per_task
+        return [(f"{member}+f{a:05d}-{min(a + n, frames):05d}", (a, min(a + n, frames))) for a in range(0, frames, n)]
+
     def _plan(self) -> None:
         for sname in self.wf.order:
             spec = self.wf.stages[sname]
             if spec.for_each:
                 member_sets = [self._members_of(sname, fe) for fe in spec.for_each]
-                members = [m for m in member_sets[0] if all(m in ms for ms in member_sets[1:])]
+                bases = [set(ms) | {m.split("+f", 1)[0] for m in ms} for ms in member_sets[1:]]
+                members = [m for m in member_sets[0] if all(m in b or m.split("+f", 1)[0] in b for b in bases)]
                 if len(set(members)) != len(members):
                     dupes = sorted({m for m in members if members.count(m) > 1})
                     raise WorkflowError(f"{self.wf.where(sname)}members {dupes} appear twice in {spec.for_each[0]!r}")
@@ -253,36 +280,54 @@ class Runner:
                                         f"in dataset {self.dataset!r}{hint}")
             else:
                 members = [None]
+            units = []  # (member, base, frames)
             for member in members:
+                if spec.frames_per_task:
+                    units.extend((name, member, frames) for name, frames in self._batches(sname, member))
+                    continue
+                base, frames = member, None
+                for fe in spec.for_each:
+                    source = spec.inputs[fe]
+                    if not _external(source) and (source.split(".")[0], member) in self.slots:
+                        up_slot = self.slots[(source.split(".")[0], member)]
+                        base, frames = up_slot.base or member, up_slot.frames
+                        break
+                units.append((member, base, frames))
+            for member, base, frames in units:
                 deps = []
                 for input_name, source in spec.inputs.items():
-                    if source == "files" or source.startswith("dataset:"):
+                    if _external(source):
                         continue
                     up = source.split(".")[0]
                     if input_name in spec.for_each:
-                        deps.append((up, member))
+                        deps.append(self._match(up, member, base))
+                    elif member is not None and self._batched(up):  # a member's batches, gathered
+                        deps.extend(s.id for s in self.slots.values() if s.stage == up and s.base == member)
                     else:
                         deps.extend(s.id for s in self.slots.values() if s.stage == up)
-                self.slots[(sname, member)] = Slot(sname, member, deps)
+                self.slots[(sname, member)] = Slot(sname, member, deps, base=base, frames=frames)
 
     def _resolve_inputs(self, slot: Slot) -> dict:
         spec = self.wf.stages[slot.stage]
         out: dict[str, Any] = {}
         for input_name, source in spec.inputs.items():
             is_list, _ = spec.definition.input_kinds(input_name)
-            if source == "files" or source.startswith("dataset:"):
+            if _external(source):
                 items = self._source_items(source)
                 if input_name in spec.for_each:
-                    out[input_name] = next(i for i in items if i.member == slot.member)
+                    out[input_name] = next(i for i in items if i.member in (slot.member, slot.base))
                 else:
                     out[input_name] = list(items)
                 continue
             up, _, output = source.partition(".")
             output = output or next(iter(self.wf.stages[up].definition.outputs))
             if input_name in spec.for_each:
-                out[input_name] = self.slots[(up, slot.member)].outputs[output]
+                out[input_name] = self.slots[self._match(up, slot.member, slot.base)].outputs[output]
             else:
-                items = [s.outputs[output] for s in self.slots.values() if s.stage == up]
+                ups = [s for s in self.slots.values() if s.stage == up]
+                if slot.member is not None and self._batched(up):
+                    ups = sorted((s for s in ups if s.base == slot.member), key=lambda s: s.frames)
+                items = [s.outputs[output] for s in ups]
                 out[input_name] = items if is_list or fans_out(self.wf, slot.stage, input_name) else items[0]
         return out
 
@@ -360,7 +405,7 @@ class Runner:
         spec = self.wf.stages[slot.stage]
         return dict(
             stage=spec.stage, module=spec.definition.func.__module__, workflow_stage=slot.stage,
-            member=slot.member, params=self._params(slot), objects=self.cat.objects_url,
+            member=slot.member, params=self._params(slot), objects=self.cat.objects_url, frames=slot.frames,
             inputs={n: ([i.payload() for i in v] if isinstance(v, list) else v.payload())
                     for n, v in slot.inputs.items()},
         )

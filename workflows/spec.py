@@ -24,6 +24,14 @@ glob, for a dataset with several artifacts of a kind per member), ``files`` (sou
 stage (``STAGE`` or ``STAGE.OUTPUT``). ``for_each`` names one input or a list of inputs
 whose items are matched by member.
 
+``frames_per_task: N`` splits each member of a stage's first ``for_each`` input (a dataset
+artifact that records ``frames`` in its metadata, such as a ``capture-session``) into tasks
+of N frames: members ``NAME+f00000-00030``, ``NAME+f00030-00060``, ... whose frame range the
+stage reads from ``ctx.frames``. A stage that runs ``for_each`` over a batched stage's output
+inherits its batches (an unbatched input of the same member is given to every batch), and a
+stage that runs ``for_each`` over the members themselves and takes a batched stage's output
+as a list gathers that member's batches in frame order.
+
 Validation happens before anything runs: unknown stages, unknown or ill-typed parameters,
 missing inputs, unknown sources, kinds that do not fit, fan-out mismatches and cycles are
 reported with the file and the stage's line.
@@ -50,7 +58,7 @@ from .errors import WorkflowError
 from .registry import StageDef, get_stage
 
 SPECS_DIR = Path(__file__).parent / "specs"
-_STAGE_KEYS = {"stage", "inputs", "params", "for_each", "retries", "description"}
+_STAGE_KEYS = {"stage", "inputs", "params", "for_each", "frames_per_task", "retries", "description"}
 
 
 @dataclass
@@ -65,6 +73,7 @@ class StageSpec:
     retries: int = 0
     line: int | None = None
     definition: StageDef | None = None
+    frames_per_task: int | None = None
 
     def upstream(self) -> list[str]:
         """Stages this one reads from."""
@@ -189,13 +198,26 @@ def parse_workflow(doc: Any, path: str, lines: Mapping[str, int] | None = None,
         params = raw.get("params") or {}
         if not isinstance(inputs, dict) or not isinstance(params, dict):
             raise WorkflowError(f"{where}stage {sname!r}: 'inputs' and 'params' must be mappings")
+        batch = raw.get("frames_per_task")
+        if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
+            raise WorkflowError(f"{where}stage {sname!r}: frames_per_task must be a positive integer")
+        if batch is not None and not for_each:
+            raise WorkflowError(f"{where}stage {sname!r}: frames_per_task splits the members of for_each; add one")
         stages[str(sname)] = StageSpec(str(sname), str(raw["stage"]), {str(k): str(v) for k, v in inputs.items()},
-                                       dict(params), [str(x) for x in for_each], retries, lines.get(sname))
+                                       dict(params), [str(x) for x in for_each], retries, lines.get(sname),
+                                       frames_per_task=batch)
     wf = Workflow(name, path, stages, str(doc.get("description") or ""))
     for text in overrides:
         sname, param, value = parse_override(text)
         if sname not in stages:
             raise WorkflowError(f"--set {text}: no stage {sname!r} in {path} (stages: {', '.join(stages)})")
+        if param == "frames_per_task":  # a key of the stage, not a parameter of its function
+            if stages[sname].frames_per_task is None or isinstance(value, bool) or not isinstance(value, int) \
+                    or value < 1:
+                raise WorkflowError(f"--set {text}: frames_per_task takes a positive integer, on a stage that "
+                                    "already runs in frame batches")
+            stages[sname].frames_per_task = value
+            continue
         stages[sname].params[param] = value
     _validate(wf)
     return wf
@@ -220,6 +242,9 @@ def _validate(wf: Workflow) -> None:
         for fe in spec.for_each:
             if fe not in spec.inputs:
                 raise WorkflowError(f"{where}for_each names {fe!r}, which is not one of its inputs")
+        if spec.frames_per_task and not _is_external(spec.inputs[spec.for_each[0]]):
+            raise WorkflowError(f"{where}frames_per_task needs its first for_each input from the dataset (whose "
+                                "artifacts record their frame counts); a stage after it inherits its batches")
         for input_name, source in spec.inputs.items():
             _, kinds = definition.input_kinds(input_name)
             if source == "files":

@@ -133,8 +133,8 @@ def motion_summary(*, features: list, params: SummaryParams, ctx: StageContext) 
        params=SummaryParams, version="1")
 def feature_report(*, features: list, params: SummaryParams, ctx: StageContext) -> dict:
     """A PNG: each clip's z-function over time (where it pauses) and its hands' paths."""
-    from derive.report import png_bytes, pyplot
     from derive.zfunction import z_function
+    from ingest.figures import png_bytes, pyplot
 
     plt = pyplot()
 
@@ -903,3 +903,191 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
                                  f"{metrics['mean_joint_error_rad']:.3f} rad") if rollout.images else b""
     outputs["filmstrip"] = Output(png, {"frames": len(rollout.images)}, media_type="image/png")
     return outputs
+
+
+# -- capture -------------------------------------------------------------------------------
+
+@stage("validate_capture_session", inputs={"session": "capture-session"}, outputs={"calibration": "json"},
+       version="1")
+def validate_capture_session(*, session: bytes, params: None, ctx: StageContext) -> dict:
+    """Validate a capture-session MCAP (CRCs, calibrations, image sizes, time stamps, frame
+    sets) and extract its calibration: cameras, capture volume, frame times."""
+    from ingest import read_session
+
+    meta = ctx.input_metadata["session"]
+    parsed = read_session(session, source=meta.get("source_path", ctx.input_names["session"]))
+    volume = parsed.capture_volume
+    calibration = {"cameras": [c.to_dict() for c in parsed.cameras.values()],
+                   "capture_volume": None if volume is None else volume.tolist(),
+                   "frame_times": parsed.frame_times.round(9).tolist(), "gaps": parsed.gaps,
+                   "metadata": parsed.metadata}
+    return {"calibration": Output(calibration, parsed.summary())}
+
+
+@dataclass
+class GridParams:
+    """Options of ``carving_lookup_table``.
+
+    Attributes
+    ----------
+    resolution : int
+        Voxels along the longest side of the bounds.
+    voxel_size : float
+        Metres; when set (> 0) it wins over ``resolution``.
+    extent : float
+        Without a ``capture_volume`` in the session: a cube of this edge (m) about the
+        point nearest every camera's optical axis.
+    """
+
+    resolution: int = 128
+    voxel_size: float = 0.0
+    extent: float = 2.0
+
+
+def _capture_bounds(calibration: dict, extent: float) -> np.ndarray:
+    from ingest import Camera
+
+    if calibration.get("capture_volume"):
+        return np.asarray(calibration["capture_volume"], dtype=np.float64)
+    # The point nearest all optical axes: sum (I - d d^T) (p - c) = 0.
+    a, b = np.zeros((3, 3)), np.zeros(3)
+    for raw in calibration["cameras"]:
+        cam = Camera.from_dict(raw)
+        d = cam.rig_from_camera[:3, 2]
+        proj = np.eye(3) - np.outer(d, d)
+        a += proj
+        b += proj @ cam.center
+    centre = np.linalg.lstsq(a, b, rcond=None)[0]
+    return np.stack([centre - extent / 2, centre + extent / 2])
+
+
+@stage("carving_lookup_table", inputs={"calibration": "json"}, outputs={"table": "array"}, params=GridParams,
+       version="1")
+def carving_lookup_table(*, calibration: dict, params: GridParams, ctx: StageContext) -> dict:
+    """The voxel grid of the capture volume and every voxel centre's pixel in every camera.
+
+    It depends only on (grid, calibration): the workflow's memo reuses it for every run."""
+    from capture.carving import VoxelGrid, build_lookup_table
+    from ingest import Camera
+
+    grid = VoxelGrid.from_bounds(_capture_bounds(calibration, params.extent), params.resolution,
+                                 params.voxel_size or None)
+    table = build_lookup_table(grid, [Camera.from_dict(c) for c in calibration["cameras"]])
+    return {"table": Output(table.to_arrays(), {"digest": table.digest, "voxels": grid.n_voxels,
+                                                "shape": list(grid.shape), "voxel_size": grid.voxel_size,
+                                                "cameras": len(table.cameras)})}
+
+
+@dataclass
+class SilhouettesParams:
+    """Options of ``extract_silhouettes``; see ``capture.silhouettes.SilhouetteParams``."""
+
+    method: str = "statistical"
+    threshold: float = 4.0
+    min_difference: float = 20.0
+    open_size: int = 3
+    close_size: int = 0
+    min_area: int = 50
+
+
+def _frames_of(ctx: StageContext, n: int) -> tuple[int, int]:
+    start, stop = ctx.frames or (0, n)
+    return start, min(stop, n)
+
+
+@stage("extract_silhouettes", inputs={"calibration": "json", "session": "capture-session"},
+       outputs={"silhouettes": "array"}, params=SilhouettesParams, version="1")
+def extract_silhouettes(*, calibration: dict, session: bytes, params: SilhouettesParams, ctx: StageContext) -> dict:
+    """Silhouettes by background subtraction for the task's frames, every camera (bit-packed).
+
+    ``calibration`` (from ingest) carries the session's frame count, by which the workflow
+    splits the session into tasks."""
+    from capture.silhouettes import SilhouetteParams, pack_masks, session_silhouettes
+    from ingest import read_session
+
+    parsed = read_session(session, source=ctx.input_names["session"])
+    start, stop = _frames_of(ctx, parsed.n_frames)
+    masks = session_silhouettes(parsed, SilhouetteParams(**vars(params)), start, stop)
+    names = list(parsed.cameras)
+    stacked = np.stack([masks[n] for n in names], axis=1)  # (F, C, H, W)
+    arrays = {"masks": pack_masks(stacked), "width": np.array(stacked.shape[-1]), "cameras": np.array(names),
+              "frames": np.arange(start, stop), "times": parsed.frame_times[start:stop]}
+    return {"silhouettes": Output(arrays, {"frames": [start, stop], "cameras": len(names),
+                                           "foreground_fraction": round(float(stacked.mean()), 5)})}
+
+
+@dataclass
+class CarveParams:
+    """Options of ``carve_volumes``.
+
+    Attributes
+    ----------
+    min_cameras : int
+        T: cameras that must see a voxel inside their silhouette; 0 means all but one.
+    """
+
+    min_cameras: int = 0
+
+
+@stage("carve_volumes", inputs={"silhouettes": "array", "table": "array"}, outputs={"volumes": "volume-sequence"},
+       params=CarveParams, version="1")
+def carve_volumes(*, silhouettes: dict, table: dict, params: CarveParams, ctx: StageContext) -> dict:
+    """Voxel carving of the task's frames through the lookup table."""
+    from capture.carving import LookupTable, VolumeSequence, carve
+    from capture.silhouettes import unpack_masks
+
+    lut = LookupTable.from_arrays(table)
+    cams = [str(c) for c in silhouettes["cameras"]]
+    if cams != lut.cameras:
+        raise ValueError(f"the silhouettes' cameras {cams} are not the lookup table's {lut.cameras}")
+    masks = unpack_masks(silhouettes["masks"], int(silhouettes["width"]))
+    t = params.min_cameras or len(cams) - 1
+    occ = np.stack([carve(list(frame), lut, t) for frame in masks])
+    seq = VolumeSequence(lut.grid, occ, silhouettes["frames"], silhouettes["times"], t)
+    return {"volumes": Output(seq.to_arrays(), {"frames": [int(seq.frames[0]), int(seq.frames[-1]) + 1],
+                                                "min_cameras": t, "mean_voxels": float(occ.sum(axis=(1, 2, 3)).mean())})}
+
+
+@dataclass
+class VolumeReportParams:
+    """Options of ``assemble_volumes``.
+
+    Attributes
+    ----------
+    picture_frame : int
+        The frame the pictures show; -1: the middle one.
+    """
+
+    picture_frame: int = -1
+
+
+@stage("assemble_volumes", inputs={"session": "capture-session", "silhouettes": "list[array]",
+                                   "volumes": "list[volume-sequence]"},
+       outputs={"volumes": "volume-sequence", "silhouettes_report": "report", "volume_report": "report"},
+       params=VolumeReportParams, version="1")
+def assemble_volumes(*, session: bytes, silhouettes: list, volumes: list, params: VolumeReportParams,
+                     ctx: StageContext) -> dict:
+    """One session's volume batches as one ``volume-sequence``, with its pictures: one frame's
+    silhouettes in every camera and the carved volume from two viewpoints."""
+    from capture.carving import VolumeSequence, occupied_points
+    from capture.report import silhouettes_png, volume_png
+    from capture.silhouettes import unpack_masks
+    from ingest import read_session
+
+    seq = VolumeSequence.concatenate([VolumeSequence.from_arrays(v) for v in volumes])
+    parsed = read_session(session, source=ctx.input_names["session"])
+    k = len(seq.frames) // 2 if params.picture_frame < 0 else min(params.picture_frame, len(seq.frames) - 1)
+    frame = int(seq.frames[k])
+    part = next(s for s in silhouettes if frame in set(s["frames"].tolist()))
+    masks = unpack_masks(part["masks"][list(part["frames"]).index(frame)], int(part["width"]))
+    names = [str(c) for c in part["cameras"]]
+    sil_png = silhouettes_png({n: parsed.image(frame, n) for n in names}, dict(zip(names, masks, strict=True)),
+                              f"{ctx.member}: silhouettes of frame {frame}")
+    up = {"x": 0, "y": 1, "z": 2}.get(parsed.metadata.get("up_axis", "y"), 1)
+    vol_png = volume_png(occupied_points(seq.occupancy[k], seq.grid), f"{ctx.member}: frame {frame}", up_axis=up)
+    counts = seq.occupancy.reshape(len(seq.frames), -1).sum(axis=1)
+    meta = {"frames": len(seq.frames), "shape": list(seq.grid.shape), "voxel_size": seq.grid.voxel_size,
+            "min_cameras": seq.min_cameras, "mean_voxels": float(counts.mean()), "empty_frames": int((counts == 0).sum())}
+    return {"volumes": Output(seq.to_arrays(), meta),
+            "silhouettes_report": Output(sil_png, {"frame": frame}, media_type="image/png"),
+            "volume_report": Output(vol_png, {"frame": frame}, media_type="image/png")}

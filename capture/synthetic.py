@@ -1,0 +1,240 @@
+"""Synthetic capture sessions with ground truth: a capsule body rendered into calibrated cameras.
+
+The rig frame is the motion's world frame (Y up, metres). ``n_cameras`` pinhole cameras
+stand evenly around the subject on a circle of radius ``distance``, every other one at
+``camera_height`` and on a truss at ``high_camera_height`` (cameras at one height leave
+more of the visual hull uncarved: IoU 0.86 against 0.89 with perfect silhouettes, measured),
+looking at the middle of the subject's path, with mild lens distortion (plumb_bob). Each image is the
+capsule body ray-cast with open3d's ``RaycastingScene`` (a colour per body part, Lambert
+shading toward the camera) over a per-camera textured background, plus Gaussian sensor noise.
+Background frames are the same cameras with no subject, each with its own noise.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from ingest import Camera, Motion, write_session
+
+from .body import CapsuleBody, capsule_body
+
+
+@dataclass
+class SyntheticRig:
+    """How to film a synthetic session.
+
+    Attributes
+    ----------
+    n_cameras : int
+    width, height : int
+        Image size, pixels.
+    fov : float
+        Horizontal field of view, degrees.
+    distance, camera_height, high_camera_height : float
+        Metres from the subject's centre, and above the floor (even and odd cameras).
+    distortion : tuple of float
+        plumb_bob k1, k2, p1, p2, k3 of every camera.
+    background_frames : int
+    noise_sigma : float
+        Gaussian sensor noise, grey levels.
+    image_format : str
+        ``jpeg``, ``png`` or ``raw``.
+    seed : int
+    """
+
+    n_cameras: int = 8
+    width: int = 640
+    height: int = 480
+    fov: float = 60.0
+    distance: float = 3.0
+    camera_height: float = 1.6
+    high_camera_height: float = 4.0
+    distortion: tuple = (-0.08, 0.01, 0.0, 0.0, 0.0)
+    background_frames: int = 8
+    noise_sigma: float = 2.0
+    image_format: str = "jpeg"
+    seed: int = 0
+
+
+def rig_cameras(rig: SyntheticRig, centre: np.ndarray, look_height: float = 0.9) -> list[Camera]:
+    """The rig's cameras around ``centre`` (3,) in a Y-up frame."""
+    fx = 0.5 * rig.width / np.tan(np.radians(rig.fov) / 2)
+    K = np.array([[fx, 0, (rig.width - 1) / 2], [0, fx, (rig.height - 1) / 2], [0, 0, 1]])
+    up = np.array([0.0, 1.0, 0.0])
+    target = np.array([centre[0], look_height, centre[2]])
+    cams = []
+    for i in range(rig.n_cameras):
+        a = 2 * np.pi * i / rig.n_cameras
+        h = rig.high_camera_height if i % 2 == 0 else rig.camera_height
+        c = np.array([centre[0] + rig.distance * np.cos(a), h, centre[2] + rig.distance * np.sin(a)])
+        z = target - c
+        z /= np.linalg.norm(z)
+        y = -up - (-up @ z) * z
+        y /= np.linalg.norm(y)
+        x = np.cross(y, z)
+        pose = np.eye(4)
+        pose[:3, :3] = np.stack([x, y, z], axis=1)
+        pose[:3, 3] = c
+        model = "plumb_bob" if any(rig.distortion) else ""
+        cams.append(Camera(f"cam{i}", rig.width, rig.height, K, list(rig.distortion) if model else [], model,
+                           rig_from_camera=pose))
+    return cams
+
+
+def camera_rays(camera: Camera) -> np.ndarray:
+    """Unit ray directions of every pixel in the rig frame (H * W, 3), through the lens distortion."""
+    import cv2
+
+    u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+    pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    norm = cv2.undistortPoints(pix, camera.K, camera.D if camera.D.size else None).reshape(-1, 2)
+    d = np.concatenate([norm, np.ones((len(norm), 1))], axis=1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return d @ camera.rig_from_camera[:3, :3].T
+
+
+def background_texture(camera_index: int, width: int, height: int, seed: int, tint: float = 0.15) -> np.ndarray:
+    """A textured backdrop (H, W, 3) uint8: grey blotches at a few scales with a faint colour
+    ``tint``, like a studio's cloth and floor; the subject wears a coloured suit."""
+    import cv2
+
+    rng = np.random.default_rng([seed, camera_index])
+    img = np.zeros((height, width, 3))
+    for scale, weight in ((64, 0.6), (16, 0.3), (4, 0.1)):
+        small = rng.uniform(0, 1, (max(2, height // scale), max(2, width // scale), 3))
+        small = (1 - tint) * small.mean(axis=2, keepdims=True) + tint * small
+        img += weight * cv2.resize(small, (width, height), interpolation=cv2.INTER_CUBIC)
+    img = 40 + 170 * (img - img.min()) / max(np.ptp(img), 1e-9)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _palette(n: int) -> np.ndarray:
+    import colorsys
+
+    return np.array([colorsys.hsv_to_rgb((0.61 * i) % 1.0, 0.55, 0.95) for i in range(n)]) * 255
+
+
+def _unit_capsule_parts(resolution: int = 16):
+    """A unit sphere and a unit cylinder (z from -0.5 to 0.5) as vertex and triangle arrays."""
+    import open3d as o3d
+
+    sphere = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=resolution)
+    cyl = o3d.geometry.TriangleMesh.create_cylinder(radius=1.0, height=1.0, resolution=2 * resolution, split=1)
+    return (np.asarray(sphere.vertices), np.asarray(sphere.triangles)), (np.asarray(cyl.vertices), np.asarray(cyl.triangles))
+
+
+def _frame_to(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A rotation taking +z to the direction a -> b (3, 3)."""
+    z = b - a
+    n = np.linalg.norm(z)
+    z = z / n if n > 1e-12 else np.array([0.0, 0.0, 1.0])
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+class BodyRenderer:
+    """Ray-casts a capsule body into cameras with open3d's RaycastingScene."""
+
+    def __init__(self, body: CapsuleBody, cameras: list[Camera], rig: SyntheticRig):
+        self.body, self.cameras, self.rig = body, cameras, rig
+        self.rays = [camera_rays(c).astype(np.float32) for c in cameras]
+        self.textures = [background_texture(i, c.width, c.height, rig.seed) for i, c in enumerate(cameras)]
+        self.colors = _palette(len(body.names))
+        self.sphere, self.cylinder = _unit_capsule_parts()
+
+    def _scene(self, frame: int):
+        import open3d as o3d
+
+        scene = o3d.t.geometry.RaycastingScene()
+        (sv, st), (cv, ct) = self.sphere, self.cylinder
+        for a, b, r in zip(self.body.starts[frame], self.body.ends[frame], self.body.radii, strict=True):
+            rot = _frame_to(a, b)
+            length = float(np.linalg.norm(b - a))
+            verts = np.concatenate([sv * r + a, sv * r + b, ((cv * [r, r, length]) @ rot.T) + (a + b) / 2])
+            tris = np.concatenate([st, st + len(sv), ct + 2 * len(sv)])
+            scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(tris.astype(np.uint32)))
+        return scene
+
+    def render(self, frame: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Every camera's image of ``frame`` (H, W, 3) uint8 RGB."""
+        import open3d as o3d
+
+        scene = self._scene(frame)
+        out = {}
+        for cam, rays, tex in zip(self.cameras, self.rays, self.textures, strict=True):
+            origin = np.broadcast_to(cam.center.astype(np.float32), rays.shape)
+            hits = scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(np.concatenate([origin, rays], axis=1))))
+            geom = hits["geometry_ids"].numpy().astype(np.int64)
+            hit = geom != scene.INVALID_ID
+            normals = hits["primitive_normals"].numpy()
+            shade = 0.35 + 0.65 * np.abs(np.sum(normals * rays, axis=1))
+            img = tex.reshape(-1, 3).astype(np.float64)
+            img[hit] = self.colors[geom[hit]] * shade[hit, None]
+            out[cam.name] = self._noisy(img.reshape(cam.height, cam.width, 3), rng)
+        return out
+
+    def background(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        return {c.name: self._noisy(t.astype(np.float64), rng) for c, t in zip(self.cameras, self.textures, strict=True)}
+
+    def _noisy(self, img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return np.clip(img + rng.normal(0.0, self.rig.noise_sigma, img.shape), 0, 255).astype(np.uint8)
+
+
+@dataclass
+class SyntheticSession:
+    """A rendered session and its ground truth."""
+
+    mcap: bytes
+    cameras: list
+    body: CapsuleBody
+    joint_positions: dict        # canonical (or own) joint name -> (F, 3)
+    capture_volume: np.ndarray   # (2, 3)
+    frame_rate: float
+
+
+def capture_volume_of(body: CapsuleBody, margin: float = 0.15) -> np.ndarray:
+    """A box (2, 3) around every capsule over the take, standing on its lowest point."""
+    r = body.radii.max()
+    pts = np.concatenate([body.starts, body.ends], axis=1).reshape(-1, 3)
+    lo, hi = pts.min(axis=0) - r - margin, pts.max(axis=0) + r + margin
+    return np.stack([lo, hi])
+
+
+def render_session(motion: Motion, rig: SyntheticRig | None = None, subject: str = "synthetic",
+                   progress: Callable[[int, int], None] | None = None) -> SyntheticSession:
+    """Film ``motion`` with a synthetic rig: the session MCAP plus its ground truth.
+
+    ``progress(done, total)`` is called after each frame.
+    """
+    from ingest import canonical_joint_positions
+
+    rig = rig or SyntheticRig()
+    body = capsule_body(motion)
+    volume = capture_volume_of(body)
+    centre = volume.mean(axis=0)
+    cameras = rig_cameras(rig, centre, look_height=float(np.clip(centre[1], 0.5, 1.2)))
+    renderer = BodyRenderer(body, cameras, rig)
+    rng = np.random.default_rng(rig.seed)
+    background = {c.name: [] for c in cameras}
+    for _ in range(rig.background_frames):
+        for name, img in renderer.background(rng).items():
+            background[name].append(img)
+    period_ns = 1e9 / motion.frame_rate
+
+    def frames() -> Iterator[tuple[int, dict]]:
+        for k in range(motion.n_frames):
+            yield int(round(1e9 + k * period_ns)), renderer.render(k, rng)
+            if progress is not None:
+                progress(k + 1, motion.n_frames)
+
+    metadata = {"subject": subject, "rig": f"synthetic-{rig.n_cameras}", "frame_rate": f"{motion.frame_rate:.9g}",
+                "units": "m", "up_axis": "y", "capture_volume": json.dumps(volume.round(4).tolist()),
+                "source_motion": str(motion.metadata.get("source", motion.metadata.get("file_name", "")))}
+    data = write_session(cameras, frames(), background, metadata, image_format=rig.image_format)
+    return SyntheticSession(data, cameras, body, canonical_joint_positions(motion), volume, motion.frame_rate)

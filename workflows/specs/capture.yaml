@@ -1,0 +1,33 @@
+name: capture
+description: >
+  Markerless capture, part one: silhouettes by background subtraction and voxel carving of
+  every capture session of the dataset, in tasks of 30 frames; the voxel-to-pixel lookup
+  table is built once per calibration and grid.
+stages:
+  table:
+    stage: carving_lookup_table
+    for_each: calibration
+    inputs:
+      calibration: dataset:json?name=*.calibration
+    params:
+      resolution: 128
+  silhouettes:
+    stage: extract_silhouettes
+    for_each: [calibration, session]
+    frames_per_task: 30
+    inputs:
+      calibration: dataset:json?name=*.calibration
+      session: dataset:capture-session
+  carve:
+    stage: carve_volumes
+    for_each: [silhouettes, table]
+    inputs:
+      silhouettes: silhouettes
+      table: table
+  volumes:
+    stage: assemble_volumes
+    for_each: session
+    inputs:
+      session: dataset:capture-session
+      silhouettes: silhouettes
+      volumes: carve
