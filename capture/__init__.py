@@ -7,7 +7,7 @@ with ground truth (:mod:`capture.body`, :mod:`capture.synthetic`) and their pict
 Pure compute over arrays; sessions are read by :func:`ingest.read_session`.
 """
 
-from .body import CapsuleBody, capsule_body
+from .body import CapsuleBody, capsule_body, occupancy
 from .carving import (
     LookupTable,
     VolumeSequence,
@@ -25,5 +25,5 @@ from .synthetic import SyntheticRig, SyntheticSession, render_session, rig_camer
 __all__ = [
     "BackgroundModel", "CapsuleBody", "LookupTable", "SilhouetteParams", "SyntheticRig", "SyntheticSession",
     "VolumeSequence", "VoxelGrid", "build_lookup_table", "capsule_body", "carve", "clean_mask", "lookup_digest",
-    "occupancy_iou", "occupied_points", "point_cloud_ply", "render_session", "rig_cameras", "session_silhouettes",
+    "occupancy", "occupancy_iou", "occupied_points", "point_cloud_ply", "render_session", "rig_cameras", "session_silhouettes",
 ]

@@ -56,21 +56,24 @@ class CapsuleBody:
         """Segment lengths of the first frame (S,)."""
         return np.linalg.norm(self.ends[0] - self.starts[0], axis=-1)
 
-    def contains(self, points: np.ndarray, frame: int) -> np.ndarray:
-        """Whether each point (N, 3) is inside a capsule at ``frame`` (N,) bool."""
-        points = np.asarray(points, dtype=np.float64)
-        inside = np.zeros(len(points), dtype=bool)
-        for a, b, r in zip(self.starts[frame], self.ends[frame], self.radii, strict=True):
-            lo, hi = np.minimum(a, b) - r, np.maximum(a, b) + r
-            near = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1) & ~inside)
-            if not near.size:
-                continue
-            p = points[near]
-            ab = b - a
-            t = np.clip(((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-            d2 = np.sum((p - (a + t[:, None] * ab)) ** 2, axis=1)
-            inside[near[d2 <= r * r]] = True
-        return inside
+
+def occupancy(body: CapsuleBody, grid, frame: int) -> np.ndarray:
+    """Ground-truth occupancy (X, Y, Z) bool of ``frame`` on a :class:`~capture.carving.VoxelGrid`:
+    voxel centres inside a capsule. Each capsule only visits the voxels of its bounding box."""
+    origin, size, shape = np.asarray(grid.origin), grid.voxel_size, np.asarray(grid.shape)
+    occ = np.zeros(tuple(shape), dtype=bool)
+    for a, b, r in zip(body.starts[frame], body.ends[frame], body.radii, strict=True):
+        lo = np.clip(np.floor((np.minimum(a, b) - r - origin) / size - 0.5).astype(int), 0, shape)
+        hi = np.clip(np.ceil((np.maximum(a, b) + r - origin) / size + 0.5).astype(int), 0, shape)
+        if np.any(hi <= lo):
+            continue
+        axes = [origin[i] + (np.arange(lo[i], hi[i]) + 0.5) * size for i in range(3)]
+        p = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+        ab = b - a
+        t = np.clip(((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        d2 = np.sum((p - (a + t[..., None] * ab)) ** 2, axis=-1)
+        occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] |= d2 <= r * r
+    return occ
 
 
 def capsule_body(motion: Motion, default_radius: float = 0.05, min_length: float = 0.02) -> CapsuleBody:

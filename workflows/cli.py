@@ -307,6 +307,35 @@ def export_bvh(ctx: Context, ref, output, units, precision):
               f"{motion.frame_rate:g} fps, units {units or motion.metadata.get('units', 'm')}")
 
 
+@export_group.command("ply")
+@click.argument("ref")
+@click.option("--frame", type=click.IntRange(0), default=0, show_default=True, help="Index into the sequence.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="PLY file to write.")
+@pass_ctx
+def export_ply(ctx: Context, ref, frame, output):
+    """Write one frame of volume-sequence REF as a PLY point cloud (voxel centres, metres).
+
+    \b
+    Example:
+      pdbv export ply caps/kick.volumes.volumes --frame 5 -o kick5.ply
+    """
+    from capture import VolumeSequence, occupied_points, point_cloud_ply
+
+    from .codecs import codec
+
+    cat = ctx.open()
+    art = cat.get(ref)
+    if art.kind != "volume-sequence":
+        raise CatalogError(f"{art.ref} is a {art.kind}, not a volume-sequence")
+    seq = VolumeSequence.from_arrays(codec(art.kind).decode(cat.get_bytes(art)))
+    if frame >= len(seq.frames):
+        raise click.BadParameter(f"the sequence has {len(seq.frames)} frames", param_hint="--frame")
+    points = occupied_points(seq.occupancy[frame], seq.grid)
+    with open(output, "wb") as f:
+        f.write(point_cloud_ply(points))
+    out.print(f"wrote {output}: {len(points)} points (frame {int(seq.frames[frame])}, voxel {seq.grid.voxel_size * 1000:.1f} mm)")
+
+
 # -- runs ------------------------------------------------------------------------------------
 
 @main.group("runs")
@@ -916,6 +945,78 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
     for kind in ("mcap", "filmstrip", "tracked"):
         a = produced[kind]
         out.print(f"  {kind}: {a.ref}  {cat.location(a)}", soft_wrap=True, highlight=False)
+
+
+# -- capture ---------------------------------------------------------------------------------
+
+@main.group("capture")
+def capture_group():
+    """Multi-camera capture sessions: synthetic sessions with ground truth.
+
+    \b
+    Real sessions are MCAP files (format in the README) ingested with `pdbv ingest
+    SESSION.mcap -d DATASET`; `pdbv run capture -d DATASET` then carves every session of
+    the dataset into a volume-sequence (silhouettes -> lookup table -> volumes).
+    """
+
+
+@capture_group.command("synth")
+@click.argument("ref")
+@click.option("--cameras", "n_cameras", type=click.IntRange(2, 64), default=8, show_default=True)
+@click.option("--size", default="640x480", show_default=True, help="Image size WIDTHxHEIGHT.")
+@click.option("--start", type=click.IntRange(0), default=0, show_default=True, help="First frame of the motion.")
+@click.option("--frames", type=click.IntRange(0), default=30, show_default=True, help="Frames to film (0: all).")
+@click.option("--step", type=click.IntRange(1), default=1, show_default=True, help="Take every STEP-th frame.")
+@click.option("--format", "image_format", type=click.Choice(["jpeg", "png", "raw"]), default="jpeg", show_default=True)
+@click.option("--no-distortion", is_flag=True, help="Ideal pinhole lenses (default: mild barrel distortion).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Also write the session MCAP here.")
+@click.option("--scheduler", metavar="ADDRESS")
+@click.option("--workers", type=click.IntRange(1))
+@pass_ctx
+def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image_format, no_distortion, seed, output,
+                  scheduler, workers):
+    """Film motion REF (dataset/name) with a synthetic rig into a capture session.
+
+    A body of capsules along the bones is ray-cast (open3d) into calibrated cameras around
+    the subject over a textured backdrop with sensor noise. Stored in REF's dataset, with
+    lineage: the session (capture-session MCAP), its calibration, and the ground truth
+    (joint positions per frame, occupancy on the default carving grid).
+
+    \b
+    Examples:
+      pdbv capture synth cmu-sample/131_01.motion --frames 30 -o walk.mcap
+      pdbv run capture -d cmu-sample
+    """
+    try:
+        width, height = (int(x) for x in size.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected WIDTHxHEIGHT, got {size!r}", param_hint="--size") from None
+    dataset, _, _ = parse_ref(ref)
+    art = ctx.open().get(ref)
+    if art.kind != "motion":
+        raise CatalogError(f"{art.ref} is a {art.kind}, not a motion")
+    params = {"n_cameras": n_cameras, "width": width, "height": height, "start": start, "frames": frames, "step": step,
+              "image_format": image_format, "seed": seed}
+    if no_distortion:
+        params["distortion"] = [0.0] * 5
+    doc = {"name": "capture-synth", "stages": {"synth": {
+        "stage": "render_capture_session", "for_each": "motion",
+        "inputs": {"motion": f"dataset:motion?name={art.name}"}, "params": params}}}
+    result = _run_doc(ctx, doc, dataset, scheduler, workers)
+    _print_result(result, "capture synth")
+    cat = ctx.open()
+    produced = _outputs(result, "synth")
+    session = produced["session"]
+    m = session.metadata
+    out.print(f"session {session.ref}: {len(m['cameras'])} cameras, {m['frames']} frames at {m['frame_rate']:g} fps, "
+              f"{_human_size(session.size)}", highlight=False)
+    for name in ("calibration", "truth_joints", "truth_volumes"):
+        out.print(f"  {name}: {produced[name].ref}", highlight=False)
+    if output:
+        with open(output, "wb") as f:
+            f.write(cat.get_bytes(session))
+        out.print(f"wrote {output}")
 
 
 # -- demo ------------------------------------------------------------------------------------

@@ -1091,3 +1091,72 @@ def assemble_volumes(*, session: bytes, silhouettes: list, volumes: list, params
     return {"volumes": Output(seq.to_arrays(), meta),
             "silhouettes_report": Output(sil_png, {"frame": frame}, media_type="image/png"),
             "volume_report": Output(vol_png, {"frame": frame}, media_type="image/png")}
+
+
+@dataclass
+class SyntheticSessionParams:
+    """Options of ``render_capture_session``; see ``capture.synthetic.SyntheticRig``.
+
+    Attributes
+    ----------
+    start, frames, step : int
+        The motion's frames ``start``, ``start + step``, ... (``frames`` of them; 0: to the end).
+    truth_resolution : int
+        Voxels along the longest side of the capture volume for the ground-truth occupancy
+        (the default grid of ``carving_lookup_table``).
+    """
+
+    n_cameras: int = 8
+    width: int = 640
+    height: int = 480
+    fov: float = 60.0
+    distance: float = 3.0
+    camera_height: float = 1.6
+    high_camera_height: float = 4.0
+    distortion: list = field(default_factory=lambda: [-0.08, 0.01, 0.0, 0.0, 0.0])
+    background_frames: int = 8
+    noise_sigma: float = 2.0
+    image_format: str = "jpeg"
+    seed: int = 0
+    start: int = 0
+    frames: int = 0
+    step: int = 1
+    truth_resolution: int = 128
+
+
+@stage("render_capture_session", inputs={"motion": "motion"},
+       outputs={"session": "capture-session", "calibration": "json", "truth_joints": "table",
+                "truth_volumes": "volume-sequence"}, params=SyntheticSessionParams, version="1")
+def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: StageContext) -> dict:
+    """Film a motion with a synthetic multi-camera rig: the capture-session MCAP, its
+    calibration (read back from the MCAP, so it is validated), and the ground truth: joint
+    positions per frame and occupancy on the default carving grid."""
+    import dataclasses
+
+    from capture import SyntheticRig, VolumeSequence, VoxelGrid, render_session
+    from capture.body import occupancy
+    from ingest import read_session
+
+    if params.step < 1 or params.start < 0 or params.start >= motion.n_frames:
+        raise ValueError(f"start={params.start}, step={params.step} do not fit a motion of {motion.n_frames} frames")
+    stop = motion.n_frames if params.frames <= 0 else min(motion.n_frames, params.start + params.frames * params.step)
+    clip = dataclasses.replace(motion.with_frames(np.arange(params.start, stop, params.step)),
+                               frame_rate=motion.frame_rate / params.step)
+    rig_fields = {f.name for f in dataclasses.fields(SyntheticRig)}
+    rig = SyntheticRig(**{k: (tuple(v) if k == "distortion" else v) for k, v in vars(params).items() if k in rig_fields})
+    synthetic = render_session(clip, rig, subject=ctx.member or "synthetic")
+    parsed = read_session(synthetic.mcap, source=f"{ctx.member}.mcap")
+    calibration = {"cameras": [c.to_dict() for c in parsed.cameras.values()],
+                   "capture_volume": synthetic.capture_volume.tolist(), "frame_times": parsed.frame_times.tolist(),
+                   "gaps": parsed.gaps, "metadata": parsed.metadata}
+    rows = [{"frame": k, "time": k / clip.frame_rate, "joint": name, "x": float(p[k, 0]), "y": float(p[k, 1]),
+             "z": float(p[k, 2])} for name, p in synthetic.joint_positions.items() for k in range(clip.n_frames)]
+    grid = VoxelGrid.from_bounds(synthetic.capture_volume, params.truth_resolution)
+    occ = np.stack([occupancy(synthetic.body, grid, k) for k in range(clip.n_frames)])
+    truth = VolumeSequence(grid, occ, np.arange(clip.n_frames), parsed.frame_times, 0)
+    summary = parsed.summary()
+    return {"session": Output(synthetic.mcap, {**summary, "synthetic": True, "source_motion": ctx.input_names["motion"]}),
+            "calibration": Output(calibration, summary),
+            "truth_joints": Output(pa.Table.from_pylist(rows), {"table": "truth_joints", "frames": clip.n_frames}),
+            "truth_volumes": Output(truth.to_arrays(), {"frames": clip.n_frames, "shape": list(grid.shape),
+                                                        "voxel_size": grid.voxel_size, "ground_truth": True})}
