@@ -157,9 +157,11 @@ def main() -> None:
                 t0 = time.perf_counter()
                 if name.startswith("pdbv"):
                     occ = carve(masks, table, n if name == "pdbv T=N" else n - 1)
-                else:
-                    occ = open3d_occupancy(open3d_carve(masks, cameras, grid), grid)
-                times.append(time.perf_counter() - t0)
+                    times.append(time.perf_counter() - t0)
+                else:  # timed: a dense grid carved by every camera; not timed: reading its voxels out
+                    vg = open3d_carve(masks, cameras, grid)
+                    times.append(time.perf_counter() - t0)
+                    occ = open3d_occupancy(vg, grid)
                 ious.append(occupancy_iou(occ, truth[k]))
             results[name] = (np.median(times), np.mean(ious), np.min(ious))
         base = results["pdbv T=N"][0]

@@ -86,10 +86,14 @@ def capsule_body(motion: Motion, default_radius: float = 0.05, min_length: float
         canon = {n: n for n in sk.names}
 
     def radius(joint: str) -> float:
-        name = canon.get(joint)
-        if name is None:
+        # A joint without a canonical name in a known skeleton (a finger, a twist bone) is as
+        # thick as its nearest named ancestor; in an unknown skeleton, default_radius.
+        j = sk.index(joint)
+        while j >= 0 and sk.names[j] not in canon:
+            j = sk.parents[j] if canon else -1
+        if j < 0:
             return default_radius
-        return RADII.get(name.removeprefix("left_").removeprefix("right_"), default_radius)
+        return RADII.get(canon[sk.names[j]].removeprefix("left_").removeprefix("right_"), default_radius)
 
     names, starts, ends, radii = [], [], [], []
     lengths = np.linalg.norm(sk.offsets, axis=1)

@@ -133,11 +133,8 @@ def build_lookup_table(grid: VoxelGrid, cameras: Sequence[Camera]) -> LookupTabl
 
 def _corner_radius2(cam: Camera) -> float:
     """The largest squared normalized radius of the image corners, undistorted."""
-    import cv2
-
     corners = np.array([[0, 0], [cam.width - 1, 0], [0, cam.height - 1], [cam.width - 1, cam.height - 1]], float)
-    norm = cv2.undistortPoints(corners.reshape(-1, 1, 2), cam.K, cam.D if cam.D.size else None).reshape(-1, 2)
-    return float(np.max(np.sum(norm ** 2, axis=1)))
+    return float(np.max(np.sum(cam.undistort(corners) ** 2, axis=1)))
 
 
 def carve(masks: Mapping[str, np.ndarray] | Sequence[np.ndarray], table: LookupTable,

@@ -87,14 +87,8 @@ def rig_cameras(rig: SyntheticRig, centre: np.ndarray, look_height: float = 0.9)
 
 def camera_rays(camera: Camera) -> np.ndarray:
     """Unit ray directions of every pixel in the rig frame (H * W, 3), through the lens distortion."""
-    import cv2
-
-    u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
-    pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
-    norm = cv2.undistortPoints(pix, camera.K, camera.D if camera.D.size else None).reshape(-1, 2)
-    d = np.concatenate([norm, np.ones((len(norm), 1))], axis=1)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return d @ camera.rig_from_camera[:3, :3].T
+    v, u = np.divmod(np.arange(camera.width * camera.height, dtype=np.float64), camera.width)
+    return camera.unproject(np.stack([u, v], axis=1))
 
 
 def background_texture(camera_index: int, width: int, height: int, seed: int, tint: float = 0.15) -> np.ndarray:

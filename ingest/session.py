@@ -137,6 +137,25 @@ class Camera:
         K = self.K
         return np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=1), in_front
 
+    def undistort(self, pixels: np.ndarray) -> np.ndarray:
+        """Normalized image coordinates (N, 2) of pixels (N, 2): the inverse of the lens model,
+        iterated to 1e-10 (OpenCV's default 5 iterations leave pixels off at the corners of
+        strong barrel lenses)."""
+        import cv2
+
+        pix = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+        if not self.D.size or not self.D.any():
+            return ((pix.reshape(-1, 2) - self.K[:2, 2]) @ np.linalg.inv(self.K[:2, :2]).T)
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+        return cv2.undistortPoints(pix, self.K, self.D, R=None, P=None, criteria=criteria).reshape(-1, 2)
+
+    def unproject(self, pixels: np.ndarray) -> np.ndarray:
+        """Unit ray directions (N, 3) in the rig frame through pixels (N, 2)."""
+        norm = self.undistort(pixels)
+        d = np.concatenate([norm, np.ones((len(norm), 1))], axis=1)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return d @ self.rig_from_camera[:3, :3].T
+
     def to_dict(self) -> dict:
         """Plain data (JSON-able)."""
         return {"name": self.name, "width": self.width, "height": self.height, "K": self.K.ravel().tolist(),
@@ -262,7 +281,7 @@ def read_session(data: bytes, source: str = "<session>", sync_tolerance: float |
     n_message = 0
     last = "the start of the file"
     try:
-        for record in StreamReader(buf, validate_crcs=True, record_size_limit=len(data)).records:
+        for record in StreamReader(buf, validate_crcs=True, record_size_limit=len(data) - buf.tell()).records:
             if isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):
@@ -283,8 +302,9 @@ def read_session(data: bytes, source: str = "<session>", sync_tolerance: float |
         raise
     except (McapError, EOFError, struct.error) as exc:
         name = type(exc).__name__
-        cls = SessionTruncatedError if name in ("EndOfFile",) or isinstance(exc, (EOFError, struct.error)) \
-            else SessionCorruptError
+        # A record longer than what is left of the file is a cut-off file, as is an early end.
+        cls = SessionTruncatedError if name in ("EndOfFile", "RecordLengthLimitExceeded") \
+            or isinstance(exc, (EOFError, struct.error)) else SessionCorruptError
         raise cls(f"{name}: {exc} (after {last})", source=source, offset=buf.tell()) from None
     except Exception as exc:  # a hostile record can break the mcap parser in other ways
         raise SessionCorruptError(f"unreadable record after {last}: {type(exc).__name__}: {exc}", source=source,

@@ -45,8 +45,9 @@ def dask_client():
     cluster.close()
 
 
-def run_pdbv(*args, catalog, check=True, timeout=300):
-    """Run the installed ``pdbv`` command as a user would, against catalog ``catalog``."""
+def run_pdbv(*args, catalog, check=True, timeout=300, with_stderr=False):
+    """Run the installed ``pdbv`` command as a user would, against catalog ``catalog``; its
+    standard output (and error, with ``with_stderr``)."""
     import subprocess
 
     pdbv = str(Path(sys.executable).parent / "pdbv")
@@ -54,4 +55,4 @@ def run_pdbv(*args, catalog, check=True, timeout=300):
                           env=dict(os.environ, PDBV_CATALOG=str(catalog)), stdin=subprocess.DEVNULL)
     if check:
         assert proc.returncode == 0, f"pdbv {' '.join(map(str, args))}: {proc.stdout}{proc.stderr}"
-    return proc.stdout
+    return proc.stdout + proc.stderr if with_stderr else proc.stdout

@@ -1,0 +1,379 @@
+"""Capture I: session MCAP files (format, validation, bad files), synthetic sessions,
+silhouettes, voxel carving and the capture workflow, on real components (open3d, OpenCV,
+mcap, dask, SQLite)."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+
+import numpy as np
+import pytest
+
+from capture import (
+    BackgroundModel,
+    SilhouetteParams,
+    SyntheticRig,
+    VolumeSequence,
+    VoxelGrid,
+    build_lookup_table,
+    carve,
+    occupancy,
+    occupancy_iou,
+    render_session,
+)
+from ingest import (
+    Camera,
+    MissingCalibrationError,
+    SessionCorruptError,
+    SessionMismatchError,
+    SessionTruncatedError,
+    UnknownEncodingError,
+    calibration_from_opencv,
+    load_bvh,
+    read_session,
+    write_session,
+)
+from ingest.samples import sample_paths
+
+SMALL_RIG = SyntheticRig(n_cameras=6, width=200, height=150, background_frames=4)
+
+
+def _walk(frames: int = 6, step: int = 8):
+    motion = load_bvh(next(p for p in sample_paths() if p.stem == "131_01"))
+    return dataclasses.replace(motion.with_frames(np.arange(0, frames * step, step)), frame_rate=motion.frame_rate / step)
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    return render_session(_walk(), SMALL_RIG)
+
+
+@pytest.fixture(scope="module")
+def session(synthetic):
+    return read_session(synthetic.mcap, "walk.mcap")
+
+
+def _grid(synthetic, resolution=64):
+    return VoxelGrid.from_bounds(synthetic.capture_volume, resolution)
+
+
+# -- the format ------------------------------------------------------------------------------
+
+def test_session_round_trip_keeps_cameras_frames_and_metadata(synthetic, session):
+    assert list(session.cameras) == [f"cam{i}" for i in range(6)] and session.n_frames == 6
+    assert session.gaps == [] and session.frame_rate == pytest.approx(120 / 8)
+    np.testing.assert_allclose(session.capture_volume, synthetic.capture_volume, atol=1e-4)
+    for cam, original in zip(session.cameras.values(), synthetic.cameras, strict=True):
+        np.testing.assert_allclose(cam.K, original.K)
+        np.testing.assert_allclose(cam.D, original.D)
+        np.testing.assert_allclose(cam.rig_from_camera, original.rig_from_camera, atol=1e-9)
+    img = session.image(2, "cam3")
+    assert img.shape == (150, 200, 3) and img.dtype == np.uint8
+    assert session.background("cam0").shape == (4, 150, 200, 3)
+
+
+def test_the_file_opens_with_the_official_mcap_reader(synthetic):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    reader = make_reader(io.BytesIO(synthetic.mcap), decoder_factories=[DecoderFactory()])
+    schemas = {s.name for s in reader.get_summary().schemas.values()}
+    assert {"foxglove.CompressedImage", "foxglove.CameraCalibration", "foxglove.FrameTransform"} <= schemas
+    topics = {c.topic for c in reader.get_summary().channels.values()}
+    assert {"/tf", "/cameras/cam0/image", "/cameras/cam0/calibration", "/cameras/cam0/background"} <= topics
+    meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["pdbv.session"]["units"] == "m"
+
+
+def test_projection_matches_opencv_with_distortion(session):
+    import cv2
+
+    cam = session.cameras["cam1"]
+    pts = np.random.default_rng(0).uniform(-1, 1, (500, 3)) + [0, 1, 0]
+    ours, front = cam.project(pts)
+    rot, t = cam.extrinsics()
+    ref, _ = cv2.projectPoints(pts, cv2.Rodrigues(rot)[0], t, cam.K, cam.D)
+    np.testing.assert_allclose(ours[front], ref.reshape(-1, 2)[front], atol=1e-6)
+
+
+# -- bad files -------------------------------------------------------------------------------
+
+def _rewrite(synthetic, **changes) -> bytes:
+    """The synthetic session written again with some part changed."""
+    cams = [dataclasses.replace(c) for c in synthetic.cameras]
+    images = read_session(synthetic.mcap, "x")
+    frames = [(int(1e9 + k * 1e9 / 15), {n: images.image(k, n) for n in images.cameras}) for k in range(images.n_frames)]
+    background = {n: list(images.background(n)) for n in images.cameras}
+    if "drop" in changes:
+        frame, camera = changes["drop"]
+        del frames[frame][1][camera]
+    if "swap_times" in changes:
+        frames[1], frames[2] = frames[2], frames[1]
+    if "resize" in changes:
+        frames[3][1]["cam2"] = frames[3][1]["cam2"][:100]
+    if "no_background" in changes:
+        background["cam4"] = []
+    return write_session(cams, frames, background, {"frame_rate": "15", "units": "m"})
+
+
+def test_truncated_file_is_a_typed_error_naming_the_place(synthetic):
+    with pytest.raises(SessionTruncatedError) as err:
+        read_session(synthetic.mcap[: len(synthetic.mcap) // 2], "cut.mcap")
+    assert "cut.mcap" in str(err.value) and "byte" in str(err.value)
+
+
+def test_corrupt_chunk_fails_its_crc(synthetic):
+    data = bytearray(synthetic.mcap)
+    start = len(data) // 3
+    data[start:start + 64] = bytes(64)  # zeros in the middle of a compressed chunk
+    with pytest.raises((SessionCorruptError, SessionTruncatedError)) as err:
+        read_session(bytes(data), "corrupt.mcap")
+    assert "corrupt.mcap" in str(err.value)
+
+
+def test_not_an_mcap_file():
+    with pytest.raises(SessionCorruptError, match="magic"):
+        read_session(b"BVH HIERARCHY\n" * 10, "motion.bvh")
+
+
+def test_missing_calibration_is_named(synthetic):
+    import cv2
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from mcap_protobuf.writer import Writer
+
+    png = cv2.imencode(".png", np.zeros((12, 16, 3), np.uint8))[1].tobytes()
+    buf = io.BytesIO()
+    with Writer(buf) as w:
+        w.write_message("/cameras/cam0/image", CompressedImage(data=png, format="png"), log_time=1, publish_time=1)
+    with pytest.raises(MissingCalibrationError, match="cam0"):
+        read_session(buf.getvalue(), "nocal.mcap")
+
+
+def test_unknown_image_encoding_is_named():
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from mcap_protobuf.writer import Writer
+
+    buf = io.BytesIO()
+    with Writer(buf) as w:
+        w.write_message("/cameras/cam0/image", CompressedImage(data=b"BM....", format="bmp"), log_time=5, publish_time=5)
+    with pytest.raises(UnknownEncodingError, match=r"message 1 on /cameras/cam0/image.*'bmp'"):
+        read_session(buf.getvalue(), "bmp.mcap")
+
+
+def test_image_size_must_match_the_calibration(synthetic):
+    with pytest.raises(SessionMismatchError, match=r"200x100.*200x150"):
+        read_session(_rewrite(synthetic, resize=True), "sizes.mcap")
+
+
+def test_time_stamps_must_increase(synthetic):
+    with pytest.raises(SessionMismatchError, match="does not increase"):
+        read_session(_rewrite(synthetic, swap_times=True), "times.mcap")
+
+
+def test_missing_background_is_named(synthetic):
+    with pytest.raises(MissingCalibrationError, match="cam4.*background"):
+        read_session(_rewrite(synthetic, no_background=True), "bg.mcap")
+
+
+def test_incomplete_frame_sets_are_reported_as_gaps(synthetic):
+    s = read_session(_rewrite(synthetic, drop=(2, "cam5")), "gap.mcap")
+    assert s.n_frames == 5 and len(s.gaps) == 1 and s.gaps[0]["missing"] == ["cam5"]
+
+
+# -- OpenCV calibrations ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("suffix", [".yaml", ".json"])
+def test_opencv_calibration_converts(tmp_path, suffix):
+    import cv2
+
+    K = np.array([[500.0, 0, 320], [0, 505, 240], [0, 0, 1]])
+    D = np.array([[-0.1, 0.02, 0.001, -0.002, 0.0]])
+    rvec, tvec = np.array([[0.1], [-0.2], [0.05]]), np.array([[0.3], [-0.1], [2.5]])
+    path = str(tmp_path / f"cam{suffix}")
+    fs = cv2.FileStorage(path, cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", 640)
+    fs.write("image_height", 480)
+    fs.write("camera_matrix", K)
+    fs.write("distortion_coefficients", D)
+    fs.write("rvec", rvec)
+    fs.write("tvec", tvec)
+    fs.release()
+    with open(path) as f:
+        cam = calibration_from_opencv(f.read(), "front", source=path)
+    assert (cam.width, cam.height, cam.distortion_model) == (640, 480, "plumb_bob")
+    pts = np.random.default_rng(1).uniform(-0.5, 0.5, (100, 3))
+    ref, _ = cv2.projectPoints(pts, rvec, tvec, K, D)
+    ours, front = cam.project(pts)
+    assert front.all()
+    np.testing.assert_allclose(ours, ref.reshape(-1, 2), atol=1e-6)
+
+
+def test_opencv_calibration_without_a_camera_matrix_is_named(tmp_path):
+    with pytest.raises(MissingCalibrationError, match="camera_matrix"):
+        calibration_from_opencv("%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\n", "c", "bad.yaml")
+
+
+# -- silhouettes and carving -----------------------------------------------------------------
+
+def _true_masks(synthetic, session, frame, rig=SMALL_RIG):
+    """The body's pixels in every camera, ray-cast again without noise or background."""
+    import open3d as o3d
+
+    from capture.synthetic import BodyRenderer
+
+    r = BodyRenderer(synthetic.body, list(session.cameras.values()), rig)
+    scene = r._scene(frame)
+    out = {}
+    for cam, rays in zip(r.cameras, r.rays, strict=True):
+        origin = np.broadcast_to(cam.center.astype(np.float32), rays.shape)
+        hits = scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(np.concatenate([origin, rays], axis=1))))
+        out[cam.name] = (hits["geometry_ids"].numpy() != scene.INVALID_ID).reshape(cam.height, cam.width)
+    return out
+
+
+@pytest.mark.parametrize("method", ["statistical", "mog2"])
+def test_background_subtraction_finds_the_body(synthetic, session, method):
+    truth = _true_masks(synthetic, session, 3)
+    params = SilhouetteParams(method=method, min_difference=20.0, close_size=0)
+    for name in ("cam0", "cam3"):
+        model = BackgroundModel(params).fit(session.background(name))
+        mask = model.transform(session.images(name, 3, 4))[0]
+        iou = (mask & truth[name]).sum() / (mask | truth[name]).sum()
+        assert iou > 0.85, (method, name, iou)
+
+
+def test_carving_recovers_the_ground_truth(synthetic, session):
+    grid = _grid(synthetic)
+    table = build_lookup_table(grid, list(session.cameras.values()))
+    truth = occupancy(synthetic.body, grid, 3)
+    perfect = carve(_true_masks(synthetic, session, 3), table, 6)
+    # Measured: 0.80 with 6 cameras at 200x150 on a 64^3 grid (the visual hull is larger
+    # than the body); 0.0 would mean a wrong projection, 1.0 is out of reach.
+    assert 0.72 < occupancy_iou(perfect, truth) < 0.98
+    # Nothing of the body is carved away but voxels at its surface, where a 17 mm pixel
+    # (200x150 at 3 m) decides (measured: 3.7%).
+    assert (truth & ~perfect).sum() <= 0.05 * truth.sum()
+
+
+def test_carving_fast_path_equals_counting_every_camera(synthetic, session):
+    grid = _grid(synthetic, 40)
+    table = build_lookup_table(grid, list(session.cameras.values()))
+    masks = _true_masks(synthetic, session, 1)
+    flat = [np.append(masks[c].ravel(), False) for c in table.cameras]
+    counts = sum(f[p] for f, p in zip(flat, table.pixels, strict=True)).reshape(grid.shape)
+    for t in (6, 5, 3):
+        np.testing.assert_array_equal(carve(masks, table, t), counts >= t)
+
+
+def test_rendering_and_carving_agree_on_lens_distortion():
+    from capture.synthetic import camera_rays, rig_cameras
+
+    rig = dataclasses.replace(SMALL_RIG, fov=90.0, distortion=(-0.3, 0.08, 0.001, -0.002, 0.0))
+    cam = rig_cameras(rig, np.zeros(3))[1]
+    rays = camera_rays(cam)  # through the distortion, pixel by pixel
+    points = cam.center + 3.0 * rays
+    pixels, front = cam.project(points)
+    v, u = np.divmod(np.arange(cam.width * cam.height), cam.width)
+    assert front.all()
+    np.testing.assert_allclose(pixels, np.stack([u, v], axis=1), atol=0.02)
+    # ...and the distortion matters here: a pinhole model puts the corners pixels away.
+    pinhole = dataclasses.replace(cam, D=np.zeros(0), distortion_model="")
+    assert np.abs(pinhole.project(points)[0] - pixels).max() > 5.0
+
+
+def test_volume_sequence_round_trip_and_ply(synthetic, tmp_path):
+    import open3d as o3d
+
+    from capture import occupied_points, point_cloud_ply
+
+    grid = _grid(synthetic, 32)
+    occ = np.stack([occupancy(synthetic.body, grid, k) for k in range(3)])
+    seq = VolumeSequence(grid, occ, np.arange(3), np.arange(3) / 15, 5)
+    back = VolumeSequence.from_arrays(seq.to_arrays())
+    np.testing.assert_array_equal(back.occupancy, occ)
+    assert back.grid == grid and back.min_cameras == 5
+    path = tmp_path / "f.ply"
+    path.write_bytes(point_cloud_ply(occupied_points(occ[1], grid)))
+    cloud = o3d.io.read_point_cloud(str(path))
+    assert len(cloud.points) == occ[1].sum()
+
+
+# -- the workflow ------------------------------------------------------------------------------
+
+def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
+    from conftest import run_pdbv
+
+    from catalog import Catalog
+    from workflows.codecs import codec
+
+    catalog = tmp_path / "cat"
+    path = tmp_path / "walk.mcap"
+    path.write_bytes(synthetic.mcap)
+    out = run_pdbv("ingest", path, "-d", "caps", "--workers", "1", catalog=catalog)
+    assert "1 new" in out
+    settings = ["--set", "table.resolution=64", "--set", "silhouettes.frames_per_task=4", "--set",
+                "carve.min_cameras=6"]
+    out = run_pdbv("run", "capture", "-d", "caps", "--workers", "2", *settings, catalog=catalog)
+    assert "6 task(s) ran" in out  # table, 2 silhouette batches, 2 carve batches, assembly
+    with Catalog(catalog) as cat:
+        seq = VolumeSequence.from_arrays(codec("volume-sequence").decode(cat.get_bytes("caps/walk.volumes.volumes")))
+        assert list(seq.frames) == list(range(6)) and seq.min_cameras == 6
+        ious = [occupancy_iou(seq.occupancy[k], occupancy(synthetic.body, seq.grid, k)) for k in range(6)]
+        # Measured: about 0.79 per frame (6 cameras, 200x150, 64^3, real background subtraction).
+        assert min(ious) > 0.7, ious
+        for report in ("silhouettes_report", "volume_report"):
+            assert cat.get_bytes(f"caps/walk.volumes.{report}")[:8] == b"\x89PNG\r\n\x1a\n"
+        names = [p.name for p, _ in cat.parents("caps/walk.volumes.volumes")]
+        assert "walk.mcap" in names
+    # The lookup table is built once per (grid, calibration): another T reuses it.
+    out = run_pdbv("run", "capture", "-d", "caps", "--workers", "2", *settings[:-1], "carve.min_cameras=5",
+                   catalog=catalog)
+    assert "3 task(s) ran, 3 cached" in out  # 2 carve batches + assembly; table and silhouettes cached
+    run_pdbv("export", "ply", "caps/walk.volumes.volumes", "--frame", "2", "-o", tmp_path / "v.ply", catalog=catalog)
+    assert (tmp_path / "v.ply").stat().st_size > 100
+
+
+def test_bad_session_ingest_stores_nothing(tmp_path, synthetic):
+    from conftest import run_pdbv
+
+    from catalog import Catalog
+
+    catalog = tmp_path / "cat"
+    bad = tmp_path / "cut.mcap"
+    bad.write_bytes(synthetic.mcap[: len(synthetic.mcap) // 2])
+    good = tmp_path / "good.mcap"
+    good.write_bytes(synthetic.mcap)
+    out = run_pdbv("ingest", bad, good, "-d", "caps", "--workers", "1", catalog=catalog, check=False, with_stderr=True)
+    assert "SessionTruncatedError" in out and "cut.mcap" in out
+    with Catalog(catalog) as cat:
+        names = sorted(a.name for a in cat.ls("caps"))
+        assert names == ["good.calibration", "good.mcap"]
+        assert cat.gc(dry_run=True).unreferenced == []  # the cut file's bytes did not stay behind
+        calib = json.loads(cat.get_bytes("caps/good.calibration"))
+        assert len(calib["cameras"]) == 6 and calib["capture_volume"] is not None
+
+
+def test_synthetic_session_stage_keeps_ground_truth(tmp_path):
+    from conftest import run_pdbv
+
+    from catalog import Catalog
+
+    catalog = tmp_path / "cat"
+    run_pdbv("ingest", next(p for p in sample_paths() if p.stem == "131_01"), "-d", "walk", "--workers", "1",
+             catalog=catalog)
+    out = run_pdbv("capture", "synth", "walk/131_01.motion", "--cameras", "4", "--size", "120x90", "--frames", "3",
+                   "--step", "10", "-o", tmp_path / "s.mcap", "--workers", "1", catalog=catalog)
+    assert "4 cameras, 3 frames" in out
+    session = read_session((tmp_path / "s.mcap").read_bytes(), "s.mcap")
+    assert session.n_frames == 3 and list(session.cameras) == ["cam0", "cam1", "cam2", "cam3"]
+    with Catalog(catalog) as cat:
+        joints = cat.read_table("walk/131_01.synth.truth_joints").to_pandas()
+        assert set(joints["frame"]) == {0, 1, 2} and {"left_wrist", "right_ankle"} <= set(joints["joint"])
+        assert cat.get("walk/131_01.synth.session").kind == "capture-session"
+
+
+def test_camera_dict_round_trip():
+    cam = Camera("c", 64, 48, np.diag([50.0, 50.0, 1.0]), [0.1, 0, 0, 0, 0], "plumb_bob")
+    assert Camera.from_dict(json.loads(json.dumps(cam.to_dict()))).to_dict() == cam.to_dict()
