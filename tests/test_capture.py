@@ -377,3 +377,33 @@ def test_synthetic_session_stage_keeps_ground_truth(tmp_path):
 def test_camera_dict_round_trip():
     cam = Camera("c", 64, 48, np.diag([50.0, 50.0, 1.0]), [0.1, 0, 0, 0, 0], "plumb_bob")
     assert Camera.from_dict(json.loads(json.dumps(cam.to_dict()))).to_dict() == cam.to_dict()
+
+
+def test_capture_pack_from_image_folders_and_opencv_calibrations(tmp_path, session):
+    import cv2
+    from conftest import run_pdbv
+
+    args = []
+    for name, cam in list(session.cameras.items())[:3]:
+        rot, t = cam.extrinsics()
+        path = str(tmp_path / f"{name}.yaml")
+        fs = cv2.FileStorage(path, cv2.FILE_STORAGE_WRITE)
+        fs.write("image_width", cam.width)
+        fs.write("image_height", cam.height)
+        fs.write("camera_matrix", cam.K)
+        fs.write("distortion_coefficients", cam.D.reshape(1, -1))
+        fs.write("rvec", cv2.Rodrigues(rot)[0])
+        fs.write("tvec", t.reshape(3, 1))
+        fs.release()
+        for folder, images in (("frames", session.images(name)), ("bg", session.background(name))):
+            (tmp_path / folder / name).mkdir(parents=True)
+            for k, img in enumerate(images):
+                cv2.imwrite(str(tmp_path / folder / name / f"{k:04d}.png"), img[:, :, ::-1])
+        args += ["--camera", f"{name}={path}:{tmp_path / 'frames' / name}", "--background", f"{name}={tmp_path / 'bg' / name}"]
+    out = run_pdbv("capture", "pack", *args, "--frame-rate", "15", "-o", tmp_path / "packed.mcap", catalog=tmp_path / "c")
+    assert "3 cameras, 6 frames" in out
+    packed = read_session((tmp_path / "packed.mcap").read_bytes(), "packed.mcap")
+    assert packed.n_frames == 6 and packed.frame_rate == 15
+    for name in packed.cameras:
+        np.testing.assert_allclose(packed.cameras[name].rig_from_camera, session.cameras[name].rig_from_camera, atol=1e-9)
+        np.testing.assert_array_equal(packed.image(4, name), session.image(4, name))  # PNG: lossless

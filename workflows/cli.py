@@ -960,6 +960,77 @@ def capture_group():
     """
 
 
+@capture_group.command("pack")
+@click.option("--camera", "cameras", multiple=True, required=True, metavar="NAME=CALIB.yaml:IMAGES_DIR",
+              help="A camera: its OpenCV calibration (cv2.FileStorage YAML/JSON) and a folder of its frames.")
+@click.option("--background", "backgrounds", multiple=True, metavar="NAME=DIR",
+              help="A folder of a camera's background frames (no subject); every camera needs one.")
+@click.option("--frame-rate", type=float, required=True, help="Frames per second of the image sequences.")
+@click.option("--subject", default="", help="Session metadata: who was captured.")
+@click.option("--rig", default="", help="Session metadata: the camera rig.")
+@click.option("--format", "image_format", type=click.Choice(["png", "jpeg"]), default="png", show_default=True)
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
+def capture_pack(cameras, backgrounds, frame_rate, subject, rig, image_format, output):
+    """Pack per-camera image folders and OpenCV calibrations into a capture-session MCAP.
+
+    Frames are the folders' PNG/JPEG files in name order, the k-th of every camera at time
+    k / FRAME_RATE. Each calibration gives K, distortion and image size, and the camera's
+    pose from rvec/tvec (as cv2.calibrateCamera or cv2.solvePnP return them: rig to camera).
+
+    \b
+    Example:
+      pdbv capture pack --camera left=left.yaml:left/ --camera right=right.yaml:right/ \\
+          --background left=bg/left --background right=bg/right --frame-rate 30 -o take1.mcap
+      pdbv ingest take1.mcap -d studio
+    """
+    from pathlib import Path
+
+    import cv2
+
+    from ingest import calibration_from_opencv, write_session
+
+    def images_in(folder: Path) -> list[Path]:
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+        if not files:
+            raise click.BadParameter(f"{folder}: no .png/.jpg images", param_hint="--camera/--background")
+        return files
+
+    def read_image(path: Path):
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise click.BadParameter(f"{path}: OpenCV cannot read this image")
+        return img[:, :, ::-1]
+
+    cams, folders = [], {}
+    for text in cameras:
+        name, eq, rest = text.partition("=")
+        calib, colon, folder = rest.rpartition(":")
+        if not eq or not colon or not name:
+            raise click.BadParameter(f"expected NAME=CALIB.yaml:IMAGES_DIR, got {text!r}", param_hint="--camera")
+        cams.append(calibration_from_opencv(Path(calib).read_text(), name, source=calib))
+        folders[name] = images_in(Path(folder))
+    bg = {}
+    for text in backgrounds:
+        name, eq, folder = text.partition("=")
+        if name not in folders:
+            raise click.BadParameter(f"{text!r}: no camera {name!r}", param_hint="--background")
+        bg[name] = [read_image(p) for p in images_in(Path(folder))]
+    counts = {n: len(f) for n, f in folders.items()}
+    n_frames = min(counts.values())
+    if len(set(counts.values())) > 1:
+        err.print(f"cameras have {counts} frames: packing the first {n_frames} of each", highlight=False)
+
+    def frames():
+        for k in range(n_frames):
+            yield int(round(k * 1e9 / frame_rate)), {n: read_image(f[k]) for n, f in folders.items()}
+
+    data = write_session(cams, frames(), bg, {"subject": subject, "rig": rig, "frame_rate": f"{frame_rate:g}",
+                                              "units": "m"}, image_format=image_format)
+    with open(output, "wb") as f:
+        f.write(data)
+    out.print(f"wrote {output}: {len(cams)} cameras, {n_frames} frames, {_human_size(len(data))}")
+
+
 @capture_group.command("synth")
 @click.argument("ref")
 @click.option("--cameras", "n_cameras", type=click.IntRange(2, 64), default=8, show_default=True)
