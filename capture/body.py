@@ -137,3 +137,48 @@ def capsule_body(motion: Motion, default_radius: float = 0.05, min_length: float
     if not names:
         raise ValueError("the skeleton has no bone longer than min_length")
     return CapsuleBody(names, np.stack(starts, axis=1), np.stack(ends, axis=1), np.asarray(radii))
+
+
+EXTREMITY_JOINTS = ("head", "left_wrist", "right_wrist", "left_ankle", "right_ankle")
+
+
+def limb_tips(motion: Motion) -> dict[str, np.ndarray]:
+    """Where each limb ends (F, 3), by limb: for a known skeleton the head, hands and feet
+    (the point of the limb's capsules farthest from the root: fingertips, toes, crown);
+    for another skeleton, every leaf joint's capsule end. The ground truth of NSS leaves."""
+    sk = motion.skeleton
+    body = capsule_body(motion)
+    family = family_of(sk.names, motion.metadata)
+    canon = {} if family is None else {c: j for j, c in family.canonical.items() if j in sk.names}
+    if motion.metadata.get("canonical_names"):
+        canon = {n: n for n in sk.names}
+    end_joint = [n.removesuffix("_end") for n in body.names]
+    root = motion.joint_positions()[:, 0]
+
+    def descendants(j: int) -> set[str]:
+        out, stack = set(), [j]
+        while stack:
+            k = stack.pop()
+            out.add(sk.names[k])
+            stack.extend(int(c) for c in np.flatnonzero(sk.parents == k))
+        return out
+
+    groups = {}
+    if canon and all(e in canon for e in EXTREMITY_JOINTS):
+        for e in EXTREMITY_JOINTS:
+            names = descendants(sk.index(canon[e]))
+            groups[e] = [i for i, j in enumerate(end_joint) if j in names and (body.names[i] != canon[e] or
+                                                                                 body.names[i].endswith("_end"))]
+    else:
+        has_child = {sk.names[p] for p in sk.parents if p >= 0}
+        for i, j in enumerate(end_joint):
+            if j not in has_child or body.names[i].endswith("_end"):
+                groups.setdefault(j, []).append(i)
+    tips = {}
+    for name, caps in groups.items():
+        if not caps:
+            continue
+        cand = body.ends[:, caps]                                    # (F, c, 3)
+        far = np.argmax(np.linalg.norm(cand - root[:, None], axis=-1), axis=1)
+        tips[name] = cand[np.arange(len(cand)), far]
+    return tips

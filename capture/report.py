@@ -61,3 +61,42 @@ def volume_png(points: np.ndarray, title: str = "", up_axis: int = 1, max_points
         ax.set_zticklabels([])
     fig.suptitle(f"{title} ({len(points)} voxels)", fontsize=10)
     return png_bytes(fig)
+
+
+def skeleton_curve_png(points: np.ndarray, intrinsic: np.ndarray, curve, title: str = "", up_axis: int = 1,
+                       max_points: int = 6000, seed: int = 0) -> bytes:
+    """Three panels: the volume, its intrinsic ("Da Vinci") volume with the principal
+    curves, and the skeleton curve in the volume (leaves red, branching nodes orange)."""
+    plt = pyplot()
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(points), min(len(points), max_points), replace=False)
+    order = [a for a in range(3) if a != up_axis] + [up_axis]
+    kinds = curve.kinds()
+    colors = {"root": "black", "branch": "orange", "leaf": "red", "inner": "tab:blue"}
+    fig = plt.figure(figsize=(13.5, 4.8))
+    panels = ((points, None, "volume"), (intrinsic, curve.intrinsic, "intrinsic space"), (points, curve.points, "skeleton curve"))
+    for i, (cloud, nodes, name) in enumerate(panels):
+        ax = fig.add_subplot(1, 3, i + 1, projection="3d")
+        p = cloud[pick][:, order]
+        ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=0.6, c="lightgray" if nodes is not None else p[:, 2],
+                   alpha=0.35 if nodes is not None else 1.0, depthshade=False)
+        if nodes is not None:
+            q = nodes[:, order]
+            for j, par in enumerate(curve.parents):
+                if par >= 0:
+                    ax.plot(*zip(q[par], q[j], strict=True), color="tab:blue", lw=1.5)
+            ax.scatter(q[:, 0], q[:, 1], q[:, 2], s=[30 if k != "inner" else 6 for k in kinds],
+                       c=[colors[k] for k in kinds], depthshade=False)
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3)
+        ax.set_xlim(mid[0] - half, mid[0] + half)
+        ax.set_ylim(mid[1] - half, mid[1] + half)
+        ax.set_zlim(mid[2] - half, mid[2] + half)
+        ax.view_init(elev=10, azim=-90)
+        ax.set_title(name, fontsize=9)
+        ax.set_xticklabels([])
+        ax.set_yticklabels([])
+        ax.set_zticklabels([])
+    n_leaves = kinds.count("leaf")
+    fig.suptitle(f"{title} ({n_leaves} leaves, {kinds.count('branch')} branching nodes)", fontsize=10)
+    return png_bytes(fig)

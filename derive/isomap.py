@@ -414,6 +414,13 @@ class SpatialIsomap(_EmbeddingMixin):
         self.embedding_ = self._embed(graph, X, None)
         return self
 
+    def embed_graph(self, graph: csr_matrix, X: np.ndarray | None = None) -> np.ndarray:
+        """Isomap over a neighbourhood graph built elsewhere (for example voxel adjacency):
+        shortest paths and (landmark) MDS. ``X`` links disconnected components, if any."""
+        self.neighbors_ = None
+        self.embedding_ = self._embed(graph.tocsr(), X, None)
+        return self.embedding_
+
 
 class SegmentedSTIsomap(_EmbeddingMixin):
     """Sequentially segmented spatio-temporal Isomap (seed 3.3.5).

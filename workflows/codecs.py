@@ -92,6 +92,7 @@ CODECS: dict[str, Codec] = {
     # Occupancy per frame, bit-packed, with its grid (capture.carving.VolumeSequence).
     "volume-sequence": Codec("application/x-npz", _npz_encode, _npz_decode),
     "rollout": _TABLE,
+    "skeleton-curves": _TABLE,
 }
 
 

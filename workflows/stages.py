@@ -1160,3 +1160,59 @@ def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: Stage
             "truth_joints": Output(pa.Table.from_pylist(rows), {"table": "truth_joints", "frames": clip.n_frames}),
             "truth_volumes": Output(truth.to_arrays(), {"frames": clip.n_frames, "shape": list(grid.shape),
                                                         "voxel_size": grid.voxel_size, "ground_truth": True})}
+
+
+@dataclass
+class SkeletonCurveParams:
+    """Options of ``skeleton_curves``; see ``capture.nss.NonlinearSphericalShells``.
+
+    Attributes
+    ----------
+    picture_frame : int
+        The frame the picture shows; -1: the middle one.
+    """
+
+    neighborhood: str = "voxel"
+    n_neighbors: int = 12
+    n_shells: int = 25
+    landmarks: int = 150
+    separation: float = 2.0
+    min_branch_shells: int = 3
+    max_points: int = 4000
+    picture_frame: int = -1
+
+
+@stage("skeleton_curves", inputs={"volumes": "volume-sequence"},
+       outputs={"curves": "skeleton-curves", "report": "report"}, params=SkeletonCurveParams, version="1")
+def skeleton_curves(*, volumes: dict, params: SkeletonCurveParams, ctx: StageContext) -> dict:
+    """Nonlinear spherical shells on every frame of a volume sequence: the skeleton curve per
+    frame (one row per node), and a picture of one frame's volume, its intrinsic "Da Vinci"
+    volume and its skeleton curve."""
+    import dataclasses
+
+    from capture import VolumeSequence, occupied_points
+    from capture.nss import NonlinearSphericalShells
+    from capture.report import skeleton_curve_png
+
+    seq = VolumeSequence.from_arrays(volumes)
+    options = {f.name: getattr(params, f.name) for f in dataclasses.fields(params) if f.name != "picture_frame"}
+    k_pic = len(seq.frames) // 2 if params.picture_frame < 0 else min(params.picture_frame, len(seq.frames) - 1)
+    tables, leaves, png = [], [], b""
+    for k, frame in enumerate(seq.frames):
+        points = occupied_points(seq.occupancy[k], seq.grid)
+        if len(points) < 50:
+            leaves.append(0)
+            continue
+        nss = NonlinearSphericalShells(**options).fit(points)
+        curve = nss.curve_
+        tables.append(curve.to_table(int(frame)))
+        leaves.append(len(curve.leaves))
+        if k == k_pic:
+            png = skeleton_curve_png(nss.points_, nss.embedding_, curve, f"{ctx.member}: frame {int(frame)}")
+    if not tables:
+        raise ValueError("no frame of the volume sequence has enough occupied voxels for a skeleton curve")
+    table = pa.concat_tables(tables)
+    counts = np.bincount(leaves, minlength=6).tolist()
+    meta = {"table": "skeleton_curves", "frames": len(seq.frames), "leaves_histogram": counts,
+            "median_leaves": float(np.median(leaves))}
+    return {"curves": Output(table, meta), "report": Output(png, {"frame": int(seq.frames[k_pic])}, media_type="image/png")}

@@ -1,8 +1,9 @@
 name: capture
 description: >
-  Markerless capture, part one: silhouettes by background subtraction and voxel carving of
-  every capture session of the dataset, in tasks of 30 frames; the voxel-to-pixel lookup
-  table is built once per calibration and grid.
+  Markerless capture: silhouettes by background subtraction and voxel carving of every
+  capture session of the dataset, in tasks of 30 frames (the voxel-to-pixel lookup table is
+  built once per calibration and grid), then nonlinear spherical shells: a skeleton curve
+  per frame.
 stages:
   table:
     stage: carving_lookup_table
@@ -31,3 +32,8 @@ stages:
       session: dataset:capture-session
       silhouettes: silhouettes
       volumes: carve
+  curves:
+    stage: skeleton_curves
+    for_each: volumes
+    inputs:
+      volumes: volumes.volumes

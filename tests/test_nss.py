@@ -1,0 +1,105 @@
+"""Nonlinear spherical shells on synthetic bodies: human poses, a non-human tree, noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from capture import CapsuleBody, VoxelGrid, occupancy, occupied_points
+from capture.nss import NonlinearSphericalShells, SkeletonCurve, thin_points
+from capture.synthetic import capture_volume_of
+
+
+def _body(segments) -> CapsuleBody:
+    a = np.array([s[0] for s in segments], float)[None]
+    b = np.array([s[1] for s in segments], float)[None]
+    return CapsuleBody([str(i) for i in range(len(segments))], a, b, np.array([s[2] for s in segments], float))
+
+
+PELVIS, CHEST, NECK, HEAD = (0, 1.0, 0), (0, 1.35, 0), (0, 1.5, 0), (0, 1.75, 0)
+STAR = _body([(PELVIS, CHEST, .13), (CHEST, NECK, .06), (NECK, HEAD, .09),
+              ((-.17, 1.42, 0), (-.55, 1.75, 0), .05), ((-.55, 1.75, 0), (-.8, 2.0, 0), .04),
+              ((.17, 1.42, 0), (.55, 1.75, 0), .05), ((.55, 1.75, 0), (.8, 2.0, 0), .04),
+              ((-.1, .95, 0), (-.3, .5, 0), .08), ((-.3, .5, 0), (-.45, .06, 0), .055),
+              ((.1, .95, 0), (.3, .5, 0), .08), ((.3, .5, 0), (.45, .06, 0), .055)])
+# An elbow bent across the body, the other arm raised, a knee lifted forward.
+BENT = _body([(PELVIS, CHEST, .13), (CHEST, NECK, .06), (NECK, HEAD, .09),
+              ((-.17, 1.42, 0), (-.35, 1.15, .1), .05), ((-.35, 1.15, .1), (-.1, 1.2, .4), .04),
+              ((.17, 1.42, 0), (.45, 1.6, 0), .05), ((.45, 1.6, 0), (.5, 1.95, .05), .04),
+              ((-.1, .95, 0), (-.12, .5, 0), .08), ((-.12, .5, 0), (-.14, .06, 0), .055),
+              ((.1, .95, 0), (.2, .85, .4), .08), ((.2, .85, .4), (.22, .4, .5), .055)])
+STAR_TIPS = np.array([(0, 1.84, 0), (-.84, 2.03, 0), (.84, 2.03, 0), (-.47, .01, 0), (.47, .01, 0)])
+# Not a human: a hub with three arms, one of which forks.
+HUB = (0, 1, 0)
+TREE = _body([(HUB, (.7, 1, 0), .06), (HUB, (-.35, 1, .6), .06), (HUB, (-.35, 1, -.6), .06),
+              ((.7, 1, 0), (1.1, 1.3, 0), .05), ((.7, 1, 0), (1.1, .7, 0), .05), (HUB, (0, 1.05, 0), .12)])
+
+
+def _points(body: CapsuleBody, voxel: float = 0.02) -> np.ndarray:
+    grid = VoxelGrid.from_bounds(capture_volume_of(body), voxel_size=voxel)
+    return occupied_points(occupancy(body, grid, 0), grid)
+
+
+@pytest.mark.parametrize("body", [STAR, BENT], ids=["star", "bent"])
+def test_human_poses_give_five_leaves_and_one_root(body):
+    curve = NonlinearSphericalShells().fit_transform(_points(body))
+    kinds = curve.kinds()
+    assert kinds.count("leaf") == 5 and kinds.count("root") == 1 and kinds[0] == "root"
+    assert np.all(curve.parents[1:] >= 0) and np.all(curve.parents[1:] < len(curve.parents))
+
+
+def test_star_leaves_are_at_the_limb_tips():
+    curve = NonlinearSphericalShells().fit_transform(_points(STAR))
+    from scipy.optimize import linear_sum_assignment
+
+    d = np.linalg.norm(curve.points[curve.leaves][:, None] - STAR_TIPS[None], axis=-1)
+    rows, cols = linear_sum_assignment(d)
+    # Measured: about 40 mm (the mean of a leaf cluster's outer half sits inside the tip).
+    assert d[rows, cols].max() < 0.07, d[rows, cols]
+
+
+def test_a_non_human_tree_keeps_its_own_topology():
+    curve = NonlinearSphericalShells().fit_transform(_points(TREE))
+    kinds = curve.kinds()
+    assert kinds.count("leaf") == 4
+    # As an unrooted tree: two nodes of degree 3 (the hub and the fork); the root may sit on
+    # a straight link (the seed's over-segmentation at the root).
+    degree = np.bincount(curve.parents[curve.parents >= 0], minlength=len(kinds)) + (curve.parents >= 0)
+    assert (degree == 3).sum() == 2 and (degree >= 4).sum() == 0
+
+
+def test_noise_and_holes_stay_within_bounds():
+    rng = np.random.default_rng(0)
+    pts = _points(STAR)
+    holes = pts[rng.random(len(pts)) > 0.05]                       # 5% of the voxels missing
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    noise = rng.uniform(lo, hi, (40, 3))                           # stray voxels in the volume
+    curve = NonlinearSphericalShells().fit_transform(np.concatenate([holes, noise]))
+    assert curve.kinds().count("leaf") == 5
+
+
+def test_knn_neighbourhoods_work_too_and_exact_isomap():
+    curve = NonlinearSphericalShells(neighborhood="knn", n_neighbors=12, landmarks=None,
+                                     max_points=1500).fit_transform(_points(STAR))
+    assert curve.kinds().count("leaf") == 5
+
+
+def test_thinning_keeps_voxel_centres_and_bounds_the_count():
+    pts = _points(STAR)
+    same, cells, cell = thin_points(pts, len(pts))
+    np.testing.assert_allclose(np.sort(same, axis=0), np.sort(pts, axis=0))
+    assert cell == pytest.approx(0.02)
+    fewer, _, _ = thin_points(pts, 1000)
+    assert len(fewer) <= 1000
+
+
+def test_skeleton_curve_table_round_trip():
+    curve = NonlinearSphericalShells().fit_transform(_points(BENT))
+    back = SkeletonCurve.from_table(curve.to_table(frame=3))
+    np.testing.assert_allclose(back.points, curve.points)
+    assert back.kinds() == curve.kinds() and len(curve.branches()) >= 5
+
+
+def test_too_few_points_is_an_error():
+    with pytest.raises(ValueError, match="too few"):
+        NonlinearSphericalShells().fit(np.zeros((5, 3)))
