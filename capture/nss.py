@@ -88,13 +88,14 @@ class SkeletonCurve:
                 out.append(path)
         return out
 
-    def to_table(self, frame: int = 0):
-        """One row per node (frame, node, parent, kind, shell, size, x, y, z, ix, iy, iz)."""
+    def to_table(self, frame: int = 0, time: float = 0.0):
+        """One row per node (frame, time, node, parent, kind, shell, size, x, y, z, ix, iy, iz)."""
         import pyarrow as pa
 
         kinds = self.kinds()
         return pa.table({
-            "frame": np.full(len(self.parents), frame, dtype=np.int64), "node": np.arange(len(self.parents)),
+            "frame": np.full(len(self.parents), frame, dtype=np.int64),
+            "time": np.full(len(self.parents), float(time)), "node": np.arange(len(self.parents)),
             "parent": self.parents.astype(np.int64), "kind": kinds, "shell": self.shells.astype(np.int64),
             "size": self.sizes.astype(np.int64),
             **{a: self.points[:, i] for i, a in enumerate("xyz")},

@@ -316,7 +316,7 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     settings = ["--set", "table.resolution=64", "--set", "silhouettes.frames_per_task=4", "--set",
                 "carve.min_cameras=6"]
     out = run_pdbv("run", "capture", "-d", "caps", "--workers", "2", *settings, catalog=catalog)
-    assert "7 task(s) ran" in out  # table, 2 silhouette batches, 2 carve batches, assembly, skeleton curves
+    assert "8 task(s) ran" in out  # table, 2+2 silhouette and carve batches, assembly, curves, motion
     with Catalog(catalog) as cat:
         seq = VolumeSequence.from_arrays(codec("volume-sequence").decode(cat.get_bytes("caps/walk.volumes.volumes")))
         assert list(seq.frames) == list(range(6)) and seq.min_cameras == 6
@@ -332,9 +332,18 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     # The lookup table is built once per (grid, calibration): another T reuses it.
     out = run_pdbv("run", "capture", "-d", "caps", "--workers", "2", *settings[:-1], "carve.min_cameras=5",
                    catalog=catalog)
-    assert "4 task(s) ran, 3 cached" in out  # 2 carve batches, assembly, curves; table and silhouettes cached
+    assert "5 task(s) ran, 3 cached" in out  # carving on: 2 batches, assembly, curves, motion
     run_pdbv("export", "ply", "caps/walk.volumes.volumes", "--frame", "2", "-o", tmp_path / "v.ply", catalog=catalog)
     assert (tmp_path / "v.ply").stat().st_size > 100
+    # The captured motion leaves as BVH, readable by pdbv and by bvhio.
+    run_pdbv("export", "bvh", "caps/walk.motion", "-o", tmp_path / "captured.bvh", catalog=catalog)
+    import bvhio
+
+    from ingest import load_bvh as read_motion
+
+    captured = read_motion(tmp_path / "captured.bvh", units="m")
+    assert captured.n_frames == 6 and captured.skeleton.names[0] == "root"
+    assert len(bvhio.readAsBvh(str(tmp_path / "captured.bvh")).Root.layout()) == captured.skeleton.n_joints
 
 
 def test_bad_session_ingest_stores_nothing(tmp_path, synthetic):

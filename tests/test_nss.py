@@ -103,3 +103,55 @@ def test_skeleton_curve_table_round_trip():
 def test_too_few_points_is_an_error():
     with pytest.raises(ValueError, match="too few"):
         NonlinearSphericalShells().fit(np.zeros((5, 3)))
+
+
+def _waving(frames: int = 16) -> list[CapsuleBody]:
+    """The star body waving its right arm (the elbow bending 40-100 degrees) and swinging its
+    left leg (the knee bending 30-80 degrees)."""
+    out = []
+    for t in range(frames):
+        a = 0.6 * np.sin(2 * np.pi * t / frames)
+        segs = []
+        for seg in [(PELVIS, CHEST, .13), (CHEST, NECK, .06), (NECK, HEAD, .09),
+                    ((-.17, 1.42, 0), (-.55, 1.75, 0), .05), ((-.55, 1.75, 0), (-.8, 2.0, 0), .04),
+                    ((-.1, .95, 0), (-.3, .5, 0), .08), ((-.3, .5, 0), (-.45, .06, 0), .055)]:
+            segs.append(seg)
+        shoulder = np.array([.17, 1.42, 0])
+        elbow = shoulder + 0.45 * np.array([np.cos(a), np.sin(a), 0])
+        e = a + 0.7 + 0.5 * (1 + np.sin(2 * np.pi * t / frames))
+        hand = elbow + 0.35 * np.array([np.cos(e), np.sin(e), 0])
+        hip = np.array([.1, .95, 0])
+        knee = hip + 0.45 * np.array([np.sin(0.25 + 0.3 * a), -np.cos(0.25 + 0.3 * a), 0])
+        k = 0.25 + 0.3 * a - 0.5 - 0.45 * (1 + np.cos(2 * np.pi * t / frames))
+        foot = knee + 0.44 * np.array([np.sin(k), -np.cos(k), 0])
+        segs += [(shoulder, elbow, .05), (elbow, hand, .04), (hip, knee, .08), (knee, foot, .055)]
+        out.append(_body(segs))
+    return out
+
+
+def test_model_and_motion_capture_recovers_the_moving_body(tmp_path):
+    from capture.model import capture_motion, matched_joint_errors
+    from ingest import load_bvh, motion_to_bvh, write_bvh
+
+    bodies = _waving()
+    curves = [NonlinearSphericalShells().fit_transform(_points(b)) for b in bodies]
+    assert all(len(c.leaves) == 5 for c in curves)
+    motion, model, maps = capture_motion(curves, frame_rate=15.0)
+    # Five limbs, each seen in every frame.
+    assert sum(1 for m in range(len(model.parents)) if m not in model.parents) == 5
+    assert all(all(x is not None for x in mp) for mp in maps)
+    pos = motion.joint_positions()
+    # The bending elbow and knee are found: a derived joint near each in every frame
+    # (measured: 31 and 53 mm on average).
+    for index, bound in ((-4, 0.05), (-2, 0.08)):
+        true = np.array([b.ends[0][index] for b in bodies])
+        assert np.linalg.norm(pos - true[:, None], axis=2).min(axis=1).mean() < bound
+    truth = np.stack([np.concatenate([b.starts[0], b.ends[0]]) for b in bodies])
+    # The waving arm's elbow bends: some derived joint angle varies over the frames.
+    angles = 2 * np.arccos(np.clip(np.abs(motion.rotations[..., 3]), 0, 1))
+    assert np.ptp(angles, axis=0).max() > 0.5
+    path = tmp_path / "waving.bvh"
+    write_bvh(motion_to_bvh(motion), path)
+    back = load_bvh(path, units="m")
+    np.testing.assert_allclose(back.joint_positions(), pos, atol=1e-4)
+    assert matched_joint_errors(pos, truth).shape == (len(bodies),)

@@ -1205,7 +1205,7 @@ def skeleton_curves(*, volumes: dict, params: SkeletonCurveParams, ctx: StageCon
             continue
         nss = NonlinearSphericalShells(**options).fit(points)
         curve = nss.curve_
-        tables.append(curve.to_table(int(frame)))
+        tables.append(curve.to_table(int(frame), float(seq.times[k])))
         leaves.append(len(curve.leaves))
         if k == k_pic:
             png = skeleton_curve_png(nss.points_, nss.embedding_, curve, f"{ctx.member}: frame {int(frame)}")
@@ -1216,3 +1216,42 @@ def skeleton_curves(*, volumes: dict, params: SkeletonCurveParams, ctx: StageCon
     meta = {"table": "skeleton_curves", "frames": len(seq.frames), "leaves_histogram": counts,
             "median_leaves": float(np.median(leaves))}
     return {"curves": Output(table, meta), "report": Output(png, {"frame": int(seq.frames[k_pic])}, media_type="image/png")}
+
+
+@dataclass
+class ModelMotionParams:
+    """Options of ``capture_model_motion``; see ``capture.model``.
+
+    Attributes
+    ----------
+    bend : float
+        Pass 1: a link ends where the skeleton points leave its chord by this fraction of
+        the chord's length.
+    cutoff : float
+        Pass 3: low-pass cut-off of the joint positions, Hz (0: none).
+    """
+
+    bend: float = 0.12
+    cutoff: float = 6.0
+
+
+@stage("capture_model_motion", inputs={"curves": "skeleton-curves"}, outputs={"motion": "motion"},
+       params=ModelMotionParams, version="1")
+def capture_model_motion(*, curves, params: ModelMotionParams, ctx: StageContext) -> dict:
+    """Model and motion capture from the skeleton curves of a sequence (three passes): a
+    kinematic model derived from the volumes alone and its motion, BVH-exportable."""
+    from capture.model import capture_motion
+    from capture.nss import SkeletonCurve
+
+    df = curves.to_pandas()
+    frames = sorted(df["frame"].unique())
+    per_frame = [SkeletonCurve.from_table(df[df["frame"] == f].sort_values("node").to_dict("list")) for f in frames]
+    times = np.array([df.loc[df["frame"] == f, "time"].iloc[0] for f in frames])
+    rate = float(1.0 / np.median(np.diff(times))) if len(times) > 1 and np.all(np.diff(times) > 0) else 30.0
+    motion, model, maps = capture_motion(per_frame, rate, bend=params.bend, cutoff=params.cutoff)
+    motion.metadata.update({"source": "pdbv capture", "capture_frames": [int(f) for f in frames]})
+    seen = [float(np.mean([mp[m] is not None for mp in maps])) for m in range(len(model.parents))]
+    meta = {"frames": motion.n_frames, "frame_rate": rate, "joints": motion.skeleton.n_joints,
+            "model_branches": len(model.parents), "branch_parents": model.parents,
+            "links_per_branch": [len(f) + 1 for f in model.fractions], "branch_seen_fraction": seen}
+    return {"motion": Output(motion, meta)}

@@ -2,8 +2,9 @@ name: capture
 description: >
   Markerless capture: silhouettes by background subtraction and voxel carving of every
   capture session of the dataset, in tasks of 30 frames (the voxel-to-pixel lookup table is
-  built once per calibration and grid), then nonlinear spherical shells: a skeleton curve
-  per frame.
+  built once per calibration and grid), then nonlinear spherical shells (a skeleton curve
+  per frame) and model and motion capture: a kinematic model and its motion, as a motion
+  artifact (BVH-exportable) that the pdbv and imitation workflows take.
 stages:
   table:
     stage: carving_lookup_table
@@ -37,3 +38,8 @@ stages:
     for_each: volumes
     inputs:
       volumes: volumes.volumes
+  motion:
+    stage: capture_model_motion
+    for_each: curves
+    inputs:
+      curves: curves.curves
