@@ -1,0 +1,153 @@
+"""Markerless capture accuracy: synthetic sessions filmed from real takes, carved, then
+nonlinear spherical shells (NSS) and model and motion capture, against the source skeleton.
+
+Per take (a Bandai Namco gesture and kick from ../shared/data, the bundled CMU walk): a
+synthetic session (8 cameras, 640x480, JPEG, noise, lens distortion), silhouettes by
+background subtraction, carving at T = N on the default grid (128 voxels along the capture
+volume's longest side), NSS per frame, then the three passes. Reported: leaves found per
+frame, limb-tip error (leaves matched one to one to head, hands and feet), topology
+consistency, the derived joints' error against the source skeleton's joints (one to one,
+and each derived joint to its nearest source joint), time per frame, and the seed's failure
+modes: over-segmentation (derived joints against source joints; joints at branching nodes
+and at the root) and noise between frames (joint jitter before and after the low-pass).
+NSS also runs on the ground-truth occupancy, to tell carving errors from NSS errors.
+
+    python benchmarks/capture_accuracy.py [--frames 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from _common import print_table  # noqa: E402
+from _data import BANDAI  # noqa: E402
+
+from capture import (  # noqa: E402
+    SyntheticRig,
+    VoxelGrid,
+    build_lookup_table,
+    carve,
+    occupancy,
+    occupied_points,
+    render_session,
+    session_silhouettes,
+)
+from capture.body import limb_tips  # noqa: E402
+from capture.model import capture_motion, matched_joint_errors  # noqa: E402
+from capture.nss import NonlinearSphericalShells  # noqa: E402
+from capture.silhouettes import SilhouetteParams  # noqa: E402
+from ingest import canonical_joint_positions, load_bvh, read_session  # noqa: E402
+from ingest.samples import sample_paths  # noqa: E402
+from ingest.skeletons import BODY_JOINTS  # noqa: E402
+
+TAKES = [("bandai byebye (gesture)", BANDAI / "dataset-1_byebye_normal_001.bvh", 0),
+         ("bandai kick", BANDAI / "dataset-1_kick_normal_001.bvh", 120),
+         ("cmu walk 131_01", None, 0)]
+
+
+def window(motion, start: int, n: int, seconds: float):
+    stride = max(1, int(round(seconds * motion.frame_rate / n)))
+    idx = np.arange(start, min(motion.n_frames, start + n * stride), stride)[:n]
+    return dataclasses.replace(motion.with_frames(idx), frame_rate=motion.frame_rate / stride)
+
+
+def tip_errors(curves, tips: dict) -> np.ndarray:
+    from scipy.optimize import linear_sum_assignment
+
+    true = np.stack(list(tips.values()), axis=1)  # (F, 5, 3)
+    out = []
+    for t, c in enumerate(curves):
+        if not len(c.leaves):
+            continue
+        d = np.linalg.norm(c.points[c.leaves][:, None] - true[t][None], axis=-1)
+        r, k = linear_sum_assignment(d)
+        out.extend(d[r, k])
+    return np.array(out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--seconds", type=float, default=3.0)
+    args = parser.parse_args()
+    rows, joints_rows, failure_rows, timing = [], [], [], []
+    for label, path, start in TAKES:
+        if path is None:
+            path = next(p for p in sample_paths() if p.stem == "131_01")
+        elif not path.exists():
+            print(f"skipping {label}: {path} not found")
+            continue
+        motion = window(load_bvh(path), start, args.frames, args.seconds)
+        synthetic = render_session(motion, SyntheticRig())
+        session = read_session(synthetic.mcap, label)
+        cameras = list(session.cameras.values())
+        grid = VoxelGrid.from_bounds(synthetic.capture_volume, 128)
+        table = build_lookup_table(grid, cameras)
+        t0 = time.perf_counter()
+        sil = session_silhouettes(session, SilhouetteParams(min_difference=20.0, close_size=0))
+        t_sil = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        volumes = [carve({c: sil[c][k] for c in session.cameras}, table, len(cameras)) for k in range(session.n_frames)]
+        t_carve = time.perf_counter() - t0
+        tips = limb_tips(motion)
+        canon = canonical_joint_positions(motion)
+        source = np.stack([canon[j] for j in BODY_JOINTS if j in canon], axis=1)
+        for source_name, occ in (("carved T=N", volumes),
+                                 ("ground truth", [occupancy(synthetic.body, grid, k) for k in range(session.n_frames)])):
+            t0 = time.perf_counter()
+            curves = [NonlinearSphericalShells().fit_transform(occupied_points(o, grid)) for o in occ]
+            t_nss = (time.perf_counter() - t0) / len(curves)
+            t0 = time.perf_counter()
+            captured, model, maps = capture_motion(curves, motion.frame_rate)
+            t_mmc = time.perf_counter() - t0
+            leaves = np.array([len(c.leaves) for c in curves])
+            tip = tip_errors(curves, tips)
+            mode = np.bincount(leaves).argmax()
+            seen = np.mean([[x is not None for x in mp] for mp in maps])
+            rows.append([label, source_name, f"{(leaves == 5).mean() * 100:.0f}%",
+                         " ".join(f"{n}:{c}" for n, c in enumerate(np.bincount(leaves)) if c),
+                         f"{np.mean(tip) * 1000:.0f}", f"{np.median(tip) * 1000:.0f}",
+                         f"{(leaves == mode).mean() * 100:.0f}%", f"{seen * 100:.0f}%"])
+            pos = captured.joint_positions()
+            one_to_one = matched_joint_errors(pos, source)
+            nearest = np.linalg.norm(pos[:, :, None] - source[:, None], axis=-1).min(axis=2)
+            joints_rows.append([label, source_name, captured.skeleton.n_joints, len(model.parents),
+                                f"{one_to_one.mean() * 1000:.0f}", f"{nearest.mean() * 1000:.0f}",
+                                f"{np.median(nearest) * 1000:.0f}"])
+            if source_name.startswith("carved"):
+                timing.append([label, f"{t_sil / len(curves) * 1000:.0f}", f"{t_carve / len(curves) * 1000:.0f}",
+                               f"{t_nss * 1000:.0f}", f"{t_mmc / len(curves) * 1000:.0f}",
+                               f"{(t_sil + t_carve + t_mmc) / len(curves) * 1000 + t_nss * 1000:.0f}"])
+                unique = [len(np.unique(np.round(p, 6), axis=0)) for p in pos]
+                names = captured.skeleton.names
+                branch_joints = sum(1 for n in names if n.endswith("_end"))
+                root_gap = np.linalg.norm(source - pos[:, :1], axis=-1).min(axis=1).mean()
+                raw = np.stack([c.points[0] for c in curves])
+                jitter_raw = np.linalg.norm(np.diff(raw, 2, axis=0), axis=1).mean()
+                jitter = np.linalg.norm(np.diff(pos[:, 0], 2, axis=0), axis=1).mean()
+                failure_rows.append([label, f"{np.mean(unique):.1f}", source.shape[1], branch_joints,
+                                     f"{root_gap * 1000:.0f}", f"{jitter_raw * 1000:.1f}", f"{jitter * 1000:.1f}"])
+        print(f"{label}: {session.n_frames} frames, grid {grid.shape} of {grid.voxel_size * 1000:.1f} mm")
+    print_table("NSS leaves and limb tips", ["take", "volume", "5 leaves", "leaves: frames", "tip err mean (mm)",
+                                            "tip err median (mm)", "frames with the mode's leaves",
+                                            "model branches seen"], rows)
+    print_table("model and motion capture: derived joints against the source skeleton's",
+                ["take", "volume", "joints", "branches", "one-to-one err (mm)", "nearest err mean (mm)",
+                 "nearest err median (mm)"], joints_rows)
+    print_table("time per frame on carved volumes (ms)", ["take", "silhouettes", "carving", "NSS", "passes 1-3",
+                                                          "end to end"], timing)
+    print_table("failure modes (carved volumes)", ["take", "derived joint positions / frame", "source joints",
+                                                   "branching joints", "root to nearest source joint (mm)",
+                                                   "root jitter raw (mm/frame^2)", "after low-pass"], failure_rows)
+
+
+if __name__ == "__main__":
+    main()
