@@ -9,10 +9,12 @@ frame, limb-tip error (leaves matched one to one to head, hands and feet), topol
 consistency, the derived joints' error against the source skeleton's joints (one to one,
 and each derived joint to its nearest source joint), time per frame, and the seed's failure
 modes: over-segmentation (derived joints against source joints; joints at branching nodes
-and at the root) and noise between frames (joint jitter before and after the low-pass).
+and at the root) and noise between frames (joint jitter before and after the low-pass). "Limbs apart":
+the frames in which no forearm, shank or the head comes within a voxel of another limb or
+the trunk in the source pose, the only frames whose volume can show five limbs.
 NSS also runs on the ground-truth occupancy, to tell carving errors from NSS errors.
 
-    python benchmarks/capture_accuracy.py [--frames 30]
+    python benchmarks/capture_accuracy.py [--frames 30] [--seconds 2]
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from capture import (  # noqa: E402
     render_session,
     session_silhouettes,
 )
-from capture.body import limb_tips  # noqa: E402
+from capture.body import limb_tips, limbs_touching  # noqa: E402
 from capture.model import capture_motion, matched_joint_errors  # noqa: E402
 from capture.nss import NonlinearSphericalShells  # noqa: E402
 from capture.silhouettes import SilhouetteParams  # noqa: E402
@@ -76,7 +78,7 @@ def tip_errors(curves, tips: dict) -> np.ndarray:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=30)
-    parser.add_argument("--seconds", type=float, default=3.0)
+    parser.add_argument("--seconds", type=float, default=2.0)
     args = parser.parse_args()
     rows, joints_rows, failure_rows, timing = [], [], [], []
     for label, path, start in TAKES:
@@ -98,6 +100,7 @@ def main() -> None:
         volumes = [carve({c: sil[c][k] for c in session.cameras}, table, len(cameras)) for k in range(session.n_frames)]
         t_carve = time.perf_counter() - t0
         tips = limb_tips(motion)
+        apart = ~limbs_touching(motion, gap=grid.voxel_size)
         canon = canonical_joint_positions(motion)
         source = np.stack([canon[j] for j in BODY_JOINTS if j in canon], axis=1)
         for source_name, occ in (("carved T=N", volumes),
@@ -113,6 +116,7 @@ def main() -> None:
             mode = np.bincount(leaves).argmax()
             seen = np.mean([[x is not None for x in mp] for mp in maps])
             rows.append([label, source_name, f"{(leaves == 5).mean() * 100:.0f}%",
+                         f"{(leaves[apart] == 5).mean() * 100:.0f}% of {apart.sum()}" if apart.any() else "-",
                          " ".join(f"{n}:{c}" for n, c in enumerate(np.bincount(leaves)) if c),
                          f"{np.mean(tip) * 1000:.0f}", f"{np.median(tip) * 1000:.0f}",
                          f"{(leaves == mode).mean() * 100:.0f}%", f"{seen * 100:.0f}%"])
@@ -136,7 +140,8 @@ def main() -> None:
                 failure_rows.append([label, f"{np.mean(unique):.1f}", source.shape[1], branch_joints,
                                      f"{root_gap * 1000:.0f}", f"{jitter_raw * 1000:.1f}", f"{jitter * 1000:.1f}"])
         print(f"{label}: {session.n_frames} frames, grid {grid.shape} of {grid.voxel_size * 1000:.1f} mm")
-    print_table("NSS leaves and limb tips", ["take", "volume", "5 leaves", "leaves: frames", "tip err mean (mm)",
+    print_table("NSS leaves and limb tips", ["take", "volume", "5 leaves", "5 leaves, limbs apart", "leaves: frames",
+                                            "tip err mean (mm)",
                                             "tip err median (mm)", "frames with the mode's leaves",
                                             "model branches seen"], rows)
     print_table("model and motion capture: derived joints against the source skeleton's",

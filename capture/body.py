@@ -97,8 +97,11 @@ def capsule_body(motion: Motion, default_radius: float = 0.05, min_length: float
 
     names, starts, ends, radii = [], [], [], []
     lengths = np.linalg.norm(sk.offsets, axis=1)
+    # A joint whose position channels move it hangs from its parent by a translation, not a
+    # bone (Bandai Namco's Hips under a joint_Root on the floor): no capsule between them.
+    translated = np.ptp(motion.translations, axis=0).max(axis=1) > 1e-3
     for j, p in enumerate(sk.parents):
-        if p < 0 or lengths[j] < min_length:
+        if p < 0 or lengths[j] < min_length or translated[j]:
             continue
         names.append(sk.names[j])
         starts.append(pos[:, p])
@@ -142,18 +145,18 @@ def capsule_body(motion: Motion, default_radius: float = 0.05, min_length: float
 EXTREMITY_JOINTS = ("head", "left_wrist", "right_wrist", "left_ankle", "right_ankle")
 
 
-def limb_tips(motion: Motion) -> dict[str, np.ndarray]:
-    """Where each limb ends (F, 3), by limb: for a known skeleton the head, hands and feet
-    (the point of the limb's capsules farthest from the root: fingertips, toes, crown);
-    for another skeleton, every leaf joint's capsule end. The ground truth of NSS leaves."""
+def limb_capsules(motion: Motion, body: CapsuleBody | None = None, roots: tuple = EXTREMITY_JOINTS
+                  ) -> dict[str, list[int]]:
+    """The capsules of each limb, by limb: for a known skeleton those below each canonical
+    joint of ``roots`` (default the head, hands and feet); for another skeleton, each leaf
+    joint's."""
     sk = motion.skeleton
-    body = capsule_body(motion)
+    body = body or capsule_body(motion)
     family = family_of(sk.names, motion.metadata)
     canon = {} if family is None else {c: j for j, c in family.canonical.items() if j in sk.names}
     if motion.metadata.get("canonical_names"):
         canon = {n: n for n in sk.names}
     end_joint = [n.removesuffix("_end") for n in body.names]
-    root = motion.joint_positions()[:, 0]
 
     def descendants(j: int) -> set[str]:
         out, stack = set(), [j]
@@ -163,9 +166,9 @@ def limb_tips(motion: Motion) -> dict[str, np.ndarray]:
             stack.extend(int(c) for c in np.flatnonzero(sk.parents == k))
         return out
 
-    groups = {}
-    if canon and all(e in canon for e in EXTREMITY_JOINTS):
-        for e in EXTREMITY_JOINTS:
+    groups: dict[str, list[int]] = {}
+    if canon and all(e in canon for e in roots):
+        for e in roots:
             names = descendants(sk.index(canon[e]))
             groups[e] = [i for i, j in enumerate(end_joint) if j in names and (body.names[i] != canon[e] or
                                                                                  body.names[i].endswith("_end"))]
@@ -174,11 +177,45 @@ def limb_tips(motion: Motion) -> dict[str, np.ndarray]:
         for i, j in enumerate(end_joint):
             if j not in has_child or body.names[i].endswith("_end"):
                 groups.setdefault(j, []).append(i)
+    return {k: v for k, v in groups.items() if v}
+
+
+def limb_tips(motion: Motion) -> dict[str, np.ndarray]:
+    """Where each limb of :func:`limb_capsules` ends (F, 3): the point of its capsules
+    farthest from the root (fingertips, toes, crown). The ground truth of NSS leaves."""
+    body = capsule_body(motion)
+    root = motion.joint_positions()[:, 0]
     tips = {}
-    for name, caps in groups.items():
-        if not caps:
-            continue
+    for name, caps in limb_capsules(motion, body).items():
         cand = body.ends[:, caps]                                    # (F, c, 3)
         far = np.argmax(np.linalg.norm(cand - root[:, None], axis=-1), axis=1)
         tips[name] = cand[np.arange(len(cand)), far]
     return tips
+
+
+def limbs_touching(motion: Motion, gap: float = 0.02) -> np.ndarray:
+    """Frames (F,) bool in which a forearm, shank or the head comes within ``gap`` metres of
+    another of them or of the trunk (every other capsule: torso, upper arms, thighs) other
+    than where it joins: the volumes of such frames cannot show that limb apart (the seed's
+    "distinguishable limbs")."""
+    body = capsule_body(motion)
+    groups = limb_capsules(motion, body, ("head", "left_elbow", "right_elbow", "left_knee", "right_knee"))
+    member = {i: name for name, caps in groups.items() for i in caps}
+    trunk = [i for i in range(len(body.names)) if i not in member]
+    t = np.linspace(0.0, 1.0, 12)
+    samples = body.starts[:, :, None] + t[None, None, :, None] * (body.ends - body.starts)[:, :, None]  # (F, S, 12, 3)
+    touching = np.zeros(body.n_frames, dtype=bool)
+    names = list(groups)
+    for a_i, a in enumerate(names):
+        # The head sits on the neck: only the other limbs can touch it.
+        others = [i for n in names[a_i + 1:] for i in groups[n]] + ([] if a == "head" else trunk)
+        own = groups[a]
+        for i in own:
+            for j in others:
+                # Where a limb hangs from the trunk it touches it: skip a trunk capsule that
+                # shares an end point with the limb's first capsule.
+                if j in trunk and np.min(np.linalg.norm(body.starts[:, i] - body.ends[:, j], axis=1)) < 1e-6:
+                    continue
+                d = np.linalg.norm(samples[:, i, :, None] - samples[:, j, None], axis=-1).min(axis=(1, 2))
+                touching |= d - body.radii[i] - body.radii[j] < gap
+    return touching

@@ -418,3 +418,27 @@ def test_capture_pack_from_image_folders_and_opencv_calibrations(tmp_path, sessi
     for name in packed.cameras:
         np.testing.assert_allclose(packed.cameras[name].rig_from_camera, session.cameras[name].rig_from_camera, atol=1e-9)
         np.testing.assert_array_equal(packed.image(4, name), session.image(4, name))  # PNG: lossless
+
+
+def test_body_limbs_and_tips_of_a_cmu_take():
+    from capture import capsule_body
+    from capture.body import limb_capsules, limb_tips, limbs_touching
+
+    motion = _walk(frames=4)
+    tips = limb_tips(motion)
+    assert set(tips) == {"head", "left_wrist", "right_wrist", "left_ankle", "right_ankle"}
+    pos = motion.joint_positions()
+    assert np.all(tips["head"][:, 1] > pos[:, :, 1].max(axis=1) - 0.01)  # the crown tops every joint
+    body = capsule_body(motion)
+    assert all(caps for caps in limb_capsules(motion, body).values())
+    assert limbs_touching(motion).shape == (4,)
+
+
+@pytest.mark.skipif(not (SHARED := __import__("conftest").SHARED_DATA).exists(), reason="no shared data")
+def test_bandai_root_translation_is_not_a_bone():
+    from capture import capsule_body
+
+    motion = load_bvh(SHARED / "bandai-namco-1" / "dataset-1_kick_normal_001.bvh")
+    body = capsule_body(motion)
+    # Hips hangs from joint_Root on the floor by the root translation: no pole between them.
+    assert "Hips" not in body.names and "Spine" in body.names
