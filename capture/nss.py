@@ -141,19 +141,7 @@ def _spacing(points: np.ndarray) -> float:
     return float(step) if np.isfinite(step) else max(float(np.ptp(points, axis=0).max()) / 256.0, 1e-9)
 
 
-def _erode(points: np.ndarray, cells: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
-    """The cells left after a binary erosion (6-neighbour) of the occupied cells."""
-    from scipy.ndimage import binary_erosion
-
-    lo = cells.min(axis=0) - 1
-    idx = cells - lo
-    grid = np.zeros(idx.max(axis=0) + 2, dtype=bool)
-    grid[tuple(idx.T)] = True
-    kept = binary_erosion(grid, iterations=iterations)[tuple(idx.T)]
-    return points[kept], cells[kept]
-
-
-def cell_graph(cells: np.ndarray, points: np.ndarray, thickness_power: float = 0.0):
+def cell_graph(cells: np.ndarray, points: np.ndarray):
     """The 26-neighbour adjacency of occupied grid cells (M, 3), weighted by the Euclidean
     distance of their points: limbs one empty cell apart are not joined, as k-NN would."""
     from scipy.sparse import coo_matrix
@@ -176,15 +164,6 @@ def cell_graph(cells: np.ndarray, points: np.ndarray, thickness_power: float = 0
                 cols.append(order[pos[hit]])
     r, c = np.concatenate(rows), np.concatenate(cols)
     w = np.maximum(np.linalg.norm(points[r] - points[c], axis=1), 1e-12)
-    if thickness_power:
-        from scipy.ndimage import distance_transform_edt
-
-        lo = cells.min(axis=0) - 1
-        idx = cells - lo
-        grid = np.zeros(idx.max(axis=0) + 2, dtype=bool)
-        grid[tuple(idx.T)] = True
-        depth = distance_transform_edt(grid)[tuple(idx.T)]
-        w = w / np.maximum(0.5 * (depth[r] + depth[c]), 1.0) ** thickness_power
     n = len(cells)
     return coo_matrix((np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))), shape=(n, n)).tocsr()
 
@@ -224,9 +203,7 @@ class NonlinearSphericalShells:
 
     def __init__(self, neighborhood: str = "voxel", n_neighbors: int = 12, n_shells: int = 25,
                  landmarks: int | str | None = 150, separation: float = 2.0, min_branch_shells: int = 3,
-                 max_points: int = 4000, erode: int = 0, thickness_power: float = 0.0, random_state: int = 0):
-        self.erode = erode
-        self.thickness_power = thickness_power
+                 max_points: int = 4000, random_state: int = 0):
         self.neighborhood = neighborhood
         self.n_neighbors = n_neighbors
         self.n_shells = n_shells
@@ -249,11 +226,9 @@ class NonlinearSphericalShells:
         if self.neighborhood not in ("voxel", "knn"):
             raise ValueError(f"neighborhood must be voxel or knn, got {self.neighborhood!r}")
         thin, cells, _ = thin_points(points, self.max_points)
-        if self.erode:
-            thin, cells = _erode(thin, cells, self.erode)
         n = len(thin)
         if self.neighborhood == "voxel":
-            graph = cell_graph(cells, thin, self.thickness_power)
+            graph = cell_graph(cells, thin)
         else:
             idx, dist = knn(thin, self.n_neighbors)
             graph = symmetric_graph(n, np.repeat(np.arange(n), self.n_neighbors), idx.ravel(), dist.ravel())
