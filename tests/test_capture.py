@@ -336,7 +336,7 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     run_pdbv("export", "ply", "caps/walk.volumes.volumes", "--frame", "2", "-o", tmp_path / "v.ply", catalog=catalog)
     assert (tmp_path / "v.ply").stat().st_size > 100
     # The captured motion leaves as BVH, readable by pdbv and by bvhio.
-    run_pdbv("export", "bvh", "caps/walk.motion", "-o", tmp_path / "captured.bvh", catalog=catalog)
+    run_pdbv("export", "bvh", "caps/walk.captured", "-o", tmp_path / "captured.bvh", catalog=catalog)
     import bvhio
 
     from ingest import load_bvh as read_motion

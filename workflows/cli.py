@@ -26,6 +26,11 @@ DEFAULT_CATALOG = ".pdbv"
 DEMO_CATALOG = "pdbv-demo"
 DEMO_DATASET = "cmu-sample"
 VOCAB_DATASET = "cmu-131"
+CAPTURE_DATASET = "capture-sample"
+# The demo's synthetic capture: a small rig, so the main job stays quick.
+CAPTURE_DEMO = {"take": "cmu_006_02", "synth": {"n_cameras": 8, "width": 320, "height": 240, "frames": 12, "step": 4,
+                          "truth_resolution": 96},
+                "capture": ["table.resolution=96", "silhouettes.frames_per_task=6", "carve.min_cameras=8"]}
 EXIT_FAILED = 1
 EXIT_USAGE = 2
 
@@ -1100,9 +1105,11 @@ def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image
 def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
     """Ingest the bundled CMU sample motions and derive a behaviour vocabulary from them.
 
-    Two datasets: cmu-sample (all 7 bundled takes: features, a summary table and a z-function
-    picture, the `demo` workflow) and cmu-131 (the three takes of CMU subject 131, which share
-    one skeleton: the full `pdbv` workflow, from BVH to vocabulary). Uses the catalog at
+    Three datasets: cmu-sample (all 7 bundled takes: features, a summary table and a z-function
+    picture, the `demo` workflow), cmu-131 (the three takes of CMU subject 131, which share
+    one skeleton: the full `pdbv` workflow, from BVH to vocabulary) and capture-sample (a
+    synthetic 8-camera session filmed from cmu_006_02, then the `capture` workflow: silhouettes,
+    carving, skeleton curves, a kinematic model and its motion). Uses the catalog at
     --catalog / $PDBV_CATALOG if given, else ./pdbv-demo (created fresh). Running it again
     computes nothing and says so: every task is a cache hit.
     """
@@ -1144,6 +1151,9 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
             results[workflow] = _run_on(ctx, workflow, dataset, client)
             _print_result(results[workflow], workflow)
             timings[f"{workflow} on {dataset}"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        _demo_capture(ctx, cat, [p for p in files if p.stem == CAPTURE_DEMO["take"]], client)
+        timings[f"capture on {CAPTURE_DATASET}"] = time.perf_counter() - t0
     finally:
         client.close()
         cluster = getattr(client, "_pdbv_cluster", None)
@@ -1161,8 +1171,16 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
               f"(largest: {max(p['exemplars'] for p in prims)} exemplars)")
     for lv in sorted({m["level"] for m in meta}):
         out.print(f"  meta level {lv}: {len({m['behavior'] for m in meta if m['level'] == lv})} behaviour(s)")
+    take = CAPTURE_DEMO["take"]
+    curves = cat.read_table(f"{CAPTURE_DATASET}/{take}.curves.curves").to_pandas()
+    captured = cat.get(f"{CAPTURE_DATASET}/{take}.captured")
+    leaves = curves[curves["kind"] == "leaf"].groupby("frame").size()
+    out.print(f"\n[bold]capture of {CAPTURE_DATASET}[/bold]: a synthetic 8-camera session of {take} carved and "
+              f"reduced to skeleton curves ({leaves.median():.0f} leaves per frame in the median), then a "
+              f"{captured.metadata['joints']}-joint model and its motion ({captured.ref}, BVH-exportable)")
     out.print("pictures:")
-    for ref in (f"{DEMO_DATASET}/report", f"{VOCAB_DATASET}/groups.report", f"{VOCAB_DATASET}/vocabulary.report"):
+    for ref in (f"{DEMO_DATASET}/report", f"{VOCAB_DATASET}/groups.report", f"{VOCAB_DATASET}/vocabulary.report",
+                f"{CAPTURE_DATASET}/{take}.volumes.silhouettes_report", f"{CAPTURE_DATASET}/{take}.curves.report"):
         out.print(f"  {ref}: {cat.location(ref)}", soft_wrap=True, highlight=False)
     prefix = "pdbv" if ctx.catalog_location is None else f"pdbv --catalog {ctx.location}"
     out.print("\nqueries to try:")
@@ -1189,16 +1207,32 @@ def _demo_client(scheduler: str | None, workers: int | None):
     return client
 
 
-def _run_on(ctx: Context, name: str, dataset: str, client):
+def _demo_capture(ctx: Context, cat, files, client) -> None:
+    """Film a bundled take with a small synthetic rig and run the capture workflow on it."""
+    from .ingest import ingest_paths
+    from .progress import RunProgress
+    from .spec import parse_workflow
+
+    with RunProgress(len(files), f"ingest into {CAPTURE_DATASET}") as progress:
+        ingest_paths(cat, files, CAPTURE_DATASET, progress=progress, client=client)
+    doc = {"name": "capture-synth", "stages": {"synth": {
+        "stage": "render_capture_session", "for_each": "motion",
+        "inputs": {"motion": f"dataset:motion?name={CAPTURE_DEMO['take']}.motion"}, "params": CAPTURE_DEMO["synth"]}}}
+    _print_result(_run_on(ctx, parse_workflow(doc, "<pdbv demo: capture synth>"), CAPTURE_DATASET, client),
+                  "capture synth")
+    _print_result(_run_on(ctx, "capture", CAPTURE_DATASET, client, CAPTURE_DEMO["capture"]), "capture")
+
+
+def _run_on(ctx: Context, workflow, dataset: str, client, overrides=()):
     from .progress import RunProgress
     from .runner import Runner
     from .spec import load_workflow
 
-    wf = load_workflow(name)
+    wf = load_workflow(workflow, overrides) if isinstance(workflow, str) else workflow
     runner = Runner(ctx.open(create=True), wf, dataset, client=client)
     with RunProgress(len(runner.slots), f"{wf.name} on {dataset}") as progress:
         runner.progress = progress
-        return runner.run({"workflow_file": wf.path})
+        return runner.run({"workflow_file": wf.path, "overrides": list(overrides)})
 
 
 if __name__ == "__main__":

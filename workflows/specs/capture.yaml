@@ -38,7 +38,7 @@ stages:
     for_each: volumes
     inputs:
       volumes: volumes.volumes
-  motion:
+  captured:
     stage: capture_model_motion
     for_each: curves
     inputs:
