@@ -316,7 +316,7 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     settings = ["--set", "table.resolution=64", "--set", "silhouettes.frames_per_task=4", "--set",
                 "carve.min_cameras=6"]
     out = run_pdbv("run", "capture", "-d", "caps", "--workers", "2", *settings, catalog=catalog)
-    assert "8 task(s) ran" in out  # table, 2+2 silhouette and carve batches, assembly, curves, motion
+    assert "9 task(s) ran" in out  # table, 2 batches each of silhouettes, carving, curves; assembly; motion
     with Catalog(catalog) as cat:
         seq = VolumeSequence.from_arrays(codec("volume-sequence").decode(cat.get_bytes("caps/walk.volumes.volumes")))
         assert list(seq.frames) == list(range(6)) and seq.min_cameras == 6
@@ -327,12 +327,12 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
             assert cat.get_bytes(f"caps/walk.volumes.{report}")[:8] == b"\x89PNG\r\n\x1a\n"
         names = [p.name for p, _ in cat.parents("caps/walk.volumes.volumes")]
         assert "walk.mcap" in names
-        curves = cat.read_table("caps/walk.curves.curves").to_pandas()
+        curves = cat.sql("SELECT frame, kind FROM skeleton_curves WHERE _dataset = 'caps'").to_pandas()
         assert set(curves["frame"]) == set(range(6)) and (curves["kind"] == "root").sum() == 6
     # The lookup table is built once per (grid, calibration): another T reuses it.
     out = run_pdbv("run", "capture", "-d", "caps", "--workers", "2", *settings[:-1], "carve.min_cameras=5",
                    catalog=catalog)
-    assert "5 task(s) ran, 3 cached" in out  # carving on: 2 batches, assembly, curves, motion
+    assert "6 task(s) ran, 3 cached" in out  # carving on: 2 batches, assembly, 2 curve batches, motion
     run_pdbv("export", "ply", "caps/walk.volumes.volumes", "--frame", "2", "-o", tmp_path / "v.ply", catalog=catalog)
     assert (tmp_path / "v.ply").stat().st_size > 100
     # The captured motion leaves as BVH, readable by pdbv and by bvhio.

@@ -1172,15 +1172,17 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
     for lv in sorted({m["level"] for m in meta}):
         out.print(f"  meta level {lv}: {len({m['behavior'] for m in meta if m['level'] == lv})} behaviour(s)")
     take = CAPTURE_DEMO["take"]
-    curves = cat.read_table(f"{CAPTURE_DATASET}/{take}.curves.curves").to_pandas()
+    leaves = cat.sql("SELECT frame, count(*) AS leaves FROM skeleton_curves WHERE _dataset = ? AND kind = 'leaf' "
+                     "GROUP BY frame", [CAPTURE_DATASET]).to_pandas()["leaves"]
     captured = cat.get(f"{CAPTURE_DATASET}/{take}.captured")
-    leaves = curves[curves["kind"] == "leaf"].groupby("frame").size()
+    curve_report = sorted(a.ref.split("@")[0] for a in cat.ls(CAPTURE_DATASET, kind="report")
+                          if a.name.endswith(".curves.report"))[0]
     out.print(f"\n[bold]capture of {CAPTURE_DATASET}[/bold]: a synthetic 8-camera session of {take} carved and "
               f"reduced to skeleton curves ({leaves.median():.0f} leaves per frame in the median), then a "
               f"{captured.metadata['joints']}-joint model and its motion ({captured.ref}, BVH-exportable)")
     out.print("pictures:")
     for ref in (f"{DEMO_DATASET}/report", f"{VOCAB_DATASET}/groups.report", f"{VOCAB_DATASET}/vocabulary.report",
-                f"{CAPTURE_DATASET}/{take}.volumes.silhouettes_report", f"{CAPTURE_DATASET}/{take}.curves.report"):
+                f"{CAPTURE_DATASET}/{take}.volumes.silhouettes_report", curve_report):
         out.print(f"  {ref}: {cat.location(ref)}", soft_wrap=True, highlight=False)
     prefix = "pdbv" if ctx.catalog_location is None else f"pdbv --catalog {ctx.location}"
     out.print("\nqueries to try:")

@@ -1235,15 +1235,16 @@ class ModelMotionParams:
     cutoff: float = 6.0
 
 
-@stage("capture_model_motion", inputs={"curves": "skeleton-curves"}, outputs={"motion": "motion"},
-       params=ModelMotionParams, version="1")
-def capture_model_motion(*, curves, params: ModelMotionParams, ctx: StageContext) -> dict:
-    """Model and motion capture from the skeleton curves of a sequence (three passes): a
-    kinematic model derived from the volumes alone and its motion, BVH-exportable."""
+@stage("capture_model_motion", inputs={"volumes": "volume-sequence", "curves": "list[skeleton-curves]"},
+       outputs={"motion": "motion"}, params=ModelMotionParams, version="1")
+def capture_model_motion(*, volumes: dict, curves: list, params: ModelMotionParams, ctx: StageContext) -> dict:
+    """Model and motion capture from the skeleton curves of a sequence (three passes; the
+    curves may come in frame batches): a kinematic model derived from the volumes alone and
+    its motion, BVH-exportable."""
     from capture.model import capture_motion
     from capture.nss import SkeletonCurve
 
-    df = curves.to_pandas()
+    df = pa.concat_tables(curves).to_pandas()
     frames = sorted(df["frame"].unique())
     per_frame = [SkeletonCurve.from_table(df[df["frame"] == f].sort_values("node").to_dict("list")) for f in frames]
     times = np.array([df.loc[df["frame"] == f, "time"].iloc[0] for f in frames])

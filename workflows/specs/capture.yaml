@@ -3,7 +3,7 @@ description: >
   Markerless capture: silhouettes by background subtraction and voxel carving of every
   capture session of the dataset, in tasks of 30 frames (the voxel-to-pixel lookup table is
   built once per calibration and grid), then nonlinear spherical shells (a skeleton curve
-  per frame) and model and motion capture: a kinematic model and its motion, as a motion
+  per frame, in the same batches) and model and motion capture: a kinematic model and its motion, as a motion
   artifact (BVH-exportable) that the pdbv and imitation workflows take.
 stages:
   table:
@@ -37,9 +37,10 @@ stages:
     stage: skeleton_curves
     for_each: volumes
     inputs:
-      volumes: volumes.volumes
+      volumes: carve
   captured:
     stage: capture_model_motion
-    for_each: curves
+    for_each: volumes
     inputs:
+      volumes: volumes.volumes
       curves: curves.curves
