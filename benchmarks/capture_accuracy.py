@@ -10,8 +10,9 @@ consistency, the derived joints' error against the source skeleton's joints (one
 and each derived joint to its nearest source joint), time per frame, and the seed's failure
 modes: over-segmentation (derived joints against source joints; joints at branching nodes
 and at the root) and noise between frames (joint jitter before and after the low-pass). "Limbs apart":
-the frames in which no forearm, shank or the head comes within a voxel of another limb or
-the trunk in the source pose, the only frames whose volume can show five limbs.
+the frames in which no forearm, shank or the head comes within two voxels of another limb
+or the trunk in the source pose, the frames whose volume can show five limbs. A Bandai
+Namco dance joins the three takes the issue names: its limbs stand apart more often.
 NSS also runs on the ground-truth occupancy, to tell carving errors from NSS errors.
 
     python benchmarks/capture_accuracy.py [--frames 30] [--seconds 2]
@@ -52,6 +53,7 @@ from ingest.skeletons import BODY_JOINTS  # noqa: E402
 
 TAKES = [("bandai byebye (gesture)", BANDAI / "dataset-1_byebye_normal_001.bvh", 0),
          ("bandai kick", BANDAI / "dataset-1_kick_normal_001.bvh", 120),
+         ("bandai dance-short", BANDAI / "dataset-1_dance-short_normal_001.bvh", 600),
          ("cmu walk 131_01", None, 0)]
 
 
@@ -100,7 +102,7 @@ def main() -> None:
         volumes = [carve({c: sil[c][k] for c in session.cameras}, table, len(cameras)) for k in range(session.n_frames)]
         t_carve = time.perf_counter() - t0
         tips = limb_tips(motion)
-        apart = ~limbs_touching(motion, gap=grid.voxel_size)
+        apart = ~limbs_touching(motion, gap=2 * grid.voxel_size)
         canon = canonical_joint_positions(motion)
         source = np.stack([canon[j] for j in BODY_JOINTS if j in canon], axis=1)
         for source_name, occ in (("carved T=N", volumes),
