@@ -125,11 +125,11 @@ def _arc(points: np.ndarray) -> np.ndarray:
 
 
 def align_by_leaves(curves: Sequence[SkeletonCurve], bend: float = 0.12, max_jump: float = 0.5,
-                    samples: int = 24) -> tuple[list, list, list[int]]:
+                    samples: int = 24, min_share: float = 0.2) -> tuple[list, list, list[int]]:
     """Pass 2, alignment: per frame, a :class:`Branch` for every model branch (or None).
 
-    The model's branches are those of the first frame with the most common number of
-    leaves. Leaves correspond frame to frame by their positions about the root (Hungarian
+    The model's branches are those of the first frame with the most leaves that at least
+    ``min_share`` of the frames show. Leaves correspond frame to frame by their positions about the root (Hungarian
     assignment, at most ``max_jump`` metres apart), each frame matched to its aligned
     neighbour nearer the reference; a model branch is found in a frame along the path from
     the root to the leaf it leads to, at the arc-length fractions it spans in the reference
@@ -138,7 +138,11 @@ def align_by_leaves(curves: Sequence[SkeletonCurve], bend: float = 0.12, max_jum
     from scipy.optimize import linear_sum_assignment
 
     n_leaves = np.array([len(c.leaves) for c in curves])
-    ref = int(np.flatnonzero(n_leaves == np.bincount(n_leaves).argmax())[0])
+    # The most limbs that a good share of the frames show: limbs merge in some frames (they
+    # touch) far more often than noise adds one.
+    common = [n for n in np.unique(n_leaves) if np.mean(n_leaves == n) >= min_share]
+    target = max(common) if common else np.bincount(n_leaves).argmax()
+    ref = int(np.flatnonzero(n_leaves == target)[0])
     ref_branches = frame_branches(curves[ref], bend)
     ref_paths = _root_paths(curves[ref])
     model_leaves = list(ref_paths)
@@ -357,4 +361,88 @@ def matched_joint_errors(derived: np.ndarray, reference: np.ndarray) -> np.ndarr
         d = np.linalg.norm(pts[:, None] - reference[t][None], axis=-1)
         rows, cols = linear_sum_assignment(d)
         out[t] = d[rows, cols].mean()
+    return out
+
+
+# Where a human's joints lie along a limb from the point it leaves the trunk to its tip, as
+# fractions of that length (adult proportions); used to label a captured five-limb model.
+LIMB_FRACTIONS = {"leg": {"hip": 0.08, "knee": 0.5, "ankle": 0.9}, "arm": {"shoulder": 0.1, "elbow": 0.5,
+                                                                           "wrist": 0.88},
+                  "head": {"head": 0.5}}
+
+
+def human_joint_positions(motion: Motion, up_axis: int = 1, forward: np.ndarray | None = None) -> dict:
+    """Canonical joint positions (name -> (F, 3)) of a captured model with five limbs, so a
+    human-only consumer (retargeting to the humanoid) can take it.
+
+    The two limbs whose tips are lowest are the legs, the shortest of the others the head,
+    the remaining two the arms; joints sit at adult fractions along each limb (``LIMB_FRACTIONS``);
+    the pelvis where the legs part, the neck where the head leaves, the chest between them.
+    Left is the side of ``up x forward``, forward being the root's travel when it travels
+    (more than 0.3 m), else +z: a volume shows no face, so a still subject may come out
+    mirrored.
+
+    Raises
+    ------
+    ValueError
+        When the model does not have five limbs.
+    """
+    sk = motion.skeleton
+    if len(sk.end_sites) != 5:
+        raise ValueError(f"the captured model has {len(sk.end_sites)} limbs, not the five of a human body")
+    pos = motion.joint_positions()
+    tips = motion.end_site_positions()
+    paths = []
+    for site in sk.end_sites:
+        path = [site.parent]
+        while sk.parents[path[-1]] >= 0:
+            path.append(int(sk.parents[path[-1]]))
+        paths.append(path[::-1])
+    up = np.eye(3)[up_axis]
+    root = pos[:, 0]
+    order = np.argsort([float(np.mean((tips[:, e] - root) @ up)) for e in range(5)])
+    legs = [int(e) for e in order[:2]]
+
+    def parting(e: int, others) -> int:
+        """The index in limb e's path where it leaves every other limb's path."""
+        shared = [k for k, j in enumerate(paths[e]) if any(j in paths[o] for o in others)]
+        return shared[-1] if shared else 0
+
+    def along(e: int, start: int, fraction: float) -> np.ndarray:
+        poly = np.concatenate([pos[:, paths[e][start:]], tips[:, e:e + 1]], axis=1)  # (F, n, 3)
+        seg = np.linalg.norm(np.diff(poly, axis=1), axis=2)
+        arc = np.concatenate([np.zeros((len(poly), 1)), np.cumsum(seg, axis=1)], axis=1)
+        target = fraction * arc[:, -1]
+        out = np.empty((len(poly), 3))
+        for t in range(len(poly)):
+            out[t] = [np.interp(target[t], arc[t], poly[t, :, a]) for a in range(3)]
+        return out
+
+    others = {e: [o for o in range(5) if o != e] for e in range(5)}
+
+    def own_length(e: int) -> float:
+        start = parting(e, others[e])
+        poly = np.concatenate([pos[:, paths[e][start:]], tips[:, e:e + 1]], axis=1)
+        return float(np.linalg.norm(np.diff(poly, axis=1), axis=2).sum(axis=1).mean())
+
+    # Of the upper limbs the head is the short one (a raised hand can top it).
+    upper = sorted((int(e) for e in order[2:]), key=own_length)
+    head, arms = upper[0], upper[1:]
+    travel = root[-1] - root[0]
+    travel -= (travel @ up) * up
+    if forward is None:
+        forward = travel if np.linalg.norm(travel) > 0.3 else np.eye(3)[2]
+    left_axis = np.cross(up, forward / np.linalg.norm(forward))
+    out = {}
+    for kind, pair in (("leg", legs), ("arm", arms)):
+        side = sorted(pair, key=lambda e: -float(np.mean((tips[:, e] - root) @ left_axis)))
+        for name, e in zip(("left", "right"), side, strict=True):
+            start = parting(e, [o for o in others[e] if o not in pair]) if kind == "leg" else parting(e, others[e])
+            for joint, fraction in LIMB_FRACTIONS[kind].items():
+                out[f"{name}_{joint}"] = along(e, start, fraction)
+    legs_part = paths[legs[0]][parting(legs[0], [legs[1]])]
+    out["pelvis"] = pos[:, legs_part]
+    out["neck"] = pos[:, paths[head][parting(head, others[head])]]
+    out["head"] = along(head, parting(head, others[head]), LIMB_FRACTIONS["head"]["head"])
+    out["chest"] = out["pelvis"] + 0.65 * (out["neck"] - out["pelvis"])
     return out

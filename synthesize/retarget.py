@@ -75,9 +75,12 @@ def _limb(upper: np.ndarray, lower: np.ndarray, side: np.ndarray):
     return frame, angle
 
 
-def retarget_to_humanoid(motion: Motion) -> Motion:
-    """The motion on the humanoid's skeleton (root position in metres, local rotations)."""
-    pos = canonical_joint_positions(motion)
+def retarget_to_humanoid(motion: Motion, positions: dict | None = None) -> Motion:
+    """The motion on the humanoid's skeleton (root position in metres, local rotations).
+
+    ``positions`` (canonical joint name -> (F, 3) metres) replaces the motion's own canonical
+    joints, for a skeleton without canonical names (a captured model labelled elsewhere)."""
+    pos = canonical_joint_positions(motion) if positions is None else positions
     need = ["pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
             "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist", "neck"]
     missing = [n for n in need if n not in pos]
@@ -167,9 +170,9 @@ def _ankle_frame(knee: np.ndarray, foot: np.ndarray) -> np.ndarray:
     return np.stack([x, y, z], axis=-1)
 
 
-def retarget_metrics(source: Motion, retargeted: Motion) -> dict:
+def retarget_metrics(source: Motion, retargeted: Motion, positions: dict | None = None) -> dict:
     """Joint-position error against the scaled, grounded source; foot heights; foot sliding."""
-    pos = canonical_joint_positions(source)
+    pos = canonical_joint_positions(source) if positions is None else positions
     scale = retargeted.metadata["retarget_scale"]
     lift = retargeted.metadata["retarget_lift_m"]
     out = retargeted.joint_positions()

@@ -155,3 +155,36 @@ def test_model_and_motion_capture_recovers_the_moving_body(tmp_path):
     back = load_bvh(path, units="m")
     np.testing.assert_allclose(back.joint_positions(), pos, atol=1e-4)
     assert matched_joint_errors(pos, truth).shape == (len(bodies),)
+
+
+def test_a_captured_five_limb_model_is_labelled_and_retargets_to_the_humanoid():
+    from capture.model import capture_motion, human_joint_positions
+    from synthesize.retarget import retarget_metrics, retarget_to_humanoid
+
+    bodies = _waving(frames=10)
+    curves = [NonlinearSphericalShells().fit_transform(_points(b)) for b in bodies]
+    motion, _, _ = capture_motion(curves, frame_rate=15.0)
+    pos = human_joint_positions(motion)
+    # Facing +z in a y-up rig, the left side is +x: the waving arm and the swinging leg.
+    assert np.all(pos["left_wrist"][:, 0] > 0.3) and np.all(pos["right_wrist"][:, 0] < -0.3)
+    left_foot = np.array([b.ends[0][-1] for b in bodies])
+    right_foot = np.array([b.ends[0][6] for b in bodies])
+    assert np.all(np.linalg.norm(pos["left_ankle"] - left_foot, axis=1) < np.linalg.norm(pos["left_ankle"] - right_foot, axis=1))
+    # The ankle sits at 0.9 of the leg from where it parts, about 9 cm above the sole (measured;
+    # up to 23 cm in the last frames, where the low-pass has fewer neighbours).
+    assert np.all(np.linalg.norm(pos["right_ankle"] - right_foot, axis=1) < 0.3)
+    assert np.all(pos["head"][:, 1] > pos["neck"][:, 1]) and np.all(pos["neck"][:, 1] > pos["pelvis"][:, 1])
+    assert np.all(pos["left_knee"][:, 1] < pos["left_hip"][:, 1])
+    humanoid = retarget_to_humanoid(motion, pos)
+    assert humanoid.n_frames == 10 and "right_knee" in humanoid.skeleton.names
+    metrics = retarget_metrics(motion, humanoid, pos)
+    assert metrics["leg_joint_error_mean_m"] < 0.15  # measured 0.10 m (the labelled joints, not a BVH skeleton)
+
+
+def test_labelling_needs_five_limbs():
+    from capture.model import capture_motion, human_joint_positions
+
+    curves = [NonlinearSphericalShells().fit_transform(_points(TREE))] * 3
+    motion, _, _ = capture_motion(curves, frame_rate=15.0)
+    with pytest.raises(ValueError, match="4 limbs"):
+        human_joint_positions(motion)

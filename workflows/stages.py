@@ -887,8 +887,13 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
     extra = {}
     if params.retarget and "right_knee" not in motion.skeleton.names:
         source = motion
-        motion = retarget_to_humanoid(source)
-        extra = {f"retarget_{k}": v for k, v in retarget_metrics(source, motion).items()}
+        labelled = None
+        if source.metadata.get("source") == "pdbv capture":  # a derived model: label its limbs first
+            from capture.model import human_joint_positions
+
+            labelled = human_joint_positions(source)
+        motion = retarget_to_humanoid(source, labelled)
+        extra = {f"retarget_{k}": v for k, v in retarget_metrics(source, motion, labelled).items()}
     rollout = track(motion, TrackingParams(mode=params.mode, root_assist=params.root_assist, sim_rate=params.sim_rate,
                                            kd_ratio=params.kd_ratio, filmstrip_frames=params.filmstrip_frames))
     metrics = {**rollout.metrics, **extra}
@@ -1236,7 +1241,7 @@ class ModelMotionParams:
 
 
 @stage("capture_model_motion", inputs={"volumes": "volume-sequence", "curves": "list[skeleton-curves]"},
-       outputs={"motion": "motion"}, params=ModelMotionParams, version="1")
+       outputs={"motion": "motion"}, params=ModelMotionParams, version="2")
 def capture_model_motion(*, volumes: dict, curves: list, params: ModelMotionParams, ctx: StageContext) -> dict:
     """Model and motion capture from the skeleton curves of a sequence (three passes; the
     curves may come in frame batches): a kinematic model derived from the volumes alone and
