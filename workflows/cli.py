@@ -956,12 +956,14 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
 
 @main.group("capture")
 def capture_group():
-    """Multi-camera capture sessions: synthetic sessions with ground truth.
+    """Multi-camera capture sessions: build them, or film synthetic ones with ground truth.
 
     \b
-    Real sessions are MCAP files (format in the README) ingested with `pdbv ingest
-    SESSION.mcap -d DATASET`; `pdbv run capture -d DATASET` then carves every session of
-    the dataset into a volume-sequence (silhouettes -> lookup table -> volumes).
+    Real sessions are MCAP files (format in the README; `pdbv capture pack` makes one from
+    image folders and OpenCV calibrations) ingested with `pdbv ingest SESSION.mcap -d
+    DATASET`; `pdbv run capture -d DATASET` then takes every session of the dataset from
+    silhouettes and carving (a volume-sequence) to skeleton curves and a captured motion
+    (DATASET/SESSION.captured, BVH-exportable, imitable).
     """
 
 
