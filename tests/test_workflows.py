@@ -336,3 +336,23 @@ def test_feedback_property_workflow(cat, dask_client):
     assert 0 <= row["transitions_in_original"] <= row["mappable_transitions"] <= row["derived_transitions"]
     synth = cat.get("fb/synthesis.motion")
     assert synth.kind == "synthesis" and synth.metadata["frames"] == 1500
+
+
+def test_a_stage_code_version_covers_the_library_code_under_it():
+    import hashlib
+    import inspect
+
+    import workflows.stages  # noqa: F401 (registers the stages)
+    from workflows.registry import _module_file, code_dependencies, get_stage
+
+    deps = code_dependencies(get_stage("capture_model_motion").func)
+    # Its own lazy imports, what those import, and so on; never the workflows plumbing.
+    assert {"capture.model", "capture.nss", "derive.isomap", "derive.grouping", "ingest.motion"} <= set(deps)
+    assert not any(d.startswith("workflows") for d in deps)
+    assert "capture.synthetic" not in deps
+    stage = get_stage("capture_model_motion")
+    digest = hashlib.sha256(inspect.getsource(stage.func).encode())
+    for name in deps:
+        with open(_module_file(name), "rb") as f:
+            digest.update(name.encode() + b"\0" + f.read())
+    assert stage.code_version == f"{stage.version}+{digest.hexdigest()[:12]}"

@@ -20,9 +20,13 @@ An input kind ``"list[motion]"`` receives every item of a fanned-out source (a g
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import functools
 import hashlib
+import importlib.util
 import inspect
+import textwrap
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -72,12 +76,10 @@ class StageDef:
 
     @property
     def code_version(self) -> str:
-        """The declared version plus a hash of the function's source: editing it invalidates caches."""
-        try:
-            source = inspect.getsource(self.func)
-        except (OSError, TypeError):
-            source = self.func.__qualname__
-        return f"{self.version}+{hashlib.sha256(source.encode()).hexdigest()[:12]}"
+        """The declared version plus a hash of the function's source and of the source of
+        every pdbv module it uses, directly or through others: editing the stage or the
+        library code under it invalidates its cached results."""
+        return f"{self.version}+{_code_hash(self.func)}"
 
     def input_kinds(self, name: str) -> tuple[bool, tuple[str, ...]]:
         """``(is_list, accepted kinds)`` of input ``name``."""
@@ -104,6 +106,89 @@ class StageDef:
         hints = typing.get_type_hints(self.params)
         coerced = {k: coerce(v, hints[k], f"{where}parameter {k!r}") for k, v in values.items()}
         return self.params(**coerced)
+
+
+# The packages whose code a stage's results depend on (workflows itself is plumbing).
+LIBRARY_PACKAGES = ("catalog", "ingest", "capture", "derive", "synthesize")
+
+
+@functools.cache
+def _module_file(name: str) -> str | None:
+    try:
+        spec = importlib.util.find_spec(name)
+    except (ImportError, ValueError):  # ``pkg.module.function``: not a module
+        return None
+    return spec.origin if spec is not None and spec.origin and spec.origin.endswith(".py") else None
+
+
+@functools.cache
+def _imports_of(name: str) -> frozenset:
+    """The library modules module ``name`` imports (absolute and relative, any depth of code)."""
+    path = _module_file(name)
+    if path is None:
+        return frozenset()
+    with open(path, encoding="utf-8") as f:
+        tree = ast.parse(f.read())
+    is_package = path.endswith("__init__.py")
+    return frozenset(_library_imports(tree, name if is_package else name.rpartition(".")[0]))
+
+
+def _library_imports(tree: ast.AST, package: str) -> set:
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[: len(parts) - node.level + 1] + ([base] if base else []))
+            names = [base] + [f"{base}.{a.name}" for a in node.names]
+        else:
+            continue
+        for n in names:
+            if n.split(".")[0] in LIBRARY_PACKAGES and _module_file(n) is not None:
+                out.add(n)
+    return out
+
+
+@functools.cache
+def code_dependencies(func: Callable) -> tuple[str, ...]:
+    """The library modules (``LIBRARY_PACKAGES``) a stage function uses, directly or through
+    other library modules: those it imports in its body, those its module-level names come
+    from, and everything they import in turn."""
+    module = inspect.getmodule(func)
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(func)))
+    except (OSError, TypeError, SyntaxError):
+        return ()
+    package = module.__name__.rpartition(".")[0] if module else ""
+    todo = _library_imports(tree, package)
+    for name in func.__code__.co_names:
+        value = getattr(module, name, None)
+        mod = getattr(value, "__module__", None) or getattr(value, "__name__", None)
+        if isinstance(mod, str) and mod.split(".")[0] in LIBRARY_PACKAGES and _module_file(mod):
+            todo.add(mod)
+    seen: set = set()
+    while todo:
+        name = todo.pop()
+        if name not in seen:
+            seen.add(name)
+            todo |= _imports_of(name) - seen
+    return tuple(sorted(seen))
+
+
+@functools.cache
+def _code_hash(func: Callable) -> str:
+    try:
+        source = inspect.getsource(func)
+    except (OSError, TypeError):
+        source = func.__qualname__
+    digest = hashlib.sha256(source.encode())
+    for name in code_dependencies(func):
+        with open(_module_file(name), "rb") as f:
+            digest.update(name.encode() + b"\0" + f.read())
+    return digest.hexdigest()[:12]
 
 
 STAGES: dict[str, StageDef] = {}
