@@ -3,8 +3,8 @@ description: >
   Markerless capture: silhouettes by background subtraction and voxel carving of every
   capture session of the dataset, in tasks of 30 frames (the voxel-to-pixel lookup table is
   built once per calibration and grid), then nonlinear spherical shells (a skeleton curve
-  per frame, in the same batches) and model and motion capture: a kinematic model and its motion, as a motion
-  artifact (BVH-exportable) that the pdbv and imitation workflows take.
+  per frame, in the same batches) and model and motion capture: a kinematic model and its
+  motion (BVH-exportable; pdbv imitate takes it).
 stages:
   table:
     stage: carving_lookup_table
