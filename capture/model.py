@@ -16,7 +16,8 @@
    apart where the limbs themselves still matched.) Each model branch gets the mean number
    of links and its joints at the density peaks of the aligned joint fractions.
 3. The model is fitted to every frame: joints at their fractions along the frame's branch;
-   positions low-pass filtered over time (Butterworth, ``cutoff`` Hz); joint frames from
+   a branch missing from some frames interpolated there (about the root) between the frames
+   that show it; positions low-pass filtered over time (Butterworth, ``cutoff`` Hz); joint frames from
    link directions (Z along the link, Y = Z x parent X, X = Y x Z; the root aligned with the
    world) and local rotations relative to the parent: a :class:`~ingest.Motion` whose
    skeleton is the derived one (branching joints have one zero-length child per branch).
@@ -162,23 +163,29 @@ def align_by_leaves(curves: Sequence[SkeletonCurve], bend: float = 0.12, max_jum
         return np.array([curves[t].points[lf] - curves[t].points[0] if lf is not None else np.full(3, np.nan)
                          for lf in leaves])
 
-    def match(t: int, s: int) -> list:
-        prev = rel(s, leaf_maps[s])
+    def match(t: int, last: np.ndarray, age: np.ndarray) -> list:
+        """Frame t's leaf for each model leaf, near where that leaf was last seen (``last``,
+        ``age`` frames ago: the farther back, the farther it may have moved)."""
         cand = [int(x) for x in curves[t].leaves]
         out: list = [None] * len(model_leaves)
-        known = [i for i in range(len(model_leaves)) if not np.isnan(prev[i, 0])]
+        known = [i for i in range(len(model_leaves)) if not np.isnan(last[i, 0])]
         if not cand or not known:
-            return out if known else list(leaf_maps[s])
-        cost = np.linalg.norm(prev[known][:, None] - rel(t, cand)[None], axis=-1)
+            return out
+        cost = np.linalg.norm(last[known][:, None] - rel(t, cand)[None], axis=-1)
         for r, c in zip(*linear_sum_assignment(cost), strict=True):
-            if cost[r, c] <= max_jump:
+            if cost[r, c] <= max_jump * age[known[r]]:
                 out[known[r]] = cand[c]
         return out
 
-    for t in range(ref + 1, len(curves)):
-        leaf_maps[t] = match(t, t - 1)
-    for t in range(ref - 1, -1, -1):
-        leaf_maps[t] = match(t, t + 1)
+    for frames_order in (range(ref + 1, len(curves)), range(ref - 1, -1, -1)):
+        last = rel(ref, leaf_maps[ref])  # a leaf lost for some frames is looked for where it was last seen
+        age = np.ones(len(model_leaves))
+        for t in frames_order:
+            leaf_maps[t] = match(t, last, age)
+            now = rel(t, leaf_maps[t])
+            lost = np.isnan(now[:, 0])
+            last = np.where(lost[:, None], last, now)
+            age = np.where(lost, age + 1, 1.0)
     frames, maps = [], []
     for t, curve in enumerate(curves):
         paths = _root_paths(curve)
@@ -255,17 +262,19 @@ def fit_motion(model: KinematicModel, frames: list[list[Branch]], maps: list, ro
             if i is not None:
                 chains[m][t] = frames[t][i].at(np.concatenate([[0.0], model.fractions[m], [1.0]]))
     roots = np.asarray(roots, dtype=np.float64)
-    for m in range(n_model):  # a branch not seen in a frame holds its last pose about the root
+    frames_all = np.arange(n_frames)
+    for m in range(n_model):
+        # A branch not seen in some frames (merged with another limb there) moves, about the
+        # root, from its pose where it was last seen to its pose where it is seen next.
         rel = chains[m] - roots[:, None]
         good = ~np.isnan(rel[:, 0, 0])
         if not good.any():
             rel[:] = 0.0
-        else:
-            idx = np.where(good, np.arange(n_frames), -1)
-            idx = np.maximum.accumulate(idx)
-            first = int(np.flatnonzero(good)[0])
-            idx[idx < 0] = first
-            rel = rel[idx]
+        elif not good.all():
+            seen = np.flatnonzero(good)
+            flat = rel.reshape(n_frames, -1)
+            rel = np.stack([np.interp(frames_all, seen, flat[seen, c]) for c in range(flat.shape[1])],
+                           axis=1).reshape(rel.shape)
         chains[m] = _lowpass(rel, frame_rate, cutoff) + _lowpass(roots, frame_rate, cutoff)[:, None]
     roots = _lowpass(roots, frame_rate, cutoff)
 

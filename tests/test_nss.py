@@ -188,3 +188,25 @@ def test_labelling_needs_five_limbs():
     motion, _, _ = capture_motion(curves, frame_rate=15.0)
     with pytest.raises(ValueError, match="4 limbs"):
         human_joint_positions(motion)
+
+
+def test_a_limb_missing_from_some_frames_is_interpolated_there():
+    from capture.model import capture_motion
+
+    bodies = _waving(frames=12)
+    hidden = (5, 6)
+    for t in hidden:  # the waving arm gone from these frames, as if it touched the trunk
+        keep = [i for i in range(len(bodies[t].names)) if i not in (7, 8)]
+        bodies[t] = CapsuleBody([bodies[t].names[i] for i in keep], bodies[t].starts[:, keep],
+                                bodies[t].ends[:, keep], bodies[t].radii[keep])
+    curves = [NonlinearSphericalShells().fit_transform(_points(b)) for b in bodies]
+    assert [len(curves[t].leaves) for t in hidden] == [4, 4]
+    motion, model, maps = capture_motion(curves, frame_rate=15.0, cutoff=0.0)
+    missing = [m for m in range(len(model.parents)) if any(maps[t][m] is None for t in hidden)]
+    assert missing and all(all(maps[t][m] is not None for t in (4, 7)) for m in missing)
+    tips = motion.end_site_positions()
+    hand = int(np.argmax(tips[0, :, 0]))  # the waving hand is the one farthest along +x
+    before, after = tips[4, hand], tips[7, hand]
+    for t in hidden:  # on the segment between the poses on either side
+        f = (t - 4) / 3
+        assert np.linalg.norm(tips[t, hand] - (before + f * (after - before))) < 0.05
