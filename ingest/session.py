@@ -604,8 +604,10 @@ def calibration_from_opencv(text: str | bytes, name: str, source: str = "<calibr
     import cv2
 
     text = text.decode("utf-8", "replace") if isinstance(text, bytes) else text
-    if text.lstrip().startswith("{") is False and not text.lstrip().startswith("%YAML"):
-        text = "%YAML:1.0\n---\n" + text if ":" in text else text
+    head = text.lstrip()
+    if not head.startswith(("{", "%YAML")) and ":" in head:
+        # YAML written by other tools lacks the header OpenCV's reader wants.
+        text = "%YAML:1.0\n---\n" + text
     try:
         fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
     except cv2.error as exc:
