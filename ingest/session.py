@@ -421,6 +421,8 @@ def _camera_from_messages(name: str, calib, tf, source: str) -> Camera:
         raise SessionCorruptError(f"camera {name}: calibration K/R/P have {len(calib.K)}/{len(calib.R)}/"
                                   f"{len(calib.P)} values (expected 9/9/12)", source=source)
     K = np.asarray(calib.K, dtype=np.float64).reshape(3, 3)
+    if not all(np.isfinite(np.asarray(v, dtype=np.float64)).all() for v in (calib.D, calib.R, calib.P)):
+        raise SessionCorruptError(f"camera {name}: calibration D/R/P hold NaN or infinite values", source=source)
     if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0 or calib.width <= 0 or calib.height <= 0:
         raise SessionCorruptError(f"camera {name}: calibration has a non-positive focal length or image size",
                                   source=source)
@@ -429,11 +431,13 @@ def _camera_from_messages(name: str, calib, tf, source: str) -> Camera:
         raise MissingCalibrationError(f"camera {name}: no FrameTransform {RIG_FRAME} -> {name} on {TF_TOPIC} "
                                       "(the camera's pose in the rig)", source=source)
     q = np.array([tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w])
-    if not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
+    with np.errstate(over="ignore"):
+        norm = float(np.linalg.norm(q))
+    if not np.isfinite(q).all() or not np.isfinite(norm) or norm < 1e-9:
         raise SessionCorruptError(f"camera {name}: the rig -> camera rotation is not a rotation", source=source)
     from scipy.spatial.transform import Rotation
 
-    pose[:3, :3] = Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
+    pose[:3, :3] = Rotation.from_quat(q / norm).as_matrix()
     pose[:3, 3] = [tf.translation.x, tf.translation.y, tf.translation.z]
     return Camera(name, int(calib.width), int(calib.height), K, list(calib.D), model,
                   list(calib.R) if len(calib.R) == 9 else np.eye(3), list(calib.P) if len(calib.P) == 12 else None, pose)

@@ -442,3 +442,111 @@ def test_bandai_root_translation_is_not_a_bone():
     body = capsule_body(motion)
     # Hips hangs from joint_Root on the floor by the root translation: no pole between them.
     assert "Hips" not in body.names and "Spine" in body.names
+
+
+def _session_with_payloads(payloads: dict) -> bytes:
+    """A one-camera session written message by message (valid CRCs), with given raw payloads."""
+    from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from google.protobuf import descriptor_pb2
+    from mcap.well_known import MessageEncoding, SchemaEncoding
+    from mcap.writer import Writer
+
+    def descriptor_set(cls) -> bytes:
+        fset, seen = descriptor_pb2.FileDescriptorSet(), set()
+
+        def add(fd):
+            if fd.name not in seen:
+                seen.add(fd.name)
+                for dep in fd.dependencies:
+                    add(dep)
+                proto = descriptor_pb2.FileDescriptorProto()
+                fd.CopyToProto(proto)
+                fset.file.append(proto)
+
+        add(cls.DESCRIPTOR.file)
+        return fset.SerializeToString()
+
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start()
+    schemas = {cls: w.register_schema(name=cls.DESCRIPTOR.full_name, encoding=SchemaEncoding.Protobuf,
+                                      data=descriptor_set(cls)) for cls in (CompressedImage, CameraCalibration, FrameTransform)}
+    for t, (topic, cls) in enumerate([("/tf", FrameTransform), ("/cameras/c0/calibration", CameraCalibration),
+                                      ("/cameras/c0/background", CompressedImage), ("/cameras/c0/image", CompressedImage)]):
+        channel = w.register_channel(topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=schemas[cls])
+        for k, payload in enumerate(payloads[topic]):
+            w.add_message(channel_id=channel, log_time=10 * t + k, publish_time=10 * t + k, data=payload)
+    w.finish()
+    return buf.getvalue()
+
+
+def test_hostile_messages_with_valid_crcs_raise_only_typed_errors():
+    import cv2
+    from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+
+    from ingest import SessionError
+
+    png = cv2.imencode(".png", np.zeros((6, 8, 3), np.uint8))[1].tobytes()
+    good = {"/tf": [FrameTransform(parent_frame_id="rig", child_frame_id="c0", rotation=Quaternion(w=1.0))
+                    .SerializeToString()],
+            "/cameras/c0/calibration": [CameraCalibration(frame_id="c0", width=8, height=6, distortion_model="plumb_bob",
+                                                          D=[0.1, 0, 0, 0, 0], K=[5, 0, 4, 0, 5, 3, 0, 0, 1])
+                                        .SerializeToString()],
+            "/cameras/c0/background": [CompressedImage(format="png", data=png).SerializeToString()],
+            "/cameras/c0/image": [CompressedImage(format="png", data=png).SerializeToString()] * 2}
+    assert read_session(_session_with_payloads(good), "good.mcap").n_frames == 2
+    rng = np.random.default_rng(1)
+    outcomes = {"read": 0, "typed": 0}
+    for _ in range(300):
+        case = {k: list(v) for k, v in good.items()}
+        topic = list(case)[rng.integers(len(case))]
+        raw = bytearray(case[topic][0])
+        for _ in range(rng.integers(1, 6)):
+            raw[rng.integers(len(raw))] = rng.integers(256)
+        case[topic][0] = bytes(raw) if rng.random() < 0.7 else bytes(rng.integers(0, 256, 40, dtype=np.uint8))
+        try:
+            session = read_session(_session_with_payloads(case), "hostile.mcap")
+            [session.image(k, "c0") for k in range(session.n_frames)]
+            session.background("c0")
+            outcomes["read"] += 1
+        except SessionError as exc:
+            assert "hostile.mcap" in str(exc)
+            outcomes["typed"] += 1
+    assert outcomes["typed"] > 100 and sum(outcomes.values()) == 300
+
+
+def test_mutated_session_files_raise_only_typed_errors():
+    from ingest import SessionError
+
+    tiny = render_session(_walk(frames=3), dataclasses.replace(SMALL_RIG, n_cameras=2, width=40, height=30,
+                                                               background_frames=2, image_format="png")).mcap
+    rng = np.random.default_rng(0)
+    typed = 0
+    for _ in range(300):
+        b = bytearray(tiny)
+        kind = rng.integers(4)
+        if kind == 0:  # flipped bytes
+            for _ in range(rng.integers(1, 8)):
+                b[rng.integers(len(b))] = rng.integers(256)
+        elif kind == 1:  # cut short
+            b = b[: rng.integers(len(b))]
+        elif kind == 2:  # bytes inserted
+            p = rng.integers(len(b))
+            b[p:p] = bytes(rng.integers(0, 256, rng.integers(1, 64), dtype=np.uint8))
+        else:  # bytes removed
+            p = rng.integers(len(b))
+            del b[p:p + rng.integers(1, 64)]
+        try:
+            session = read_session(bytes(b), "mutated.mcap")
+            for c in session.cameras:
+                session.images(c)
+                session.background(c)
+        except SessionError as exc:
+            assert str(exc).startswith("mutated.mcap")
+            typed += 1
+    assert typed > 250  # measured: 2,979 of 3,000 in a longer run; none untyped
