@@ -11,7 +11,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ingest import NormalizeParams, feature_view, load_bvh, normalize  # noqa: E402
+from ingest import NormalizeParams, feature_view, load_bvh, normalize, resample  # noqa: E402
 
 SHARED = Path(os.environ.get("PDBV_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 BANDAI = SHARED / "bandai-namco-1"
@@ -57,3 +57,10 @@ def stream_42dof(n_frames: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
 
 
 __all__ = ["BANDAI", "JOINTS_42", "NormalizeParams", "bandai_takes", "load_features", "normalize", "stream_42dof"]
+
+
+def window(motion, start: int, n: int, seconds: float):
+    """``n`` frames over about ``seconds`` from frame ``start``, at the rate that spacing gives."""
+    stride = max(1, int(round(seconds * motion.frame_rate / n)))
+    return resample(motion.with_frames(slice(start, start + n * stride)), motion.frame_rate / stride).with_frames(
+        slice(0, n))

@@ -21,7 +21,6 @@ NSS also runs on the ground-truth occupancy, to tell carving errors from NSS err
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -31,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import print_table  # noqa: E402
-from _data import BANDAI  # noqa: E402
+from _data import BANDAI, window  # noqa: E402
 
 from capture import (  # noqa: E402
     SyntheticRig,
@@ -55,12 +54,6 @@ TAKES = [("bandai byebye (gesture)", BANDAI / "dataset-1_byebye_normal_001.bvh",
          ("bandai kick", BANDAI / "dataset-1_kick_normal_001.bvh", 120),
          ("bandai dance-short", BANDAI / "dataset-1_dance-short_normal_001.bvh", 600),
          ("cmu walk 131_01", None, 0)]
-
-
-def window(motion, start: int, n: int, seconds: float):
-    stride = max(1, int(round(seconds * motion.frame_rate / n)))
-    idx = np.arange(start, min(motion.n_frames, start + n * stride), stride)[:n]
-    return dataclasses.replace(motion.with_frames(idx), frame_rate=motion.frame_rate / stride)
 
 
 def tip_errors(curves, tips: dict) -> np.ndarray:
@@ -96,7 +89,7 @@ def main() -> None:
         grid = VoxelGrid.from_bounds(synthetic.capture_volume, 128)
         table = build_lookup_table(grid, cameras)
         t0 = time.perf_counter()
-        sil = session_silhouettes(session, SilhouetteParams(min_difference=20.0, close_size=0))
+        sil = session_silhouettes(session, SilhouetteParams())
         t_sil = time.perf_counter() - t0
         t0 = time.perf_counter()
         volumes = [carve({c: sil[c][k] for c in session.cameras}, table, len(cameras)) for k in range(session.n_frames)]

@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import print_table  # noqa: E402
-from _data import BANDAI  # noqa: E402
+from _data import BANDAI, window  # noqa: E402
 
 from capture import (  # noqa: E402
     SyntheticRig,
@@ -44,14 +44,6 @@ from ingest.samples import sample_paths  # noqa: E402
 TAKES = [("bandai byebye (gesture)", BANDAI / "dataset-1_byebye_normal_001.bvh", 20),
          ("bandai kick", BANDAI / "dataset-1_kick_normal_001.bvh", 40),
          ("cmu walk 131_01", None, 0)]
-SILHOUETTES = SilhouetteParams(min_difference=20.0, close_size=0)
-
-
-def window(motion, start: int, n: int, seconds: float = 1.0):
-    """``n`` frames over ``seconds`` from ``start``, as a motion at that sampling rate."""
-    stride = max(1, int(round(seconds * motion.frame_rate / n)))
-    idx = np.arange(start, min(motion.n_frames, start + n * stride), stride)[:n]
-    return dataclasses.replace(motion.with_frames(idx), frame_rate=motion.frame_rate / stride)
 
 
 def benchmark_grid(body, resolution: int) -> VoxelGrid:
@@ -136,7 +128,7 @@ def main() -> None:
         elif not path.exists():
             print(f"skipping {label}: {path} not found")
             continue
-        motion = window(load_bvh(path), start, args.frames)
+        motion = window(load_bvh(path), start, args.frames, 1.0)
         t0 = time.perf_counter()
         synthetic = render_session(motion, SyntheticRig(distortion=(0.0,) * 5))
         render_s = time.perf_counter() - t0
@@ -146,7 +138,7 @@ def main() -> None:
         t0 = time.perf_counter()
         table = build_lookup_table(grid, cameras)
         table_s = time.perf_counter() - t0
-        sil = session_silhouettes(session, SILHOUETTES)
+        sil = session_silhouettes(session, SilhouetteParams())
         truth = [occupancy(synthetic.body, grid, k) for k in range(session.n_frames)]
         n = len(cameras)
         frames = [{c: sil[c][k] for c in session.cameras} for k in range(session.n_frames)]

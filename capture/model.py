@@ -42,7 +42,6 @@ class Branch:
     nodes: list                 # node indices, from the start (indicator) node to the end
     points: np.ndarray          # (n, 3) Euclidean polyline
     parent: int                 # index of the branch that ends where this one starts, -1: at the root
-    leaf: bool
     splits: list = field(default_factory=list)  # joint fractions of arc length, inside (0, 1)
 
     @property
@@ -60,12 +59,11 @@ class Branch:
 def frame_branches(curve: SkeletonCurve, bend: float = 0.12) -> list[Branch]:
     """Pass 1 on one frame: the branches of a skeleton curve with their link splits."""
     paths = curve.branches()
-    kinds = curve.kinds()
     ends = {p[-1]: i for i, p in enumerate(paths)}
     out = []
     for path in paths:
         pts = curve.points[path]
-        out.append(Branch(path, pts, ends.get(path[0], -1), kinds[path[-1]] == "leaf", _splits(pts, bend)))
+        out.append(Branch(path, pts, ends.get(path[0], -1), _splits(pts, bend)))
     return out
 
 
@@ -101,13 +99,11 @@ class KinematicModel:
         Per branch, the joints inside it as arc-length fractions.
     lengths : list of ndarray
         Per branch, its link lengths (metres), one more than its joints.
-    leaf : list of bool
     """
 
     parents: list
     fractions: list
     lengths: list
-    leaf: list
 
 
 def _root_paths(curve: SkeletonCurve) -> dict[int, list[int]]:
@@ -195,9 +191,9 @@ def align_by_leaves(curves: Sequence[SkeletonCurve], bend: float = 0.12, max_jum
             if leaf is None:
                 branches.append(None)
                 continue
-            whole = Branch(paths[leaf], curve.points[paths[leaf]], -1, True)
+            whole = Branch(paths[leaf], curve.points[paths[leaf]], -1)
             pts = whole.at(np.linspace(f0, f1, samples))
-            branches.append(Branch([], pts, model_parents[m], m not in model_parents, _splits(pts, bend)))
+            branches.append(Branch([], pts, model_parents[m], _splits(pts, bend)))
         frames.append(branches)
         maps.append([m if br is not None else None for m, br in enumerate(branches)])
     return frames, maps, model_parents
@@ -224,19 +220,18 @@ def _density_peaks(values: np.ndarray, k: int, bandwidth: float = 0.04) -> np.nd
 def derive_model(frames: list[list[Branch]], maps: list, model_parents: list[int]) -> KinematicModel:
     """Pass 2, normalization: links per branch and joint fractions at density peaks."""
     n_model = len(model_parents)
-    fractions, leaf = [], []
+    fractions = []
     for m in range(n_model):
         matched = [frames[t][i] for t, mp in enumerate(maps) if (i := mp[m]) is not None]
         n_links = int(round(np.mean([len(b.splits) + 1 for b in matched])))
         fractions.append(_density_peaks(np.array([s for b in matched for s in b.splits]), n_links - 1))
-        leaf.append(bool(np.mean([b.leaf for b in matched]) >= 0.5))
     lengths = []
     for m in range(n_model):
         f = np.concatenate([[0.0], fractions[m], [1.0]])
         per = [np.linalg.norm(np.diff(frames[t][i].at(f), axis=0), axis=1)
                for t, mp in enumerate(maps) if (i := mp[m]) is not None]
         lengths.append(np.mean(per, axis=0))
-    return KinematicModel(list(model_parents), fractions, lengths, leaf)
+    return KinematicModel(list(model_parents), fractions, lengths)
 
 
 def _lowpass(x: np.ndarray, frame_rate: float, cutoff: float) -> np.ndarray:

@@ -46,6 +46,9 @@ class SkeletonCurve:
         The shell each node's cluster lies in (the root: the outermost merged shell).
     sizes : ndarray (M,) int
         Volume points per node.
+    point_nodes : ndarray (N,) int
+        The node each (thinned) volume point of the fit belongs to, -1 for none; empty for a
+        curve read back from its table.
     """
 
     points: np.ndarray

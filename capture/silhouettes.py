@@ -9,8 +9,8 @@ Two background models, both learnt from a camera's background frames:
   trained on the background frames, then applied with learning rate 0 (the subject never
   becomes background), shadows off.
 
-Clean-up: an opening (removes speckle), a closing (fills pin holes), and connected
-components smaller than ``min_area`` pixels dropped.
+Clean-up: an opening (removes speckle), optionally a closing (fills pin holes), and
+connected components smaller than ``min_area`` pixels dropped.
 """
 
 from __future__ import annotations
@@ -35,16 +35,18 @@ class SilhouetteParams:
         Statistical: grey levels a pixel must differ by at least (so a noiseless
         background does not make every change foreground).
     open_size, close_size : int
-        Elliptical kernel sizes (pixels) of the opening and closing; 0 skips one.
+        Elliptical kernel sizes (pixels) of the opening and closing; 0 skips one. No closing
+        by default: it adds a ring of false foreground at concave outlines, which carving
+        with every camera then keeps (IoU 0.845 with a 5-pixel closing, 0.864 without).
     min_area : int
         Connected components with fewer pixels are dropped.
     """
 
     method: str = "statistical"
     threshold: float = 4.0
-    min_difference: float = 18.0
+    min_difference: float = 20.0
     open_size: int = 3
-    close_size: int = 5
+    close_size: int = 0
     min_area: int = 50
 
 

@@ -41,8 +41,10 @@ SMALL_RIG = SyntheticRig(n_cameras=6, width=200, height=150, background_frames=4
 
 
 def _walk(frames: int = 6, step: int = 8):
+    from ingest import resample
+
     motion = load_bvh(next(p for p in sample_paths() if p.stem == "131_01"))
-    return dataclasses.replace(motion.with_frames(np.arange(0, frames * step, step)), frame_rate=motion.frame_rate / step)
+    return resample(motion.with_frames(slice(0, frames * step)), motion.frame_rate / step).with_frames(slice(0, frames))
 
 
 @pytest.fixture(scope="module")
@@ -236,7 +238,7 @@ def _true_masks(synthetic, session, frame, rig=SMALL_RIG):
 @pytest.mark.parametrize("method", ["statistical", "mog2"])
 def test_background_subtraction_finds_the_body(synthetic, session, method):
     truth = _true_masks(synthetic, session, 3)
-    params = SilhouetteParams(method=method, min_difference=20.0, close_size=0)
+    params = SilhouetteParams(method=method)
     for name in ("cam0", "cam3"):
         model = BackgroundModel(params).fit(session.background(name))
         mask = model.transform(session.images(name, 3, 4))[0]

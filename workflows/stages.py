@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyarrow as pa
 
+from capture.silhouettes import SilhouetteParams
+from capture.synthetic import SyntheticRig
 from derive.vocabulary import VocabularyParams
 from ingest import (
     NormalizeParams,
@@ -983,36 +985,24 @@ def carving_lookup_table(*, calibration: dict, params: GridParams, ctx: StageCon
                                                 "cameras": len(table.cameras)})}
 
 
-@dataclass
-class SilhouettesParams:
-    """Options of ``extract_silhouettes``; see ``capture.silhouettes.SilhouetteParams``."""
-
-    method: str = "statistical"
-    threshold: float = 4.0
-    min_difference: float = 20.0
-    open_size: int = 3
-    close_size: int = 0
-    min_area: int = 50
-
-
 def _frames_of(ctx: StageContext, n: int) -> tuple[int, int]:
     start, stop = ctx.frames or (0, n)
     return start, min(stop, n)
 
 
 @stage("extract_silhouettes", inputs={"calibration": "json", "session": "capture-session"},
-       outputs={"silhouettes": "array"}, params=SilhouettesParams, version="1")
-def extract_silhouettes(*, calibration: dict, session: bytes, params: SilhouettesParams, ctx: StageContext) -> dict:
+       outputs={"silhouettes": "array"}, params=SilhouetteParams, version="1")
+def extract_silhouettes(*, calibration: dict, session: bytes, params: SilhouetteParams, ctx: StageContext) -> dict:
     """Silhouettes by background subtraction for the task's frames, every camera (bit-packed).
 
     ``calibration`` (from ingest) carries the session's frame count, by which the workflow
     splits the session into tasks."""
-    from capture.silhouettes import SilhouetteParams, pack_masks, session_silhouettes
+    from capture.silhouettes import pack_masks, session_silhouettes
     from ingest import read_session
 
     parsed = read_session(session, source=ctx.input_names["session"])
     start, stop = _frames_of(ctx, parsed.n_frames)
-    masks = session_silhouettes(parsed, SilhouetteParams(**vars(params)), start, stop)
+    masks = session_silhouettes(parsed, params, start, stop)
     names = list(parsed.cameras)
     stacked = np.stack([masks[n] for n in names], axis=1)  # (F, C, H, W)
     arrays = {"masks": pack_masks(stacked), "width": np.array(stacked.shape[-1]), "cameras": np.array(names),
@@ -1099,8 +1089,9 @@ def assemble_volumes(*, session: bytes, silhouettes: list, volumes: list, params
 
 
 @dataclass
-class SyntheticSessionParams:
-    """Options of ``render_capture_session``; see ``capture.synthetic.SyntheticRig``.
+class SyntheticSessionParams(SyntheticRig):
+    """Options of ``render_capture_session``: the rig (``capture.synthetic.SyntheticRig``)
+    and which frames to film.
 
     Attributes
     ----------
@@ -1111,18 +1102,6 @@ class SyntheticSessionParams:
         (the default grid of ``carving_lookup_table``).
     """
 
-    n_cameras: int = 8
-    width: int = 640
-    height: int = 480
-    fov: float = 60.0
-    distance: float = 3.0
-    camera_height: float = 1.6
-    high_camera_height: float = 4.0
-    distortion: list = field(default_factory=lambda: [-0.08, 0.01, 0.0, 0.0, 0.0])
-    background_frames: int = 8
-    noise_sigma: float = 2.0
-    image_format: str = "jpeg"
-    seed: int = 0
     start: int = 0
     frames: int = 0
     step: int = 1
@@ -1136,20 +1115,16 @@ def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: Stage
     """Film a motion with a synthetic multi-camera rig: the capture-session MCAP, its
     calibration (read back from the MCAP, so it is validated), and the ground truth: joint
     positions per frame and occupancy on the default carving grid."""
-    import dataclasses
-
-    from capture import SyntheticRig, VolumeSequence, VoxelGrid, render_session
+    from capture import VolumeSequence, VoxelGrid, render_session
     from capture.body import occupancy
-    from ingest import read_session
+    from ingest import read_session, resample
 
     if params.step < 1 or params.start < 0 or params.start >= motion.n_frames:
         raise ValueError(f"start={params.start}, step={params.step} do not fit a motion of {motion.n_frames} frames")
     stop = motion.n_frames if params.frames <= 0 else min(motion.n_frames, params.start + params.frames * params.step)
-    clip = dataclasses.replace(motion.with_frames(np.arange(params.start, stop, params.step)),
-                               frame_rate=motion.frame_rate / params.step)
-    rig_fields = {f.name for f in dataclasses.fields(SyntheticRig)}
-    rig = SyntheticRig(**{k: (tuple(v) if k == "distortion" else v) for k, v in vars(params).items() if k in rig_fields})
-    synthetic = render_session(clip, rig, subject=ctx.member or "synthetic")
+    # Decimation by an integer step keeps the source frames themselves.
+    clip = resample(motion.with_frames(slice(params.start, stop)), motion.frame_rate / params.step)
+    synthetic = render_session(clip, params, subject=ctx.member or "synthetic")
     parsed = read_session(synthetic.mcap, source=f"{ctx.member}.mcap")
     calibration = {"cameras": [c.to_dict() for c in parsed.cameras.values()],
                    "capture_volume": synthetic.capture_volume.tolist(), "frame_times": parsed.frame_times.tolist(),
