@@ -793,6 +793,14 @@ def _outputs(result, stage: str) -> dict:
     return {name: item.artifact for s in result.slots if s.stage == stage for name, item in s.outputs.items()}
 
 
+def _run_one_stage(ctx: Context, doc: dict, dataset: str, scheduler, workers, title: str) -> dict:
+    """Run a one-stage workflow document, print its summary, and return this run's artifacts
+    of that stage by output name."""
+    result = _run_doc(ctx, doc, dataset, scheduler, workers)
+    _print_result(result, title)
+    return _outputs(result, next(iter(doc["stages"])))
+
+
 def _run_doc(ctx: Context, doc: dict, dataset: str, scheduler, workers):
     from .progress import RunProgress
     from .runner import Runner
@@ -836,10 +844,8 @@ def synthesize_cmd(ctx: Context, dataset, frames, method, seed, validity, max_ju
         "stage": "synthesize_motion", "inputs": {**_vocab_inputs(vocab_name), "motions": "dataset:motion"},
         "params": {"method": method, "frames": frames, "seed": seed, "validity": validity, "max_jump": max_jump,
                    "restart": restart}}}}
-    result = _run_doc(ctx, doc, dataset, scheduler, workers)
-    _print_result(result, "synthesize")
+    produced = _run_one_stage(ctx, doc, dataset, scheduler, workers, "synthesize")
     cat = ctx.open()
-    produced = _outputs(result, out_name)
     art = produced["motion"]
     m = art.metadata
     out.print(f"{art.ref}: {m['frames']} of {m['requested_frames']} frames, {m['switches']} primitive(s) in sequence, "
@@ -888,10 +894,8 @@ def classify_cmd(ctx: Context, dataset, motion, interval, horizon, space, vocab_
                    "motion": f"dataset:motion?name={motion}", "motions": "dataset:motion"},
         "for_each": "motion",
         "params": {"interval": interval, "horizon": horizon, "space": space}}}}
-    result = _run_doc(ctx, doc, dataset, scheduler, workers)
-    _print_result(result, "classify")
+    produced = _run_one_stage(ctx, doc, dataset, scheduler, workers, "classify")
     cat = ctx.open()
-    produced = _outputs(result, stage_name)
     art = produced["encoding"]
     m = art.metadata
     out.print(f"controller: {m['controller']}", highlight=False)
@@ -929,10 +933,8 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
     doc = {"name": "imitate", "stages": {stage_name: {
         "stage": "imitate_motion", "for_each": "motion", "inputs": {"motion": f"dataset:{art.kind}?name={art.name}"},
         "params": {"mode": mode, "root_assist": assist, "filmstrip_frames": filmstrip}}}}
-    result = _run_doc(ctx, doc, dataset, scheduler, workers)
-    _print_result(result, "imitate")
+    produced = _run_one_stage(ctx, doc, dataset, scheduler, workers, "imitate")
     cat = ctx.open()
-    produced = _outputs(result, stage_name)
     out_art = produced["rollout"]
     m = out_art.metadata
     out.print(f"{mode}: mean joint error {m['mean_joint_error_rad']:.3f} rad (max {m['max_joint_error_rad']:.2f}), "
@@ -1081,10 +1083,8 @@ def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image
     doc = {"name": "capture-synth", "stages": {"synth": {
         "stage": "render_capture_session", "for_each": "motion",
         "inputs": {"motion": f"dataset:motion?name={art.name}"}, "params": params}}}
-    result = _run_doc(ctx, doc, dataset, scheduler, workers)
-    _print_result(result, "capture synth")
+    produced = _run_one_stage(ctx, doc, dataset, scheduler, workers, "capture synth")
     cat = ctx.open()
-    produced = _outputs(result, "synth")
     session = produced["session"]
     m = session.metadata
     out.print(f"session {session.ref}: {len(m['cameras'])} cameras, {m['frames']} frames at {m['frame_rate']:g} fps, "
