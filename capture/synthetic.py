@@ -1,10 +1,17 @@
 """Synthetic capture sessions with ground truth: a capsule body rendered into calibrated cameras.
 
 The rig frame is the motion's world frame (Y up, metres). ``n_cameras`` pinhole cameras
-stand evenly around the subject on a circle of radius ``distance``, every other one at
-``camera_height`` and on a truss at ``high_camera_height`` (cameras at one height leave
-more of the visual hull uncarved: IoU 0.86 against 0.89 with perfect silhouettes, measured),
-looking at the middle of the subject's path, with mild lens distortion (plumb_bob). Each image is the
+stand around the subject on a circle of radius ``distance``, every one on its own line of
+sight: evenly spaced cameras face each other in pairs along shared lines, and a camera across
+the subject sees nearly the silhouette of the one facing it, so camera ``i`` looks along
+azimuth ``i * 180 / n`` and every other one from the far side (8 cameras at 0, 45, 90, 135,
+202.5, 247.5, 292.5 and 337.5 degrees). They stand at ``camera_height`` (every other one at
+``high_camera_height``), looking at the middle of the subject's path, with mild lens distortion
+(plumb_bob). With perfect silhouettes the 8-camera visual hull of three real takes (a Bandai
+Namco gesture and kick, a CMU walk) covers the body at IoU 0.886 / 0.906 / 0.873 with this rig,
+against 0.877 / 0.910 / 0.852 for evenly spaced cameras at 4.0 and 1.6 m; no rig of 36 measured
+(distances 2.5-4 m, heights 1.5-4 m, even or distinct lines) passes 0.874 on the walk
+(benchmarks/visual_hull_rigs.py). Each image is the
 capsule body ray-cast with open3d's ``RaycastingScene`` (a colour per body part, Lambert
 shading toward the camera) over a per-camera textured background, plus Gaussian sensor noise.
 Background frames are the same cameras with no subject, each with its own noise.
@@ -35,7 +42,10 @@ class SyntheticRig:
     fov : float
         Horizontal field of view, degrees.
     distance, camera_height, high_camera_height : float
-        Metres from the subject's centre, and above the floor (even and odd cameras).
+        Metres from the subject's centre, and above the floor (odd and even cameras).
+    distinct_lines : bool
+        Every camera on its own line of sight (see the module docstring); False: evenly
+        spaced azimuths.
     distortion : tuple of float
         plumb_bob k1, k2, p1, p2, k3 of every camera.
     background_frames : int
@@ -51,8 +61,9 @@ class SyntheticRig:
     height: int = 480
     fov: float = 60.0
     distance: float = 3.0
-    camera_height: float = 1.6
-    high_camera_height: float = 4.0
+    camera_height: float = 2.5
+    high_camera_height: float = 2.5
+    distinct_lines: bool = True
     distortion: tuple = (-0.08, 0.01, 0.0, 0.0, 0.0)
     background_frames: int = 8
     noise_sigma: float = 2.0
@@ -68,7 +79,7 @@ def rig_cameras(rig: SyntheticRig, centre: np.ndarray, look_height: float = 0.9)
     target = np.array([centre[0], look_height, centre[2]])
     cams = []
     for i in range(rig.n_cameras):
-        a = 2 * np.pi * i / rig.n_cameras
+        a = np.pi * i / rig.n_cameras + (np.pi if i % 2 else 0.0) if rig.distinct_lines else 2 * np.pi * i / rig.n_cameras
         h = rig.high_camera_height if i % 2 == 0 else rig.camera_height
         c = np.array([centre[0] + rig.distance * np.cos(a), h, centre[2] + rig.distance * np.sin(a)])
         z = target - c

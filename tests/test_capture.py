@@ -552,3 +552,17 @@ def test_mutated_session_files_raise_only_typed_errors():
             assert str(exc).startswith("mutated.mcap")
             typed += 1
     assert typed > 250  # measured: 2,979 of 3,000 in a longer run; none untyped
+
+
+def test_default_rig_gives_every_camera_its_own_line_of_sight():
+    from capture.synthetic import rig_cameras
+
+    def lines(rig):
+        # Horizontal viewing directions, folded so a camera and the one facing it coincide.
+        az = [np.degrees(np.arctan2(c.center[2], c.center[0])) % 180.0 for c in rig_cameras(rig, np.zeros(3))]
+        return np.unique(np.round(az, 6))
+
+    assert len(lines(SyntheticRig())) == 8
+    np.testing.assert_allclose(np.diff(lines(SyntheticRig())), 22.5)
+    # Evenly spaced cameras stand in four facing pairs.
+    assert len(lines(SyntheticRig(distinct_lines=False))) == 4
