@@ -15,6 +15,13 @@ or the trunk in the source pose, the frames whose volume can show five limbs. A 
 Namco dance joins the three takes the issue names: its limbs stand apart more often.
 NSS also runs on the ground-truth occupancy, to tell carving errors from NSS errors.
 
+Then a survey of the seed's own regime ("limbs very distinct from each other"): every frame
+whose limbs stand apart in the first 2 s of the Bandai Namco takes of three styles, NSS on
+its ground-truth volume with the seed's 25 shells (noise branches under 3 shells) and with the
+defaults, 40 shells (under 4): the frames in which it finds the five limbs (five leaves, each
+within 12 cm of a different limb tip). The "normal" takes chose the defaults; "active" and
+"happy" are held out. "Five limbs found" in the first table is the same test.
+
     python benchmarks/capture_accuracy.py [--frames 30] [--seconds 2]
 """
 
@@ -30,7 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import print_table  # noqa: E402
-from _data import BANDAI, window  # noqa: E402
+from _data import BANDAI, SHARED, bandai_takes, window  # noqa: E402
 
 from capture import (  # noqa: E402
     SyntheticRig,
@@ -42,10 +49,11 @@ from capture import (  # noqa: E402
     render_session,
     session_silhouettes,
 )
-from capture.body import limb_tips, limbs_touching  # noqa: E402
+from capture.body import capsule_body, limb_tips, limbs_touching  # noqa: E402
 from capture.model import capture_motion, matched_joint_errors  # noqa: E402
 from capture.nss import NonlinearSphericalShells  # noqa: E402
 from capture.silhouettes import SilhouetteParams  # noqa: E402
+from capture.synthetic import capture_volume_of  # noqa: E402
 from ingest import canonical_joint_positions, load_bvh, read_session  # noqa: E402
 from ingest.samples import sample_paths  # noqa: E402
 from ingest.skeletons import BODY_JOINTS  # noqa: E402
@@ -68,6 +76,38 @@ def tip_errors(curves, tips: dict) -> np.ndarray:
         r, k = linear_sum_assignment(d)
         out.extend(d[r, k])
     return np.array(out)
+
+
+SEED_SHELLS = {"n_shells": 25, "min_branch_shells": 3}
+
+
+def five_limbs_found(curve, tips: np.ndarray, within: float = 0.12) -> bool:
+    """Five leaves, each within ``within`` metres of a different one of the five ``tips`` (5, 3)."""
+    if len(curve.leaves) != 5:
+        return False
+    d = np.linalg.norm(curve.points[curve.leaves][:, None] - tips[None], axis=-1)
+    return bool(np.all(d.min(axis=0) < within))
+
+
+def limbs_apart_survey(styles: tuple, settings: tuple = (SEED_SHELLS, {}), frames: int = 30,
+                       seconds: float = 2.0) -> list:
+    """Rows (styles, takes, frames apart, then per NSS setting: frames with the five limbs found)."""
+    cases = []
+    rows = [r for r in bandai_takes() if r["style"] in styles]
+    for row in rows:
+        motion = load_bvh(SHARED / row["path"])
+        motion = window(motion, 0, frames, min(seconds, 0.95 * motion.n_frames / motion.frame_rate))
+        body = capsule_body(motion)
+        grid = VoxelGrid.from_bounds(capture_volume_of(body), 128)
+        tips = limb_tips(motion)
+        for k in np.flatnonzero(~limbs_touching(motion, gap=2 * grid.voxel_size)):
+            cases.append((occupied_points(occupancy(body, grid, k), grid), np.stack([t[k] for t in tips.values()])))
+    out = [" + ".join(styles), len(rows), len(cases)]
+    for options in settings:
+        found = sum(five_limbs_found(NonlinearSphericalShells(**options).fit_transform(points), true)
+                    for points, true in cases)
+        out.append(f"{found} ({found / max(len(cases), 1) * 100:.0f}%)")
+    return out
 
 
 def main() -> None:
@@ -107,11 +147,12 @@ def main() -> None:
             captured, model, maps = capture_motion(curves, motion.frame_rate)
             t_mmc = time.perf_counter() - t0
             leaves = np.array([len(c.leaves) for c in curves])
+            found = np.array([five_limbs_found(c, np.stack([t[k] for t in tips.values()])) for k, c in enumerate(curves)])
             tip = tip_errors(curves, tips)
             mode = np.bincount(leaves).argmax()
             seen = np.mean([[x is not None for x in mp] for mp in maps])
-            rows.append([label, source_name, f"{(leaves == 5).mean() * 100:.0f}%",
-                         f"{(leaves[apart] == 5).mean() * 100:.0f}% of {apart.sum()}" if apart.any() else "-",
+            rows.append([label, source_name, f"{(leaves == 5).mean() * 100:.0f}%", f"{found.mean() * 100:.0f}%",
+                         f"{found[apart].mean() * 100:.0f}% of {apart.sum()}" if apart.any() else "-",
                          " ".join(f"{n}:{c}" for n, c in enumerate(np.bincount(leaves)) if c),
                          f"{np.mean(tip) * 1000:.0f}", f"{np.median(tip) * 1000:.0f}",
                          f"{(leaves == mode).mean() * 100:.0f}%", f"{seen * 100:.0f}%"])
@@ -135,7 +176,8 @@ def main() -> None:
                 failure_rows.append([label, f"{np.mean(unique):.1f}", source.shape[1], branch_joints,
                                      f"{root_gap * 1000:.0f}", f"{jitter_raw * 1000:.1f}", f"{jitter * 1000:.1f}"])
         print(f"{label}: {session.n_frames} frames, grid {grid.shape} of {grid.voxel_size * 1000:.1f} mm")
-    print_table("NSS leaves and limb tips", ["take", "volume", "5 leaves", "5 leaves, limbs apart", "leaves: frames",
+    print_table("NSS leaves and limb tips", ["take", "volume", "5 leaves", "five limbs found", "found, limbs apart",
+                                            "leaves: frames",
                                             "tip err mean (mm)",
                                             "tip err median (mm)", "frames with the mode's leaves",
                                             "model branches seen"], rows)
@@ -144,6 +186,11 @@ def main() -> None:
                  "nearest err median (mm)"], joints_rows)
     print_table("time per frame on carved volumes (ms)", ["take", "silhouettes", "carving", "NSS", "passes 1-3",
                                                           "end to end"], timing)
+    if BANDAI.exists():
+        survey = [limbs_apart_survey(("normal",)), limbs_apart_survey(("active", "happy"))]
+        print_table("the seed's regime: ground-truth volumes of frames whose limbs stand apart, five limbs found",
+                    ["styles", "takes", "frames apart", "seed: 25 shells, noise < 3", "default: 40, noise < 4"],
+                    survey)
     print_table("failure modes (carved volumes)", ["take", "derived joint positions / frame", "source joints",
                                                    "branching joints", "root to nearest source joint (mm)",
                                                    "root jitter raw (mm/frame^2)", "after low-pass"], failure_rows)

@@ -1,9 +1,12 @@
-"""A body of capsules along the bones of a motion: the synthetic subject of a capture.
+"""A body of tapered capsules along the bones of a motion: the synthetic subject of a capture.
 
 Each bone (parent joint to child joint, or joint to end site) longer than ``min_length``
-becomes a capsule whose radius comes from the child's canonical name (thigh, shank, upper
+becomes a capsule whose radii come from the child's canonical name (thigh, shank, upper
 arm, ...), so CMU, Bandai Namco and IClone takes get the same build; joints without a
-canonical name (a non-human skeleton) get ``default_radius``.
+canonical name (a non-human skeleton) get ``default_radius``. Limbs taper as an adult's do
+(thigh 55 cm round at the top, 38 cm above the knee): a capsule is a round cone, a sphere
+of one radius at its start, one of another at its end and the cone tangent to both between
+them (approximated by the truncated cone of the two radii, exact for equal radii).
 """
 
 from __future__ import annotations
@@ -15,14 +18,17 @@ import numpy as np
 from ingest import Motion
 from ingest.skeletons import family_of
 
-# Radius (m) of the capsule ending at a joint with this canonical name: an adult's limb
-# circumferences over 2 pi (thigh 55 cm, calf 37 cm, upper arm 32 cm, forearm 26 cm); the
-# trunk as a round 90 cm.
+# Radius (m) at the start of the capsule ending at a joint with this canonical name: an
+# adult's circumferences over 2 pi (thigh 55 cm, calf 37 cm, upper arm 32 cm, forearm 26 cm);
+# the trunk as a round 90 cm.
 RADII = {
     "spine": 0.14, "chest": 0.14, "chest2": 0.14, "neck": 0.06, "head": 0.06,
     "collar": 0.06, "shoulder": 0.06, "elbow": 0.051, "wrist": 0.042, "hand": 0.035,
-    "hip": 0.1, "knee": 0.087, "ankle": 0.059, "toe": 0.04,
+    "hip": 0.1, "knee": 0.087, "ankle": 0.057, "toe": 0.04,
 }
+# ...and at its end, where the limb tapers: above the knee 38 cm, the ankle 22 cm, the elbow
+# 26 cm, the wrist 17 cm. A capsule not named here keeps one radius.
+END_RADII = {"knee": 0.06, "ankle": 0.035, "elbow": 0.041, "wrist": 0.027}
 HEAD_RADIUS = 0.095
 # Where a limb ends at a joint with no bone or end site beyond it (Bandai Namco's end sites
 # have zero length): the extremity continues the last bone this far (m).
@@ -40,13 +46,20 @@ class CapsuleBody:
     starts, ends : ndarray (F, S, 3)
         Segment end points per frame, metres.
     radii : ndarray (S,)
-        Metres.
+        Radius at the start, metres.
+    end_radii : ndarray (S,)
+        Radius at the end, metres (default: ``radii``).
     """
 
     names: list
     starts: np.ndarray
     ends: np.ndarray
     radii: np.ndarray
+    end_radii: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.radii = np.asarray(self.radii, dtype=float)
+        self.end_radii = self.radii.copy() if self.end_radii is None else np.asarray(self.end_radii, dtype=float)
 
     @property
     def n_frames(self) -> int:
@@ -59,10 +72,12 @@ class CapsuleBody:
 
 def occupancy(body: CapsuleBody, grid, frame: int) -> np.ndarray:
     """Ground-truth occupancy (X, Y, Z) bool of ``frame`` on a :class:`~capture.carving.VoxelGrid`:
-    voxel centres inside a capsule. Each capsule only visits the voxels of its bounding box."""
+    voxel centres inside a capsule (its truncated cone or either end's sphere, the union the
+    renderer ray-casts). Each capsule only visits the voxels of its bounding box."""
     origin, size, shape = np.asarray(grid.origin), grid.voxel_size, np.asarray(grid.shape)
     occ = np.zeros(tuple(shape), dtype=bool)
-    for a, b, r in zip(body.starts[frame], body.ends[frame], body.radii, strict=True):
+    for a, b, r0, r1 in zip(body.starts[frame], body.ends[frame], body.radii, body.end_radii, strict=True):
+        r = max(r0, r1)
         lo = np.clip(np.floor((np.minimum(a, b) - r - origin) / size - 0.5).astype(int), 0, shape)
         hi = np.clip(np.ceil((np.maximum(a, b) + r - origin) / size + 0.5).astype(int), 0, shape)
         if np.any(hi <= lo):
@@ -70,9 +85,11 @@ def occupancy(body: CapsuleBody, grid, frame: int) -> np.ndarray:
         axes = [origin[i] + (np.arange(lo[i], hi[i]) + 0.5) * size for i in range(3)]
         p = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
         ab = b - a
-        t = np.clip(((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-        d2 = np.sum((p - (a + t[..., None] * ab)) ** 2, axis=-1)
-        occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] |= d2 <= r * r
+        t = ((p - a) @ ab) / max(float(ab @ ab), 1e-12)
+        axial = p - (a + t[..., None] * ab)
+        cone = (t >= 0) & (t <= 1) & (np.sum(axial ** 2, axis=-1) <= (r0 + (r1 - r0) * np.clip(t, 0, 1)) ** 2)
+        inside = cone | (np.sum((p - a) ** 2, axis=-1) <= r0 * r0) | (np.sum((p - b) ** 2, axis=-1) <= r1 * r1)
+        occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] |= inside
     return occ
 
 
@@ -85,17 +102,20 @@ def capsule_body(motion: Motion, default_radius: float = 0.05, min_length: float
     if motion.metadata.get("canonical_names"):
         canon = {n: n for n in sk.names}
 
-    def radius(joint: str) -> float:
+    def radius(joint: str) -> tuple[float, float]:
         # A joint without a canonical name in a known skeleton (a finger, a twist bone) is as
-        # thick as its nearest named ancestor; in an unknown skeleton, default_radius.
+        # thick as its nearest named ancestor ends; in an unknown skeleton, default_radius.
         j = sk.index(joint)
         while j >= 0 and sk.names[j] not in canon:
             j = sk.parents[j] if canon else -1
         if j < 0:
-            return default_radius
-        return RADII.get(canon[sk.names[j]].removeprefix("left_").removeprefix("right_"), default_radius)
+            return default_radius, default_radius
+        part = canon[sk.names[j]].removeprefix("left_").removeprefix("right_")
+        start = RADII.get(part, default_radius)
+        end = END_RADII.get(part, start)
+        return (start, end) if sk.names[j] == joint else (end, end)
 
-    names, starts, ends, radii = [], [], [], []
+    names, starts, ends, radii, end_radii = [], [], [], [], []
     lengths = np.linalg.norm(sk.offsets, axis=1)
     # A joint whose position channels move it hangs from its parent by a translation, not a
     # bone (Bandai Namco's Hips under a joint_Root on the floor): no capsule between them.
@@ -106,7 +126,9 @@ def capsule_body(motion: Motion, default_radius: float = 0.05, min_length: float
         names.append(sk.names[j])
         starts.append(pos[:, p])
         ends.append(pos[:, j])
-        radii.append(radius(sk.names[j]))
+        r0, r1 = radius(sk.names[j])
+        radii.append(r0)
+        end_radii.append(r1)
     if sk.end_sites:
         ends_pos = motion.end_site_positions()
         for e, site in enumerate(sk.end_sites):
@@ -116,13 +138,12 @@ def capsule_body(motion: Motion, default_radius: float = 0.05, min_length: float
             kind = canon.get(parent, "")
             names.append(f"{parent}_end")
             starts.append(pos[:, site.parent])
-            if kind == "head":  # a head is a ball, not a stick
-                ends.append(ends_pos[:, e])
-                radii.append(HEAD_RADIUS)
-                continue
             ends.append(ends_pos[:, e])
-            radii.append(RADII["hand"] if kind.endswith("wrist") else RADII["toe"] if kind.endswith(("ankle", "toe"))
-                         else radius(parent))
+            # A head is a ball, not a stick.
+            r = (HEAD_RADIUS if kind == "head" else RADII["hand"] if kind.endswith("wrist")
+                 else RADII["toe"] if kind.endswith(("ankle", "toe")) else radius(parent)[1])
+            radii.append(r)
+            end_radii.append(r)
     for j, name in enumerate(sk.names):
         part = canon.get(name, "").removeprefix("left_").removeprefix("right_")
         if part not in EXTREMITIES or sk.parents[j] < 0:
@@ -136,10 +157,12 @@ def capsule_body(motion: Motion, default_radius: float = 0.05, min_length: float
         names.append(f"{name}_end")
         starts.append(pos[:, j])
         ends.append(pos[:, j] + EXTREMITIES[part] * direction)
-        radii.append(HEAD_RADIUS if part == "head" else RADII["hand"] if part == "wrist" else RADII["toe"])
+        r = HEAD_RADIUS if part == "head" else RADII["hand"] if part == "wrist" else RADII["toe"]
+        radii.append(r)
+        end_radii.append(r)
     if not names:
         raise ValueError("the skeleton has no bone longer than min_length")
-    return CapsuleBody(names, np.stack(starts, axis=1), np.stack(ends, axis=1), np.asarray(radii))
+    return CapsuleBody(names, np.stack(starts, axis=1), np.stack(ends, axis=1), np.asarray(radii), np.asarray(end_radii))
 
 
 EXTREMITY_JOINTS = ("head", "left_wrist", "right_wrist", "left_ankle", "right_ankle")
@@ -204,6 +227,7 @@ def limbs_touching(motion: Motion, gap: float = 0.02) -> np.ndarray:
     trunk = [i for i in range(len(body.names)) if i not in member]
     t = np.linspace(0.0, 1.0, 12)
     samples = body.starts[:, :, None] + t[None, None, :, None] * (body.ends - body.starts)[:, :, None]  # (F, S, 12, 3)
+    radius = body.radii[:, None] + t[None] * (body.end_radii - body.radii)[:, None]  # (S, 12)
     touching = np.zeros(body.n_frames, dtype=bool)
     names = list(groups)
     for a_i, a in enumerate(names):
@@ -216,6 +240,6 @@ def limbs_touching(motion: Motion, gap: float = 0.02) -> np.ndarray:
                 # shares an end point with the limb's first capsule.
                 if j in trunk and np.min(np.linalg.norm(body.starts[:, i] - body.ends[:, j], axis=1)) < 1e-6:
                     continue
-                d = np.linalg.norm(samples[:, i, :, None] - samples[:, j, None], axis=-1).min(axis=(1, 2))
-                touching |= d - body.radii[i] - body.radii[j] < gap
+                d = np.linalg.norm(samples[:, i, :, None] - samples[:, j, None], axis=-1)
+                touching |= (d - radius[i][:, None] - radius[j][None]).min(axis=(1, 2)) < gap
     return touching

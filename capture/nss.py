@@ -5,7 +5,10 @@
    kept (islands of noise voxels would become false limbs). Isomap (derive.isomap, 3
    dimensions, Landmark MDS by default) maps them to the pose-invariant intrinsic space: a
    "Da Vinci" posture, limbs stretched away from the origin.
-2. Concentric shells about the intrinsic mean (``n_shells``, seed default 25) partition the
+2. Concentric shells about the intrinsic mean (``n_shells``: 40; the seed's 25 were for 50 mm
+   voxels, and on 16 mm voxels thinner shells keep limbs that pass near each other apart:
+   five limbs found in 37 of 38 limbs-apart frames of 20 Bandai Namco takes against 31, and
+   in 50 of 55 of 22 held-out takes against 44, benchmarks/capture_accuracy.py) partition the
    points; sweep-and-prune (derive.grouping) clusters each shell with the separation tied to
    the shell width (a limb's cross-section shrinks about 10x in the intrinsic space, so a
    separation tied to the point spacing shatters the shells).
@@ -204,8 +207,8 @@ class NonlinearSphericalShells:
     residual_variance_ : float
     """
 
-    def __init__(self, neighborhood: str = "voxel", n_neighbors: int = 12, n_shells: int = 25,
-                 landmarks: int | str | None = 150, separation: float = 2.0, min_branch_shells: int = 3,
+    def __init__(self, neighborhood: str = "voxel", n_neighbors: int = 12, n_shells: int = 40,
+                 landmarks: int | str | None = 150, separation: float = 2.0, min_branch_shells: int = 4,
                  max_points: int = 4000, random_state: int = 0):
         self.neighborhood = neighborhood
         self.n_neighbors = n_neighbors

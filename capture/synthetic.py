@@ -158,10 +158,14 @@ class BodyRenderer:
 
         scene = o3d.t.geometry.RaycastingScene()
         (sv, st), (cv, ct) = self.sphere, self.cylinder
-        for a, b, r in zip(self.body.starts[frame], self.body.ends[frame], self.body.radii, strict=True):
+        # The cylinder's rim at z = -0.5 takes the start radius, at z = +0.5 the end radius.
+        taper = cv[:, 2] > 0
+        for a, b, r0, r1 in zip(self.body.starts[frame], self.body.ends[frame], self.body.radii, self.body.end_radii,
+                                strict=True):
             rot = _frame_to(a, b)
             length = float(np.linalg.norm(b - a))
-            verts = np.concatenate([sv * r + a, sv * r + b, ((cv * [r, r, length]) @ rot.T) + (a + b) / 2])
+            scale = np.where(taper, r1, r0)[:, None] * [1.0, 1.0, 0.0] + [0.0, 0.0, length]
+            verts = np.concatenate([sv * r0 + a, sv * r1 + b, ((cv * scale) @ rot.T) + (a + b) / 2])
             tris = np.concatenate([st, st + len(sv), ct + 2 * len(sv)])
             scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(tris.astype(np.uint32)))
         return scene
@@ -205,7 +209,7 @@ class SyntheticSession:
 
 def capture_volume_of(body: CapsuleBody, margin: float = 0.15) -> np.ndarray:
     """A box (2, 3) around every capsule over the take, standing on its lowest point."""
-    r = body.radii.max()
+    r = max(body.radii.max(), body.end_radii.max())
     pts = np.concatenate([body.starts, body.ends], axis=1).reshape(-1, 3)
     lo, hi = pts.min(axis=0) - r - margin, pts.max(axis=0) + r + margin
     return np.stack([lo, hi])

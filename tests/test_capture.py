@@ -566,3 +566,23 @@ def test_default_rig_gives_every_camera_its_own_line_of_sight():
     np.testing.assert_allclose(np.diff(lines(SyntheticRig())), 22.5)
     # Evenly spaced cameras stand in four facing pairs.
     assert len(lines(SyntheticRig(distinct_lines=False))) == 4
+
+
+def test_capsules_taper_like_limbs_and_occupancy_follows_the_cone():
+    from capture.body import CapsuleBody, capsule_body
+
+    body = capsule_body(_walk())
+    thigh = body.names.index("LeftKnee")  # the capsule from the hip to the knee
+    assert body.radii[thigh] > body.end_radii[thigh] > 0.05
+    cone = CapsuleBody(["cone"], np.array([[[0.0, 0.0, 0.0]]]), np.array([[[1.0, 0.0, 0.0]]]), np.array([0.2]),
+                       np.array([0.05]))
+    grid = VoxelGrid(origin=(-0.305, -0.305, -0.005), voxel_size=0.01, shape=(140, 61, 1))
+    occ = occupancy(cone, grid, 0)
+
+    def inside(x, y):
+        i, j = np.floor((np.array([x, y]) - np.array(grid.origin[:2])) / grid.voxel_size).astype(int)
+        return bool(occ[i, j, 0])
+
+    assert inside(0.5, 0.12) and not inside(0.5, 0.14)   # radius 0.125 half way
+    assert not inside(0.9, 0.08)                          # 0.065 near the thin end
+    assert inside(-0.19, 0.0) and inside(1.04, 0.0) and not inside(1.07, 0.0)  # the two end spheres

@@ -198,7 +198,7 @@ def test_a_limb_missing_from_some_frames_is_interpolated_there():
     for t in hidden:  # the waving arm gone from these frames, as if it touched the trunk
         keep = [i for i in range(len(bodies[t].names)) if i not in (7, 8)]
         bodies[t] = CapsuleBody([bodies[t].names[i] for i in keep], bodies[t].starts[:, keep],
-                                bodies[t].ends[:, keep], bodies[t].radii[keep])
+                                bodies[t].ends[:, keep], bodies[t].radii[keep], bodies[t].end_radii[keep])
     curves = [NonlinearSphericalShells().fit_transform(_points(b)) for b in bodies]
     assert [len(curves[t].leaves) for t in hidden] == [4, 4]
     motion, model, maps = capture_motion(curves, frame_rate=15.0, cutoff=0.0)
@@ -207,6 +207,12 @@ def test_a_limb_missing_from_some_frames_is_interpolated_there():
     tips = motion.end_site_positions()
     hand = int(np.argmax(tips[0, :, 0]))  # the waving hand is the one farthest along +x
     before, after = tips[4, hand], tips[7, hand]
-    for t in hidden:  # on the segment between the poses on either side
-        f = (t - 4) / 3
-        assert np.linalg.norm(tips[t, hand] - (before + f * (after - before))) < 0.05
+    sweep = after - before
+    progress = [float((tips[t, hand] - before) @ sweep / (sweep @ sweep)) for t in hidden]
+    # The joints move on straight lines (about the root) from the pose before to the pose
+    # after; the tip, placed by the model's fixed link lengths, follows them in step, bowing
+    # a little off the chord where the limb has several links (measured: 2-7 cm of a 70 cm sweep).
+    assert 0.15 < progress[0] < progress[1] < 0.85, progress
+    for t, f in zip(hidden, progress, strict=True):
+        assert abs(f - (t - 4) / 3) < 0.12, progress
+        assert np.linalg.norm(tips[t, hand] - (before + f * sweep)) < 0.12 * np.linalg.norm(sweep)

@@ -6,11 +6,13 @@ Each stage is one registered function (see :mod:`workflows.registry`). Later cap
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 
 import numpy as np
 import pyarrow as pa
 
+from capture.nss import NonlinearSphericalShells
 from capture.silhouettes import SilhouetteParams
 from capture.synthetic import SyntheticRig
 from derive.vocabulary import VocabularyParams
@@ -1142,6 +1144,10 @@ def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: Stage
                                                         "voxel_size": grid.voxel_size, "ground_truth": True})}
 
 
+# The library's defaults, so the stage and NonlinearSphericalShells cannot drift apart.
+_NSS = {k: v.default for k, v in inspect.signature(NonlinearSphericalShells).parameters.items()}
+
+
 @dataclass
 class SkeletonCurveParams:
     """Options of ``skeleton_curves``; see ``capture.nss.NonlinearSphericalShells``.
@@ -1152,13 +1158,13 @@ class SkeletonCurveParams:
         The frame the picture shows; -1: the middle one.
     """
 
-    neighborhood: str = "voxel"
-    n_neighbors: int = 12
-    n_shells: int = 25
-    landmarks: int = 150
-    separation: float = 2.0
-    min_branch_shells: int = 3
-    max_points: int = 4000
+    neighborhood: str = _NSS["neighborhood"]
+    n_neighbors: int = _NSS["n_neighbors"]
+    n_shells: int = _NSS["n_shells"]
+    landmarks: int = _NSS["landmarks"]
+    separation: float = _NSS["separation"]
+    min_branch_shells: int = _NSS["min_branch_shells"]
+    max_points: int = _NSS["max_points"]
     picture_frame: int = -1
 
 
