@@ -17,10 +17,10 @@ NSS also runs on the ground-truth occupancy, to tell carving errors from NSS err
 
 Then a survey of the seed's own regime ("limbs very distinct from each other"): every frame
 whose limbs stand apart in the first 2 s of the Bandai Namco takes of three styles, NSS on
-its ground-truth volume with the seed's 25 shells (noise branches under 3 shells) and with the
-defaults, 40 shells (under 4): the frames in which it finds the five limbs (five leaves, each
-within 12 cm of a different limb tip). The "normal" takes chose the defaults; "active" and
-"happy" are held out. "Five limbs found" in the first table is the same test.
+its ground-truth volume with the defaults (the seed's 25 shells, noise branches under 3
+shells) and with 40 shells (under 4): the frames in which it finds the five limbs (five
+leaves, each within 12 cm of a different limb tip). The "normal" takes chose the 40 / 4;
+"active" and "happy" are held out. "Five limbs found" in the first table is the same test.
 
     python benchmarks/capture_accuracy.py [--frames 30] [--seconds 2]
 """
@@ -78,7 +78,7 @@ def tip_errors(curves, tips: dict) -> np.ndarray:
     return np.array(out)
 
 
-SEED_SHELLS = {"n_shells": 25, "min_branch_shells": 3}
+THIN_SHELLS = {"n_shells": 40, "min_branch_shells": 4}
 
 
 def five_limbs_found(curve, tips: np.ndarray, within: float = 0.12) -> bool:
@@ -89,7 +89,7 @@ def five_limbs_found(curve, tips: np.ndarray, within: float = 0.12) -> bool:
     return bool(np.all(d.min(axis=0) < within))
 
 
-def limbs_apart_survey(styles: tuple, settings: tuple = (SEED_SHELLS, {}), frames: int = 30,
+def limbs_apart_survey(styles: tuple, settings: tuple = ({}, THIN_SHELLS), frames: int = 30,
                        seconds: float = 2.0) -> list:
     """Rows (styles, takes, frames apart, then per NSS setting: frames with the five limbs found)."""
     cases = []
@@ -189,7 +189,7 @@ def main() -> None:
     if BANDAI.exists():
         survey = [limbs_apart_survey(("normal",)), limbs_apart_survey(("active", "happy"))]
         print_table("the seed's regime: ground-truth volumes of frames whose limbs stand apart, five limbs found",
-                    ["styles", "takes", "frames apart", "seed: 25 shells, noise < 3", "default: 40, noise < 4"],
+                    ["styles", "takes", "frames apart", "default: 25 shells, noise < 3", "40 shells, noise < 4"],
                     survey)
     print_table("failure modes (carved volumes)", ["take", "derived joint positions / frame", "source joints",
                                                    "branching joints", "root to nearest source joint (mm)",

@@ -5,10 +5,7 @@
    kept (islands of noise voxels would become false limbs). Isomap (derive.isomap, 3
    dimensions, Landmark MDS by default) maps them to the pose-invariant intrinsic space: a
    "Da Vinci" posture, limbs stretched away from the origin.
-2. Concentric shells about the intrinsic mean (``n_shells``: 40; the seed's 25 were for 50 mm
-   voxels, and on 16 mm voxels thinner shells keep limbs that pass near each other apart:
-   five limbs found in 37 of 38 limbs-apart frames of 20 Bandai Namco takes against 31, and
-   in 50 of 55 of 22 held-out takes against 44, benchmarks/capture_accuracy.py) partition the
+2. Concentric shells about the intrinsic mean (``n_shells``, seed default 25) partition the
    points; sweep-and-prune (derive.grouping) clusters each shell with the separation tied to
    the shell width (a limb's cross-section shrinks about 10x in the intrinsic space, so a
    separation tied to the point spacing shatters the shells).
@@ -186,6 +183,10 @@ class NonlinearSphericalShells:
     n_neighbors : int
         k of the k-NN graph.
     n_shells : int
+        Thinner shells (40, with ``min_branch_shells`` 4) keep limbs that pass near each other
+        apart more often: five limbs in 37 of 38 limbs-apart frames of real takes against the
+        defaults' 31 (49 of 55 against 44 held out), but on carved volumes of touching limbs
+        they also keep more of the hull's bumps as limbs (benchmarks/capture_accuracy.py).
     landmarks : int, "auto" or None
         Landmark MDS with this many MaxMin landmarks; None: exact Isomap.
     separation : float
@@ -207,8 +208,8 @@ class NonlinearSphericalShells:
     residual_variance_ : float
     """
 
-    def __init__(self, neighborhood: str = "voxel", n_neighbors: int = 12, n_shells: int = 40,
-                 landmarks: int | str | None = 150, separation: float = 2.0, min_branch_shells: int = 4,
+    def __init__(self, neighborhood: str = "voxel", n_neighbors: int = 12, n_shells: int = 25,
+                 landmarks: int | str | None = 150, separation: float = 2.0, min_branch_shells: int = 3,
                  max_points: int = 4000, random_state: int = 0):
         self.neighborhood = neighborhood
         self.n_neighbors = n_neighbors

@@ -8,9 +8,9 @@ azimuth ``i * 180 / n`` and every other one from the far side (8 cameras at 0, 4
 202.5, 247.5, 292.5 and 337.5 degrees). They stand at ``camera_height`` (every other one at
 ``high_camera_height``), looking at the middle of the subject's path, with mild lens distortion
 (plumb_bob). With perfect silhouettes the 8-camera visual hull of three real takes (a Bandai
-Namco gesture and kick, a CMU walk) covers the body at IoU 0.886 / 0.906 / 0.873 with this rig,
-against 0.877 / 0.910 / 0.852 for evenly spaced cameras at 4.0 and 1.6 m; no rig of 36 measured
-(distances 2.5-4 m, heights 1.5-4 m, even or distinct lines) passes 0.874 on the walk
+Namco gesture and kick, a CMU walk) covers the body at IoU 0.890 / 0.910 / 0.877 with this rig,
+against 0.879 / 0.912 / 0.854 for evenly spaced cameras at 4.0 and 1.6 m; no rig of 38 measured
+(distances 2.5-4 m, heights 1.5-4 m, even or distinct lines) passes 0.878 on the walk
 (benchmarks/visual_hull_rigs.py). Each image is the
 capsule body ray-cast with open3d's ``RaycastingScene`` (a colour per body part, Lambert
 shading toward the camera) over a per-camera textured background, plus Gaussian sensor noise.
