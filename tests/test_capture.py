@@ -377,10 +377,15 @@ def test_synthetic_session_stage_keeps_ground_truth(tmp_path):
     run_pdbv("ingest", next(p for p in sample_paths() if p.stem == "131_01"), "-d", "walk", "--workers", "1",
              catalog=catalog)
     out = run_pdbv("capture", "synth", "walk/131_01.motion", "--cameras", "4", "--size", "120x90", "--frames", "3",
-                   "--step", "10", "-o", tmp_path / "s.mcap", "--workers", "1", catalog=catalog)
+                   "--step", "10", "--distance", "4", "--height", "1.8", "-o", tmp_path / "s.mcap", "--workers", "1",
+                   catalog=catalog)
     assert "4 cameras, 3 frames" in out
     session = read_session((tmp_path / "s.mcap").read_bytes(), "s.mcap")
     assert session.n_frames == 3 and list(session.cameras) == ["cam0", "cam1", "cam2", "cam3"]
+    centres = np.array([c.center for c in session.cameras.values()])
+    middle = session.capture_volume.mean(axis=0)
+    np.testing.assert_allclose(centres[:, 1], 1.8)
+    np.testing.assert_allclose(np.hypot(*(centres[:, [0, 2]] - middle[[0, 2]]).T), 4.0, atol=1e-3)
     with Catalog(catalog) as cat:
         joints = cat.read_table("walk/131_01.synth.truth_joints").to_pandas()
         assert set(joints["frame"]) == {0, 1, 2} and {"left_wrist", "right_ankle"} <= set(joints["joint"])
@@ -586,3 +591,11 @@ def test_capsules_taper_like_limbs_and_occupancy_follows_the_cone():
     assert inside(0.5, 0.12) and not inside(0.5, 0.14)   # radius 0.125 half way
     assert not inside(0.9, 0.08)                          # 0.065 near the thin end
     assert inside(-0.19, 0.0) and inside(1.04, 0.0) and not inside(1.07, 0.0)  # the two end spheres
+
+
+def test_capture_synth_help_states_the_rigs_own_defaults():
+    from workflows.cli import capture_synth
+
+    shown = {p.name: getattr(p, "show_default", None) for p in capture_synth.params}
+    assert float(shown["distance"]) == SyntheticRig.distance
+    assert float(shown["camera_height"]) == SyntheticRig.camera_height == SyntheticRig.high_camera_height

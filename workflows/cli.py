@@ -1049,19 +1049,27 @@ def capture_pack(cameras, backgrounds, frame_rate, subject, rig, image_format, o
 @click.option("--step", type=click.IntRange(1), default=1, show_default=True, help="Take every STEP-th frame.")
 @click.option("--format", "image_format", type=click.Choice(["jpeg", "png", "raw"]), default="jpeg", show_default=True)
 @click.option("--no-distortion", is_flag=True, help="Ideal pinhole lenses (default: mild barrel distortion).")
+# The rig's own defaults apply when these are not given (the CLI does not import capture).
+@click.option("--distance", type=click.FloatRange(0.5, 20.0), show_default="3.0",
+              help="Metres from the subject's centre to every camera.")
+@click.option("--height", "camera_height", type=click.FloatRange(0.0, 20.0), show_default="2.5",
+              help="Metres above the floor of every camera.")
+@click.option("--even-spacing", is_flag=True,
+              help="Cameras every 360/N degrees (facing each other in pairs) instead of on N distinct lines of sight.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Also write the session MCAP here.")
 @click.option("--scheduler", metavar="ADDRESS")
 @click.option("--workers", type=click.IntRange(1))
 @pass_ctx
-def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image_format, no_distortion, seed, output,
-                  scheduler, workers):
+def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image_format, no_distortion, distance,
+                  camera_height, even_spacing, seed, output, scheduler, workers):
     """Film motion REF (dataset/name) with a synthetic rig into a capture session.
 
-    A body of capsules along the bones is ray-cast (open3d) into calibrated cameras around
-    the subject over a textured backdrop with sensor noise. Stored in REF's dataset, with
-    lineage: the session (capture-session MCAP), its calibration, and the ground truth
-    (joint positions per frame, occupancy on the default carving grid).
+    A body of tapered capsules along the bones (adult limb girths) is ray-cast (open3d)
+    into calibrated cameras around the subject, each on its own line of sight, over a
+    textured backdrop with sensor noise. Stored in REF's dataset, with lineage: the session
+    (capture-session MCAP), its calibration, and the ground truth (joint positions per
+    frame, occupancy on the default carving grid).
 
     \b
     Examples:
@@ -1077,7 +1085,11 @@ def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image
     if art.kind != "motion":
         raise CatalogError(f"{art.ref} is a {art.kind}, not a motion")
     params = {"n_cameras": n_cameras, "width": width, "height": height, "start": start, "frames": frames, "step": step,
-              "image_format": image_format, "seed": seed}
+              "image_format": image_format, "seed": seed, "distinct_lines": not even_spacing}
+    if distance is not None:
+        params["distance"] = distance
+    if camera_height is not None:
+        params["camera_height"] = params["high_camera_height"] = camera_height
     if no_distortion:
         params["distortion"] = [0.0] * 5
     doc = {"name": "capture-synth", "stages": {"synth": {
