@@ -33,19 +33,6 @@ from ingest import load_bvh  # noqa: E402
 from ingest.samples import sample_paths  # noqa: E402
 
 
-def perfect_masks(renderer: BodyRenderer, frame: int) -> dict[str, np.ndarray]:
-    """Each camera's exact silhouette of ``frame``: the pixels whose ray hits a capsule."""
-    import open3d as o3d
-
-    scene = renderer._scene(frame)
-    out = {}
-    for cam, rays in zip(renderer.cameras, renderer.rays, strict=True):
-        origin = np.broadcast_to(cam.center.astype(np.float32), rays.shape)
-        hits = scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(np.concatenate([origin, rays], axis=1))))
-        out[cam.name] = (hits["geometry_ids"].numpy() != scene.INVALID_ID).reshape(cam.height, cam.width)
-    return out
-
-
 def rigs(quick: bool) -> dict[str, SyntheticRig]:
     base = SyntheticRig(distortion=(0.0,) * 5)
     out = {"default (distinct lines, 3 m, 2.5 m)": base,
@@ -87,7 +74,7 @@ def main() -> None:
             cameras = rig_cameras(rig, centre, look_height=float(np.clip(centre[1], 0.5, 1.2)))
             renderer = BodyRenderer(body, cameras, rig)
             table = build_lookup_table(grid, cameras)
-            ious[name][label] = float(np.mean([occupancy_iou(carve(perfect_masks(renderer, k), table, len(cameras)),
+            ious[name][label] = float(np.mean([occupancy_iou(carve(renderer.masks(k), table, len(cameras)),
                                                              truth[k]) for k in range(motion.n_frames)]))
         print(f"{label}: {len(candidates)} rigs", flush=True)
     order = sorted(candidates, key=lambda n: -min(ious[n].values()))

@@ -170,23 +170,34 @@ class BodyRenderer:
             scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(tris.astype(np.uint32)))
         return scene
 
-    def render(self, frame: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """Every camera's image of ``frame`` (H, W, 3) uint8 RGB."""
+    def _hits(self, frame: int) -> Iterator[tuple[Camera, np.ndarray, np.ndarray, np.ndarray]]:
+        """Per camera: its ray directions, the capsule each pixel's ray hits (-1: none) and
+        the surface normal there, pixels in row-major order."""
         import open3d as o3d
 
         scene = self._scene(frame)
-        out = {}
-        for cam, rays, tex in zip(self.cameras, self.rays, self.textures, strict=True):
+        for cam, rays in zip(self.cameras, self.rays, strict=True):
             origin = np.broadcast_to(cam.center.astype(np.float32), rays.shape)
             hits = scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(np.concatenate([origin, rays], axis=1))))
             geom = hits["geometry_ids"].numpy().astype(np.int64)
-            hit = geom != scene.INVALID_ID
-            normals = hits["primitive_normals"].numpy()
+            geom[geom == scene.INVALID_ID] = -1
+            yield cam, rays, geom, hits["primitive_normals"].numpy()
+
+    def render(self, frame: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Every camera's image of ``frame`` (H, W, 3) uint8 RGB."""
+        out = {}
+        for (cam, rays, geom, normals), tex in zip(self._hits(frame), self.textures, strict=True):
+            hit = geom >= 0
             shade = 0.35 + 0.65 * np.abs(np.sum(normals * rays, axis=1))
             img = tex.reshape(-1, 3).astype(np.float64)
             img[hit] = self.colors[geom[hit]] * shade[hit, None]
             out[cam.name] = self._noisy(img.reshape(cam.height, cam.width, 3), rng)
         return out
+
+    def masks(self, frame: int) -> dict[str, np.ndarray]:
+        """Every camera's exact silhouette of ``frame`` (H, W) bool: the pixels whose ray hits
+        the body (no noise, no background subtraction)."""
+        return {cam.name: (geom >= 0).reshape(cam.height, cam.width) for cam, _, geom, _ in self._hits(frame)}
 
     def background(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         return {c.name: self._noisy(t.astype(np.float64), rng) for c, t in zip(self.cameras, self.textures, strict=True)}

@@ -221,18 +221,9 @@ def test_opencv_calibration_without_a_camera_matrix_is_named(tmp_path):
 
 def _true_masks(synthetic, session, frame, rig=SMALL_RIG):
     """The body's pixels in every camera, ray-cast again without noise or background."""
-    import open3d as o3d
-
     from capture.synthetic import BodyRenderer
 
-    r = BodyRenderer(synthetic.body, list(session.cameras.values()), rig)
-    scene = r._scene(frame)
-    out = {}
-    for cam, rays in zip(r.cameras, r.rays, strict=True):
-        origin = np.broadcast_to(cam.center.astype(np.float32), rays.shape)
-        hits = scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(np.concatenate([origin, rays], axis=1))))
-        out[cam.name] = (hits["geometry_ids"].numpy() != scene.INVALID_ID).reshape(cam.height, cam.width)
-    return out
+    return BodyRenderer(synthetic.body, list(session.cameras.values()), rig).masks(frame)
 
 
 @pytest.mark.parametrize("method", ["statistical", "mog2"])
