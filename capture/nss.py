@@ -8,7 +8,10 @@
 2. Concentric shells about the intrinsic mean (``n_shells``, seed default 25) partition the
    points; sweep-and-prune (derive.grouping) clusters each shell with the separation tied to
    the shell width (a limb's cross-section shrinks about 10x in the intrinsic space, so a
-   separation tied to the point spacing shatters the shells).
+   separation tied to the point spacing shatters the shells). A departure from the seed: a
+   cluster whose points the volume's graph does not join inside the shell is split (a fist
+   passing beside the other arm is near it in the intrinsic space as well, one empty voxel
+   away in the volume).
 3. Each cluster is a principal-curve point; a cluster is linked to the cluster of the next
    inner shell it shares the most graph edges with (the nearest one when it shares none),
    which makes a tree: the root at the centre, branching nodes, leaves at the extremities.
@@ -184,8 +187,8 @@ class NonlinearSphericalShells:
         k of the k-NN graph.
     n_shells : int
         Thinner shells (40, with ``min_branch_shells`` 4) keep limbs that pass near each other
-        apart more often: five limbs in 37 of 38 limbs-apart frames of real takes against the
-        defaults' 31 (49 of 55 against 44 held out), but on carved volumes of touching limbs
+        apart a little more often (five limbs in 50 of 55 limbs-apart frames of real takes
+        against the defaults' 49; 38 of 38 both), but on carved volumes of touching limbs
         they also keep more of the hull's bumps as limbs (benchmarks/capture_accuracy.py).
     landmarks : int, "auto" or None
         Landmark MDS with this many MaxMin landmarks; None: exact Isomap.
@@ -195,6 +198,11 @@ class NonlinearSphericalShells:
         Shorter branches to a leaf are noise.
     max_points : int
         The volume is thinned to at most this many points first.
+    split_disconnected : bool
+        Also split a shell's sweep-and-prune cluster where the volume's graph does not join
+        its points inside the shell (pieces of fewer than 4 points stay): a hand hanging
+        beside a thigh is near it in the intrinsic space too, but not joined to it in the
+        shell. The seed clusters by intrinsic proximity alone (``False``).
     random_state : int
 
     Attributes
@@ -210,7 +218,7 @@ class NonlinearSphericalShells:
 
     def __init__(self, neighborhood: str = "voxel", n_neighbors: int = 12, n_shells: int = 25,
                  landmarks: int | str | None = 150, separation: float = 2.0, min_branch_shells: int = 3,
-                 max_points: int = 4000, random_state: int = 0):
+                 max_points: int = 4000, split_disconnected: bool = True, random_state: int = 0):
         self.neighborhood = neighborhood
         self.n_neighbors = n_neighbors
         self.n_shells = n_shells
@@ -218,6 +226,7 @@ class NonlinearSphericalShells:
         self.separation = separation
         self.min_branch_shells = min_branch_shells
         self.max_points = max_points
+        self.split_disconnected = split_disconnected
         self.random_state = random_state
 
     def fit(self, points: np.ndarray) -> NonlinearSphericalShells:
@@ -270,6 +279,8 @@ class NonlinearSphericalShells:
             if not idx.size:
                 continue
             labels = sweep_and_prune(Y[idx], self.separation * width) if len(idx) > 1 else np.zeros(1, int)
+            if self.split_disconnected and len(idx) > 1:
+                labels = _split_by_graph(labels, graph[idx][:, idx])
             for lab in np.unique(labels):
                 cluster[idx[labels == lab]] = len(members)
                 members.append(idx[labels == lab])
@@ -300,6 +311,26 @@ class NonlinearSphericalShells:
             else:
                 parents[c] = inner[int(np.argmin(np.linalg.norm(means[inner] - means[c], axis=1)))]
         return _refine(X, Y, r, members, cluster_shell, parents, root, self.min_branch_shells)
+
+
+def _split_by_graph(labels: np.ndarray, graph, min_piece: int = 4) -> np.ndarray:
+    """``labels`` refined by the connected components of ``graph`` (the points' adjacency);
+    a piece of fewer than ``min_piece`` points stays with its group's largest piece (a
+    voxel or two cut off by the shell's boundary is not a limb)."""
+    from scipy.sparse.csgraph import connected_components
+
+    _, comp = connected_components(graph, directed=False)
+    _, piece = np.unique(labels.astype(np.int64) * (comp.max() + 1) + comp, return_inverse=True)
+    piece = piece.ravel()
+    counts = np.bincount(piece)
+    small = counts[piece] < min_piece
+    if small.any():
+        for group in np.unique(labels[small]):
+            in_group = labels == group
+            largest = np.bincount(piece[in_group]).argmax()
+            piece[in_group & small] = largest
+    _, out = np.unique(piece, return_inverse=True)
+    return out.ravel()
 
 
 def _refine(X, Y, r, members, shells, parents, root, min_branch_shells) -> SkeletonCurve:

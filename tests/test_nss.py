@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import SHARED_DATA, needs_shared_data
 
 from capture import CapsuleBody, VoxelGrid, occupancy, occupied_points
 from capture.nss import NonlinearSphericalShells, SkeletonCurve, thin_points
 from capture.synthetic import capture_volume_of
+from ingest import load_bvh
 
 
 def _body(segments) -> CapsuleBody:
@@ -216,3 +218,24 @@ def test_a_limb_missing_from_some_frames_is_interpolated_there():
     for t, f in zip(hidden, progress, strict=True):
         assert abs(f - (t - 4) / 3) < 0.12, progress
         assert np.linalg.norm(tips[t, hand] - (before + f * sweep)) < 0.12 * np.linalg.norm(sweep)
+
+
+@needs_shared_data
+def test_limbs_beside_each_other_are_split_where_the_volume_does_not_join_them():
+    # A Bandai Namco punch whose fist passes close beside the other arm (frames 52-58 at
+    # 30 fps): the two are near in the intrinsic space too, so the seed's clustering by
+    # intrinsic proximity alone merges them; the volume's own adjacency keeps them apart.
+    from capture.body import capsule_body, limb_tips
+
+    motion = load_bvh(SHARED_DATA / "bandai-namco-1" / "dataset-1_punch_normal_002.bvh").with_frames(slice(0, 60, 2))
+    body = capsule_body(motion)
+    grid = VoxelGrid.from_bounds(capture_volume_of(body), 128)
+    tips = np.stack(list(limb_tips(motion).values()), axis=1)
+    for frame in (26, 27, 28, 29):
+        points = occupied_points(occupancy(body, grid, frame), grid)
+        found = {}
+        for split in (False, True):
+            curve = NonlinearSphericalShells(split_disconnected=split).fit_transform(points)
+            d = np.linalg.norm(curve.points[curve.leaves][:, None] - tips[frame][None], axis=-1)
+            found[split] = len(curve.leaves) == 5 and bool(np.all(d.min(axis=0) < 0.12))
+        assert found == {False: False, True: True}, (frame, found)
