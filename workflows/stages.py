@@ -1165,11 +1165,12 @@ class SkeletonCurveParams:
     separation: float = _NSS["separation"]
     min_branch_shells: int = _NSS["min_branch_shells"]
     max_points: int = _NSS["max_points"]
+    split_disconnected: bool = _NSS["split_disconnected"]
     picture_frame: int = -1
 
 
 @stage("skeleton_curves", inputs={"volumes": "volume-sequence"},
-       outputs={"curves": "skeleton-curves", "report": "report"}, params=SkeletonCurveParams, version="1")
+       outputs={"curves": "skeleton-curves", "report": "report"}, params=SkeletonCurveParams, version="2")
 def skeleton_curves(*, volumes: dict, params: SkeletonCurveParams, ctx: StageContext) -> dict:
     """Nonlinear spherical shells on every frame of a volume sequence: the skeleton curve per
     frame (one row per node), and a picture of one frame's volume, its intrinsic "Da Vinci"
