@@ -73,7 +73,7 @@ def skeleton_curve_png(points: np.ndarray, intrinsic: np.ndarray, curve, title: 
     order = [a for a in range(3) if a != up_axis] + [up_axis]
     kinds = curve.kinds()
     colors = {"root": "black", "branch": "orange", "leaf": "red", "inner": "tab:blue"}
-    fig = plt.figure(figsize=(13.5, 4.8))
+    fig = plt.figure(figsize=(13.5, 5.2))
     panels = ((points, None, "volume"), (intrinsic, curve.intrinsic, "intrinsic space"), (points, curve.points, "skeleton curve"))
     for i, (cloud, nodes, name) in enumerate(panels):
         ax = fig.add_subplot(1, 3, i + 1, projection="3d")
@@ -93,10 +93,12 @@ def skeleton_curve_png(points: np.ndarray, intrinsic: np.ndarray, curve, title: 
         ax.set_ylim(mid[1] - half, mid[1] + half)
         ax.set_zlim(mid[2] - half, mid[2] + half)
         ax.view_init(elev=10, azim=-90)
+        ax.set_box_aspect((1, 1, 1), zoom=1.35)  # the default leaves the body small in its panel
         ax.set_title(name, fontsize=9)
         ax.set_xticklabels([])
         ax.set_yticklabels([])
         ax.set_zticklabels([])
     n_leaves = kinds.count("leaf")
     fig.suptitle(f"{title} ({n_leaves} leaves, {kinds.count('branch')} branching nodes)", fontsize=10)
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.92, wspace=0.0)
     return png_bytes(fig)
