@@ -27,19 +27,22 @@ from .core import (
 )
 from .errors import (
     CatalogError,
+    CorruptObjectError,
     IntegrityError,
     InvalidNameError,
     InvalidReferenceError,
     NotFoundError,
     QueryError,
+    QueryRefusedError,
+    StorageError,
 )
 from .names import sanitize_name, validate_key, validate_name, validate_tag
 from .objects import ObjectStore, open_object_store, sha256_bytes, sha256_file
 
 __all__ = [
-    "OCTET", "PARQUET", "Artifact", "ArtifactSpec", "Catalog", "CatalogError", "GcReport",
+    "OCTET", "PARQUET", "Artifact", "ArtifactSpec", "Catalog", "CatalogError", "CorruptObjectError", "GcReport",
     "IntegrityError", "InvalidNameError", "InvalidReferenceError", "NotFoundError",
-    "ObjectStore", "QueryError", "VerifyReport", "canonical_json", "open_catalog",
+    "ObjectStore", "QueryError", "QueryRefusedError", "StorageError", "VerifyReport", "canonical_json", "open_catalog",
     "open_object_store", "parse_ref", "sanitize_name", "sha256_bytes", "sha256_file",
     "table_to_parquet_bytes", "validate_key", "validate_name", "validate_tag",
 ]

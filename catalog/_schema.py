@@ -62,7 +62,12 @@ CREATE TABLE IF NOT EXISTS runs (
     status TEXT NOT NULL,
     started TEXT NOT NULL,
     ended TEXT,
-    error TEXT
+    error TEXT,
+    -- the driving process: a 'running' run whose process is gone, or whose heartbeat is
+    -- stale, is shown as 'abandoned'
+    host TEXT,
+    pid INTEGER,
+    heartbeat TEXT
 );
 CREATE TABLE IF NOT EXISTS tasks (
     id INTEGER PRIMARY KEY,

@@ -8,9 +8,11 @@ inserted only after its object is stored, so a reader never sees an artifact wit
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
+import socket
 import sqlite3
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -21,14 +23,28 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from ._schema import SCHEMA, SCHEMA_VERSION
-from .errors import CatalogError, IntegrityError, InvalidReferenceError, NotFoundError
+from .errors import (
+    CatalogError,
+    CorruptObjectError,
+    IntegrityError,
+    InvalidReferenceError,
+    NotFoundError,
+)
 from .names import validate_key, validate_name, validate_tag
-from .objects import ObjectStore, open_object_store, sha256_bytes
+from .objects import GC_GRACE_S, ObjectStore, open_object_store, sha256_bytes
 
 PARQUET = "application/vnd.apache.parquet"
 OCTET = "application/octet-stream"
 DB_FILE = "catalog.sqlite"
 BUSY_TIMEOUT_S = 60.0
+# A local object store inside the catalog folder is recorded relative to it, so a copied or
+# moved catalog keeps using (and collecting) its own objects, never the original's.
+DEFAULT_OBJECTS = "objects"
+MAX_VERSION_DIGITS = 18  # SQLite integers are 64-bit
+# A running run's driver writes a heartbeat this often; one silent for HEARTBEAT_STALE_S is
+# abandoned (its process was killed or its machine lost).
+HEARTBEAT_S = 10.0
+HEARTBEAT_STALE_S = 60.0
 
 
 def utcnow() -> str:
@@ -63,6 +79,9 @@ class Artifact:
     run_id: int | None
     created: str
     metadata: dict
+    # True on the artifact returned by the commit that created this version; False when the
+    # commit found an identical version already recorded. Not stored.
+    new: bool = field(default=False, compare=False)
 
     @property
     def ref(self) -> str:
@@ -161,6 +180,8 @@ def parse_ref(ref: str) -> tuple[str, str, int | str | None]:
     if not selector:
         return dataset, name, None
     if selector.isdigit():
+        if len(selector.lstrip("0")) > MAX_VERSION_DIGITS:
+            raise InvalidReferenceError(f"version {selector[:30]}... in {ref[:80]!r} is out of range")
         return dataset, name, int(selector)
     return dataset, name, validate_tag(selector)
 
@@ -207,21 +228,44 @@ class Catalog:
                 if statement.strip():
                     cur.execute(statement)
             row = cur.execute("SELECT value FROM config WHERE key = 'objects'").fetchone()
+            requested = self._objects_setting(objects) if objects is not None else None
             if row is None:
-                stored = objects or str(self.root / "objects")
+                stored = requested or DEFAULT_OBJECTS
                 cur.execute("INSERT INTO config VALUES ('objects', ?)", (stored,))
                 cur.execute(
                     "INSERT INTO config VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),)
                 )
             else:
                 stored = row[0]
-                if objects is not None and objects != stored:
+                if stored == str(self.root / DEFAULT_OBJECTS):  # written by pdbv before 0.2
+                    stored = DEFAULT_OBJECTS
+                    cur.execute("UPDATE config SET value = ? WHERE key = 'objects'", (stored,))
+                if requested is not None and requested != stored:
                     raise CatalogError(
                         f"catalog {self.root} keeps its objects at {stored!r}, not {objects!r}"
                     )
-        self.objects_url = stored
-        self.objects: ObjectStore = open_object_store(stored)
+            # Opened inside the transaction: a store that cannot serve (memory://) is refused
+            # before it is recorded.
+            self.objects_url = self._objects_location(stored)
+            self.objects: ObjectStore = open_object_store(self.objects_url)
         self._dataset_ids: dict[str, int] = {}
+
+    def _objects_setting(self, objects: str) -> str:
+        """How an objects location is recorded: relative when it is inside the catalog."""
+        text = os.fspath(objects)
+        if "://" in text and not text.startswith("file://"):
+            return text
+        path = Path(text[len("file://"):] if text.startswith("file://") else text)
+        path = (self.root / path if not path.is_absolute() else path).resolve()
+        try:
+            return path.relative_to(self.root).as_posix()
+        except ValueError:
+            return str(path)
+
+    def _objects_location(self, stored: str) -> str:
+        if "://" in stored or os.path.isabs(stored):
+            return stored
+        return str(self.root / stored)
 
     # -- plumbing -------------------------------------------------------------------------
 
@@ -353,18 +397,21 @@ class Catalog:
             self._check_spec_names(spec.dataset, spec.name, spec.kind)
             if spec.member is not None:
                 validate_name(spec.member, "member")
-        # Refuse to record bytes that are not there: a reader must never see a hollow artifact.
-        for spec in specs:
-            if not self.objects.exists(spec.digest):
-                raise IntegrityError(f"object {spec.digest} for {spec.dataset}/{spec.name} is not stored")
         out: list[Artifact] = []
         with self._write() as cur:
+            # Checked under the write lock, which gc also holds to delete: an object present
+            # here stays until this transaction has made it referenced. A reader must never
+            # see a hollow artifact.
+            for spec in specs:
+                if not self.objects.exists(spec.digest):
+                    raise IntegrityError(f"object {spec.digest} for {spec.dataset}/{spec.name} is not stored")
             by_key: dict[str, int] = {}
             for spec in specs:
-                art_id = self._insert_artifact(cur, spec, by_key, run_id)
+                art_id, new = self._insert_artifact(cur, spec, by_key, run_id)
                 if spec.key:
                     by_key[spec.key] = art_id
-                out.append(self._get_by_id(art_id, cur))
+                art = self._get_by_id(art_id, cur)
+                out.append(dataclasses.replace(art, new=new) if new else art)
             if task is not None:
                 self._insert_task(cur, run_id, task)
                 for output, index in (task_outputs or {}).items():
@@ -375,7 +422,9 @@ class Catalog:
                     )
         return out
 
-    def _insert_artifact(self, cur: sqlite3.Cursor, spec: ArtifactSpec, by_key: dict, run_id) -> int:
+    def _insert_artifact(self, cur: sqlite3.Cursor, spec: ArtifactSpec, by_key: dict, run_id) -> tuple[int, bool]:
+        """Insert one artifact version; its id, and whether it is new (else an identical
+        version was already recorded and is returned)."""
         dataset_id = self._dataset_id(spec.dataset, cur, create=True)
         parents: list[tuple[int, str]] = []
         for parent, role in spec.parents:
@@ -402,7 +451,7 @@ class Catalog:
             (dataset_id, spec.name, identity),
         ).fetchone()
         if row is not None:
-            return row[0]
+            return row[0], False
         for pid, _ in parents:
             if cur.execute("SELECT 1 FROM artifacts WHERE id = ?", (pid,)).fetchone() is None:
                 raise NotFoundError(f"parent artifact id {pid} of {spec.name} does not exist")
@@ -425,7 +474,7 @@ class Catalog:
             "INSERT INTO lineage (child_id, parent_id, role) VALUES (?, ?, ?)",
             [(art_id, pid, role) for pid, role in parents],
         )
-        return art_id
+        return art_id, True
 
     # -- reading --------------------------------------------------------------------------
 
@@ -466,28 +515,38 @@ class Catalog:
         return _artifact(rows[0])
 
     def get_bytes(self, ref: str | Artifact | int) -> bytes:
-        """The bytes of an artifact."""
-        return self.objects.get_bytes(self.get(ref).digest)
+        """The bytes of an artifact, checked against its digest on every read.
+
+        Raises :class:`CorruptObjectError` (naming the artifact) when they no longer hash to
+        it, :class:`NotFoundError` when the object is missing.
+        """
+        art = self.get(ref)
+        try:
+            return self.objects.get_bytes(art.digest)
+        except CorruptObjectError as exc:
+            raise CorruptObjectError(f"{art.ref} is corrupt: {exc} (run `pdbv catalog verify`)",
+                                     digest=art.digest) from None
+        except NotFoundError:
+            raise NotFoundError(f"object {art.digest} of {art.ref} is missing from {self.objects_url}") from None
 
     def open(self, ref: str | Artifact | int) -> BinaryIO:
-        """A binary file object over an artifact's bytes."""
-        return self.objects.open(self.get(ref).digest)
+        """A binary file object over an artifact's verified bytes."""
+        return io.BytesIO(self.get_bytes(ref))
 
     def read_table(self, ref: str | Artifact | int):
-        """A Parquet artifact as a :class:`pyarrow.Table`."""
+        """A Parquet artifact as a :class:`pyarrow.Table` (its bytes verified first)."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
         art = self.get(ref)
         if art.media_type != PARQUET:
             raise CatalogError(f"{art.ref} is {art.media_type}, not Parquet")
-        # Not through a Python file object: pyarrow's reader threads can still hold one when
-        # the interpreter exits, which aborts the process (seen with pyarrow 26).
-        if "://" not in self.objects_url:
-            if not self.objects.exists(art.digest):
-                raise NotFoundError(f"object {art.digest} of {art.ref} is missing from {self.objects_url}")
-            return pq.read_table(self.objects.location(art.digest))
-        return pq.read_table(pa.BufferReader(self.objects.get_bytes(art.digest)))
+        # From a buffer, not a Python file object: pyarrow's reader threads can still hold one
+        # when the interpreter exits, which aborts the process (seen with pyarrow 26).
+        try:
+            return pq.read_table(pa.BufferReader(self.get_bytes(art)))
+        except pa.ArrowException as exc:
+            raise IntegrityError(f"{art.ref} is not a readable Parquet file: {exc}") from None
 
     def location(self, ref: str | Artifact | int) -> str:
         """Where an artifact's bytes are (a local path or a URL)."""
@@ -652,35 +711,48 @@ class Catalog:
         report.stale_temporaries = self.objects.stale_temporaries(older_than_s=0)
         return report
 
-    def gc(self, *, dry_run: bool = True, temporaries_older_than_s: float = 3600.0) -> GcReport:
+    def gc(self, *, dry_run: bool = True, grace_s: float = GC_GRACE_S,
+           temporaries_older_than_s: float = 3600.0) -> GcReport:
         """Remove objects no artifact references, and stale temporaries. Dry run by default.
 
-        Every removal is logged in the ``gc_log`` table.
+        Safe beside running writers: an object is a candidate only when no artifact
+        references it *and* no writer has written or re-used it for ``grace_s`` seconds (a
+        commit in flight has stored its objects but not registered them yet). Each deletion
+        re-checks both under the catalog's write lock, which a commit holds while it checks
+        that its objects exist. Every removal is logged in the ``gc_log`` table.
         """
         referenced = self.referenced_digests()
         report = GcReport(dry_run=dry_run)
-        for digest in self.objects.iter_digests():
-            if digest not in referenced:
-                report.unreferenced.append(digest)
-        report.temporaries = self.objects.stale_temporaries(temporaries_older_than_s)
         sizes = {}
-        for digest in report.unreferenced:
-            with self.objects.open(digest) as f:
-                f.seek(0, io.SEEK_END)
-                sizes[digest] = f.tell()
+        for digest in self.objects.iter_digests():
+            if digest in referenced:
+                continue
+            try:
+                if self.objects.age(digest) < grace_s:
+                    continue
+                sizes[digest] = self.objects.size(digest)
+            except NotFoundError:
+                continue
+            report.unreferenced.append(digest)
+        report.temporaries = self.objects.stale_temporaries(temporaries_older_than_s)
         report.bytes = sum(sizes.values())
         if dry_run:
             return report
+        deleted = []
         for digest in report.unreferenced:
             with self._write() as cur:
                 # Re-check under the write lock: a concurrent writer may have registered it.
                 if cur.execute("SELECT 1 FROM artifacts WHERE digest = ? LIMIT 1", (digest,)).fetchone():
                     continue
-                self.objects.delete(digest)
+                if not self.objects.delete_if_stale(digest, grace_s):
+                    continue
+                deleted.append(digest)
                 cur.execute(
                     "INSERT INTO gc_log (at, digest, size, action) VALUES (?, ?, ?, 'deleted')",
                     (utcnow(), digest, sizes[digest]),
                 )
+        report.unreferenced = deleted
+        report.bytes = sum(sizes[d] for d in deleted)
         for name in report.temporaries:
             self.objects.remove_temporary(name)
         return report
@@ -697,14 +769,22 @@ class Catalog:
 
     def start_run(self, workflow: str, dataset: str, parameters: Mapping | None = None, scheduler: str = "") -> int:
         """Record a new run as ``running``; return its id."""
+        now = utcnow()
         with self._write() as cur:
             self._dataset_id(dataset, cur, create=True)
             cur.execute(
-                "INSERT INTO runs (workflow, dataset, parameters, scheduler, status, started) "
-                "VALUES (?, ?, ?, ?, 'running', ?)",
-                (workflow, dataset, canonical_json(dict(parameters or {})), scheduler, utcnow()),
+                "INSERT INTO runs (workflow, dataset, parameters, scheduler, status, started, host, "
+                "pid, heartbeat) VALUES (?, ?, ?, ?, 'running', ?, ?, ?, ?)",
+                (workflow, dataset, canonical_json(dict(parameters or {})), scheduler, now,
+                 socket.gethostname(), os.getpid(), now),
             )
             return cur.lastrowid
+
+    def heartbeat(self, run_id: int) -> None:
+        """Record that a running run's driver is alive (call every :data:`HEARTBEAT_S`)."""
+        with self._write() as cur:
+            cur.execute("UPDATE runs SET heartbeat = ? WHERE id = ? AND status = 'running'",
+                        (utcnow(), int(run_id)))
 
     def finish_run(self, run_id: int, status: str, error: str | None = None) -> None:
         with self._write() as cur:
@@ -750,14 +830,14 @@ class Catalog:
         rows = self._read(
             "SELECT r.id, r.workflow, r.dataset, r.parameters, r.scheduler, r.status, r.started, "
             "r.ended, r.error, COUNT(t.id), COALESCE(SUM(t.cache_hit), 0), "
-            "COALESCE(SUM(t.status = 'failed'), 0) FROM runs r LEFT JOIN tasks t ON t.run_id = r.id"
-            f"{where} GROUP BY r.id ORDER BY r.id DESC LIMIT ?",
+            "COALESCE(SUM(t.status = 'failed'), 0), r.host, r.pid, r.heartbeat FROM runs r "
+            f"LEFT JOIN tasks t ON t.run_id = r.id{where} GROUP BY r.id ORDER BY r.id DESC LIMIT ?",
             [*params, int(limit)],
         )
         return [
             dict(id=r[0], workflow=r[1], dataset=r[2], parameters=json.loads(r[3]), scheduler=r[4],
-                 status=r[5], started=r[6], ended=r[7], error=r[8], tasks=r[9], cached=r[10],
-                 failed=r[11])
+                 status=_run_status(r[5], r[12], r[13], r[14]), started=r[6], ended=r[7], error=r[8],
+                 tasks=r[9], cached=r[10], failed=r[11], host=r[12], pid=r[13], heartbeat=r[14])
             for r in rows
         ]
 
@@ -793,8 +873,37 @@ class Catalog:
         return run_sql(self, query, params, all_versions=all_versions)
 
 
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    try:  # a killed process its parent has not reaped yet is a zombie: gone all the same
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[-1].split()[0] != b"Z"
+    except (OSError, IndexError):
+        return True
+
+
+def _run_status(status: str, host: str | None, pid: int | None, heartbeat: str | None) -> str:
+    """A recorded 'running' is 'abandoned' when its driver is gone: its process no longer
+    exists on this host, or its heartbeat (any host) is older than HEARTBEAT_STALE_S."""
+    if status != "running" or heartbeat is None:
+        return status
+    if host == socket.gethostname() and pid is not None and not _process_alive(pid):
+        return "abandoned"
+    age = (datetime.now(timezone.utc) - datetime.fromisoformat(heartbeat)).total_seconds()
+    return "abandoned" if age > HEARTBEAT_STALE_S else status
+
+
 def _migrate(cur: sqlite3.Cursor) -> None:
     """Bring catalogs made by earlier pdbv versions up to the current schema."""
+    run_columns = {r[1] for r in cur.execute("PRAGMA table_info(runs)").fetchall()}
+    for column, sql_type in (("host", "TEXT"), ("pid", "INTEGER"), ("heartbeat", "TEXT")):
+        if run_columns and column not in run_columns:
+            cur.execute(f"ALTER TABLE runs ADD COLUMN {column} {sql_type}")
     columns = {r[1] for r in cur.execute("PRAGMA table_info(artifacts)").fetchall()}
     if columns and "latest" not in columns:
         cur.execute("ALTER TABLE artifacts ADD COLUMN latest INTEGER NOT NULL DEFAULT 0")

@@ -28,3 +28,22 @@ class IntegrityError(CatalogError):
 
 class QueryError(CatalogError):
     """A SQL query over artifact contents that DuckDB refused."""
+
+
+class CorruptObjectError(IntegrityError):
+    """An object whose bytes no longer hash to its digest (bit rot, a stray write).
+
+    ``digest`` is the object's; the message names the artifact where the catalog knows it.
+    """
+
+    def __init__(self, message: str, *, digest: str | None = None):
+        super().__init__(message)
+        self.digest = digest
+
+
+class StorageError(CatalogError):
+    """The object store could not be read or written (disk full, read-only, permissions)."""
+
+
+class QueryRefusedError(QueryError):
+    """A SQL statement that is not a read-only query (``catalog query`` never writes)."""

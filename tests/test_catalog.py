@@ -106,6 +106,8 @@ def test_verify_catches_flipped_byte_and_missing_object(cat):
 def test_gc_keeps_referenced_objects_and_is_dry_by_default(cat):
     keep = cat.put_bytes("ds", "keep", b"keep", kind="blob")
     orphan, _ = cat.objects.put_bytes(b"orphan bytes")
+    fresh, _ = cat.objects.put_bytes(b"a commit in flight")  # unreferenced, but just written
+    os.utime(cat.objects.location(orphan), (0, 0))
     (cat.objects.root / "tmp" / "dead.part").write_bytes(b"partial")
     os.utime(cat.objects.root / "tmp" / "dead.part", (0, 0))
     dry = cat.gc()
@@ -114,6 +116,7 @@ def test_gc_keeps_referenced_objects_and_is_dry_by_default(cat):
     done = cat.gc(dry_run=False)
     assert done.unreferenced == [orphan] and done.bytes == len(b"orphan bytes")
     assert not cat.objects.exists(orphan) and cat.objects.exists(keep.digest)
+    assert cat.objects.exists(fresh)
     assert not (cat.objects.root / "tmp" / "dead.part").exists()
     assert cat.verify().ok
     log = cat._read("SELECT digest, action FROM gc_log")
@@ -184,15 +187,17 @@ def test_reopen_keeps_everything_and_refuses_a_different_object_store(tmp_path):
 
 
 def test_fsspec_object_store(tmp_path):
-    c = Catalog(tmp_path / "meta", objects="memory://pdbv-test-objects")
+    # fsspec's "local://" protocol: the fsspec code path, on a store worker processes reach.
+    c = Catalog(tmp_path / "meta", objects=f"local://{tmp_path / 'shared-objects'}")
     a = c.put_bytes("ds", "x", b"remote bytes", kind="blob")
     c.put_table("ds", "t", pa.table({"v": [1, 2]}), kind="table")
     assert c.get_bytes(a) == b"remote bytes"
-    assert c.location(a).startswith("memory://")
+    assert c.location(a).startswith("file://")
     assert c.read_table("ds/t").column("v").to_pylist() == [1, 2]
     assert c.verify().ok
     orphan, _ = c.objects.put_bytes(b"orphan")
-    assert c.gc(dry_run=False).unreferenced == [orphan]
+    assert c.gc(dry_run=False).unreferenced == []  # within the grace period
+    assert c.gc(dry_run=False, grace_s=0).unreferenced == [orphan]
 
 
 def test_parse_ref():
