@@ -8,6 +8,7 @@ inserted only after its object is stored, so a reader never sees an artifact wit
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import json
@@ -29,6 +30,7 @@ from .errors import (
     IntegrityError,
     InvalidReferenceError,
     NotFoundError,
+    StorageError,
 )
 from .names import validate_key, validate_name, validate_tag
 from .objects import GC_GRACE_S, ObjectStore, open_object_store, sha256_bytes
@@ -291,15 +293,30 @@ class Catalog:
                 break
             except sqlite3.OperationalError as exc:
                 if "locked" not in str(exc) or time.monotonic() > deadline:
-                    raise
+                    raise self._storage_error(exc) from None
                 time.sleep(0.01)
         try:
             yield cur
+        except sqlite3.OperationalError as exc:
+            with contextlib.suppress(sqlite3.Error):
+                cur.execute("ROLLBACK")
+            raise self._storage_error(exc) from None
         except BaseException:
-            cur.execute("ROLLBACK")
+            with contextlib.suppress(sqlite3.Error):
+                cur.execute("ROLLBACK")
             raise
         else:
-            cur.execute("COMMIT")
+            try:
+                cur.execute("COMMIT")
+            except sqlite3.OperationalError as exc:
+                with contextlib.suppress(sqlite3.Error):
+                    cur.execute("ROLLBACK")
+                raise self._storage_error(exc) from None
+
+    def _storage_error(self, exc: sqlite3.Error) -> CatalogError:
+        """SQLite's own failures (disk full, read-only file, busy past the timeout) as one
+        typed error naming the catalog."""
+        return StorageError(f"cannot write to catalog {self.root / DB_FILE}: {exc}")
 
     def _read(self, sql: str, params: Sequence = ()) -> list[tuple]:
         return self._db.execute(sql, params).fetchall()

@@ -23,6 +23,7 @@ Memory is bounded by the data present, never by the declared frame count.
 
 from __future__ import annotations
 
+import csv
 import io
 import math
 import os
@@ -49,6 +50,17 @@ _MOTION_RE = re.compile(rb"(?m)^[ \t]*MOTION[ \t]*\r?$")
 _FRAMES_RE = re.compile(r"^\s*Frames\s*:\s*(\S+)\s*$", re.IGNORECASE)
 _FRAME_TIME_RE = re.compile(r"^\s*Frame\s+Time\s*:\s*(\S+)\s*$", re.IGNORECASE)
 _NTSC_RATES = (23.976, 29.97, 59.94, 119.88)
+# A number as BVH writers write it: Python's float() also takes "1_0", "infinity" and " 1 ".
+_NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+_NUMBER_BYTES_RE = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+_BOM = b"\xef\xbb\xbf"
+
+
+def _number(text: str) -> float:
+    """A BVH number; ValueError for anything else (``1_0``, ``"1.0"``, ``nan``)."""
+    if not _NUMBER_RE.fullmatch(text):
+        raise ValueError(f"not a number: {text[:30]!r}")
+    return float(text)
 
 
 @dataclass
@@ -214,23 +226,21 @@ def _parse_hierarchy(text: str, source: str) -> tuple[list[BvhJoint], list]:
                         fail("JOINT outside a ROOT or JOINT block", lineno)
                     parent = current[1]
                 if rest in names:
-                    fail(f"duplicate joint name {rest!r} (first at line {joints[names[rest]].line})", lineno)
+                    fail(f"duplicate joint name {rest[:60]!r} (first at line {joints[names[rest]].line})", lineno)
                 names[rest] = len(joints)
                 joints.append(BvhJoint(rest, parent, None, (), lineno))
                 pending = ("joint", len(joints) - 1)
                 line = "{" if opens else ""
                 continue
             if key == "END":
-                tail = rest
-                if tail.endswith("{"):
-                    tail, opens = tail[:-1].strip(), True
-                if tail.lower() != "site":
+                # "End Site", "End Site {", or a whole block on one line: "End Site { OFFSET 0 1 0 }"
+                if rest[:4].lower() != "site" or (rest[4:5] and rest[4:5] not in " \t{"):
                     fail(f"expected 'End Site', found {line[:40]!r}", lineno)
                 if not stack or current is None or current[0] != "joint":
                     fail("End Site outside a joint block", lineno)
                 end_sites.append((current[1], None))
                 pending = ("end", len(end_sites) - 1)
-                line = "{" if opens else ""
+                line = rest[4:].strip()
                 continue
             if key == "OFFSET":
                 if current is None:
@@ -243,11 +253,11 @@ def _parse_hierarchy(text: str, source: str) -> tuple[list[BvhJoint], list]:
                 if len(parts) != 3:
                     fail(f"OFFSET needs 3 numbers, found {len(parts)}", lineno)
                 try:
-                    off = np.array([float(p) for p in parts])
+                    off = np.array([_number(p) for p in parts])
                 except ValueError:
-                    fail(f"OFFSET values must be numbers, found {rest!r}", lineno)
+                    fail(f"OFFSET values must be numbers, found {rest[:60]!r}", lineno)
                 if not np.all(np.isfinite(off)):
-                    fail(f"OFFSET values must be finite, found {rest!r}", lineno)
+                    fail(f"OFFSET values must be finite, found {rest[:60]!r}", lineno)
                 if current[0] == "joint":
                     if joints[current[1]].offset is not None:
                         fail(f"second OFFSET for joint {joints[current[1]].name!r}", lineno)
@@ -263,9 +273,11 @@ def _parse_hierarchy(text: str, source: str) -> tuple[list[BvhJoint], list]:
                 if not parts:
                     fail("CHANNELS needs a count and channel names", lineno)
                 try:
+                    if not parts[0].isdigit():
+                        raise ValueError(parts[0])
                     count = int(parts[0])
                 except ValueError:
-                    fail(f"CHANNELS count must be an integer, found {parts[0]!r}", lineno)
+                    fail(f"CHANNELS count must be an integer, found {parts[0][:30]!r}", lineno)
                 names_given = parts[1:]
                 if count != len(names_given):
                     fail(f"CHANNELS says {count} but names {len(names_given)} channels", lineno)
@@ -275,7 +287,7 @@ def _parse_hierarchy(text: str, source: str) -> tuple[list[BvhJoint], list]:
                 for c in names_given:
                     canon = _CHANNEL_LOOKUP.get(c.lower())
                     if canon is None:
-                        fail(f"unknown channel {c!r} (expected one of {', '.join(VALID_CHANNELS)})", lineno)
+                        fail(f"unknown channel {c[:30]!r} (expected one of {', '.join(VALID_CHANNELS)})", lineno)
                     if canon in chans:
                         fail(f"channel {canon} listed twice", lineno)
                     chans.append(canon)
@@ -314,9 +326,12 @@ def _frames_header(lines: list[str], first_lineno: int, source: str) -> tuple[in
             if not m:
                 raise BvhSyntaxError(f"expected 'Frames: <count>', found {text.strip()[:40]!r}", source=source, line=lineno)
             try:
+                if not m.group(1).isdigit():
+                    raise ValueError(m.group(1))
                 frames = int(m.group(1))
             except ValueError:
-                raise BvhSyntaxError(f"Frames count must be an integer, found {m.group(1)!r}", source=source, line=lineno) from None
+                raise BvhSyntaxError(f"Frames count must be an integer, found {m.group(1)[:30]!r}", source=source,
+                                     line=lineno) from None
             if frames <= 0:
                 raise BvhDataError(f"Frames: {frames}: a motion needs at least one frame", source=source, line=lineno)
             continue
@@ -325,11 +340,12 @@ def _frames_header(lines: list[str], first_lineno: int, source: str) -> tuple[in
             raise BvhSyntaxError(f"expected 'Frame Time: <seconds>', found {text.strip()[:40]!r}", source=source, line=lineno)
         frame_time = m.group(1)
         try:
-            ft = float(frame_time)
+            ft = _number(frame_time)
         except ValueError:
-            raise BvhSyntaxError(f"Frame Time must be a number, found {frame_time!r}", source=source, line=lineno) from None
+            raise BvhSyntaxError(f"Frame Time must be a number, found {frame_time[:30]!r}", source=source,
+                                 line=lineno) from None
         if not (math.isfinite(ft) and ft > 0):
-            raise BvhSyntaxError(f"Frame Time must be positive, found {frame_time!r}", source=source, line=lineno)
+            raise BvhSyntaxError(f"Frame Time must be positive, found {frame_time[:30]!r}", source=source, line=lineno)
     used = idx
     if frames is None or frame_time is None:
         what = "'Frames:'" if frames is None else "'Frame Time:'"
@@ -343,8 +359,9 @@ def _parse_values_fast(block: bytes, n_channels: int) -> np.ndarray | None:
 
     for sep in (" ", r"\s+"):
         try:
+            # QUOTE_NONE: a quoted "1.0" is not a BVH number (the exact scanner refuses it).
             df = pd.read_csv(io.BytesIO(block), sep=sep, header=None, dtype=np.float64,
-                             engine="c", skip_blank_lines=True, na_filter=True)
+                             engine="c", skip_blank_lines=True, na_filter=True, quoting=csv.QUOTE_NONE)
         except Exception:  # any parser complaint: let the exact scanner find and name it
             continue
         arr = df.to_numpy()
@@ -370,13 +387,16 @@ def _parse_values_exact(block: bytes, n_channels: int, first_lineno: int, source
             raise BvhDataError(
                 f"expected {n_channels} channel values, found {len(tokens)} (row {len(rows) + 1}{hint})",
                 source=source, line=lineno)
-        try:
-            row = [float(t) for t in tokens]
-        except ValueError:
-            bad = next(t for t in tokens if not _is_float(t))
+        if not all(_NUMBER_BYTES_RE.fullmatch(t) for t in tokens):
+            bad = next(t for t in tokens if not _NUMBER_BYTES_RE.fullmatch(t))
+            if bad.lstrip(b"+-").lower() in (b"nan", b"inf", b"infinity"):
+                raise BvhDataError(
+                    f"non-finite value {bad.decode('latin-1')!r} (row {len(rows) + 1}, column {tokens.index(bad) + 1})",
+                    source=source, line=lineno)
             raise BvhDataError(
                 f"non-numeric value {bad[:30].decode('latin-1')!r} (row {len(rows) + 1}, "
-                f"column {tokens.index(bad) + 1})", source=source, line=lineno) from None
+                f"column {tokens.index(bad) + 1})", source=source, line=lineno)
+        row = [float(t) for t in tokens]
         if not all(math.isfinite(v) for v in row):
             col = next(i for i, v in enumerate(row) if not math.isfinite(v))
             raise BvhDataError(
@@ -384,14 +404,6 @@ def _parse_values_exact(block: bytes, n_channels: int, first_lineno: int, source
                 source=source, line=lineno)
         rows.append(row)
     return np.array(rows, dtype=np.float64).reshape(len(rows), n_channels)
-
-
-def _is_float(token: bytes) -> bool:
-    try:
-        float(token)
-        return True
-    except ValueError:
-        return False
 
 
 def parse_bvh(data: bytes, source: str = "<bvh>") -> BvhFile:
@@ -404,6 +416,8 @@ def parse_bvh(data: bytes, source: str = "<bvh>") -> BvhFile:
     source : str
         A name for error messages (usually the path).
     """
+    if data.startswith(_BOM):  # some Windows exporters write a UTF-8 byte-order mark
+        data = data[len(_BOM):]
     if not data.strip():
         raise BvhSyntaxError("empty file: expected 'HIERARCHY'", source=source, line=1)
     match = _MOTION_RE.search(data)
@@ -490,26 +504,29 @@ def format_bvh(bvh: BvhFile, precision: int | None = 6) -> bytes:
         children.setdefault(parent, []).append(("end", offset))
     off_fmt = precision if precision is not None else None
 
-    def emit(idx: int, depth: int) -> None:
-        j = bvh.joints[idx]
-        pad = "\t" * depth
-        out.append(f"{pad}{'ROOT' if j.parent < 0 else 'JOINT'} {j.name}")
-        out.append(pad + "{")
-        out.append(f"{pad}\tOFFSET " + " ".join(_format_number(v, off_fmt) for v in j.offset))
-        out.append(f"{pad}\tCHANNELS {len(j.channels)}" + "".join(f" {c}" for c in j.channels))
-        for kind, item in children.get(idx, []):
-            if kind == "joint":
-                emit(item, depth + 1)
+    # An explicit stack, not recursion: skeletons thousands of joints deep parse, so they
+    # must write too. Entries: (action, joint index or end-site offset, depth).
+    for root in [i for i, j in enumerate(bvh.joints) if j.parent < 0]:
+        stack: list[tuple] = [("open", root, 0)]
+        while stack:
+            action, item, depth = stack.pop()
+            pad = "\t" * depth
+            if action == "close":
+                out.append(pad + "}")
+            elif action == "end":
+                out.append(f"{pad}End Site")
+                out.append(pad + "{")
+                out.append(f"{pad}\tOFFSET " + " ".join(_format_number(v, off_fmt) for v in item))
+                out.append(pad + "}")
             else:
-                out.append(f"{pad}\tEnd Site")
-                out.append(pad + "\t{")
-                out.append(f"{pad}\t\tOFFSET " + " ".join(_format_number(v, off_fmt) for v in item))
-                out.append(pad + "\t}")
-        out.append(pad + "}")
-
-    for idx, j in enumerate(bvh.joints):
-        if j.parent < 0:
-            emit(idx, 0)
+                j = bvh.joints[item]
+                out.append(f"{pad}{'ROOT' if j.parent < 0 else 'JOINT'} {j.name}")
+                out.append(pad + "{")
+                out.append(f"{pad}\tOFFSET " + " ".join(_format_number(v, off_fmt) for v in j.offset))
+                out.append(f"{pad}\tCHANNELS {len(j.channels)}" + "".join(f" {c}" for c in j.channels))
+                stack.append(("close", item, depth))
+                stack.extend((("open" if kind == "joint" else "end"), child, depth + 1)
+                             for kind, child in reversed(children.get(item, [])))
     out.append("MOTION")
     out.append(f"Frames: {bvh.n_frames}")
     frame_time = 1.0 / bvh.frame_rate if bvh.frame_rate_snapped else bvh.frame_time

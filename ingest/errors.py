@@ -6,6 +6,10 @@ bytes) and what was expected, so a user can open the file at the right place.
 
 from __future__ import annotations
 
+# Messages quote what they found; a hostile file must not get its content echoed whole into
+# terminals and run records.
+MAX_MESSAGE_CHARS = 500
+
 
 class IngestError(Exception):
     """Base class of every error raised while reading or converting input files.
@@ -24,6 +28,8 @@ class IngestError(Exception):
 
     def __init__(self, message: str, *, source: str | None = None, line: int | None = None,
                  offset: int | None = None):
+        if len(message) > MAX_MESSAGE_CHARS:
+            message = message[:MAX_MESSAGE_CHARS] + "..."
         self.message = message
         self.source = source
         self.line = line

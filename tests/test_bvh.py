@@ -240,3 +240,53 @@ def test_errors_survive_pickling_for_dask():
     exc = BvhDataError("bad row", source="x.bvh", line=7)
     again = pickle.loads(pickle.dumps(exc))
     assert type(again) is BvhDataError and again.line == 7 and str(again) == "x.bvh:7: bad row"
+
+
+# -- edge cases of real exports, and Python's float syntax that is not BVH's -----------------
+
+def test_a_utf8_byte_order_mark_is_read():
+    plain = parse_bvh(SIMPLE, source="plain.bvh")
+    bom = parse_bvh(b"\xef\xbb\xbf" + SIMPLE, source="bom.bvh")
+    assert np.array_equal(bom.values, plain.values) and [j.name for j in bom.joints] == ["Hips", "Spine"]
+
+
+def test_a_one_line_end_site_is_read():
+    one_line = SIMPLE.replace(b"\t\tEnd Site\n\t\t{\n\t\t\tOFFSET 0 5 0\n\t\t}\n", b"\t\tEnd Site { OFFSET 0 5 0 }\n")
+    assert one_line != SIMPLE
+    bvh = parse_bvh(one_line, source="one-line.bvh")
+    assert len(bvh.end_sites) == 1 and np.allclose(bvh.end_sites[0][1], [0, 5, 0])
+    assert bvh.n_frames == 2
+    with pytest.raises(BvhSyntaxError, match="End Site"):
+        parse_bvh(SIMPLE.replace(b"End Site", b"End Sitex"), source="bad.bvh")
+
+
+@pytest.mark.parametrize("token", [b"1_0", b'"1.0"', b"0x10", b"1.0f", b"nan", b"infinity"])
+def test_python_float_syntax_is_not_a_bvh_number(token):
+    for data in (SIMPLE.replace(b"40 50 60", b"40 " + token + b" 60"),    # a motion value
+                 SIMPLE.replace(b"OFFSET 0 10 0", b"OFFSET 0 " + token + b" 0"),  # an offset
+                 SIMPLE.replace(b"Frame Time: 0.0333333", b"Frame Time: " + token)):
+        with pytest.raises(IngestError):
+            parse_bvh(data, source="bad.bvh")
+
+
+def test_error_messages_quote_only_an_excerpt_of_hostile_text():
+    token = b"A" * 5000
+    for data in (SIMPLE.replace(b"JOINT Spine", b"JOINT Hips" + token).replace(b"ROOT Hips", b"ROOT Hips" + token),
+                 SIMPLE.replace(b"OFFSET 0 10 0", b"OFFSET 0 " + token + b" 0"),
+                 SIMPLE.replace(b"40 50 60", b"40 " + token + b" 60"),
+                 b"HIERARCHY\n" + token + b"\n"):
+        with pytest.raises(IngestError) as info:
+            parse_bvh(data, source="bad.bvh")
+        assert len(str(info.value)) < 600, str(info.value)[:100]
+
+
+def test_a_skeleton_thousands_of_joints_deep_writes_and_reads_back():
+    from ingest.bvh import BvhFile, BvhJoint
+
+    n = 3000
+    joints = [BvhJoint(f"j{i}", i - 1, np.array([0.0, 1.0, 0.0]),
+                       ("Zrotation", "Xrotation", "Yrotation") if i else ("Xposition", "Yposition", "Zposition"))
+              for i in range(n)]
+    bvh = BvhFile(joints, [(n - 1, np.array([0.0, 1.0, 0.0]))], np.zeros((2, 3 * n)), 0.1, 10.0)
+    back = parse_bvh(format_bvh(bvh), source="deep.bvh")
+    assert [j.parent for j in back.joints] == list(range(-1, n - 1)) and back.end_sites[0][0] == n - 1

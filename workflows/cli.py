@@ -15,8 +15,10 @@ from rich.console import Console
 from rich.table import Table
 
 from catalog import Catalog, CatalogError, parse_ref
+from catalog.objects import GC_GRACE_S
 
 from .errors import RunFailed, WorkflowError
+from .runner import WORKER_TIMEOUT_S
 
 log = logging.getLogger("pdbv")
 out = Console(soft_wrap=True)
@@ -145,14 +147,16 @@ def _print_result(result, title: str) -> None:
                   + f" in {result.seconds:.1f} s.")
 
 
-def _run(ctx: Context, name: str, dataset: str, overrides, scheduler, workers, dry_run, keep_going):
+def _run(ctx: Context, name: str, dataset: str, overrides, scheduler, workers, dry_run, keep_going,
+         worker_timeout: float):
     from .progress import RunProgress
     from .runner import Runner
     from .spec import load_workflow
 
     wf = load_workflow(name, overrides)
     cat = ctx.open(create=True)
-    runner = Runner(cat, wf, dataset, scheduler=scheduler, workers=workers, keep_going=keep_going)
+    runner = Runner(cat, wf, dataset, scheduler=scheduler, workers=workers, keep_going=keep_going,
+                    worker_timeout=worker_timeout)
     try:
         if dry_run:
             return runner.dry_run()
@@ -169,12 +173,16 @@ def _run(ctx: Context, name: str, dataset: str, overrides, scheduler, workers, d
 @click.option("--set", "overrides", multiple=True, metavar="STAGE.PARAM=VALUE",
               help="Override a stage parameter (value read as YAML: 3, 0.5, true, [a, b]). Repeatable.")
 @click.option("--scheduler", metavar="ADDRESS", help="Run on an existing dask cluster (tcp://host:8786).")
+@click.option("--worker-timeout", type=click.FloatRange(0), default=WORKER_TIMEOUT_S, show_default=True,
+              metavar="SECONDS", help="With --scheduler: how long to wait for a first worker to join a "
+              "cluster that has none before giving up.")
 @click.option("--workers", type=click.IntRange(1), help="Worker processes of the local cluster (default: one per core).")
 @click.option("--dry-run", is_flag=True, help="Print the plan (what would run, what is cached) and stop.")
 @click.option("--keep-going", is_flag=True, help="Run every task that does not depend on a failed one.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @pass_ctx
-def run_cmd(ctx: Context, workflow, dataset, overrides, scheduler, workers, dry_run, keep_going, as_json):
+def run_cmd(ctx: Context, workflow, dataset, overrides, scheduler, worker_timeout, workers, dry_run, keep_going,
+            as_json):
     """Run WORKFLOW (a bundled name such as `demo`, or a .yaml/.toml file) over a dataset.
 
     Tasks whose stage, code, parameters and inputs are unchanged since a finished run are
@@ -188,7 +196,7 @@ def run_cmd(ctx: Context, workflow, dataset, overrides, scheduler, workers, dry_
       pdbv run my-flow.yaml -d mocap --scheduler tcp://10.0.0.5:8786
     """
     try:
-        result = _run(ctx, workflow, dataset, overrides, scheduler, workers, dry_run, keep_going)
+        result = _run(ctx, workflow, dataset, overrides, scheduler, workers, dry_run, keep_going, worker_timeout)
     except RunFailed as exc:
         err.print(f"[bold red]pdbv: run {exc.run_id} failed:[/bold red] {exc}", highlight=False)
         err.print(f"(what finished is committed; fix the cause and rerun to resume; details: pdbv runs show {exc.run_id})",
@@ -587,11 +595,18 @@ def catalog_verify(ctx: Context, as_json):
 
 @catalog_group.command("gc")
 @click.option("--apply", is_flag=True, help="Delete for real (default: a dry run listing what would go).")
+@click.option("--grace", "grace_s", type=click.FloatRange(0), default=GC_GRACE_S, show_default=True,
+              metavar="SECONDS", help="Keep unreferenced objects written or re-used this recently: they may "
+              "belong to a commit in flight (an ingest or run still going).")
 @click.option("--json", "as_json", is_flag=True)
 @pass_ctx
-def catalog_gc(ctx: Context, apply, as_json):
-    """Remove objects no artifact references (dry run unless --apply); deletions are logged."""
-    report = ctx.open().gc(dry_run=not apply)
+def catalog_gc(ctx: Context, apply, grace_s, as_json):
+    """Remove objects no artifact references (dry run unless --apply); deletions are logged.
+
+    Safe while ingests and runs are going: an object younger than --grace is never taken,
+    and each deletion is re-checked under the catalog's write lock.
+    """
+    report = ctx.open().gc(dry_run=not apply, grace_s=grace_s)
     if as_json:
         return _json(dict(dry_run=report.dry_run, unreferenced=report.unreferenced, bytes=report.bytes,
                           temporaries=report.temporaries))
@@ -637,7 +652,9 @@ def catalog_query(ctx: Context, sql, params, all_versions, as_json, as_csv, limi
     Views: `artifacts` (every version: dataset, name, version, kind, digest, member,
     parameters and metadata as JSON, latest), and a view per tabular artifact table
     (motion, features, motion_summary, ...) over the latest versions, with _dataset, _name,
-    _version and _member columns. Queries read only the catalog's objects.
+    _version and _member columns. Queries are read-only: one SELECT (WITH, FROM, DESCRIBE,
+    SUMMARIZE, EXPLAIN) statement, reading only the catalog's objects, each verified
+    against its digest; COPY, CREATE, SET, ATTACH and the like are refused before they run.
 
     \b
     Examples:
@@ -652,12 +669,25 @@ def catalog_query(ctx: Context, sql, params, all_versions, as_json, as_csv, limi
         import pyarrow.csv as pacsv
 
         buf = __import__("io").BytesIO()
-        pacsv.write_csv(table, buf)
+        pacsv.write_csv(_flat_for_csv(table), buf)
         return click.echo(buf.getvalue().decode(), nl=False)
     rows = table.slice(0, limit).to_pylist()
     _table(None, table.column_names, [[_cell(r[c]) for c in table.column_names] for r in rows])
     if table.num_rows > limit:
         out.print(f"({table.num_rows} rows; {limit} shown: use --limit, --csv or --json)")
+
+
+def _flat_for_csv(table):
+    """CSV has no lists or structs: such columns become JSON text, one value a cell."""
+    import pyarrow as pa
+
+    columns = []
+    for column in table.columns:
+        if pa.types.is_nested(column.type):
+            column = pa.array([None if v is None else json.dumps(v, default=str) for v in column.to_pylist()],
+                              type=pa.string())
+        columns.append(column)
+    return pa.table(columns, names=table.column_names)
 
 
 def _cell(value):

@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 
 from catalog import OCTET, PARQUET, table_to_parquet_bytes
 
-from .errors import WorkflowError
+from .errors import ArtifactDecodeError, WorkflowError
 
 
 @dataclass(frozen=True)
@@ -98,6 +98,24 @@ CODECS: dict[str, Codec] = {
 
 def codec(kind: str) -> Codec:
     try:
-        return CODECS[kind]
+        found = CODECS[kind]
     except KeyError:
         raise WorkflowError(f"no codec for artifact kind {kind!r} (known: {', '.join(CODECS)})") from None
+    return Codec(found.media_type, found.encode, _typed_decode(kind, found.decode))
+
+
+def _typed_decode(kind: str, decode: Callable[[bytes], Any]) -> Callable[[bytes], Any]:
+    """Decode failures of any library (numpy's "allow_pickle=False", pyarrow, json) as one
+    typed error naming the kind; errors of our own packages pass through as they are."""
+    from ingest import IngestError
+
+    def run(data: bytes) -> Any:
+        try:
+            return decode(data)
+        except (IngestError, WorkflowError):
+            raise
+        except (ValueError, OSError, KeyError, EOFError, pa.ArrowException, __import__("zipfile").BadZipFile) as exc:
+            raise ArtifactDecodeError(f"not a readable {kind} artifact: {type(exc).__name__}: "
+                                      f"{str(exc)[:300]}") from None
+
+    return run

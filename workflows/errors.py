@@ -14,3 +14,8 @@ class RunFailed(Exception):
         super().__init__(message)
         self.run_id = run_id
         self.failures = failures or []
+
+
+class ArtifactDecodeError(WorkflowError):
+    """An artifact's bytes (verified against its digest) that do not decode as its kind: an
+    npz with object arrays, a Parquet file that is not one, JSON that does not parse."""

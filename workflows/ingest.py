@@ -9,12 +9,13 @@ removed if nothing references it) and is reported with its error.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from catalog import ArtifactSpec, Catalog, sanitize_name
+from catalog import ArtifactSpec, Catalog, CatalogError, sanitize_name, sha256_bytes
 from ingest import labels_for, read_manifest
 
 from .errors import WorkflowError
@@ -40,21 +41,34 @@ class IngestReport:
     failed: list = field(default_factory=list)    # (path, error)
 
 
-def collect_sources(paths: Sequence[str | os.PathLike]) -> list[tuple[Path, str]]:
+def collect_sources(paths: Sequence[str | os.PathLike], *, follow_links: bool = False,
+                    skipped: list | None = None) -> list[tuple[Path, str]]:
     """Files to ingest with their kinds: given files, and folders searched recursively.
 
     In folders, ``*.bvh``, ``*.seg`` and ``*.mcap`` (capture sessions) files are taken, and
     ``humanoid3d_*.txt`` (DeepMimic clips); a file named explicitly is taken by its suffix.
+    A symbolic link in a folder that leads out of that folder is not followed unless
+    ``follow_links``; such links are appended to ``skipped`` as ``(path, reason)``.
     """
     out: list[tuple[Path, str]] = []
     for raw in paths:
         path = Path(raw)
         if path.is_dir():
+            root = path.resolve()
             for p in sorted(path.rglob("*")):
-                if p.is_file() and p.suffix.lower() in (".bvh", ".seg", ".mcap"):
-                    out.append((p, SOURCE_SUFFIXES[p.suffix.lower()]))
-                elif p.is_file() and p.suffix.lower() == ".txt" and p.name.startswith("humanoid3d_"):
-                    out.append((p, "deepmimic"))
+                if p.suffix.lower() in (".bvh", ".seg", ".mcap"):
+                    kind = SOURCE_SUFFIXES[p.suffix.lower()]
+                elif p.suffix.lower() == ".txt" and p.name.startswith("humanoid3d_"):
+                    kind = "deepmimic"
+                else:
+                    continue
+                if p.is_symlink() and not follow_links and not p.resolve().is_relative_to(root):
+                    if skipped is not None:
+                        skipped.append((str(p), "a symbolic link out of the folder: not followed "
+                                                 "(pass --follow-links to ingest what it points to)"))
+                    continue
+                if p.is_file():
+                    out.append((p, kind))
         elif path.is_file():
             kind = SOURCE_SUFFIXES.get(path.suffix.lower())
             if kind is None:
@@ -63,18 +77,32 @@ def collect_sources(paths: Sequence[str | os.PathLike]) -> list[tuple[Path, str]
             out.append((path, kind))
         else:
             raise WorkflowError(f"{path}: no such file or folder")
-    if not out:
+    if not out and not skipped:
         raise WorkflowError("no source files found in " + ", ".join(map(str, paths)))
     return out
 
 
+# A member name leaves room for the longest artifact suffix a workflow adds
+# (".imitate-pinned.rollout" and the like) within the catalog's 200 characters.
+MAX_MEMBER_LENGTH = 120
+
+
+def member_name(text: str) -> str:
+    """A valid member name from a file stem: sanitized, no trailing dot (``take1.`` would make
+    ``take1..bvh``), and shortened with a hash of the whole stem when too long."""
+    name = sanitize_name(text).rstrip(".+-") or "_"
+    if len(name) > MAX_MEMBER_LENGTH:
+        name = f"{name[:MAX_MEMBER_LENGTH - 9].rstrip('.+-')}-{sha256_bytes(text.encode())[:8]}"
+    return name
+
+
 def member_names(files: Sequence[Path]) -> list[str]:
     """A unique, valid member name per file: its stem, prefixed with its folder on a clash."""
-    stems = [sanitize_name(p.stem) for p in files]
+    stems = [member_name(p.stem) for p in files]
     names = []
     for p, stem in zip(files, stems, strict=True):
         if stems.count(stem) > 1:
-            stem = sanitize_name(f"{p.parent.name}-{p.stem}")
+            stem = member_name(f"{p.parent.name}-{p.stem}")
         names.append(stem)
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
@@ -96,18 +124,22 @@ def find_manifest(paths: Sequence[str | os.PathLike]) -> Path | None:
 def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str, *,
                  overrides: Sequence[str] = (), manifest: str | os.PathLike | None = None,
                  client=None, scheduler: str | None = None, workers: int | None = None,
-                 progress=None, dry_run: bool = False) -> IngestReport:
+                 progress=None, dry_run: bool = False, follow_links: bool = False) -> IngestReport:
     """Ingest files and folders into ``dataset`` (see the module docstring).
 
     ``overrides`` are ``motion.param=value`` settings of the ingest workflow's
     ``normalize_source`` stage (units, frame_rate, dofs, joints, global_motion, canonical).
+    Every file gets its own outcome: one that cannot be named, read, stored or parsed is in
+    ``failed`` with its reason, leaves nothing behind, and the others go on.
     """
     load_workflow("ingest", overrides)  # bad --set values fail before anything is stored
-    collected = collect_sources(paths)
+    report = IngestReport(None)
+    collected = collect_sources(paths, follow_links=follow_links, skipped=report.failed)
     seg_files = [p for p, kind in collected if kind == "seg"]
     sources = [(p, kind) for p, kind in collected if kind != "seg"]
-    report = IngestReport(None)
-    report.ingested, report.failed = (list(x) for x in _ingest_seg_files(cat, seg_files, dataset, dry_run))
+    seg_ok, seg_failed = _ingest_seg_files(cat, seg_files, dataset, dry_run)
+    report.ingested.extend(seg_ok)
+    report.failed.extend(seg_failed)
     if not sources:
         return report
     names = dict(zip([p for p, _ in sources], member_names([p for p, _ in sources]), strict=True))
@@ -115,10 +147,23 @@ def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str,
     for wf_name in dict.fromkeys(WORKFLOWS[kind][0] for _, kind in sources):
         group = [(p, kind) for p, kind in sources if WORKFLOWS[kind][0] == wf_name]
         wf = load_workflow(wf_name, overrides if wf_name == "ingest" else ())
-        items = [_source_item(cat, path, kind, names[path], dataset, labels, dry_run) for path, kind in group]
-        result = run_workflow(cat, wf, dataset, files=items, client=client, scheduler=scheduler, workers=workers,
-                              dry_run=dry_run, keep_going=True, progress=progress,
-                              run_parameters={"paths": [str(p) for p in paths], "overrides": list(overrides)})
+        items = []
+        for path, kind in group:
+            try:
+                items.append(_source_item(cat, path, kind, names[path], dataset, labels, dry_run))
+            except (CatalogError, OSError) as exc:  # unnamable, unreadable, or the store refused it
+                report.failed.append((str(path), f"{type(exc).__name__}: {exc}"))
+        if not items:
+            continue
+        try:
+            result = run_workflow(cat, wf, dataset, files=items, client=client, scheduler=scheduler,
+                                  workers=workers, dry_run=dry_run, keep_going=True, progress=progress,
+                                  run_parameters={"paths": [str(p) for p in paths], "overrides": list(overrides)})
+        except CatalogError as exc:  # the catalog itself cannot be written (read-only, disk full)
+            if not dry_run:
+                _discard(cat, items)
+            report.failed.extend((i.metadata["source_path"], f"{type(exc).__name__}: {exc}") for i in items)
+            continue
         report.result = result
         by_member = {i.member: i for i in items}
         for slot in result.slots:
@@ -126,12 +171,19 @@ def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str,
             path = item.metadata["source_path"]
             if slot.status in ("done", "cached"):
                 art = slot.outputs[WORKFLOWS[item.kind][1]].artifact
-                report.ingested.append((path, art.ref if art else None, slot.status == "cached"))
+                report.ingested.append((path, art.ref if art else None, slot.status == "cached" or not slot.new))
             elif slot.status == "failed":
                 report.failed.append((path, slot.error))
         if not dry_run:
-            cat.discard_unreferenced(i.digest for i in items if i.artifact is None)
+            _discard(cat, items)
     return report
+
+
+def _discard(cat: Catalog, items: Sequence[Item]) -> None:
+    """Remove the stored bytes of sources that were not registered (best effort: a catalog
+    that cannot be written at all leaves them to ``pdbv catalog gc``)."""
+    with contextlib.suppress(CatalogError):
+        cat.discard_unreferenced(i.digest for i in items if i.artifact is None)
 
 
 def _source_item(cat: Catalog, path: Path, kind: str, member: str, dataset: str, labels: dict, dry_run: bool) -> Item:
@@ -161,18 +213,17 @@ def _ingest_seg_files(cat: Catalog, files: Sequence[Path], dataset: str, dry_run
 
     ingested, failed = [], []
     for path, member in zip(files, member_names(files), strict=True):
-        data = path.read_bytes()
         try:
+            data = path.read_bytes()
             segments = parse_seg(data, source=str(path))
-        except IngestError as exc:
+            if dry_run:
+                ingested.append((str(path), None, False))
+                continue
+            art = cat.put_bytes(dataset, f"{member}.seg", data, kind="seg", media_type=MEDIA_TYPES["seg"],
+                                member=member, producer="pdbv ingest",
+                                metadata={"source_path": str(path), "segments": len(segments)})
+        except (IngestError, CatalogError, OSError) as exc:
             failed.append((str(path), f"{type(exc).__name__}: {exc}"))
             continue
-        if dry_run:
-            ingested.append((str(path), None, False))
-            continue
-        before = {a.digest for a in cat.ls(dataset, name=f"{member}.seg")}
-        art = cat.put_bytes(dataset, f"{member}.seg", data, kind="seg", media_type=MEDIA_TYPES["seg"], member=member,
-                            producer="pdbv ingest",
-                            metadata={"source_path": str(path), "segments": len(segments)})
-        ingested.append((str(path), art.ref, art.digest in before))
+        ingested.append((str(path), art.ref, not art.new))
     return ingested, failed

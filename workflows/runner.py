@@ -31,8 +31,8 @@ from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from typing import Any
 
-from catalog import Artifact, ArtifactSpec, Catalog, canonical_json, sha256_bytes
-from catalog.core import utcnow
+from catalog import Artifact, ArtifactSpec, Catalog, CatalogError, canonical_json, sha256_bytes
+from catalog.core import HEARTBEAT_S, utcnow
 
 from .codecs import codec
 from .errors import RunFailed, WorkflowError
@@ -40,6 +40,8 @@ from .registry import Output, StageContext, get_stage
 from .spec import Workflow, fans_out
 
 log = logging.getLogger("pdbv.run")
+# How long a run on an existing dask cluster waits for its first worker before giving up.
+WORKER_TIMEOUT_S = 120.0
 
 
 @dataclass
@@ -74,6 +76,7 @@ class Slot:
     seconds: float | None = None
     error: str | None = None
     attempts: int = 0
+    new: bool = False  # the commit created a version (not only found identical ones)
     base: str | None = None              # the member a frame batch belongs to
     frames: tuple[int, int] | None = None
 
@@ -148,7 +151,11 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
     store = _store(payload["objects"])
 
     def load(item: Mapping) -> Any:
-        return codec(item["kind"]).decode(store.get_bytes(item["digest"]))
+        try:
+            data = store.get_bytes(item["digest"])  # verified against the digest
+        except CatalogError as exc:
+            raise type(exc)(f"input {item['name']}: {exc}") from None
+        return codec(item["kind"]).decode(data)
 
     decoded = {
         name: [load(i) for i in item] if isinstance(item, list) else load(item)
@@ -214,10 +221,12 @@ class Runner:
 
     def __init__(self, cat: Catalog, wf: Workflow, dataset: str, *, files: Sequence[Item] = (),
                  client=None, scheduler: str | None = None, workers: int | None = None,
-                 keep_going: bool = False, progress: Progress | None = None):
+                 keep_going: bool = False, progress: Progress | None = None,
+                 worker_timeout: float = WORKER_TIMEOUT_S):
         self.cat, self.wf, self.dataset = cat, wf, dataset
         self.files = list(files)
         self.client, self.scheduler, self.workers = client, scheduler, workers
+        self.worker_timeout = worker_timeout
         self.keep_going = keep_going
         self.progress = progress or (lambda event, slot, result: None)
         self._cluster = None
@@ -385,6 +394,17 @@ class Runner:
         if self.scheduler:
             log.info("connecting to dask scheduler %s", self.scheduler)
             self.client = Client(self.scheduler, timeout="20s")
+            self._own_client = True
+            if not self.client.scheduler_info().get("workers"):
+                log.warning("waiting up to %.0f s for a worker to join dask scheduler %s "
+                            "(tasks cannot start before one does)", self.worker_timeout, self.scheduler)
+                try:
+                    self.client.wait_for_workers(1, timeout=self.worker_timeout)
+                except (TimeoutError, OSError):
+                    raise WorkflowError(
+                        f"dask scheduler {self.scheduler} has no workers: none joined within "
+                        f"{self.worker_timeout:.0f} s (start some with `dask worker {self.scheduler}`, "
+                        "or wait longer with --worker-timeout)") from None
         else:
             n = self.workers or os.cpu_count() or 1
             log.info("starting a local dask cluster: %d worker process(es)", n)
@@ -431,6 +451,7 @@ class Runner:
         task = dict(stage=slot.stage, member=slot.member, task_key=slot.key, status="done",
                     started=result["started"], ended=result["ended"], seconds=result["seconds"])
         arts = self.cat.commit(specs, run_id=run_id, task=task, task_outputs=index)
+        slot.new = any(a.new for a in arts[len(pending):]) or any(a.new for a in arts[:len(pending)])
         self._adopt_pending(pending, arts)
         slot.outputs = {o: Item(arts[i].member, arts[i].kind, arts[i].digest, arts[i].size, arts[i].name,
                                 arts[i].metadata, artifact=arts[i]) for o, i in index.items()}
@@ -461,6 +482,7 @@ class Runner:
         run_id = self.cat.start_run(self.wf.name, self.dataset, dict(run_parameters or {}),
                                     scheduler=self.scheduler or ("client" if self.client else "local"))
         result = RunResult(run_id, self.wf.name, self.dataset, "running", list(self.slots.values()))
+        heartbeat = _Heartbeat(self.cat.root, run_id)
         futures: dict[Any, Slot] = {}
         queue = None
         failures: list[Slot] = []
@@ -514,13 +536,23 @@ class Runner:
                     outcome = fut.result()
                 except Exception as exc:  # the stage's own error, re-raised from the worker
                     slot.status = "failed"
-                    slot.error = f"{type(exc).__name__}: {exc}"
+                    slot.error = _excerpt(f"{type(exc).__name__}: {exc}")
                     failures.append(slot)
                     self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
                                                       status="failed", error=slot.error, ended=utcnow()))
                     self.progress("failed", slot, result)
                     continue
-                self._commit(run_id, slot, outcome)
+                try:
+                    self._commit(run_id, slot, outcome)
+                except CatalogError as exc:  # e.g. metadata that is not JSON: this task fails, not the run
+                    self.cat.discard_unreferenced(d["digest"] for d in outcome["outputs"].values())
+                    slot.status = "failed"
+                    slot.error = _excerpt(f"{type(exc).__name__}: {exc}")
+                    failures.append(slot)
+                    self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
+                                                      status="failed", error=slot.error, ended=utcnow()))
+                    self.progress("failed", slot, result)
+                    continue
                 slot.status = "done"
                 slot.seconds = outcome["seconds"]
                 self.progress("done", slot, result)
@@ -535,8 +567,10 @@ class Runner:
         except BaseException as exc:
             for fut in futures:
                 fut.cancel()
-            self.cat.finish_run(run_id, "failed", f"{type(exc).__name__}: {exc}")
+            self.cat.finish_run(run_id, "failed", _excerpt(f"{type(exc).__name__}: {exc}"))
             raise
+        finally:
+            heartbeat.stop()
         if failures and not self.keep_going:
             first = failures[0]
             raise RunFailed(f"stage {first.stage!r}" + (f" (member {first.member})" if first.member else "")
@@ -544,10 +578,47 @@ class Runner:
         return result
 
 
+MAX_ERROR_CHARS = 1000
+
+
+def _excerpt(text: str, limit: int = MAX_ERROR_CHARS) -> str:
+    """An error as stored in a run record and printed: at most ``limit`` characters."""
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text) - limit} more characters)"
+
+
+class _Heartbeat:
+    """Marks a run alive every HEARTBEAT_S seconds from a thread with its own connection, so
+    a driver killed outright shows as abandoned (see ``Catalog.runs``)."""
+
+    def __init__(self, root, run_id: int):
+        import threading
+
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._beat, args=(root, run_id), daemon=True,
+                                        name=f"pdbv-heartbeat-{run_id}")
+        self._thread.start()
+
+    def _beat(self, root, run_id: int) -> None:
+        cat = None
+        try:
+            cat = Catalog(root, create=False)
+            while not self._stop.wait(HEARTBEAT_S):
+                cat.heartbeat(run_id)
+        except Exception as exc:  # a heartbeat must never take the run down
+            log.warning("run %s heartbeat stopped: %s", run_id, exc)
+        finally:
+            if cat is not None:
+                cat.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
 def run_workflow(cat: Catalog, wf: Workflow, dataset: str, *, files: Sequence[Item] = (), client=None,
                  scheduler: str | None = None, workers: int | None = None, dry_run: bool = False,
                  keep_going: bool = False, progress: Progress | None = None,
-                 run_parameters: Mapping | None = None) -> RunResult:
+                 run_parameters: Mapping | None = None, worker_timeout: float = WORKER_TIMEOUT_S) -> RunResult:
     """Run (or plan, with ``dry_run``) workflow ``wf`` over ``dataset``.
 
     Parameters
@@ -569,9 +640,12 @@ def run_workflow(cat: Catalog, wf: Workflow, dataset: str, *, files: Sequence[It
     progress : callable, optional
         Called as ``progress(event, slot, result)`` with events ``started``, ``done``,
         ``cached``, ``failed``, ``skipped``.
+    worker_timeout : float
+        Seconds to wait for a worker on an existing scheduler with none before giving up
+        (:class:`WorkflowError`).
     """
     runner = Runner(cat, wf, dataset, files=files, client=client, scheduler=scheduler, workers=workers,
-                    keep_going=keep_going, progress=progress)
+                    keep_going=keep_going, progress=progress, worker_timeout=worker_timeout)
     try:
         return runner.dry_run() if dry_run else runner.run(run_parameters)
     finally:
