@@ -217,12 +217,20 @@ class Catalog:
         if not db_path.exists():
             if not create:
                 raise NotFoundError(f"no catalog at {self.root} (run `pdbv catalog init`)")
-            self.root.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(db_path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
-        self._db.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
-        self._db.execute("PRAGMA journal_mode = WAL")
-        self._db.execute("PRAGMA synchronous = NORMAL")
-        self._db.execute("PRAGMA foreign_keys = ON")
+            try:
+                self.root.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise StorageError(f"cannot create catalog {self.root}: {exc.strerror or exc}") from None
+        try:
+            self._db = sqlite3.connect(db_path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+            self._db.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
+            self._db.execute("PRAGMA journal_mode = WAL")
+            self._db.execute("PRAGMA synchronous = NORMAL")
+            self._db.execute("PRAGMA foreign_keys = ON")
+        except sqlite3.Error as exc:
+            hint = " (the catalog's folder is read-only: WAL mode needs to write beside the database)" \
+                if not os.access(self.root, os.W_OK) or _read_only_mount(self.root) else ""
+            raise StorageError(f"cannot open catalog {db_path}: {exc}{hint}") from None
         # executescript() would commit on its own; run the schema inside our transaction.
         with self._write() as cur:
             _migrate(cur)
@@ -888,6 +896,13 @@ class Catalog:
         from .query import run_sql
 
         return run_sql(self, query, params, all_versions=all_versions)
+
+
+def _read_only_mount(path: Path) -> bool:
+    try:
+        return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
 
 
 def _process_alive(pid: int) -> bool:

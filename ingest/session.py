@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -42,6 +43,10 @@ from .errors import (
 )
 
 METADATA_NAME = "pdbv.session"
+MAX_LOG_TIME_NS = 2 ** 63  # int64 nanoseconds, as the rest of the pipeline holds times
+MAX_FRAME_RATE_HZ = 100_000.0
+MAX_IMAGE_SIDE = 1 << 15  # pixels; a header claiming more is refused before any decode
+MAX_RIG_EXTENT_M = 1e4    # a camera further from the rig origin is a broken pose, not a rig
 TF_TOPIC = "/tf"
 RIG_FRAME = "rig"
 DISTORTION_MODELS = {"": 0, "none": 0, "plumb_bob": 5, "rational_polynomial": 8}
@@ -233,6 +238,24 @@ class CaptureSession:
         """The background images of one camera (B, H, W, 3) uint8 RGB."""
         return np.stack([_decode(im, self.source) for im in self._background[camera]])
 
+    def check_images(self) -> int:
+        """Decode every frame and background image once; :class:`SessionCorruptError` names
+        the first that does not decode to its declared size. Returns the count decoded.
+
+        :func:`read_session` checks image headers only (size, format); ``pdbv ingest`` calls
+        this too, so a session whose pixels are broken is refused on ingest, not mid-run.
+        """
+        n = 0
+        for frame in self._frames:
+            for im in frame.values():
+                _decode(im, self.source)
+                n += 1
+        for ims in self._background.values():
+            for im in ims:
+                _decode(im, self.source)
+                n += 1
+        return n
+
     def summary(self) -> dict:
         """Plain data for an artifact's metadata."""
         return {"cameras": list(self.cameras), "frames": self.n_frames, "frame_rate": round(self.frame_rate, 6),
@@ -296,6 +319,9 @@ def read_session(data: bytes, source: str = "<session>", sync_tolerance: float |
                                               source=source, offset=buf.tell())
                 where = f"message {n_message} on {channel.topic} at log time {record.log_time} ns"
                 last = where
+                if record.log_time >= MAX_LOG_TIME_NS:
+                    raise SessionCorruptError(f"{where}: log time is not below 2^63 ns (year 2262)",
+                                              source=source, offset=buf.tell())
                 _take_message(record, channel, schemas.get(channel.schema_id), where, source, images, backgrounds,
                               calibrations, transforms)
     except SessionError:
@@ -344,15 +370,21 @@ def _take_message(record, channel, schema, where, source, images, backgrounds, c
     if name == "foxglove.CompressedImage":
         fmt = msg.format.lower()
         if fmt not in COMPRESSED_FORMATS:
-            raise UnknownEncodingError(f"{where}: image format {msg.format!r} (expected one of "
+            raise UnknownEncodingError(f"{where}: image format {msg.format[:40]!r} (expected one of "
                                        f"{', '.join(COMPRESSED_FORMATS)})", source=source)
         width, height = _compressed_size(msg.data, fmt, where, source)
+        if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
+            raise SessionCorruptError(f"{where}: a {width}x{height} image (each side must be 1 to "
+                                      f"{MAX_IMAGE_SIDE} pixels)", source=source)
         image = _Image(record.log_time, name, fmt, bytes(msg.data), width, height, where)
     else:
         if msg.encoding not in RAW_ENCODINGS:
-            raise UnknownEncodingError(f"{where}: raw image encoding {msg.encoding!r} (expected one of "
+            raise UnknownEncodingError(f"{where}: raw image encoding {msg.encoding[:40]!r} (expected one of "
                                        f"{', '.join(RAW_ENCODINGS)})", source=source)
         channels_n = RAW_ENCODINGS[msg.encoding]
+        if not (0 < msg.width <= MAX_IMAGE_SIDE and 0 < msg.height <= MAX_IMAGE_SIDE):
+            raise SessionCorruptError(f"{where}: a {msg.width}x{msg.height} image (each side must be 1 to "
+                                      f"{MAX_IMAGE_SIDE} pixels)", source=source)
         if msg.step < msg.width * channels_n or len(msg.data) < msg.step * msg.height:
             raise SessionCorruptError(f"{where}: {len(msg.data)} bytes of data for a {msg.width}x{msg.height} "
                                       f"{msg.encoding} image with step {msg.step}", source=source)
@@ -415,7 +447,7 @@ def _decode(image: _Image, source: str) -> np.ndarray:
 def _camera_from_messages(name: str, calib, tf, source: str) -> Camera:
     model = calib.distortion_model
     if model not in DISTORTION_MODELS:
-        raise UnknownEncodingError(f"camera {name}: distortion model {model!r} (expected one of "
+        raise UnknownEncodingError(f"camera {name}: distortion model {model[:40]!r} (expected one of "
                                    f"{', '.join(m for m in DISTORTION_MODELS if m)} or none)", source=source)
     if len(calib.K) != 9 or (len(calib.P) not in (0, 12)) or (len(calib.R) not in (0, 9)):
         raise SessionCorruptError(f"camera {name}: calibration K/R/P have {len(calib.K)}/{len(calib.R)}/"
@@ -426,6 +458,12 @@ def _camera_from_messages(name: str, calib, tf, source: str) -> Camera:
     if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0 or calib.width <= 0 or calib.height <= 0:
         raise SessionCorruptError(f"camera {name}: calibration has a non-positive focal length or image size",
                                   source=source)
+    if calib.width > MAX_IMAGE_SIDE or calib.height > MAX_IMAGE_SIDE:
+        raise SessionCorruptError(f"camera {name}: calibration image size {calib.width}x{calib.height} "
+                                  f"(each side at most {MAX_IMAGE_SIDE} pixels)", source=source)
+    if DISTORTION_MODELS[model] and len(calib.D) < DISTORTION_MODELS[model]:
+        raise SessionCorruptError(f"camera {name}: distortion model {model} needs {DISTORTION_MODELS[model]} "
+                                  f"coefficients, the calibration has {len(calib.D)}", source=source)
     pose = np.eye(4)
     if tf is None:
         raise MissingCalibrationError(f"camera {name}: no FrameTransform {RIG_FRAME} -> {name} on {TF_TOPIC} "
@@ -438,12 +476,50 @@ def _camera_from_messages(name: str, calib, tf, source: str) -> Camera:
     from scipy.spatial.transform import Rotation
 
     pose[:3, :3] = Rotation.from_quat(q / norm).as_matrix()
-    pose[:3, 3] = [tf.translation.x, tf.translation.y, tf.translation.z]
+    translation = np.array([tf.translation.x, tf.translation.y, tf.translation.z])
+    if not np.isfinite(translation).all() or np.abs(translation).max() > MAX_RIG_EXTENT_M:
+        raise SessionCorruptError(f"camera {name}: the rig -> camera translation {translation.tolist()} is not "
+                                  f"finite or lies over {MAX_RIG_EXTENT_M:g} m away", source=source)
+    pose[:3, 3] = translation
     return Camera(name, int(calib.width), int(calib.height), K, list(calib.D), model,
                   list(calib.R) if len(calib.R) == 9 else np.eye(3), list(calib.P) if len(calib.P) == 12 else None, pose)
 
 
+def _check_metadata(metadata: dict, source: str) -> None:
+    """The ``pdbv.session`` fields that later steps compute with, checked once here."""
+    rate = metadata.get("frame_rate")
+    if rate is not None:
+        try:
+            value = float(rate)
+        except ValueError:
+            value = float("nan")
+        if not (math.isfinite(value) and 1e-3 <= value <= MAX_FRAME_RATE_HZ):
+            raise SessionCorruptError(f"metadata frame_rate={rate[:40]!r} is not a frame rate (a number of Hz "
+                                      f"from 0.001 to {MAX_FRAME_RATE_HZ:g})", source=source)
+    volume = metadata.get("capture_volume")
+    if volume is not None:
+        try:
+            box = np.asarray(json.loads(volume), dtype=np.float64)
+            ok = box.shape == (2, 3) and np.isfinite(box).all() and (box[0] < box[1]).all()
+        except (ValueError, TypeError, OverflowError, RecursionError):
+            ok = False
+        if not ok:
+            raise SessionCorruptError(f"metadata capture_volume={volume[:60]!r} is not "
+                                      "[[xmin, ymin, zmin], [xmax, ymax, zmax]] with min < max", source=source)
+    until = metadata.get("background_until_ns")
+    if until is not None and not (until.isascii() and until.isdigit() and int(until) < MAX_LOG_TIME_NS):
+        raise SessionCorruptError(f"metadata background_until_ns={until[:40]!r} is not a time in ns "
+                                  "(an integer from 0 to 2^63)", source=source)
+    for key, value in metadata.items():
+        if len(value) > 10_000:
+            raise SessionCorruptError(f"metadata {key[:40]!r} holds {len(value)} characters (at most 10,000)",
+                                      source=source)
+
+
 def _assemble(source, metadata, images, backgrounds, calibrations, transforms, sync_tolerance) -> CaptureSession:
+    _check_metadata(metadata, source)
+    if sync_tolerance is not None and not (math.isfinite(sync_tolerance) and sync_tolerance > 0):
+        raise ValueError(f"sync_tolerance must be a positive number of seconds, got {sync_tolerance!r}")
     if not images:
         raise SessionMismatchError("no camera images (topics /cameras/<camera>/image)", source=source)
     cameras = {}
@@ -465,10 +541,7 @@ def _assemble(source, metadata, images, backgrounds, calibrations, transforms, s
                                        f"image at {times[bad[0]]} ns)", source=source)
     until = metadata.get("background_until_ns")
     if until is not None:
-        try:
-            until_ns = int(until)
-        except ValueError:
-            raise SessionCorruptError(f"metadata background_until_ns={until!r} is not an integer", source=source) from None
+        until_ns = int(until)
         for name in cameras:
             early = [im for im in images[name] if im.log_time < until_ns]
             backgrounds.setdefault(name, []).extend(early)

@@ -14,7 +14,7 @@ import click
 from rich.console import Console
 from rich.table import Table
 
-from catalog import Catalog, CatalogError, parse_ref
+from catalog import Catalog, CatalogError, StorageError, parse_ref
 from catalog.objects import GC_GRACE_S
 
 from .errors import RunFailed, WorkflowError
@@ -231,19 +231,23 @@ def run_cmd(ctx: Context, workflow, dataset, overrides, scheduler, worker_timeou
 @click.option("--manifest", type=click.Path(exists=True, dir_okay=False),
               help="TSV/CSV of labels per file (a 'path' column); default: a MANIFEST.tsv found beside the files.")
 @click.option("--no-manifest", is_flag=True, help="Do not look for a MANIFEST.tsv.")
+@click.option("--follow-links", is_flag=True,
+              help="In folders, also follow symbolic links that lead out of the folder (not followed by default).")
 @click.option("--scheduler", metavar="ADDRESS", help="Run on an existing dask cluster.")
 @click.option("--workers", type=click.IntRange(1), help="Worker processes of the local cluster.")
 @click.option("--dry-run", is_flag=True, help="List what would be ingested and what is already there.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 @pass_ctx
 def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no_global_motion, canonical,
-               manifest, no_manifest, scheduler, workers, dry_run, as_json):
-    """Ingest BVH files and DeepMimic clips (files or folders, recursively) into a dataset.
+               manifest, no_manifest, follow_links, scheduler, workers, dry_run, as_json):
+    """Ingest BVH files, DeepMimic clips and capture sessions (files or folders, recursively).
 
     Each file becomes a source artifact (its bytes as given) and a normalized `motion`
     (Parquet: metres, unit quaternions) with lineage to it, one dask task per file. A file
-    that fails to parse is reported with file, line and reason, and leaves nothing in the
-    catalog; the others are still ingested. Re-ingesting unchanged files does nothing.
+    that fails (does not parse, cannot be read or stored) is reported with file, line and
+    reason, and leaves nothing in the catalog; the others are still ingested. Re-ingesting
+    unchanged files does nothing. Symbolic links in a folder that lead out of it are
+    reported and not followed unless --follow-links.
 
     \b
     Examples:
@@ -267,13 +271,18 @@ def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no
         manifest = str(found) if found else None
         if found:
             err.print(f"labels from {found}", style="dim")
-    cat = ctx.open(create=True)
-    from .ingest import collect_sources
+    from .ingest import IngestReport, collect_sources
 
-    total = len(collect_sources(paths))
-    with RunProgress(total, f"ingest into {dataset}") as progress:
-        report = ingest_paths(cat, paths, dataset, overrides=overrides, manifest=manifest, scheduler=scheduler,
-                              workers=workers, progress=None if dry_run else progress, dry_run=dry_run)
+    sources = collect_sources(paths, follow_links=follow_links, skipped=[])
+    try:
+        cat = ctx.open(create=True)
+    except StorageError as exc:  # no file can go in: say so for each, as for any other failure
+        cat, report = None, IngestReport(None, failed=[(str(p), f"{type(exc).__name__}: {exc}") for p, _ in sources])
+    if cat is not None:
+        with RunProgress(len(sources), f"ingest into {dataset}") as progress:
+            report = ingest_paths(cat, paths, dataset, overrides=overrides, manifest=manifest, scheduler=scheduler,
+                                  workers=workers, progress=None if dry_run else progress, dry_run=dry_run,
+                                  follow_links=follow_links)
     if as_json:
         _json(dict(run_id=report.result.run_id if report.result and not report.result.dry_run else None,
                    ingested=[dict(path=p, motion=r, cached=c) for p, r, c in report.ingested],
@@ -363,7 +372,12 @@ def runs_group():
 @click.option("--json", "as_json", is_flag=True)
 @pass_ctx
 def runs_ls(ctx: Context, limit, workflow, dataset, as_json):
-    """List recent runs, newest first."""
+    """List recent runs, newest first.
+
+    A run recorded as running whose driving process is gone (killed, or its machine lost),
+    or whose heartbeat (every 10 s) stopped over a minute ago, shows as `abandoned`: what
+    it finished is committed, and running the same workflow again resumes from there.
+    """
     runs = ctx.open().runs(limit=limit, workflow=workflow, dataset=dataset)
     if as_json:
         return _json(runs)
@@ -462,12 +476,17 @@ def _parse_where(items) -> dict:
         key, eq, value = text.partition("=")
         if not eq:
             raise click.BadParameter(f"expected KEY=VALUE, got {text!r}", param_hint="--where")
-        import yaml
+        from .documents import load_yaml
 
         try:
-            where[key.strip()] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            where[key.strip()] = value
+            parsed = load_yaml(value, f"--where {key.strip()}", max_bytes=4096) if value.strip() else ""
+        except WorkflowError as exc:
+            if "not valid YAML" not in str(exc):
+                raise
+            parsed = value
+        if isinstance(parsed, (dict, list)):  # a filter compares with one value
+            parsed = value
+        where[key.strip()] = parsed
     return where
 
 

@@ -253,31 +253,37 @@ def coerce(value: Any, hint: Any, what: str) -> Any:
         raise WorkflowError(errors[0] if errors else f"{what}: {value!r} does not fit {hint}")
     if origin is typing.Literal:
         if value not in args:
-            raise WorkflowError(f"{what} must be one of {', '.join(map(repr, args))}, got {value!r}")
+            raise WorkflowError(f"{what} must be one of {', '.join(map(repr, args))}, got {_short_repr(value)}")
         return value
     if origin in (list, tuple) or hint in (list, tuple):
         if isinstance(value, str) or not isinstance(value, (list, tuple)):
-            raise WorkflowError(f"{what} must be a list, got {value!r}")
+            raise WorkflowError(f"{what} must be a list, got {_short_repr(value)}")
         item = args[0] if args else Any
         return [coerce(v, item, what) for v in value]
     if origin is dict or hint is dict:
         if not isinstance(value, dict):
-            raise WorkflowError(f"{what} must be a mapping, got {value!r}")
+            raise WorkflowError(f"{what} must be a mapping, got {_short_repr(value)}")
         return dict(value)
     if hint is bool:
         if not isinstance(value, bool):
-            raise WorkflowError(f"{what} must be true or false, got {value!r}")
+            raise WorkflowError(f"{what} must be true or false, got {_short_repr(value)}")
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise WorkflowError(f"{what} must be an integer, got {value!r}")
+            raise WorkflowError(f"{what} must be an integer, got {_short_repr(value)}")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise WorkflowError(f"{what} must be a number, got {value!r}")
+            raise WorkflowError(f"{what} must be a number, got {_short_repr(value)}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
-            raise WorkflowError(f"{what} must be a string, got {value!r}")
+            raise WorkflowError(f"{what} must be a string, got {_short_repr(value)}")
         return value
     return value
+
+
+def _short_repr(value: Any, limit: int = 80) -> str:
+    """A value as an error message quotes it: at most ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."

@@ -47,17 +47,14 @@ from typing import Any
 
 import yaml
 
-try:
-    import tomllib
-except ImportError:  # Python 3.10
-    import tomli as tomllib
-
 from catalog import validate_name
 
+from .documents import MAX_DOCUMENT_BYTES, load_toml, load_yaml
 from .errors import WorkflowError
 from .registry import StageDef, get_stage
 
 SPECS_DIR = Path(__file__).parent / "specs"
+MAX_SET_VALUE_BYTES = 64 * 1024
 _STAGE_KEYS = {"stage", "inputs", "params", "for_each", "frames_per_task", "retries", "description"}
 
 
@@ -118,10 +115,11 @@ def bundled_workflows() -> dict[str, Path]:
 
 
 def _stage_lines(text: str) -> dict[str, int]:
-    """1-based line of each stage key in a YAML workflow (for error messages)."""
+    """1-based line of each stage key in a YAML workflow (for error messages); the text has
+    passed :func:`load_yaml`'s limits."""
     try:
-        root = yaml.compose(text)
-    except yaml.YAMLError:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except (yaml.YAMLError, RecursionError):
         return {}
     lines: dict[str, int] = {}
     if isinstance(root, yaml.MappingNode):
@@ -135,11 +133,14 @@ def _stage_lines(text: str) -> dict[str, int]:
 def load_workflow(name_or_path: str | os.PathLike, overrides: Sequence[str] = ()) -> Workflow:
     """Read, apply ``--set stage.param=value`` overrides, and validate a workflow."""
     path = find_workflow(name_or_path)
-    text = path.read_text(encoding="utf-8")
+    if path.stat().st_size > MAX_DOCUMENT_BYTES:
+        raise WorkflowError(f"{path}: {path.stat().st_size:,} bytes is over the {MAX_DOCUMENT_BYTES:,} a workflow "
+                            "file may have")
     try:
-        doc = tomllib.loads(text) if path.suffix == ".toml" else yaml.safe_load(text)
-    except (yaml.YAMLError, tomllib.TOMLDecodeError) as exc:
-        raise WorkflowError(f"{path}: not valid {'TOML' if path.suffix == '.toml' else 'YAML'}: {exc}") from None
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise WorkflowError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    doc = load_toml(text, str(path)) if path.suffix == ".toml" else load_yaml(text, str(path))
     lines = _stage_lines(text) if path.suffix != ".toml" else {}
     return parse_workflow(doc, str(path), lines, overrides)
 
@@ -151,9 +152,11 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     if not eq or not dot or not stage_name or not param:
         raise WorkflowError(f"--set expects stage.param=value, got {text!r}")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
+        value = load_yaml(raw, f"--set {key.strip()}", max_bytes=MAX_SET_VALUE_BYTES) if raw.strip() else ""
+    except WorkflowError as exc:
+        if "not valid YAML" not in str(exc):
+            raise
+        value = raw  # not YAML: the text as it is
     return stage_name, param, value
 
 

@@ -917,7 +917,7 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
 # -- capture -------------------------------------------------------------------------------
 
 @stage("validate_capture_session", inputs={"session": "capture-session"}, outputs={"calibration": "json"},
-       version="1")
+       version="2")
 def validate_capture_session(*, session: bytes, params: None, ctx: StageContext) -> dict:
     """Validate a capture-session MCAP (CRCs, calibrations, image sizes, time stamps, frame
     sets) and extract its calibration: cameras, capture volume, frame times."""
@@ -925,12 +925,13 @@ def validate_capture_session(*, session: bytes, params: None, ctx: StageContext)
 
     meta = ctx.input_metadata["session"]
     parsed = read_session(session, source=meta.get("source_path", ctx.input_names["session"]))
+    decoded = parsed.check_images()  # broken pixels are refused here, not mid-capture
     volume = parsed.capture_volume
     calibration = {"cameras": [c.to_dict() for c in parsed.cameras.values()],
                    "capture_volume": None if volume is None else volume.tolist(),
                    "frame_times": parsed.frame_times.round(9).tolist(), "gaps": parsed.gaps,
                    "metadata": parsed.metadata}
-    return {"calibration": Output(calibration, parsed.summary())}
+    return {"calibration": Output(calibration, {**parsed.summary(), "images_decoded": decoded})}
 
 
 @dataclass
