@@ -23,3 +23,21 @@ def print_table(title: str, header: list[str], rows: list[list]) -> None:
     print("  ".join("-" * w for w in widths))
     for r in rows:
         print("  ".join(str(x).ljust(w) for x, w in zip(r, widths, strict=True)))
+
+
+def add_data_and_json_arguments(parser, data_help: str) -> None:
+    """The two options every benchmark takes: ``--data DIR`` (any folder of the right files,
+    with its MANIFEST.tsv where labels matter) and ``--json OUT`` (the figures, for programs)."""
+    parser.add_argument("--data", metavar="DIR", help=data_help)
+    parser.add_argument("--json", metavar="OUT", help="Also write the figures to this JSON file.")
+
+
+def write_json(path: str | None, result: dict) -> None:
+    """Write ``result`` (plain data) to ``path`` if one was given."""
+    if path:
+        import json
+
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump(result, f, indent=2, sort_keys=True, default=str)
+            f.write("\n")
+        print(f"\nwrote {path}")

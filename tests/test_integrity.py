@@ -12,6 +12,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pyarrow as pa
 import pytest
@@ -24,7 +25,6 @@ from catalog import (
     QueryError,
     QueryRefusedError,
 )
-
 
 # -- 1. queries are read-only ----------------------------------------------------------------
 
@@ -119,7 +119,7 @@ def test_every_bit_flip_in_a_stored_motion_table_is_a_typed_corrupt_error(cat):
     table = pa.table({"frame": list(range(300)), "x": [float(i) / 7 for i in range(300)]})
     art = cat.put_table("ds", "take.motion", table, kind="motion")
     path = cat.location(art)
-    original = open(path, "rb").read()
+    original = Path(path).read_bytes()
     rng = random.Random(7)
     for _ in range(300):
         data = bytearray(original)
@@ -239,3 +239,68 @@ def test_eight_concurrent_puts_of_one_file_report_one_new_version(tmp_path):
     flags = [queue.get(timeout=5) for _ in procs]
     assert flags.count(True) == 1
     assert [a.version for a in Catalog(root).log("ds", "common")] == [1]
+
+
+# -- 11. untyped errors elsewhere ----------------------------------------------------------
+
+def test_an_npz_with_object_arrays_is_a_typed_decode_error():
+    import io
+
+    import numpy as np
+
+    from workflows.codecs import codec
+    from workflows.errors import ArtifactDecodeError
+
+    buf = io.BytesIO()
+    np.savez(buf, bad=np.array([{"a": 1}], dtype=object))
+    with pytest.raises(ArtifactDecodeError, match="volume-sequence"):
+        codec("volume-sequence").decode(buf.getvalue())
+    with pytest.raises(ArtifactDecodeError):
+        codec("motion").decode(b"PAR1 not really")
+
+
+def test_query_csv_over_a_list_column_and_export_of_a_corrupt_motion_through_the_cli(tmp_path):
+    from conftest import run_pdbv
+
+    root = tmp_path / "cat"
+    cat = Catalog(root)
+    cat.put_table("ds", "t", pa.table({"v": [[1, 2], [3]], "s": [{"a": 1}, {"a": 2}]}), kind="scores")
+    cat.close()
+    out = run_pdbv("catalog", "query", "SELECT v, s FROM scores", "--csv", catalog=root)
+    assert out.splitlines() == ['"v","s"', '"[1, 2]","{""a"": 1}"', '"[3]","{""a"": 2}"']
+    refused = run_pdbv("catalog", "query", "COPY (SELECT 1) TO 'x.csv'", catalog=root, check=False, with_stderr=True)
+    assert "read-only" in refused and "Traceback" not in refused
+
+
+def test_catalog_init_refuses_a_memory_store_in_one_line(tmp_path):
+    from conftest import run_pdbv
+
+    out = run_pdbv("catalog", "init", "--objects", "memory://x", catalog=tmp_path / "cat", check=False,
+                   with_stderr=True)
+    assert "worker processes cannot see it" in out and "Traceback" not in out
+
+
+def test_a_flipped_bit_in_a_motion_stops_export_and_runs_and_caches_nothing(tmp_path, dask_client):
+    from conftest import run_pdbv
+
+    from ingest.samples import sample_paths
+    from workflows import RunFailed, run_workflow
+    from workflows.ingest import ingest_paths
+    from workflows.spec import load_workflow
+
+    root = tmp_path / "cat"
+    cat = Catalog(root)
+    ingest_paths(cat, sample_paths()[:1], "flip", client=dask_client)
+    [motion] = cat.ls("flip", kind="motion")
+    path = cat.location(motion)
+    data = bytearray(Path(path).read_bytes())
+    data[len(data) // 2] ^= 0x10
+    with open(path, "wb") as f:
+        f.write(data)
+    out = run_pdbv("export", "bvh", motion.ref, "-o", tmp_path / "x.bvh", catalog=root, check=False,
+                   with_stderr=True)
+    assert f"{motion.dataset}/{motion.name}@{motion.version} is corrupt" in out
+    assert not (tmp_path / "x.bvh").exists()
+    with pytest.raises(RunFailed, match="CorruptObjectError"):
+        run_workflow(cat, load_workflow("demo"), "flip", client=dask_client)
+    assert cat.ls("flip", kind="features") == []

@@ -356,3 +356,15 @@ def test_a_stage_code_version_covers_the_library_code_under_it():
         with open(_module_file(name), "rb") as f:
             digest.update(name.encode() + b"\0" + f.read())
     assert stage.code_version == f"{stage.version}+{digest.hexdigest()[:12]}"
+
+
+def test_a_scheduler_without_workers_is_given_up_on_after_the_timeout(cat):
+    from distributed import LocalCluster
+
+    fill(cat, 2)
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as empty:
+        t0 = time.perf_counter()
+        with pytest.raises(WorkflowError, match="has no workers: none joined within 2 s"):
+            run_workflow(cat, workflow(), "ds", scheduler=empty.scheduler_address, worker_timeout=2)
+        assert time.perf_counter() - t0 < 30
+    assert cat.runs()[0]["status"] == "failed"
