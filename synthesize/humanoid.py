@@ -388,6 +388,8 @@ def rollout_mcap(rollout: Rollout) -> bytes:
     from mcap_protobuf.writer import Writer
 
     buf = io.BytesIO()
+    # zstd chunks (the writer's default): link transforms are floats that repeat little
+    # from frame to frame, and zstd made the DeepMimic walk's rollout 3.1x smaller (27 vs 84 KB).
     with Writer(buf) as writer:
         for k, t in enumerate(rollout.times):
             ns = int(round(t * 1e9))

@@ -2,7 +2,8 @@
 
 Run more cases than CI does: ``python tests/bvh_fuzz.py --cases 100000 --seed 7``.
 A case passes when the reader either returns a consistent BvhFile or raises an
-:class:`ingest.IngestError`; anything else (another exception type, a hang) is a bug.
+:class:`ingest.IngestError`; anything else (another exception type, a case slower than
+``--hang-seconds``) is a bug.
 """
 
 from __future__ import annotations
@@ -83,15 +84,19 @@ def run_case(data: bytes) -> str:
     return "ok"
 
 
-def fuzz(paths, cases: int, seed: int) -> dict:
+def fuzz(paths, cases: int, seed: int, hang_seconds: float = 2.0) -> dict:
     rng = random.Random(seed)
     texts = seed_texts(paths)
-    counts = {"ok": 0, "error": 0}
+    counts = {"ok": 0, "error": 0, "hangs": 0, "slowest_s": 0.0}
     for _ in range(cases):
         data = rng.choice(texts)
         for _ in range(rng.randint(1, 3)):
             data = mutate(data, rng) or data[:1]
+        t0 = time.perf_counter()
         counts[run_case(data)] += 1
+        elapsed = time.perf_counter() - t0
+        counts["slowest_s"] = max(counts["slowest_s"], elapsed)
+        counts["hangs"] += elapsed > hang_seconds
     return counts
 
 
@@ -99,14 +104,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--cases", type=int, default=20000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--hang-seconds", type=float, default=2.0, help="A case slower than this counts as a hang.")
     parser.add_argument("files", nargs="*", help="BVH files to mutate (default: the bundled samples)")
     args = parser.parse_args()
     from ingest.samples import sample_paths
 
     t0 = time.perf_counter()
-    counts = fuzz(args.files or sample_paths(), args.cases, args.seed)
+    counts = fuzz(args.files or sample_paths(), args.cases, args.seed, args.hang_seconds)
     print(f"{args.cases} cases in {time.perf_counter() - t0:.1f} s: {counts['ok']} parsed, "
-          f"{counts['error']} typed errors, 0 other exceptions")
+          f"{counts['error']} typed errors, 0 other exceptions, {counts['hangs']} hangs "
+          f"(slowest case {counts['slowest_s']:.3f} s)")
+    sys.exit(1 if counts["hangs"] else 0)
 
 
 if __name__ == "__main__":

@@ -56,8 +56,9 @@ def base_case() -> dict:
     }
 
 
-def build(case: dict) -> bytes:
-    """The MCAP bytes of a case (log-time order; the reader accepts any order)."""
+def build(case: dict, shuffle: random.Random | None = None) -> bytes:
+    """The MCAP bytes of a case: in log-time order, or in an order ``shuffle`` draws (as other
+    recorders may write; the reader accepts any order)."""
     from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -65,23 +66,28 @@ def build(case: dict) -> bytes:
     from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
     from mcap_protobuf.writer import Writer
 
+    messages = []
+    for name, cam in case["cameras"].items():
+        t, q = cam["translation"], cam["rotation"]
+        messages.append(("/tf", FrameTransform(parent_frame_id="rig", child_frame_id=name,
+                                               translation=Vector3(x=t[0], y=t[1], z=t[2]),
+                                               rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])), 0))
+        messages.append((f"/cameras/{name}/calibration", CameraCalibration(
+            frame_id=name, width=cam["width"], height=cam["height"], distortion_model=cam["distortion_model"],
+            D=cam["D"], K=cam["K"], R=cam["R"], P=cam["P"]), 0))
+    for topic_kind, key in (("background", "background"), ("image", "images")):
+        for name, frames in case[key].items():
+            for log_time, fmt, data in frames:
+                messages.append((f"/cameras/{name}/{topic_kind}", CompressedImage(format=fmt, data=data), log_time))
+    if shuffle is None:
+        messages.sort(key=lambda m: m[2])
+    else:
+        shuffle.shuffle(messages)
     out = io.BytesIO()
     with Writer(out) as writer:
         writer.add_metadata("pdbv.session", dict(case["metadata"]))
-        for name, cam in case["cameras"].items():
-            t, q = cam["translation"], cam["rotation"]
-            writer.write_message("/tf", FrameTransform(parent_frame_id="rig", child_frame_id=name,
-                                                       translation=Vector3(x=t[0], y=t[1], z=t[2]),
-                                                       rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])),
-                                 log_time=0, publish_time=0)
-            writer.write_message(f"/cameras/{name}/calibration", CameraCalibration(
-                frame_id=name, width=cam["width"], height=cam["height"], distortion_model=cam["distortion_model"],
-                D=cam["D"], K=cam["K"], R=cam["R"], P=cam["P"]), log_time=0, publish_time=0)
-        for topic_kind, key in (("background", "background"), ("image", "images")):
-            for name, frames in case[key].items():
-                for log_time, fmt, data in frames:
-                    writer.write_message(f"/cameras/{name}/{topic_kind}", CompressedImage(format=fmt, data=data),
-                                         log_time=log_time, publish_time=log_time)
+        for topic, message, log_time in messages:
+            writer.write_message(topic, message, log_time=log_time, publish_time=log_time)
     return out.getvalue()
 
 

@@ -111,8 +111,8 @@ def _rewrite(synthetic, **changes) -> bytes:
     if "drop" in changes:
         frame, camera = changes["drop"]
         del frames[frame][1][camera]
-    if "swap_times" in changes:
-        frames[1], frames[2] = frames[2], frames[1]
+    if "repeat_time" in changes:
+        frames[2] = (frames[1][0], frames[2][1])
     if "resize" in changes:
         frames[3][1]["cam2"] = frames[3][1]["cam2"][:100]
     if "no_background" in changes:
@@ -169,9 +169,9 @@ def test_image_size_must_match_the_calibration(synthetic):
         read_session(_rewrite(synthetic, resize=True), "sizes.mcap")
 
 
-def test_time_stamps_must_increase(synthetic):
+def test_time_stamps_must_not_repeat(synthetic):
     with pytest.raises(SessionMismatchError, match="does not increase"):
-        read_session(_rewrite(synthetic, swap_times=True), "times.mcap")
+        read_session(_rewrite(synthetic, repeat_time=True), "times.mcap")
 
 
 def test_missing_background_is_named(synthetic):
