@@ -146,7 +146,9 @@ def carve(masks: Mapping[str, np.ndarray] | Sequence[np.ndarray], table: LookupT
     masks : {camera: (H, W) bool} or a sequence in ``table.cameras`` order
     table : LookupTable
     min_cameras : int, optional
-        T, the cameras that must see a voxel inside their silhouette; default all but one.
+        T, the cameras that must see a voxel inside their silhouette; default every camera
+        (T = N, the visual hull: it measured best on the default 8-camera rig, see
+        benchmarks/README.md; T = N - 1 forgives a hole in one silhouette).
     """
     n = len(table.cameras)
     if isinstance(masks, Mapping):
@@ -156,7 +158,7 @@ def carve(masks: Mapping[str, np.ndarray] | Sequence[np.ndarray], table: LookupT
         masks = [masks[c] for c in table.cameras]
     if len(masks) != n:
         raise ValueError(f"{len(masks)} silhouettes for {n} cameras")
-    t = n - 1 if min_cameras is None else int(min_cameras)
+    t = n if min_cameras is None else int(min_cameras)
     if not 1 <= t <= n:
         raise ValueError(f"min_cameras must be within 1..{n}, got {t}")
     allowed = n - t

@@ -80,7 +80,8 @@ CREATE TABLE IF NOT EXISTS tasks (
     started TEXT,
     ended TEXT,
     seconds REAL,
-    error TEXT
+    error TEXT,
+    parameters TEXT  -- the stage parameters the task ran (or found cached) with, JSON
 );
 CREATE INDEX IF NOT EXISTS tasks_run ON tasks (run_id);
 CREATE TABLE IF NOT EXISTS task_outputs (

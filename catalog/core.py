@@ -825,12 +825,13 @@ class Catalog:
 
     @staticmethod
     def _insert_task(cur: sqlite3.Cursor, run_id, task: Mapping) -> None:
+        params = task.get("parameters")
         cur.execute(
             "INSERT INTO tasks (run_id, stage, member, task_key, status, cache_hit, started, "
-            "ended, seconds, error) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            "ended, seconds, error, parameters) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (run_id, task["stage"], task.get("member"), task["task_key"], task["status"],
              int(bool(task.get("cache_hit"))), task.get("started"), task.get("ended"),
-             task.get("seconds"), task.get("error")),
+             task.get("seconds"), task.get("error"), None if params is None else canonical_json(params)),
         )
 
     def task_outputs(self, task_key: str) -> dict[str, Artifact] | None:
@@ -872,13 +873,14 @@ class Catalog:
         if not runs:
             raise NotFoundError(f"no run {run_id}")
         rows = self._read(
-            "SELECT stage, member, task_key, status, cache_hit, started, ended, seconds, error "
+            "SELECT stage, member, task_key, status, cache_hit, started, ended, seconds, error, parameters "
             "FROM tasks WHERE run_id = ? ORDER BY id",
             (int(run_id),),
         )
         runs[0]["task_records"] = [
             dict(stage=r[0], member=r[1], task_key=r[2], status=r[3], cache_hit=bool(r[4]),
-                 started=r[5], ended=r[6], seconds=r[7], error=r[8])
+                 started=r[5], ended=r[6], seconds=r[7], error=r[8],
+                 parameters=None if r[9] is None else json.loads(r[9]))
             for r in rows
         ]
         return runs[0]
@@ -932,6 +934,9 @@ def _run_status(status: str, host: str | None, pid: int | None, heartbeat: str |
 
 def _migrate(cur: sqlite3.Cursor) -> None:
     """Bring catalogs made by earlier pdbv versions up to the current schema."""
+    task_columns = {r[1] for r in cur.execute("PRAGMA table_info(tasks)").fetchall()}
+    if task_columns and "parameters" not in task_columns:
+        cur.execute("ALTER TABLE tasks ADD COLUMN parameters TEXT")
     run_columns = {r[1] for r in cur.execute("PRAGMA table_info(runs)").fetchall()}
     for column, sql_type in (("host", "TEXT"), ("pid", "INTEGER"), ("heartbeat", "TEXT")):
         if run_columns and column not in run_columns:

@@ -613,12 +613,14 @@ def bvh_to_motion(bvh: BvhFile, units: str = "auto") -> Motion:
 def motion_to_bvh(motion: Motion, units: str | None = None) -> BvhFile:
     """Convert a :class:`Motion` to a :class:`BvhFile` in ``units``.
 
-    ``units`` defaults to the motion's source units (``metadata['units']``), else metres.
+    ``units`` defaults to the unit ``--units auto`` assumes for these joint names (a known
+    source's unit, else centimetres), so every BVH pdbv writes reads back at its own scale
+    (a captured motion written in metres was read back 100 times too small).
     Joints keep their channel lists; a joint without any (a fixed joint, or a skeleton not
     read from BVH) gets ``Zrotation Xrotation Yrotation``, and roots also get positions.
     Euler angles are unwrapped over time, so curves have no 360-degree jumps.
     """
-    unit = units or motion.metadata.get("units") or "m"
+    unit = units or resolve_units("auto", motion.skeleton.names)[0]
     scale = unit_scale(unit)
     sk = motion.skeleton
     joints, columns = [], []

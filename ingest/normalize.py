@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from .errors import MotionError
 from .motion import POSITION_CHANNELS, Motion, Skeleton, continuous_quaternions
-from .skeletons import BODY_JOINTS, UPPER_BODY_JOINTS, family_of
+from .skeletons import BODY_JOINTS, CANONICAL_JOINTS, UPPER_BODY_JOINTS, family_of
 
 DOF_PRESETS = ("full", "body", "upper-body")
 
@@ -79,13 +79,15 @@ def preset_joints(skeleton: Skeleton, preset: str, metadata: dict | None = None)
         raise MotionError(f"unknown DOF preset {preset!r} (expected one of {', '.join(DOF_PRESETS)})")
     family = family_of(skeleton.names, metadata)
     wanted = set(BODY_JOINTS if preset == "body" else UPPER_BODY_JOINTS)
-    if family is None:
-        # Already canonical (a normalized motion), or unknown: match canonical names directly.
-        names = [n for n in skeleton.names if n in wanted]
-        if not names:
-            raise MotionError(f"DOF preset {preset!r} needs a known skeleton or canonical joint names")
-        return names
-    return [n for n in skeleton.names if family.canonical.get(n) in wanted]
+    # A joint's canonical name: its family's mapping, or the name itself when it already is
+    # one (a motion renamed with --canonical keeps its family in the metadata).
+    mapping = family.canonical if family is not None else {}
+    names = [n for n in skeleton.names if mapping.get(n, n if n in CANONICAL_JOINTS else None) in wanted]
+    if not names:
+        raise MotionError(f"DOF preset {preset!r} found none of its joints in this skeleton "
+                          f"({', '.join(skeleton.names[:6])}{', ...' if skeleton.n_joints > 6 else ''}): it needs a "
+                          "known skeleton family or canonical joint names (pass explicit joints instead)")
+    return names
 
 
 def select_joints(motion: Motion, names: Sequence[str]) -> Motion:

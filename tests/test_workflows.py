@@ -299,7 +299,7 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
     run("ingest", *map(str, sample_paths()[:3]), "-d", "v", "--workers", "2")
     run("run", "pdbv", "-d", "v", "--workers", "2")
     out = run("synthesize", "v", "--frames", "3000", "--restart", "--workers", "1")
-    assert "3000 of 3000 frames" in out
+    assert "3000 of 3000 frames" in out and "v/synthesis-forward-3000f-seed0-restart.motion@1" in out
     out = run("synthesize", "v", "--frames", "300", "--method", "concatenation", "--validity", "5", "--name", "concat",
               "--workers", "1")
     assert "v/concat.motion@1" in out
@@ -310,13 +310,13 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
     assert "nothing changed" in again and "v/concat.motion@1" in again  # this run's (cached) result, not the latest
     out = run("classify", "v", "131_02.motion", "--workers", "1")
     assert "controller: [" in out and "end-effector error" in out
-    run("export", "bvh", "v/synthesis.motion", "-o", str(tmp_path / "s.bvh"))
+    run("export", "bvh", "v/synthesis-forward-3000f-seed0-restart.motion", "-o", str(tmp_path / "s.bvh"))
     from catalog import Catalog
     from ingest import read_bvh
 
     assert read_bvh(tmp_path / "s.bvh").n_frames == 3000
     cat = Catalog(tmp_path / "cat")
-    synth = cat.get("v/synthesis.motion")
+    synth = cat.get("v/synthesis-forward-3000f-seed0-restart.motion")
     assert {p.name.rsplit(".", 1)[-1] for p, _ in cat.parents(synth)} >= {"primitives", "transitions", "flowfields"}
     assert cat.sql("SELECT count(DISTINCT primitive) AS n FROM synthesis").to_pylist()[0]["n"] >= 1
 
@@ -328,13 +328,13 @@ def test_feedback_property_workflow(cat, dask_client):
 
     ingest_paths(cat, sample_paths()[:3], "fb", client=dask_client)
     assert run_workflow(cat, load_workflow("pdbv", ["groups.c_sap=0.05"]), "fb", client=dask_client).status == "succeeded"
-    result = run_workflow(cat, load_workflow("feedback", ["synthesis.frames=1500"]), "fb", client=dask_client)
+    result = run_workflow(cat, load_workflow("feedback", ["fsynthesis.frames=1500"]), "fb", client=dask_client)
     assert result.status == "succeeded"
     [row] = cat.sql("SELECT * FROM feedback").to_pylist()
     assert row["original_primitives"] == cat.get("fb/vocabulary.primitives").metadata["primitives"]
     assert row["derived_primitives"] >= 1 and 0 <= row["matched_primitives"] <= row["derived_primitives"]
     assert 0 <= row["transitions_in_original"] <= row["mappable_transitions"] <= row["derived_transitions"]
-    synth = cat.get("fb/synthesis.motion")
+    synth = cat.get("fb/fsynthesis.motion")
     assert synth.kind == "synthesis" and synth.metadata["frames"] == 1500
 
 

@@ -14,7 +14,7 @@ import click
 from rich.console import Console
 from rich.table import Table
 
-from catalog import Catalog, CatalogError, StorageError, parse_ref
+from catalog import Catalog, CatalogError, StorageError, parse_ref, sanitize_name
 from catalog.objects import GC_GRACE_S
 
 from .errors import RunFailed, WorkflowError
@@ -32,9 +32,10 @@ CAPTURE_DATASET = "capture-sample"
 # The demo's synthetic capture: a small rig, so the main job stays quick.
 CAPTURE_DEMO = {"take": "cmu_006_02", "synth": {"n_cameras": 8, "width": 320, "height": 240, "frames": 12, "step": 4,
                           "truth_resolution": 96},
-                "capture": ["table.resolution=96", "silhouettes.frames_per_task=6", "carve.min_cameras=8"]}
+                "capture": ["table.resolution=96", "silhouettes.frames_per_task=6"]}
 EXIT_FAILED = 1
 EXIT_USAGE = 2
+EXIT_SHORT = 3  # the command ran but its result is short of what was asked (a synthesis dead end)
 
 
 class Context:
@@ -229,7 +230,8 @@ def run_cmd(ctx: Context, workflow, dataset, overrides, scheduler, worker_timeou
 @click.option("--no-global-motion", is_flag=True, help="Hold the root at its first-frame pose (the seed's 42 vs 48 DOF).")
 @click.option("--canonical", is_flag=True, help="Rename joints to canonical names (left_shoulder, ...).")
 @click.option("--manifest", type=click.Path(exists=True, dir_okay=False),
-              help="TSV/CSV of labels per file (a 'path' column); default: a MANIFEST.tsv found beside the files.")
+              help="TSV/CSV of labels per file (a 'path' column) for every file. Default: each file takes the "
+                   "MANIFEST.tsv of its own folder (or of one of the two folders above it).")
 @click.option("--no-manifest", is_flag=True, help="Do not look for a MANIFEST.tsv.")
 @click.option("--follow-links", is_flag=True,
               help="In folders, also follow symbolic links that lead out of the folder (not followed by default).")
@@ -254,7 +256,7 @@ def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no
       pdbv ingest ~/mocap/cmu --dataset cmu
       pdbv ingest take1.bvh take2.bvh -d session7 --units cm --frame-rate 30 --dofs body --canonical
     """
-    from .ingest import find_manifest, ingest_paths
+    from .ingest import ingest_paths
     from .progress import RunProgress
 
     overrides = [f"motion.units={units}", f"motion.dofs={dofs}"]
@@ -266,11 +268,6 @@ def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no
         overrides.append("motion.global_motion=false")
     if canonical:
         overrides.append("motion.canonical=true")
-    if manifest is None and not no_manifest:
-        found = find_manifest(paths)
-        manifest = str(found) if found else None
-        if found:
-            err.print(f"labels from {found}", style="dim")
     from .ingest import IngestReport, collect_sources
 
     sources = collect_sources(paths, follow_links=follow_links, skipped=[])
@@ -282,7 +279,9 @@ def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no
         with RunProgress(len(sources), f"ingest into {dataset}") as progress:
             report = ingest_paths(cat, paths, dataset, overrides=overrides, manifest=manifest, scheduler=scheduler,
                                   workers=workers, progress=None if dry_run else progress, dry_run=dry_run,
-                                  follow_links=follow_links)
+                                  follow_links=follow_links, auto_manifests=manifest is None and not no_manifest)
+    for found in report.manifests:
+        err.print(f"labels from {found}", style="dim", highlight=False)
     if as_json:
         _json(dict(run_id=report.result.run_id if report.result and not report.result.dry_run else None,
                    ingested=[dict(path=p, motion=r, cached=c) for p, r, c in report.ingested],
@@ -307,7 +306,9 @@ def export_group():
 @export_group.command("bvh")
 @click.argument("ref")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="BVH file to write.")
-@click.option("--units", type=click.Choice(["m", "cm", "mm", "inch", "cmu"]), help="Length unit (default: the source's).")
+@click.option("--units", type=click.Choice(["m", "cm", "mm", "inch", "cmu"]),
+              help="Length unit. Default: the one `pdbv ingest --units auto` assumes for the skeleton (a known "
+                   "source's, else cm), so the file reads back at its own scale.")
 @click.option("--precision", type=click.IntRange(1, 12), default=6, show_default=True, help="Decimals of channel values.")
 @pass_ctx
 def export_bvh(ctx: Context, ref, output, units, precision):
@@ -318,15 +319,18 @@ def export_bvh(ctx: Context, ref, output, units, precision):
       pdbv export bvh cmu-sample/131_01.motion -o 131_01.bvh
     """
     from ingest import motion_to_bvh, table_to_motion, write_bvh
+    from ingest.skeletons import resolve_units
 
     cat = ctx.open()
     art = cat.get(ref)
     if art.kind not in ("motion", "synthesis"):
         raise CatalogError(f"{art.ref} is a {art.kind}, not a motion")
     motion = table_to_motion(cat.read_table(art))
-    write_bvh(motion_to_bvh(motion, units=units), output, precision=precision)
+    bvh = motion_to_bvh(motion, units=units)
+    write_bvh(bvh, output, precision=precision)
+    written = units or resolve_units("auto", motion.skeleton.names)[0]
     out.print(f"wrote {output}: {motion.n_frames} frames, {motion.skeleton.n_joints} joints, "
-              f"{motion.frame_rate:g} fps, units {units or motion.metadata.get('units', 'm')}")
+              f"{motion.frame_rate:g} fps, units {written}")
 
 
 @export_group.command("ply")
@@ -391,7 +395,8 @@ def runs_ls(ctx: Context, limit, workflow, dataset, as_json):
 @click.option("--json", "as_json", is_flag=True)
 @pass_ctx
 def runs_show(ctx: Context, run_id, as_json):
-    """Show one run with its per-task records (time, cache hit, error)."""
+    """Show one run with its per-task records (time, cache hit, error) and the parameters
+    each stage's tasks ran with (the workflow file's, with any --set applied)."""
     run = ctx.open().run(run_id)
     if as_json:
         return _json(run)
@@ -405,6 +410,13 @@ def runs_show(ctx: Context, run_id, as_json):
            [[t["stage"], t["member"] or "-", t["status"], "yes" if t["cache_hit"] else "",
              f"{t['seconds']:.3f}" if t["seconds"] is not None else "", (t["error"] or "")[:120]]
             for t in run["task_records"]])
+    by_stage: dict[str, list] = {}
+    for t in run["task_records"]:
+        if t.get("parameters") is not None and t["parameters"] not in by_stage.setdefault(t["stage"], []):
+            by_stage[t["stage"]].append(t["parameters"])
+    if any(by_stage.values()):
+        _table("parameters each stage's tasks ran with", ["stage", "parameters"],
+               [[stage, json.dumps(p, sort_keys=True)] for stage, ps in by_stage.items() for p in ps])
 
 
 # -- workflows -------------------------------------------------------------------------------
@@ -875,7 +887,10 @@ def _run_doc(ctx: Context, doc: dict, dataset: str, scheduler, workers):
 @click.option("--max-jump", type=float, default=0.5, show_default=True, help="Forward: largest jump to a successor's start (rad).")
 @click.option("--restart", is_flag=True, help="Forward: at a dead end begin a new performance instead of stopping.")
 @click.option("--vocabulary", "vocab_name", default="vocabulary", show_default=True, help="The stage that built the vocabulary.")
-@click.option("--name", "out_name", default="synthesis", show_default=True, help="Name of the result (a workflow stage name).")
+@click.option("--name", "out_name", default=None,
+              help="Name of the result (a workflow stage name). Default: what made it, "
+                   "synthesis-METHOD-FRAMESf-seedSEED[-restart], so results of other settings (and the "
+                   "feedback workflow's) never share a name.")
 @click.option("--scheduler", metavar="ADDRESS")
 @click.option("--workers", type=click.IntRange(1))
 @pass_ctx
@@ -883,12 +898,16 @@ def synthesize_cmd(ctx: Context, dataset, frames, method, seed, validity, max_ju
                    scheduler, workers):
     """Synthesize a motion from DATASET's vocabulary (versioned, with lineage to the vocabulary).
 
+    Exit status 0 when all --frames were made; 3 when a dead end stopped synthesis short
+    (the shorter result is still stored, and printed with its exact reference); 1 on errors.
+
     \b
     Examples:
       pdbv synthesize cmu-131 --frames 2000
       pdbv synthesize cmu-131 --method concatenation --seed 3
-      pdbv export bvh cmu-131/synthesis.motion -o synth.bvh
+      pdbv export bvh cmu-131/synthesis-forward-2000f-seed0.motion -o synth.bvh
     """
+    out_name = out_name or f"synthesis-{method}-{frames}f-seed{seed}" + ("-restart" if restart else "")
     doc = {"name": "synthesize", "stages": {out_name: {
         "stage": "synthesize_motion", "inputs": {**_vocab_inputs(vocab_name), "motions": "dataset:motion"},
         "params": {"method": method, "frames": frames, "seed": seed, "validity": validity, "max_jump": max_jump,
@@ -897,8 +916,9 @@ def synthesize_cmd(ctx: Context, dataset, frames, method, seed, validity, max_ju
     cat = ctx.open()
     art = produced["motion"]
     m = art.metadata
-    out.print(f"{art.ref}: {m['frames']} of {m['requested_frames']} frames, {m['switches']} primitive(s) in sequence, "
-              f"jerk p95 {m['jerk']['p95']:.3g}", highlight=False)
+    out.print(f"{art.ref}: {m['frames']} of {m['requested_frames']} frames ({m['frames'] / m['frame_rate']:.1f} s at "
+              f"{m['frame_rate']:g} fps), {m['switches']} primitive(s) in sequence, jerk p95 {m['jerk']['p95']:.3g} rad/s^3 "
+              "(of the joint-angle vector)", highlight=False)
     if m.get("restarts"):
         out.print(f"{m['restarts']} dead end(s), each followed by a new performance; first: "
                   f"{m['first_dead_ends'][0]['reason']}", highlight=False)
@@ -907,6 +927,10 @@ def synthesize_cmd(ctx: Context, dataset, frames, method, seed, validity, max_ju
         out.print(f"[yellow]dead end[/yellow] at frame {d['frame']} (primitive {d['primitive']}): {d['reason']}",
                   highlight=False)
     out.print(f"picture: {cat.location(produced['report'])}", soft_wrap=True)
+    if m["frames"] < m["requested_frames"]:
+        err.print(f"[yellow]pdbv: stopped short:[/yellow] {m['frames']} of the {m['requested_frames']} frames asked for "
+                  "(use --restart to begin a new performance at a dead end)", highlight=False)
+        sys.exit(EXIT_SHORT)
 
 
 @main.command("classify")
@@ -940,6 +964,7 @@ def classify_cmd(ctx: Context, dataset, motion, interval, horizon, space, vocab_
         "stage": "classify_motion",
         "inputs": {"primitives": f"dataset:vocabulary?name={vocab_name}.primitives",
                    "flowfields": f"dataset:vocabulary?name={vocab_name}.flowfields",
+                   "exemplars": f"dataset:vocabulary?name={vocab_name}.exemplars",
                    "motion": f"dataset:motion?name={motion}", "motions": "dataset:motion"},
         "for_each": "motion",
         "params": {"interval": interval, "horizon": horizon, "space": space}}}}
@@ -947,9 +972,23 @@ def classify_cmd(ctx: Context, dataset, motion, interval, horizon, space, vocab_
     cat = ctx.open()
     art = produced["encoding"]
     m = art.metadata
-    out.print(f"controller: {m['controller']}", highlight=False)
-    out.print(f"end-effector error {m['end_effector_error_cm']:.1f} cm; {m['unknown_intervals']} of {m['intervals']} "
-              "interval(s) no primitive could predict", highlight=False)
+    error = m["end_effector_error_cm"]
+    predicted = m["intervals"] - m["unknown_intervals"]
+    out.print(f"controller: {m['controller'] if m['controller'] else 'n/a (no interval was predicted)'}",
+              highlight=False)
+    out.print(f"predicted {predicted} of {m['intervals']} interval(s); end-effector error over them "
+              + (f"{error:.1f} cm" if error is not None else "n/a"), highlight=False)
+    for w in m.get("winners", [])[:8]:
+        labels = ", ".join(f"{k} {v}" for k, v in w["labels"].items()) or "no labelled exemplars"
+        behaviour = f", level-{w['behaviour_level']} behaviour {w['behaviour']}" if w.get("behaviour") is not None else ""
+        out.print(f"  primitive {w['primitive']}: won {w['intervals']} interval(s){behaviour}; exemplars: {labels}",
+                  highlight=False)
+    if m.get("label"):
+        votes = ", ".join(f"{k} {v:g}" for k, v in m["label_votes"].items())
+        out.print(f"activity: {m['label']} (votes by intervals won: {votes})", highlight=False)
+    elif predicted:
+        out.print("activity: n/a (the vocabulary's takes carry no labels: ingest them with a MANIFEST.tsv)",
+                  highlight=False)
     out.print(f"picture: {cat.location(produced['report'])}", soft_wrap=True)
 
 
@@ -978,7 +1017,7 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
     """
     dataset, name, _ = parse_ref(ref)
     art = ctx.open().get(ref)
-    stage_name = f"imitate-{mode}"
+    stage_name = _imitate_stage(art, mode, assist)
     doc = {"name": "imitate", "stages": {stage_name: {
         "stage": "imitate_motion", "for_each": "motion", "inputs": {"motion": f"dataset:{art.kind}?name={art.name}"},
         "params": {"mode": mode, "root_assist": assist, "filmstrip_frames": filmstrip}}}}
@@ -1001,6 +1040,19 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
     for kind in ("mcap", "filmstrip", "tracked"):
         a = produced[kind]
         out.print(f"  {kind}: {a.ref}  {cat.location(a)}", soft_wrap=True, highlight=False)
+
+
+def _imitate_stage(art, mode: str, assist: float) -> str:
+    """The stage (so the artifact) name of an imitation: what made it. Imitating a take and
+    its captured motion, or free mode with and without assist, never share a name."""
+    name = f"imitate-{mode}"
+    if mode == "free" and assist:
+        name += f"-assist{assist:g}N"
+    member = art.member or art.name.rsplit(".", 1)[0]
+    what = art.name[len(member) + 1:] if art.name.startswith(member + ".") else art.name
+    if what not in ("motion", ""):  # a derived motion of the member: member.captured, member.tracked
+        name += "-of-" + what
+    return sanitize_name(name.replace(".", "-"))
 
 
 # -- capture ---------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from catalog import ArtifactSpec, Catalog, CatalogError, sanitize_name, sha256_bytes
-from ingest import labels_for, read_manifest
+from ingest import IngestError, labels_for, read_manifest
 
 from .errors import WorkflowError
 from .runner import Item, RunResult, run_workflow
@@ -39,6 +39,7 @@ class IngestReport:
     result: RunResult | None
     ingested: list = field(default_factory=list)  # (path, motion ref, cached)
     failed: list = field(default_factory=list)    # (path, error)
+    manifests: list = field(default_factory=list)  # the MANIFEST.tsv files labels came from
 
 
 def collect_sources(paths: Sequence[str | os.PathLike], *, follow_links: bool = False,
@@ -110,27 +111,35 @@ def member_names(files: Sequence[Path]) -> list[str]:
     return names
 
 
-def find_manifest(paths: Sequence[str | os.PathLike]) -> Path | None:
-    """A ``MANIFEST.tsv`` in one of the given folders or their parents, if any."""
-    for raw in paths:
-        p = Path(raw).resolve()
-        for folder in [p if p.is_dir() else p.parent, *(p if p.is_dir() else p.parent).parents][:3]:
-            candidate = folder / "MANIFEST.tsv"
-            if candidate.exists():
-                return candidate
+MANIFEST_NAME = "MANIFEST.tsv"
+
+
+def manifest_for(path: str | os.PathLike) -> Path | None:
+    """The ``MANIFEST.tsv`` that labels a file: in its own folder, else the nearest of the two
+    folders above it (a manifest beside the files, or beside their folder)."""
+    folder = Path(path).resolve().parent
+    for candidate_dir in [folder, *folder.parents][:3]:
+        candidate = candidate_dir / MANIFEST_NAME
+        if candidate.is_file():
+            return candidate
     return None
 
 
 def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str, *,
                  overrides: Sequence[str] = (), manifest: str | os.PathLike | None = None,
                  client=None, scheduler: str | None = None, workers: int | None = None,
-                 progress=None, dry_run: bool = False, follow_links: bool = False) -> IngestReport:
+                 progress=None, dry_run: bool = False, follow_links: bool = False,
+                 auto_manifests: bool = False) -> IngestReport:
     """Ingest files and folders into ``dataset`` (see the module docstring).
 
     ``overrides`` are ``motion.param=value`` settings of the ingest workflow's
     ``normalize_source`` stage (units, frame_rate, dofs, joints, global_motion, canonical).
     Every file gets its own outcome: one that cannot be named, read, stored or parsed is in
     ``failed`` with its reason, leaves nothing behind, and the others go on.
+
+    Labels come from ``manifest`` for every file when it is given; otherwise, with
+    ``auto_manifests``, each file takes the ``MANIFEST.tsv`` of its own folder (see
+    :func:`manifest_for`), so folders ingested together keep their own labels.
     """
     load_workflow("ingest", overrides)  # bad --set values fail before anything is stored
     report = IngestReport(None)
@@ -143,15 +152,23 @@ def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str,
     if not sources:
         return report
     names = dict(zip([p for p, _ in sources], member_names([p for p, _ in sources]), strict=True))
-    labels = read_manifest(manifest) if manifest else {}
+    manifests: dict[Path, dict] = {}
+
+    def labels_of(path: Path) -> dict:
+        found = Path(manifest) if manifest else manifest_for(path) if auto_manifests else None
+        if found is None:
+            return {}
+        if found not in manifests:
+            manifests[found] = read_manifest(found)
+        return labels_for(manifests[found], path)
     for wf_name in dict.fromkeys(WORKFLOWS[kind][0] for _, kind in sources):
         group = [(p, kind) for p, kind in sources if WORKFLOWS[kind][0] == wf_name]
         wf = load_workflow(wf_name, overrides if wf_name == "ingest" else ())
         items = []
         for path, kind in group:
             try:
-                items.append(_source_item(cat, path, kind, names[path], dataset, labels, dry_run))
-            except (CatalogError, OSError) as exc:  # unnamable, unreadable, or the store refused it
+                items.append(_source_item(cat, path, kind, names[path], dataset, labels_of(path), dry_run))
+            except (CatalogError, OSError, IngestError) as exc:  # unnamable, unreadable, or the store refused it
                 report.failed.append((str(path), f"{type(exc).__name__}: {exc}"))
         if not items:
             continue
@@ -176,6 +193,7 @@ def ingest_paths(cat: Catalog, paths: Sequence[str | os.PathLike], dataset: str,
                 report.failed.append((path, slot.error))
         if not dry_run:
             _discard(cat, items)
+    report.manifests = sorted(manifests)
     return report
 
 
@@ -186,10 +204,10 @@ def _discard(cat: Catalog, items: Sequence[Item]) -> None:
         cat.discard_unreferenced(i.digest for i in items if i.artifact is None)
 
 
-def _source_item(cat: Catalog, path: Path, kind: str, member: str, dataset: str, labels: dict, dry_run: bool) -> Item:
+def _source_item(cat: Catalog, path: Path, kind: str, member: str, dataset: str, file_labels: dict,
+                 dry_run: bool) -> Item:
     """A source file as a pending artifact: its bytes stored, registered only if its task succeeds."""
     meta = {"source_path": str(path), "file_name": path.name}
-    file_labels = labels_for(labels, path) if labels else {}
     if file_labels:
         meta["labels"] = file_labels
         meta.update({k: v for k, v in file_labels.items() if k not in meta})

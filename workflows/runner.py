@@ -194,16 +194,40 @@ def _external(source: str) -> bool:
     return source == "files" or source.startswith("dataset:")
 
 
+# Stage functions whose outputs are a dataset's sources in normalized form (what `pdbv
+# ingest` makes, and the `pdbv` workflow's own normalization); every other stage's output is
+# derived from them.
+SOURCE_STAGES = ("normalize_source", "validate_capture_session")
+
+
+def is_derived(art: Artifact) -> bool:
+    """Whether a workflow stage derived this artifact (a captured, synthesized, tracked
+    motion; features; a vocabulary) rather than normalizing a source. Source files and
+    artifacts put through the API are sources."""
+    if art.run_id is None or not art.producer or art.producer == "pdbv ingest":
+        return False
+    return art.producer.rsplit(":", 1)[-1] not in SOURCE_STAGES
+
+
 def dataset_items(cat: Catalog, dataset: str, source: str) -> list[Item]:
-    """Input items of a ``dataset:KIND[?name=GLOB]`` source: the latest artifact of each
-    name of that kind in ``dataset`` (whose name matches GLOB), one per member."""
+    """Input items of a ``dataset:KIND[?name=GLOB]`` source, one per member.
+
+    ``dataset:KIND`` takes the latest version of each of the dataset's *source* artifacts of
+    that kind (ingested or put, see :func:`is_derived`): a motion a workflow derived (captured,
+    synthesized, tracked) is never read as a source motion unless asked for with
+    ``?name=GLOB``, which takes every artifact of the kind whose name matches.
+    """
     kind, _, query = source[len("dataset:"):].partition("?")
     pattern = query[len("name="):] if query.startswith("name=") else None
-    items = [
-        Item(a.member or a.name, a.kind, a.digest, a.size, a.name, a.metadata, artifact=a)
-        for a in cat.ls(dataset, kind=kind)
-        if pattern is None or fnmatch.fnmatchcase(a.name, pattern)
-    ]
+    found = cat.ls(dataset, kind=kind)
+    chosen = [a for a in found if (fnmatch.fnmatchcase(a.name, pattern) if pattern is not None else not is_derived(a))]
+    if not chosen and pattern is None and found:
+        names = ", ".join(a.name for a in found[:3]) + (", ..." if len(found) > 3 else "")
+        raise WorkflowError(
+            f"dataset {dataset!r} has no ingested {kind} artifacts, only {len(found)} that workflows derived "
+            f"({names}): take them with dataset:{kind}?name=GLOB (for example "
+            f"dataset:{kind}?name=*.{found[0].name.rsplit('.', 1)[-1]}), or ingest sources")
+    items = [Item(a.member or a.name, a.kind, a.digest, a.size, a.name, a.metadata, artifact=a) for a in chosen]
     by_member: dict[str, list[str]] = {}
     for item in items:
         by_member.setdefault(item.member, []).append(item.name)
@@ -449,7 +473,8 @@ class Runner:
                 parents=parents,
             ))
         task = dict(stage=slot.stage, member=slot.member, task_key=slot.key, status="done",
-                    started=result["started"], ended=result["ended"], seconds=result["seconds"])
+                    started=result["started"], ended=result["ended"], seconds=result["seconds"],
+                    parameters=self._params(slot))
         arts = self.cat.commit(specs, run_id=run_id, task=task, task_outputs=index)
         slot.new = any(a.new for a in arts[len(pending):]) or any(a.new for a in arts[:len(pending)])
         self._adopt_pending(pending, arts)
@@ -512,7 +537,7 @@ class Runner:
                         now = utcnow()
                         self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
                                                           status="cached", cache_hit=True, started=now, ended=now,
-                                                          seconds=0.0))
+                                                          seconds=0.0, parameters=self._params(slot)))
                         self.progress("cached", slot, result)
                         continue
                     client = self._ensure_client()
@@ -539,7 +564,8 @@ class Runner:
                     slot.error = _excerpt(f"{type(exc).__name__}: {exc}")
                     failures.append(slot)
                     self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
-                                                      status="failed", error=slot.error, ended=utcnow()))
+                                                      status="failed", error=slot.error, ended=utcnow(),
+                                                      parameters=self._params(slot)))
                     self.progress("failed", slot, result)
                     continue
                 try:
@@ -550,7 +576,8 @@ class Runner:
                     slot.error = _excerpt(f"{type(exc).__name__}: {exc}")
                     failures.append(slot)
                     self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
-                                                      status="failed", error=slot.error, ended=utcnow()))
+                                                      status="failed", error=slot.error, ended=utcnow(),
+                                                      parameters=self._params(slot)))
                     self.progress("failed", slot, result)
                     continue
                 slot.status = "done"

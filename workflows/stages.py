@@ -724,11 +724,12 @@ class ClassifyParams:
 
 @stage("classify_motion",
        inputs={"primitives": "list[vocabulary]", "flowfields": "list[vocabulary]", "motion": "motion|synthesis",
-               "motions": "list[motion]"},
-       outputs={"encoding": "table", "encoded": "synthesis", "report": "report"}, params=ClassifyParams, version="1")
-def classify_motion(*, primitives, flowfields, motion, motions, params: ClassifyParams, ctx: StageContext):
+               "motions": "list[motion]", "exemplars": "list[vocabulary]"},
+       outputs={"encoding": "table", "encoded": "synthesis", "report": "report"}, params=ClassifyParams, version="2")
+def classify_motion(*, primitives, flowfields, motion, motions, exemplars, params: ClassifyParams, ctx: StageContext):
     """Trajectory encoding of a motion by a vocabulary: per-interval primitive labels, match
-    scores, the controller string and the encoded trajectory."""
+    scores, the controller string and the encoded trajectory; which primitives and
+    behaviours won, and the activity label their exemplars carry where the takes have one."""
     from derive.errors import DeriveError
     from ingest import features_to_motion, motion_to_table
     from synthesize.encoding import controller_encoding, trajectory_encoding
@@ -754,21 +755,61 @@ def classify_motion(*, primitives, flowfields, motion, motions, params: Classify
     controller = controller_encoding(enc.labels)
     observed_ee = positions(view.values)
     encoded_ee = positions(enc.encoded)
-    error_cm = float(np.mean(np.linalg.norm(encoded_ee - observed_ee, axis=-1)) * 100)
     per_frame = np.full(len(view.values), -1)
     for s, lab in zip(enc.starts, enc.labels, strict=True):
         per_frame[s:s + params.interval] = lab
+    predicted = per_frame >= 0
+    # Over the predicted frames only: unpredicted ones copy the observation and would read as 0 cm.
+    error_cm = float(np.mean(np.linalg.norm(encoded_ee[predicted] - observed_ee[predicted], axis=-1)) * 100) \
+        if predicted.any() else None
     rows = {"start": enc.starts.astype(np.int64), "primitive": enc.labels.astype(np.int64),
             "score": [float(np.min(r)) if np.isfinite(r).any() else float("nan") for r in enc.scores]}
     encoded_motion = features_to_motion(enc.encoded, dof_names, motion)
     table = motion_to_table(encoded_motion).append_column("primitive", pa.array(per_frame.astype(np.int32)))
+    error_text = f"{error_cm:.1f} cm" if error_cm is not None else "n/a (nothing predicted)"
     png = end_effector_report(np.arange(len(per_frame)) / motion.frame_rate, encoded_ee, ee_names, per_frame,
                               f"trajectory encoding: controller {controller[:20]}{'...' if len(controller) > 20 else ''};"
-                              f" end-effector error {error_cm:.1f} cm", reference=observed_ee)
+                              f" end-effector error {error_text}", reference=observed_ee)
+    winners, label, votes = _classification_summary(enc.labels, _only(primitives, "primitives"),
+                                                    _only(exemplars, "exemplars"), ctx.input_metadata["motions"],
+                                                    ctx.input_names["motions"])
     meta = {"table": "encoding", "controller": controller, "end_effector_error_cm": error_cm,
-            "unknown_intervals": int(np.sum(enc.labels < 0)), "intervals": int(len(enc.labels))}
+            "unknown_intervals": int(np.sum(enc.labels < 0)), "intervals": int(len(enc.labels)),
+            "winners": winners, "label": label, "label_votes": votes}
     return {"encoding": Output(pa.table(rows), meta), "encoded": Output(table, {"table": "encoded", **meta}),
             "report": Output(png, {"end_effector_error_cm": error_cm}, media_type="image/png")}
+
+
+def _classification_summary(labels, primitives: pa.Table, exemplars: pa.Table, motion_meta: list, motion_names: list):
+    """The winning primitives (intervals won, top meta-level behaviour, their exemplars'
+    labels) and the activity label: the exemplar label with the most won intervals behind it."""
+    from collections import Counter
+
+    prims = {r["primitive"]: r for r in primitives.to_pylist()}
+    levels = sorted((c for c in primitives.column_names if c.startswith("level")), key=lambda c: int(c[5:]))
+    clip_label = {}
+    for name, meta in zip(motion_names, motion_meta, strict=True):
+        if meta.get("label"):
+            clip_label[name.rsplit(".", 1)[0]] = str(meta["label"])
+            clip_label[name] = str(meta["label"])
+    by_primitive: dict[int, Counter] = {}
+    for r in exemplars.to_pylist():
+        lab = clip_label.get(r["clip"]) or clip_label.get(str(r["clip"]).rsplit(".", 1)[0])
+        if lab:
+            by_primitive.setdefault(int(r["primitive"]), Counter())[lab] += 1
+    won = Counter(int(x) for x in labels if x >= 0)
+    winners, votes = [], Counter()
+    for p, n in won.most_common():
+        row = prims.get(p, {})
+        exemplar_labels = by_primitive.get(p, Counter())
+        winners.append({"primitive": p, "intervals": n, "behaviour": row.get(levels[-1]) if levels else None,
+                        "behaviour_level": int(levels[-1][5:]) if levels else None,
+                        "labels": dict(exemplar_labels.most_common())})
+        total = sum(exemplar_labels.values())
+        for lab, c in exemplar_labels.items():
+            votes[lab] += n * c / total
+    label = votes.most_common(1)[0][0] if votes else None
+    return winners, label, {k: round(v, 3) for k, v in votes.most_common()}
 
 
 def _empty_transitions():
@@ -1021,14 +1062,15 @@ class CarveParams:
     Attributes
     ----------
     min_cameras : int
-        T: cameras that must see a voxel inside their silhouette; 0 means all but one.
+        T: cameras that must see a voxel inside their silhouette; 0 means every camera
+        (T = N, the visual hull), which measured best on the default rig.
     """
 
     min_cameras: int = 0
 
 
 @stage("carve_volumes", inputs={"silhouettes": "array", "table": "array"}, outputs={"volumes": "volume-sequence"},
-       params=CarveParams, version="1")
+       params=CarveParams, version="2")
 def carve_volumes(*, silhouettes: dict, table: dict, params: CarveParams, ctx: StageContext) -> dict:
     """Voxel carving of the task's frames through the lookup table."""
     from capture.carving import LookupTable, VolumeSequence, carve
@@ -1039,7 +1081,7 @@ def carve_volumes(*, silhouettes: dict, table: dict, params: CarveParams, ctx: S
     if cams != lut.cameras:
         raise ValueError(f"the silhouettes' cameras {cams} are not the lookup table's {lut.cameras}")
     masks = unpack_masks(silhouettes["masks"], int(silhouettes["width"]))
-    t = params.min_cameras or len(cams) - 1
+    t = params.min_cameras or len(cams)
     occ = np.stack([carve(list(frame), lut, t) for frame in masks])
     seq = VolumeSequence(lut.grid, occ, silhouettes["frames"], silhouettes["times"], t)
     return {"volumes": Output(seq.to_arrays(), {"frames": [int(seq.frames[0]), int(seq.frames[-1]) + 1],

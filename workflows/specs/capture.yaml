@@ -19,7 +19,7 @@ stages:
     frames_per_task: 30
     inputs:
       calibration: dataset:json?name=*.calibration
-      session: dataset:capture-session
+      session: dataset:capture-session?name=*  # ingested or filmed by `pdbv capture synth`
   carve:
     stage: carve_volumes
     for_each: [silhouettes, table]
@@ -30,7 +30,7 @@ stages:
     stage: assemble_volumes
     for_each: session
     inputs:
-      session: dataset:capture-session
+      session: dataset:capture-session?name=*  # ingested or filmed by `pdbv capture synth`
       silhouettes: silhouettes
       volumes: carve
   curves:

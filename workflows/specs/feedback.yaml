@@ -4,7 +4,9 @@ description: >
   derive a vocabulary from that motion with the same stages, and compare the two
   (number of primitives, matched primitives, transition structure).
 stages:
-  synthesis:
+  # f-prefixed like every stage here: `pdbv synthesize` writes synthesis-*.motion, and a
+  # shared name would make "latest" flip between the two commands' results.
+  fsynthesis:
     stage: synthesize_motion
     inputs:
       primitives: dataset:vocabulary?name=vocabulary.primitives
@@ -19,13 +21,13 @@ stages:
   fsegments:
     stage: segment_motion
     inputs:
-      motion: synthesis.motion
+      motion: fsynthesis.motion
     params:
       method: kinematic-centroid
   fembedding:
     stage: embed_segments
     inputs:
-      motions: synthesis.motion
+      motions: fsynthesis.motion
       segments: fsegments
   fgroups:
     stage: group_segments
@@ -37,7 +39,7 @@ stages:
   fvocabulary:
     stage: build_vocabulary
     inputs:
-      motions: synthesis.motion
+      motions: fsynthesis.motion
       segments: fsegments
       embedding: fembedding.embedding
       groups: fgroups.groups
