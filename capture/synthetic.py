@@ -216,6 +216,49 @@ class SyntheticSession:
     joint_positions: dict        # canonical (or own) joint name -> (F, 3)
     capture_volume: np.ndarray   # (2, 3)
     frame_rate: float
+    frames_outside: list = None  # frames where some of the body leaves some camera's image
+    covering_distance: float | None = None  # a rig distance that keeps the whole path in view
+
+    @property
+    def warnings(self) -> list[str]:
+        """What a person filming this would want to know: the subject left the views."""
+        if not self.frames_outside:
+            return []
+        n = self.body.starts.shape[0]
+        span = float(np.linalg.norm(np.ptp(self.capture_volume[:, [0, 2]], axis=0)))
+        advice = (f"a rig at --distance {self.covering_distance:g} m keeps it in every view"
+                  if self.covering_distance else "no rig distance up to 30 m keeps it in every view: film fewer frames")
+        return [f"the subject leaves the view of at least one camera in {len(self.frames_outside)} of {n} frames "
+                f"(its path spans {span:.1f} m across the floor); those frames carve poorly or not at all: {advice}"]
+
+
+def frames_outside_view(body: CapsuleBody, cameras: list[Camera]) -> list[int]:
+    """Frames in which a capsule end (padded by its radius) projects outside some camera's
+    image or behind it."""
+    r = max(body.radii.max(), body.end_radii.max())
+    pts = np.concatenate([body.starts, body.ends], axis=1)  # (F, 2C, 3)
+    corners = np.array([[dx, dy, dz] for dx in (-r, r) for dy in (-r, r) for dz in (-r, r)])
+    outside = np.zeros(pts.shape[0], dtype=bool)
+    for cam in cameras:
+        padded = (pts[:, :, None, :] + corners).reshape(-1, 3)
+        pix, in_front = cam.project(padded)
+        inside = in_front & (pix[:, 0] >= 0) & (pix[:, 0] <= cam.width - 1) & (pix[:, 1] >= 0) \
+            & (pix[:, 1] <= cam.height - 1)
+        outside |= ~inside.reshape(pts.shape[0], -1).all(axis=1)
+    return [int(k) for k in np.flatnonzero(outside)]
+
+
+def covering_distance(rig: SyntheticRig, body: CapsuleBody, centre: np.ndarray, look_height: float,
+                      longest: float = 30.0) -> float | None:
+    """The nearest rig distance (in 0.5 m steps from ``rig.distance``) at which no frame
+    leaves any camera's view; None if none up to ``longest`` metres does."""
+    import dataclasses
+
+    for d in np.arange(rig.distance, longest + 1e-9, 0.5):
+        cams = rig_cameras(dataclasses.replace(rig, distance=float(d)), centre, look_height=look_height)
+        if not frames_outside_view(body, cams):
+            return float(d)
+    return None
 
 
 def capture_volume_of(body: CapsuleBody, margin: float = 0.15) -> np.ndarray:
@@ -238,7 +281,10 @@ def render_session(motion: Motion, rig: SyntheticRig | None = None, subject: str
     body = capsule_body(motion)
     volume = capture_volume_of(body)
     centre = volume.mean(axis=0)
-    cameras = rig_cameras(rig, centre, look_height=float(np.clip(centre[1], 0.5, 1.2)))
+    look_height = float(np.clip(centre[1], 0.5, 1.2))
+    cameras = rig_cameras(rig, centre, look_height=look_height)
+    outside = frames_outside_view(body, cameras)
+    covering = covering_distance(rig, body, centre, look_height) if outside else None
     renderer = BodyRenderer(body, cameras, rig)
     rng = np.random.default_rng(rig.seed)
     background = {c.name: [] for c in cameras}
@@ -257,4 +303,5 @@ def render_session(motion: Motion, rig: SyntheticRig | None = None, subject: str
                 "units": "m", "up_axis": "y", "capture_volume": json.dumps(volume.round(4).tolist()),
                 "source_motion": str(motion.metadata.get("source", motion.metadata.get("file_name", "")))}
     data = write_session(cameras, frames(), background, metadata, image_format=rig.image_format)
-    return SyntheticSession(data, cameras, body, canonical_joint_positions(motion), volume, motion.frame_rate)
+    return SyntheticSession(data, cameras, body, canonical_joint_positions(motion), volume, motion.frame_rate,
+                            outside, covering)

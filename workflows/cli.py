@@ -146,6 +146,9 @@ def _print_result(result, title: str) -> None:
         out.print(f"run {result.run_id} {result.status}: {ran} task(s) ran, {cached} cached"
                   + (f", {failed} failed" if failed else "") + (f", {skipped} skipped" if skipped else "")
                   + f" in {result.seconds:.1f} s.")
+    for slot, artifact, warning in result.warnings():
+        err.print(f"[yellow]warning:[/yellow] {slot.label} ({artifact.name}): {warning}", highlight=False,
+                  soft_wrap=True)
 
 
 def _run(ctx: Context, name: str, dataset: str, overrides, scheduler, workers, dry_run, keep_going,
@@ -391,13 +394,27 @@ def runs_ls(ctx: Context, limit, workflow, dataset, as_json):
 
 
 @runs_group.command("show")
-@click.argument("run_id", type=int)
+@click.argument("run_id", metavar="RUN_ID|last")
 @click.option("--json", "as_json", is_flag=True)
 @pass_ctx
 def runs_show(ctx: Context, run_id, as_json):
     """Show one run with its per-task records (time, cache hit, error) and the parameters
-    each stage's tasks ran with (the workflow file's, with any --set applied)."""
-    run = ctx.open().run(run_id)
+    each stage's tasks ran with (the workflow file's, with any --set applied).
+
+    \b
+    Examples:
+      pdbv runs show 12
+      pdbv runs show last          # the newest run
+    """
+    cat = ctx.open()
+    if run_id == "last":
+        newest = cat.runs(limit=1)
+        if not newest:
+            raise CatalogError(f"no runs in catalog {cat.root}")
+        run_id = newest[0]["id"]
+    elif not run_id.isdigit() or len(run_id) > 18:
+        raise click.BadParameter(f"{run_id[:30]!r} is not a run id (a number, or 'last')", param_hint="RUN_ID")
+    run = cat.run(int(run_id))
     if as_json:
         return _json(run)
     out.print(f"run {run['id']}: {run['workflow']} on {run['dataset']} - {run['status']} "

@@ -116,6 +116,16 @@ class RunResult:
     def failed(self) -> list:
         return [s for s in self.slots if s.status == "failed"]
 
+    def warnings(self) -> list[tuple]:
+        """``(slot, artifact, text)`` for every warning a stage put in its outputs' metadata
+        (``metadata["warnings"]``: frames skipped, a subject out of view), cached ones too."""
+        found = []
+        for s in self.slots:
+            for item in s.outputs.values():
+                if item.artifact is not None:
+                    found.extend((s, item.artifact, w) for w in item.artifact.metadata.get("warnings") or [])
+        return found
+
     def outputs(self, stage: str) -> list[Artifact]:
         """The artifacts the slots of ``stage`` produced (or found cached), by member."""
         arts = []

@@ -1126,8 +1126,11 @@ def assemble_volumes(*, session: bytes, silhouettes: list, volumes: list, params
     up = {"x": 0, "y": 1, "z": 2}.get(parsed.metadata.get("up_axis", "y"), 1)
     vol_png = volume_png(occupied_points(seq.occupancy[k], seq.grid), f"{ctx.member}: frame {frame}", up_axis=up)
     counts = seq.occupancy.reshape(len(seq.frames), -1).sum(axis=1)
+    empty = int((counts == 0).sum())
     meta = {"frames": len(seq.frames), "shape": list(seq.grid.shape), "voxel_size": seq.grid.voxel_size,
-            "min_cameras": seq.min_cameras, "mean_voxels": float(counts.mean()), "empty_frames": int((counts == 0).sum())}
+            "min_cameras": seq.min_cameras, "mean_voxels": float(counts.mean()), "empty_frames": empty,
+            "warnings": [f"{empty} of {len(seq.frames)} frames carve to no voxels (the subject outside some "
+                         f"camera's view, or empty silhouettes); later stages skip them"] if empty else []}
     return {"volumes": Output(seq.to_arrays(), meta),
             "silhouettes_report": Output(sil_png, {"frame": frame}, media_type="image/png"),
             "volume_report": Output(vol_png, {"frame": frame}, media_type="image/png")}
@@ -1180,7 +1183,10 @@ def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: Stage
     occ = np.stack([occupancy(synthetic.body, grid, k) for k in range(clip.n_frames)])
     truth = VolumeSequence(grid, occ, np.arange(clip.n_frames), parsed.frame_times, 0)
     summary = parsed.summary()
-    return {"session": Output(synthetic.mcap, {**summary, "synthetic": True, "source_motion": ctx.input_names["motion"]}),
+    coverage = {"frames_outside_view": len(synthetic.frames_outside), "covering_distance_m": synthetic.covering_distance,
+                "warnings": synthetic.warnings}
+    return {"session": Output(synthetic.mcap, {**summary, **coverage, "synthetic": True,
+                                               "source_motion": ctx.input_names["motion"]}),
             "calibration": Output(calibration, summary),
             "truth_joints": Output(pa.Table.from_pylist(rows), {"table": "truth_joints", "frames": clip.n_frames}),
             "truth_volumes": Output(truth.to_arrays(), {"frames": clip.n_frames, "shape": list(grid.shape),
@@ -1282,7 +1288,11 @@ def capture_model_motion(*, volumes: dict, curves: list, params: ModelMotionPara
     motion, model, maps = capture_motion(per_frame, rate, bend=params.bend, cutoff=params.cutoff)
     motion.metadata.update({"source": "pdbv capture", "capture_frames": [int(f) for f in frames]})
     seen = [float(np.mean([mp[m] is not None for mp in maps])) for m in range(len(model.parents))]
+    total = len(volumes["frames"])
     meta = {"frames": motion.n_frames, "frame_rate": rate, "joints": motion.skeleton.n_joints,
             "model_branches": len(model.parents), "branch_parents": model.parents,
-            "links_per_branch": [len(f) + 1 for f in model.fractions], "branch_seen_fraction": seen}
+            "links_per_branch": [len(f) + 1 for f in model.fractions], "branch_seen_fraction": seen,
+            "session_frames": total,
+            "warnings": [f"the captured motion keeps {motion.n_frames} of the session's {total} frames: the others "
+                         "had no skeleton curve (empty volumes)"] if motion.n_frames < total else []}
     return {"motion": Output(motion, meta)}
