@@ -54,6 +54,7 @@ _NTSC_RATES = (23.976, 29.97, 59.94, 119.88)
 _NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _NUMBER_BYTES_RE = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _BOM = b"\xef\xbb\xbf"
+_NON_SPACE = re.compile(rb"\S")
 
 
 def _number(text: str) -> float:
@@ -353,10 +354,63 @@ def _frames_header(lines: list[str], first_lineno: int, source: str) -> tuple[in
     return frames, frame_time, used
 
 
-def _parse_values_fast(block: bytes, n_channels: int) -> np.ndarray | None:
-    """Parse the MOTION rows with pandas' C reader; None when anything looks off."""
+def _parse_values_arrow(block: memoryview, n_channels: int) -> np.ndarray | None:
+    """Parse the MOTION rows with pyarrow's multi-threaded CSV reader (single spaces between
+    values, the common layout); None when anything looks off, for the next reader to judge."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    try:
+        table = pacsv.read_csv(
+            pa.py_buffer(block),
+            # 2 MiB blocks measured fastest on 2 cores (20 MB: 29 ms, 36 ms at 1 MiB, 44 ms at 8 MiB).
+            read_options=pacsv.ReadOptions(autogenerate_column_names=True, use_threads=True, block_size=1 << 21),
+            parse_options=pacsv.ParseOptions(delimiter=" ", quote_char=False, double_quote=False, escape_char=False,
+                                              newlines_in_values=False, ignore_empty_lines=True),
+            convert_options=pacsv.ConvertOptions(column_types={f"f{i}": pa.float64() for i in range(n_channels)}))
+    except (pa.ArrowException, ValueError):
+        return None
+    if table.num_columns == n_channels + 1 and table.column(n_channels).null_count == table.num_rows:
+        table = table.drop_columns([table.column_names[-1]])  # a space at the end of every line
+    if table.num_columns != n_channels or any(c.null_count for c in table.columns):
+        return None
+    # Column by column into a Fortran-ordered array: contiguous writes (a row-major stack of
+    # 96 columns cost 20 ms of the 50).
+    values = np.empty((table.num_rows, n_channels), order="F")
+    for i, column in enumerate(table.columns):
+        if not pa.types.is_float64(column.type):
+            return None
+        values[:, i] = column.to_numpy()
+    return values if np.isfinite(values).all() else None
+
+
+# Below this many bytes of MOTION rows numpy's C loadtxt wins (a 160 kB Bandai Namco take:
+# 0.8 ms against 1.3 ms for pyarrow, whose thread pool pays off only on larger blocks).
+SMALL_BLOCK_BYTES = 2 << 20
+
+
+def _parse_values_small(block: memoryview, n_channels: int) -> np.ndarray | None:
+    """numpy's loadtxt: any whitespace between values, strict number syntax; None on doubt."""
+    try:
+        values = np.loadtxt(io.BytesIO(block), dtype=np.float64, ndmin=2, comments=None)
+    except ValueError:
+        return None
+    if values.shape[1] != n_channels or not np.isfinite(values).all():
+        return None
+    return values
+
+
+def _parse_values_fast(block: memoryview, n_channels: int) -> np.ndarray | None:
+    """Parse the MOTION rows with numpy (small blocks) or pyarrow, else pandas' C reader (any
+    whitespace); None when anything looks off."""
     import pandas as pd
 
+    if len(block) < SMALL_BLOCK_BYTES:
+        return _parse_values_small(block, n_channels)
+    values = _parse_values_arrow(block, n_channels)
+    if values is not None:
+        return values
+    block = bytes(block)
     for sep in (" ", r"\s+"):
         try:
             # QUOTE_NONE: a quoted "1.0" is not a BVH number (the exact scanner refuses it).
@@ -418,7 +472,7 @@ def parse_bvh(data: bytes, source: str = "<bvh>") -> BvhFile:
     """
     if data.startswith(_BOM):  # some Windows exporters write a UTF-8 byte-order mark
         data = data[len(_BOM):]
-    if not data.strip():
+    if not _NON_SPACE.search(data):  # not data.strip(): that copies a 20 MB file
         raise BvhSyntaxError("empty file: expected 'HIERARCHY'", source=source, line=1)
     match = _MOTION_RE.search(data)
     head = data[: match.start()] if match else data
@@ -433,33 +487,35 @@ def parse_bvh(data: bytes, source: str = "<bvh>") -> BvhFile:
     motion_line = head.count(b"\n") + 1
     if n_channels == 0:
         raise UnsupportedError("no CHANNELS in the hierarchy: nothing moves", source=source, line=motion_line)
-    # The header is a few short lines; find where the numeric block begins.
-    rest = data[match.end():]
+    # The header is a few short lines; find where the numeric block begins. Offsets into
+    # ``data``, not slices of it: each slice of a 20 MB file is a 20 MB copy.
+    rest_start = match.end()
     header_lines = []
-    pos = 0
-    while len(header_lines) < 8 and pos < len(rest):
-        nl = rest.find(b"\n", pos)
-        nl = len(rest) if nl == -1 else nl
-        header_lines.append(rest[pos:nl])
+    pos = rest_start
+    while len(header_lines) < 8 and pos < len(data):
+        nl = data.find(b"\n", pos)
+        nl = len(data) if nl == -1 else nl
+        header_lines.append(data[pos:nl])
         pos = nl + 1
         if sum(1 for h in header_lines if h.strip()) >= 3:
             break
     # header_lines[0] is the remainder of the MOTION line itself.
     decoded = [h.decode("latin-1") for h in header_lines[1:]]
-    _check_binary(rest[: max(pos, 0)], source, match.end())
+    _check_binary(data[rest_start:max(pos, rest_start)], source, rest_start)
     frames, frame_time_text, used = _frames_header(decoded, motion_line + 1, source)
-    consumed = len(header_lines[0]) + 1 + sum(len(h) + 1 for h in header_lines[1:1 + used])
-    block = rest[consumed:]
+    block_start = rest_start + len(header_lines[0]) + 1 + sum(len(h) + 1 for h in header_lines[1:1 + used])
     first_data_line = motion_line + 1 + used
-    nul = block.find(b"\x00")
+    nul = data.find(b"\x00", block_start)
     if nul != -1:
         raise NotTextError("binary data (NUL byte) in MOTION rows", source=source,
-                           line=first_data_line + block.count(b"\n", 0, nul))
-    values = _parse_values_fast(block, n_channels) if block.strip() else np.zeros((0, n_channels))
+                           line=first_data_line + data.count(b"\n", block_start, nul))
+    block = memoryview(data)[block_start:]
+    values = _parse_values_fast(block, n_channels) if _NON_SPACE.search(data, block_start) \
+        else np.zeros((0, n_channels))
     if values is None:
-        values = _parse_values_exact(block, n_channels, first_data_line, source)
+        values = _parse_values_exact(bytes(block), n_channels, first_data_line, source)
     if values.shape[0] != frames:
-        last_line = first_data_line + block.rstrip().count(b"\n")
+        last_line = first_data_line + bytes(block).rstrip().count(b"\n")
         if values.shape[0] < frames:
             msg = f"Frames: {frames} declared, but the file ends after {values.shape[0]} rows (truncated?)"
         else:
@@ -586,11 +642,11 @@ def bvh_to_motion(bvh: BvhFile, units: str = "auto") -> Motion:
         order = skeleton.rotation_order(k)
         if order:
             by_order.setdefault(order, []).append((k, rot_cols))
-    # quaternion.from_euler equals Rotation.from_euler(order, ..., degrees=True), ~50x faster here.
+    # quaternion.from_euler equals Rotation.from_euler(order, ..., degrees=True), ~50x faster
+    # here; each joint is made hemisphere-continuous while its (F, 4) block is in cache.
     for order, items in by_order.items():
         for k, cols in items:
-            rotations[:, k] = quaternion.from_euler(order, bvh.values[:, cols])
-    rotations = continuous_quaternions(rotations)
+            rotations[:, k] = continuous_quaternions(quaternion.from_euler(order, bvh.values[:, cols]))
     metadata = {
         "source": bvh.source,
         "units": unit,

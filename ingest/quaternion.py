@@ -66,15 +66,22 @@ def from_euler(order: str, angles_deg: np.ndarray) -> np.ndarray:
     angles = np.asarray(angles_deg, dtype=np.float64)
     half = np.radians(angles) * 0.5
     s, c = np.sin(half), np.cos(half)
-    out = np.zeros((angles.shape[0], 4))
-    out[:, _AXIS[order[0]]] = s[:, 0]
-    out[:, 3] = c[:, 0]
-    for i in range(1, len(order)):
-        step = np.zeros_like(out)
-        step[:, _AXIS[order[i]]] = s[:, i]
-        step[:, 3] = c[:, i]
-        out = multiply(out, step)
-    return out
+    # Component arrays, each (F,) and contiguous, multiplied on the right by one axis
+    # quaternion (sin e_axis, cos) at a time in closed form: a third of the general product's
+    # arithmetic, and no strided (F, 4) columns.
+    x = np.zeros(len(angles))
+    y = np.zeros(len(angles))
+    z = np.zeros(len(angles))
+    w = np.ones(len(angles))
+    for i, axis in enumerate(order):
+        si, ci = s[:, i], c[:, i]
+        if axis == "X":
+            x, y, z, w = w * si + x * ci, y * ci + z * si, z * ci - y * si, w * ci - x * si
+        elif axis == "Y":
+            x, y, z, w = x * ci - z * si, w * si + y * ci, x * si + z * ci, w * ci - y * si
+        else:
+            x, y, z, w = x * ci + y * si, y * ci - x * si, w * si + z * ci, w * ci - z * si
+    return np.stack([x, y, z, w], axis=1)
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
