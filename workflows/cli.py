@@ -202,6 +202,8 @@ def run_cmd(ctx: Context, workflow, dataset, overrides, scheduler, worker_timeou
     try:
         result = _run(ctx, workflow, dataset, overrides, scheduler, workers, dry_run, keep_going, worker_timeout)
     except RunFailed as exc:
+        if ctx.debug:
+            _print_tracebacks(exc.failures)
         err.print(f"[bold red]pdbv: run {exc.run_id} failed:[/bold red] {exc}", highlight=False)
         err.print(f"(what finished is committed; fix the cause and rerun to resume; details: pdbv runs show {exc.run_id})",
                   style="dim")
@@ -285,6 +287,8 @@ def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no
                                   follow_links=follow_links, auto_manifests=manifest is None and not no_manifest)
     for found in report.manifests:
         err.print(f"labels from {found}", style="dim", highlight=False)
+    if ctx.debug and report.result is not None:
+        _print_tracebacks(report.result.failed)
     if as_json:
         _json(dict(run_id=report.result.run_id if report.result and not report.result.dry_run else None,
                    ingested=[dict(path=p, motion=r, cached=c) for p, r, c in report.ingested],
@@ -723,6 +727,14 @@ def catalog_query(ctx: Context, sql, params, all_versions, as_json, as_csv, limi
     _table(None, table.column_names, [[_cell(r[c]) for c in table.column_names] for r in rows])
     if table.num_rows > limit:
         out.print(f"({table.num_rows} rows; {limit} shown: use --limit, --csv or --json)")
+
+
+def _print_tracebacks(slots) -> None:
+    """--debug: the traceback of each failed task, as it was raised on its dask worker."""
+    for slot in slots:
+        if getattr(slot, "traceback", None):
+            err.print(f"--- traceback of {slot.label} (on its worker) ---", style="dim", highlight=False)
+            err.print(slot.traceback, highlight=False, markup=False, soft_wrap=True)
 
 
 def _flat_for_csv(table):

@@ -26,6 +26,7 @@ import importlib
 import logging
 import os
 import time
+import traceback
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
@@ -77,6 +78,7 @@ class Slot:
     error: str | None = None
     attempts: int = 0
     new: bool = False  # the commit created a version (not only found identical ones)
+    traceback: str | None = None  # of a failure, as raised on the worker (printed by --debug)
     base: str | None = None              # the member a frame batch belongs to
     frames: tuple[int, int] | None = None
 
@@ -572,6 +574,7 @@ class Runner:
                 except Exception as exc:  # the stage's own error, re-raised from the worker
                     slot.status = "failed"
                     slot.error = _excerpt(f"{type(exc).__name__}: {exc}")
+                    slot.traceback = "".join(traceback.format_exception(exc))
                     failures.append(slot)
                     self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
                                                       status="failed", error=slot.error, ended=utcnow(),
