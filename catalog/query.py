@@ -46,7 +46,7 @@ def _artifact_snapshot(cat: Catalog):
     )
 
 
-def check_read_only(query: str) -> None:
+def check_read_only(query: str, con=None) -> None:
     """Refuse, before anything runs, SQL that is not exactly one read-only query (``SELECT``,
     ``WITH ... SELECT``, ``FROM ...``, ``DESCRIBE``, ``SUMMARIZE``, ``EXPLAIN``): no ``COPY``,
     ``CREATE``, ``INSERT``, ``SET``, ``ATTACH``, ``PRAGMA``, ``CALL``, ``EXPORT``..."""
@@ -55,7 +55,7 @@ def check_read_only(query: str) -> None:
     if not isinstance(query, str):
         raise QueryRefusedError(f"a query is a string, not {type(query).__name__}")
     try:
-        statements = duckdb.connect(":memory:").extract_statements(query)
+        statements = (con or duckdb.connect(":memory:")).extract_statements(query)
     except duckdb.Error as exc:
         raise QueryError(f"query does not parse: {_short(exc)}") from None
     if len(statements) != 1:
@@ -93,10 +93,10 @@ def run_sql(cat: Catalog, query: str, params: Sequence | None = None, *, all_ver
 
     from .core import PARQUET
 
-    check_read_only(query)
-    snapshot = _artifact_snapshot(cat)
     con = duckdb.connect(":memory:")
     try:
+        check_read_only(query, con)  # before anything else runs on the connection
+        snapshot = _artifact_snapshot(cat)
         return _run(cat, con, query, params, all_versions, snapshot, PARQUET)
     except duckdb.Error as exc:
         raise QueryError(f"query failed: {_short(exc)}") from None
