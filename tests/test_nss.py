@@ -154,7 +154,7 @@ def test_model_and_motion_capture_recovers_the_moving_body(tmp_path):
     assert np.ptp(angles, axis=0).max() > 0.5
     path = tmp_path / "waving.bvh"
     write_bvh(motion_to_bvh(motion), path)
-    back = load_bvh(path, units="m")
+    back = load_bvh(path)  # --units auto reads the unit pdbv wrote (cm for a model it derived)
     np.testing.assert_allclose(back.joint_positions(), pos, atol=1e-4)
     assert matched_joint_errors(pos, truth).shape == (len(bodies),)
 
