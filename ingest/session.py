@@ -432,10 +432,35 @@ def _compressed_size(data: bytes, fmt: str, where: str, source: str) -> tuple[in
     raise SessionCorruptError(f"{where}: JPEG image without a frame header", source=source)
 
 
+def _png_chunks_intact(data: bytes) -> bool:
+    """Every PNG chunk lies within the data with a matching CRC, and IEND closes them.
+
+    Checked before OpenCV decodes: libpng through ``cv2.imdecode`` spent 3.5 s on an 84-byte
+    PNG whose chunk bytes a fuzz case had mutated."""
+    import zlib
+
+    pos = 8
+    while pos + 12 <= len(data):
+        (length,) = struct.unpack(">I", data[pos:pos + 4])
+        end = pos + 12 + length
+        if end > len(data):
+            return False
+        kind = data[pos + 4:pos + 8]
+        if zlib.crc32(data[pos + 4:pos + 8 + length]) != struct.unpack(">I", data[end - 4:end])[0]:
+            return False
+        if kind == b"IEND":
+            return True
+        pos = end
+    return False
+
+
 def _decode(image: _Image, source: str) -> np.ndarray:
     import cv2
 
     if image.schema == "foxglove.CompressedImage":
+        if image.encoding == "png" and not _png_chunks_intact(image.data):
+            raise SessionCorruptError(f"{image.where}: the png data does not decode (a chunk is cut short or "
+                                      "fails its CRC)", source=source)
         out = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_COLOR)
         if out is None or out.shape[:2] != (image.height, image.width):
             raise SessionCorruptError(f"{image.where}: the {image.encoding} data does not decode", source=source)

@@ -34,6 +34,7 @@ HOSTILE_TEXT = ["", "nan", "inf", "-inf", "1e-320", "0", "-1", "1e400", "9" * 40
                 "{", "[[nan,0,0],[1,1,1]]", "[[1,1,1],[0,0,0]]", '"x"', "null", "[" * 5000, "1_0", "\x00", "é",
                 "[[0,0,0],[1,1,1]]", "30", "2e9", "18446744073709551616", "-9223372036854775809"]
 HOSTILE_TIMES = [2 ** 63, 2 ** 64 - 1, 2 ** 63 - 1, 0, 1]
+IMAGE_FORMATS = (("c0", "png", lambda **kw: _png(**kw)), ("c1", "jpeg", lambda **kw: _jpeg(**kw)))
 META_KEYS = ("frame_rate", "capture_volume", "background_until_ns", "units", "up_axis", "subject", "rig")
 
 
@@ -41,6 +42,12 @@ def _png(width: int = WIDTH, height: int = HEIGHT, value: int = 0) -> bytes:
     import cv2
 
     return cv2.imencode(".png", np.full((height, width, 3), value, np.uint8))[1].tobytes()
+
+
+def _jpeg(width: int = WIDTH, height: int = HEIGHT, value: int = 0) -> bytes:
+    import cv2
+
+    return cv2.imencode(".jpg", np.full((height, width, 3), value, np.uint8))[1].tobytes()
 
 
 def base_case() -> dict:
@@ -51,8 +58,10 @@ def base_case() -> dict:
         "cameras": {c: {"K": [5.0, 0, 4, 0, 5, 3, 0, 0, 1], "D": [0.0] * 5, "R": [], "P": [], "width": WIDTH,
                         "height": HEIGHT, "distortion_model": "plumb_bob", "translation": [float(i), 0.0, 2.0],
                         "rotation": [0.0, 0.0, 0.0, 1.0]} for i, c in enumerate(CAMERAS)},
-        "background": {c: [(k, "png", _png()) for k in range(2)] for c in CAMERAS},
-        "images": {c: [(1_000_000 + k * 33_333_333, "png", _png(value=40 * k)) for k in range(3)] for c in CAMERAS},
+        # Camera c0 records PNG, c1 JPEG: both decoders meet the mutations.
+        "background": {c: [(k, fmt, encode()) for k in range(2)] for c, fmt, encode in IMAGE_FORMATS},
+        "images": {c: [(1_000_000 + k * 33_333_333, fmt, encode(value=40 * k)) for k in range(3)]
+                   for c, fmt, encode in IMAGE_FORMATS},
     }
 
 
