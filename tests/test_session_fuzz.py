@@ -52,9 +52,9 @@ def test_a_camera_translation_that_is_not_a_place_is_refused(value):
 
 def test_images_whose_pixels_do_not_decode_are_found_by_check_images():
     case = base_case()
-    _, fmt, data = case["images"]["c1"][1]
+    log_time, fmt, data = case["images"]["c0"][1]  # camera c0 records PNG
     broken = data[:40] + bytes(len(data) - 40)  # a valid header, zeroed pixel data
-    case["images"]["c1"][1] = (case["images"]["c1"][1][0], fmt, broken)
+    case["images"]["c0"][1] = (log_time, fmt, broken)
     session = read_session(build(case), "pixels.mcap")  # the header is fine
     with pytest.raises(SessionError, match="does not decode"):
         session.check_images()
