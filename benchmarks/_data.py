@@ -11,7 +11,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ingest import NormalizeParams, feature_view, load_bvh, normalize, resample  # noqa: E402
+from pdbv.ingest import NormalizeParams, feature_view, load_bvh, normalize, resample  # noqa: E402
 
 SHARED = Path(os.environ.get("PDBV_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 BANDAI = SHARED / "bandai-namco-1"

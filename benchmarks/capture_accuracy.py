@@ -38,8 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import print_table  # noqa: E402
 from _data import BANDAI, SHARED, bandai_takes, window  # noqa: E402
-
-from capture import (  # noqa: E402
+from pdbv.capture import (  # noqa: E402
     SyntheticRig,
     VoxelGrid,
     build_lookup_table,
@@ -49,14 +48,14 @@ from capture import (  # noqa: E402
     render_session,
     session_silhouettes,
 )
-from capture.body import capsule_body, limb_tips, limbs_touching  # noqa: E402
-from capture.model import capture_motion, matched_joint_errors  # noqa: E402
-from capture.nss import NonlinearSphericalShells  # noqa: E402
-from capture.silhouettes import SilhouetteParams  # noqa: E402
-from capture.synthetic import capture_volume_of  # noqa: E402
-from ingest import canonical_joint_positions, load_bvh, read_session  # noqa: E402
-from ingest.samples import sample_paths  # noqa: E402
-from ingest.skeletons import BODY_JOINTS  # noqa: E402
+from pdbv.capture.body import capsule_body, limb_tips, limbs_touching  # noqa: E402
+from pdbv.capture.model import capture_motion, matched_joint_errors  # noqa: E402
+from pdbv.capture.nss import NonlinearSphericalShells  # noqa: E402
+from pdbv.capture.silhouettes import SilhouetteParams  # noqa: E402
+from pdbv.capture.synthetic import capture_volume_of  # noqa: E402
+from pdbv.ingest import canonical_joint_positions, load_bvh, read_session  # noqa: E402
+from pdbv.ingest.samples import sample_paths  # noqa: E402
+from pdbv.ingest.skeletons import BODY_JOINTS  # noqa: E402
 
 TAKES = [("bandai byebye (gesture)", BANDAI / "dataset-1_byebye_normal_001.bvh", 0),
          ("bandai kick", BANDAI / "dataset-1_kick_normal_001.bvh", 120),

@@ -26,8 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import print_table  # noqa: E402
 from _data import BANDAI, window  # noqa: E402
-
-from capture import (  # noqa: E402
+from pdbv.capture import (  # noqa: E402
     SyntheticRig,
     VoxelGrid,
     build_lookup_table,
@@ -36,10 +35,10 @@ from capture import (  # noqa: E402
     render_session,
     session_silhouettes,
 )
-from capture.body import occupancy  # noqa: E402
-from capture.silhouettes import SilhouetteParams  # noqa: E402
-from ingest import Camera, load_bvh, read_session  # noqa: E402
-from ingest.samples import sample_paths  # noqa: E402
+from pdbv.capture.body import occupancy  # noqa: E402
+from pdbv.capture.silhouettes import SilhouetteParams  # noqa: E402
+from pdbv.ingest import Camera, load_bvh, read_session  # noqa: E402
+from pdbv.ingest.samples import sample_paths  # noqa: E402
 
 TAKES = [("bandai byebye (gesture)", BANDAI / "dataset-1_byebye_normal_001.bvh", 20),
          ("bandai kick", BANDAI / "dataset-1_kick_normal_001.bvh", 40),

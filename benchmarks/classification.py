@@ -25,16 +25,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import print_table  # noqa: E402
 from _data import JOINTS_42, bandai_takes, load_features  # noqa: E402
-
-from derive.grouping import MetaLevels, sap_epsilon, sweep_and_prune  # noqa: E402
-from derive.isomap import SegmentedSTIsomap  # noqa: E402
-from derive.segmentation import KinematicCentroidParams, segment_kinematic_centroid  # noqa: E402
-from derive.timenorm import time_normalize  # noqa: E402
-from derive.vocabulary import VocabularyParams, derive_vocabulary  # noqa: E402
-from ingest import canonical_joint_positions, features_to_motion  # noqa: E402
-from ingest.features import end_effector_indices  # noqa: E402
-from synthesize.encoding import controller_encoding, trajectory_encoding  # noqa: E402
-from synthesize.report import end_effector_report  # noqa: E402
+from pdbv.derive.grouping import MetaLevels, sap_epsilon, sweep_and_prune  # noqa: E402
+from pdbv.derive.isomap import SegmentedSTIsomap  # noqa: E402
+from pdbv.derive.segmentation import KinematicCentroidParams, segment_kinematic_centroid  # noqa: E402
+from pdbv.derive.timenorm import time_normalize  # noqa: E402
+from pdbv.derive.vocabulary import VocabularyParams, derive_vocabulary  # noqa: E402
+from pdbv.ingest import canonical_joint_positions, features_to_motion  # noqa: E402
+from pdbv.ingest.features import end_effector_indices  # noqa: E402
+from pdbv.synthesize.encoding import controller_encoding, trajectory_encoding  # noqa: E402
+from pdbv.synthesize.report import end_effector_report  # noqa: E402
 
 ACTIVITIES = ["bow", "bye", "byebye", "guide"]
 LENGTH = 100

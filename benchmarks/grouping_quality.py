@@ -29,23 +29,22 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import print_table  # noqa: E402
 from _data import JOINTS_42, bandai_takes, load_features  # noqa: E402
-
-from derive.grouping import (  # noqa: E402
+from pdbv.derive.grouping import (  # noqa: E402
     MetaLevels,
     adjusted_rand_index,
     sap_epsilon,
     sweep_and_prune,
     weighted_purity,
 )
-from derive.isomap import PCAEmbedding, SegmentedSTIsomap, SpatialIsomap  # noqa: E402
-from derive.segmentation import (  # noqa: E402
+from pdbv.derive.isomap import PCAEmbedding, SegmentedSTIsomap, SpatialIsomap  # noqa: E402
+from pdbv.derive.segmentation import (  # noqa: E402
     KinematicCentroidParams,
     ZFunctionParams,
     segment_kinematic_centroid,
     segment_zfunction,
 )
-from derive.timenorm import time_normalize  # noqa: E402
-from ingest import canonical_joint_positions  # noqa: E402
+from pdbv.derive.timenorm import time_normalize  # noqa: E402
+from pdbv.ingest import canonical_joint_positions  # noqa: E402
 
 STREAMS = {
     "gestures": (["bow", "bye", "byebye", "guide"], JOINTS_42, ["right_arm", "left_arm"]),

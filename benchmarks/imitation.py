@@ -19,11 +19,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import print_table  # noqa: E402
 from _data import BANDAI  # noqa: E402
-
-from ingest import deepmimic_clips, load_bvh, read_deepmimic  # noqa: E402
-from ingest.samples import sample_paths  # noqa: E402
-from synthesize.humanoid import TrackingParams, track  # noqa: E402
-from synthesize.retarget import retarget_metrics, retarget_to_humanoid  # noqa: E402
+from pdbv.ingest import deepmimic_clips, load_bvh, read_deepmimic  # noqa: E402
+from pdbv.ingest.samples import sample_paths  # noqa: E402
+from pdbv.synthesize.humanoid import TrackingParams, track  # noqa: E402
+from pdbv.synthesize.retarget import retarget_metrics, retarget_to_humanoid  # noqa: E402
 
 REAL = ["dataset-1_walk_normal_001.bvh", "dataset-1_bow_normal_001.bvh", "dataset-1_punch_normal_001.bvh",
         "dataset-1_dance-short_normal_001.bvh"]

@@ -1,6 +1,6 @@
 """A stage that does nothing but copy its input, for measuring runner overhead."""
 
-from workflows.registry import stage
+from pdbv.workflows.registry import stage
 
 
 @stage("bench_noop", inputs={"x": "blob"}, outputs={"y": "blob"}, version="1")

@@ -14,9 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from ingest import Motion
-from ingest.skeletons import family_of
+from pdbv.ingest import Motion
+from pdbv.ingest.skeletons import family_of
 
 # Radius (m) at the start of the capsule ending at a joint with this canonical name: an
 # adult's circumferences over 2 pi (thigh 55 cm, calf 37 cm, upper arm 32 cm, forearm 26 cm);

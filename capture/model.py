@@ -29,8 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from ingest import Motion, Skeleton, continuous_quaternions
+from pdbv.ingest import Motion, Skeleton, continuous_quaternions
 
 from .nss import SkeletonCurve
 
@@ -277,7 +276,7 @@ def fit_motion(model: KinematicModel, frames: list[list[Branch]], maps: list, ro
     end_joint: dict[int, int] = {}
     end_sites = []
     order = _branch_order(model.parents)
-    from ingest.motion import EndSite
+    from pdbv.ingest.motion import EndSite
 
     for m in order:
         parent_joint = 0 if model.parents[m] < 0 else end_joint[model.parents[m]]

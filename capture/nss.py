@@ -230,9 +230,8 @@ class NonlinearSphericalShells:
         self.random_state = random_state
 
     def fit(self, points: np.ndarray) -> NonlinearSphericalShells:
+        from pdbv.derive.isomap import SpatialIsomap, knn, symmetric_graph
         from scipy.sparse.csgraph import connected_components
-
-        from derive.isomap import SpatialIsomap, knn, symmetric_graph
 
         points = np.asarray(points, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != 3:
@@ -266,7 +265,7 @@ class NonlinearSphericalShells:
     # the shells, their clusters and the tree
 
     def _curve(self, X: np.ndarray, Y: np.ndarray, graph) -> SkeletonCurve:
-        from derive.grouping import sweep_and_prune
+        from pdbv.derive.grouping import sweep_and_prune
 
         r = np.linalg.norm(Y - Y.mean(axis=0), axis=1)
         width = max(float(r.max()) / self.n_shells, 1e-12)

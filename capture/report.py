@@ -6,8 +6,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-
-from ingest.figures import png_bytes, pyplot
+from pdbv.ingest.figures import png_bytes, pyplot
 
 
 def silhouettes_png(images: Mapping[str, np.ndarray], masks: Mapping[str, np.ndarray], title: str = "") -> bytes:

@@ -24,8 +24,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
-
-from ingest import Camera, Motion, write_session
+from pdbv.ingest import Camera, Motion, write_session
 
 from .body import CapsuleBody, capsule_body
 
@@ -275,7 +274,7 @@ def render_session(motion: Motion, rig: SyntheticRig | None = None, subject: str
 
     ``progress(done, total)`` is called after each frame.
     """
-    from ingest import canonical_joint_positions
+    from pdbv.ingest import canonical_joint_positions
 
     rig = rig or SyntheticRig()
     body = capsule_body(motion)

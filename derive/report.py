@@ -10,8 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-
-from ingest.figures import png_bytes, pyplot
+from pdbv.ingest.figures import png_bytes, pyplot
 
 
 def _figure(*args, **kwargs):
@@ -97,8 +96,8 @@ def vocabulary_report(vocabulary, length: int, dof_names: Sequence[str], base_mo
     """Flowfields in their first three principal components (seed Figs. 5.7-5.12: black to
     red along the flow, exemplars blue) and interpolated hand paths against the exemplars'
     (Fig. 5.20), for the primitives with the most exemplars."""
-    from ingest import features_to_motion
-    from ingest.features import end_effector_indices
+    from pdbv.ingest import features_to_motion
+    from pdbv.ingest.features import end_effector_indices
 
     prims = vocabulary.primitives.to_pylist()
     prims = sorted(prims, key=lambda r: -r["exemplars"])[:max_primitives]

@@ -22,8 +22,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from ingest import Motion, exponential_map, quaternion, rotation_vectors_to_quaternions
+from pdbv.ingest import Motion, exponential_map, quaternion, rotation_vectors_to_quaternions
 
 from .errors import SynthesizeError
 
@@ -340,7 +339,7 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
 
 def tracked_motion(rollout: Rollout, reference: Motion) -> Motion:
     """The motion the humanoid actually performed, on the humanoid's skeleton (BVH-exportable)."""
-    from ingest import continuous_quaternions
+    from pdbv.ingest import continuous_quaternions
 
     sk = reference.skeleton
     f = len(rollout.times)
@@ -406,7 +405,7 @@ def rollout_mcap(rollout: Rollout) -> bytes:
 
 def filmstrip_png(rollout: Rollout, title: str = "") -> bytes:
     """The rendered frames side by side, with their times, as PNG."""
-    from ingest.figures import png_bytes, pyplot
+    from pdbv.ingest.figures import png_bytes, pyplot
 
     plt = pyplot()
     if not rollout.images:

@@ -12,7 +12,7 @@ def end_effector_report(times: np.ndarray, positions: np.ndarray, names: Sequenc
                         title: str, reference: np.ndarray | None = None) -> bytes:
     """PNG: each end effector's x, y, z over time on a background coloured by the active
     primitive; ``reference`` (same shape as ``positions``) is drawn dashed (the observed motion)."""
-    from ingest.figures import png_bytes, pyplot
+    from pdbv.ingest.figures import png_bytes, pyplot
 
     plt = pyplot()
     n = positions.shape[1]

@@ -23,10 +23,9 @@ Inputs and outputs are Motions; :func:`retarget_metrics` measures the result.
 from __future__ import annotations
 
 import numpy as np
+from pdbv.ingest import Motion, canonical_joint_positions, continuous_quaternions
+from pdbv.ingest.deepmimic import humanoid_skeleton
 from scipy.spatial.transform import Rotation
-
-from ingest import Motion, canonical_joint_positions, continuous_quaternions
-from ingest.deepmimic import humanoid_skeleton
 
 from .errors import SynthesizeError
 

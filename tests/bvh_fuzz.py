@@ -18,7 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ingest import IngestError, format_bvh, parse_bvh, read_bvh  # noqa: E402
+from pdbv.ingest import IngestError, format_bvh, parse_bvh, read_bvh  # noqa: E402
 
 GARBAGE = [b"nan", b"inf", b"-", b"{", b"}", b"\x00", b"\xff\xfe", b"1e999", b"ROOT", b"JOINT x", b"End Site",
            b"CHANNELS 9", b"OFFSET", b"Frames: -1", b"MOTION", b"\t", b"\r", b"  ", b"1.2.3", b"0x1F", b"\xe2\x82\xac"]
@@ -107,7 +107,7 @@ def main() -> None:
     parser.add_argument("--hang-seconds", type=float, default=2.0, help="A case slower than this counts as a hang.")
     parser.add_argument("files", nargs="*", help="BVH files to mutate (default: the bundled samples)")
     args = parser.parse_args()
-    from ingest.samples import sample_paths
+    from pdbv.ingest.samples import sample_paths
 
     t0 = time.perf_counter()
     counts = fuzz(args.files or sample_paths(), args.cases, args.seed, args.hang_seconds)

@@ -23,7 +23,7 @@ needs_shared_data = pytest.mark.skipif(
 
 @pytest.fixture
 def cat(tmp_path):
-    from catalog import Catalog
+    from pdbv.catalog import Catalog
 
     c = Catalog(tmp_path / "catalog")
     yield c

@@ -7,7 +7,7 @@ import os
 import signal
 from dataclasses import dataclass
 
-from workflows.registry import stage
+from pdbv.workflows.registry import stage
 
 
 @dataclass

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import SHARED_DATA, needs_shared_data, shared_bvh_files
-
-from ingest import (
+from pdbv.ingest import (
     BvhDataError,
     BvhSyntaxError,
     IngestError,
@@ -20,7 +19,7 @@ from ingest import (
     read_bvh,
     snap_frame_rate,
 )
-from ingest.samples import sample_paths
+from pdbv.ingest.samples import sample_paths
 
 SIMPLE = b"""HIERARCHY
 ROOT Hips
@@ -281,7 +280,7 @@ def test_error_messages_quote_only_an_excerpt_of_hostile_text():
 
 
 def test_a_skeleton_thousands_of_joints_deep_writes_and_reads_back():
-    from ingest.bvh import BvhFile, BvhJoint
+    from pdbv.ingest.bvh import BvhFile, BvhJoint
 
     n = 3000
     joints = [BvhJoint(f"j{i}", i - 1, np.array([0.0, 1.0, 0.0]),

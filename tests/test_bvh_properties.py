@@ -6,9 +6,8 @@ import numpy as np
 from bvh_fuzz import fuzz
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from ingest import BvhFile, BvhJoint, format_bvh, parse_bvh
-from ingest.samples import sample_paths
+from pdbv.ingest import BvhFile, BvhJoint, format_bvh, parse_bvh
+from pdbv.ingest.samples import sample_paths
 
 CHANNELS = ["Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"]
 name_chars = st.sampled_from(list("abcXYZ019_:.- "))

@@ -10,8 +10,7 @@ import json
 
 import numpy as np
 import pytest
-
-from capture import (
+from pdbv.capture import (
     BackgroundModel,
     SilhouetteParams,
     SyntheticRig,
@@ -23,7 +22,7 @@ from capture import (
     occupancy_iou,
     render_session,
 )
-from ingest import (
+from pdbv.ingest import (
     Camera,
     MissingCalibrationError,
     SessionCorruptError,
@@ -35,13 +34,13 @@ from ingest import (
     read_session,
     write_session,
 )
-from ingest.samples import sample_paths
+from pdbv.ingest.samples import sample_paths
 
 SMALL_RIG = SyntheticRig(n_cameras=6, width=200, height=150, background_frames=4)
 
 
 def _walk(frames: int = 6, step: int = 8):
-    from ingest import resample
+    from pdbv.ingest import resample
 
     motion = load_bvh(next(p for p in sample_paths() if p.stem == "131_01"))
     return resample(motion.with_frames(slice(0, frames * step)), motion.frame_rate / step).with_frames(slice(0, frames))
@@ -221,7 +220,7 @@ def test_opencv_calibration_without_a_camera_matrix_is_named(tmp_path):
 
 def _true_masks(synthetic, session, frame, rig=SMALL_RIG):
     """The body's pixels in every camera, ray-cast again without noise or background."""
-    from capture.synthetic import BodyRenderer
+    from pdbv.capture.synthetic import BodyRenderer
 
     return BodyRenderer(synthetic.body, list(session.cameras.values()), rig).masks(frame)
 
@@ -261,7 +260,7 @@ def test_carving_fast_path_equals_counting_every_camera(synthetic, session):
 
 
 def test_rendering_and_carving_agree_on_lens_distortion():
-    from capture.synthetic import camera_rays, rig_cameras
+    from pdbv.capture.synthetic import camera_rays, rig_cameras
 
     rig = dataclasses.replace(SMALL_RIG, fov=90.0, distortion=(-0.3, 0.08, 0.001, -0.002, 0.0))
     cam = rig_cameras(rig, np.zeros(3))[1]
@@ -278,8 +277,7 @@ def test_rendering_and_carving_agree_on_lens_distortion():
 
 def test_volume_sequence_round_trip_and_ply(synthetic, tmp_path):
     import open3d as o3d
-
-    from capture import occupied_points, point_cloud_ply
+    from pdbv.capture import occupied_points, point_cloud_ply
 
     grid = _grid(synthetic, 32)
     occ = np.stack([occupancy(synthetic.body, grid, k) for k in range(3)])
@@ -297,9 +295,8 @@ def test_volume_sequence_round_trip_and_ply(synthetic, tmp_path):
 
 def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     from conftest import run_pdbv
-
-    from catalog import Catalog
-    from workflows.codecs import codec
+    from pdbv.catalog import Catalog
+    from pdbv.workflows.codecs import codec
 
     catalog = tmp_path / "cat"
     path = tmp_path / "walk.mcap"
@@ -331,8 +328,7 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     # The captured motion leaves as BVH, readable by pdbv and by bvhio.
     run_pdbv("export", "bvh", "caps/walk.captured", "-o", tmp_path / "captured.bvh", catalog=catalog)
     import bvhio
-
-    from ingest import load_bvh as read_motion
+    from pdbv.ingest import load_bvh as read_motion
 
     captured = read_motion(tmp_path / "captured.bvh", units="m")
     assert captured.n_frames == 6 and captured.skeleton.names[0] == "root"
@@ -341,8 +337,7 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
 
 def test_bad_session_ingest_stores_nothing(tmp_path, synthetic):
     from conftest import run_pdbv
-
-    from catalog import Catalog
+    from pdbv.catalog import Catalog
 
     catalog = tmp_path / "cat"
     bad = tmp_path / "cut.mcap"
@@ -361,8 +356,7 @@ def test_bad_session_ingest_stores_nothing(tmp_path, synthetic):
 
 def test_synthetic_session_stage_keeps_ground_truth(tmp_path):
     from conftest import run_pdbv
-
-    from catalog import Catalog
+    from pdbv.catalog import Catalog
 
     catalog = tmp_path / "cat"
     run_pdbv("ingest", next(p for p in sample_paths() if p.stem == "131_01"), "-d", "walk", "--workers", "1",
@@ -419,8 +413,8 @@ def test_capture_pack_from_image_folders_and_opencv_calibrations(tmp_path, sessi
 
 
 def test_body_limbs_and_tips_of_a_cmu_take():
-    from capture import capsule_body
-    from capture.body import limb_capsules, limb_tips, limbs_touching
+    from pdbv.capture import capsule_body
+    from pdbv.capture.body import limb_capsules, limb_tips, limbs_touching
 
     motion = _walk(frames=4)
     tips = limb_tips(motion)
@@ -434,7 +428,7 @@ def test_body_limbs_and_tips_of_a_cmu_take():
 
 @pytest.mark.skipif(not (SHARED := __import__("conftest").SHARED_DATA).exists(), reason="no shared data")
 def test_bandai_root_translation_is_not_a_bone():
-    from capture import capsule_body
+    from pdbv.capture import capsule_body
 
     motion = load_bvh(SHARED / "bandai-namco-1" / "dataset-1_kick_normal_001.bvh")
     body = capsule_body(motion)
@@ -486,8 +480,7 @@ def test_hostile_messages_with_valid_crcs_raise_only_typed_errors():
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
     from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
-
-    from ingest import SessionError
+    from pdbv.ingest import SessionError
 
     png = cv2.imencode(".png", np.zeros((6, 8, 3), np.uint8))[1].tobytes()
     good = {"/tf": [FrameTransform(parent_frame_id="rig", child_frame_id="c0", rotation=Quaternion(w=1.0))
@@ -519,7 +512,7 @@ def test_hostile_messages_with_valid_crcs_raise_only_typed_errors():
 
 
 def test_mutated_session_files_raise_only_typed_errors():
-    from ingest import SessionError
+    from pdbv.ingest import SessionError
 
     tiny = render_session(_walk(frames=3), dataclasses.replace(SMALL_RIG, n_cameras=2, width=40, height=30,
                                                                background_frames=2, image_format="png")).mcap
@@ -551,7 +544,7 @@ def test_mutated_session_files_raise_only_typed_errors():
 
 
 def test_default_rig_gives_every_camera_its_own_line_of_sight():
-    from capture.synthetic import rig_cameras
+    from pdbv.capture.synthetic import rig_cameras
 
     def lines(rig):
         # Horizontal viewing directions, folded so a camera and the one facing it coincide.
@@ -565,7 +558,7 @@ def test_default_rig_gives_every_camera_its_own_line_of_sight():
 
 
 def test_capsules_taper_like_limbs_and_occupancy_follows_the_cone():
-    from capture.body import CapsuleBody, capsule_body
+    from pdbv.capture.body import CapsuleBody, capsule_body
 
     body = capsule_body(_walk())
     thigh = body.names.index("LeftKnee")  # the capsule from the hip to the knee
@@ -585,7 +578,7 @@ def test_capsules_taper_like_limbs_and_occupancy_follows_the_cone():
 
 
 def test_capture_synth_help_states_the_rigs_own_defaults():
-    from workflows.cli import capture_synth
+    from pdbv.workflows.cli import capture_synth
 
     shown = {p.name: getattr(p, "show_default", None) for p in capture_synth.params}
     assert float(shown["distance"]) == SyntheticRig.distance

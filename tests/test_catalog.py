@@ -7,8 +7,7 @@ import os
 
 import pyarrow as pa
 import pytest
-
-from catalog import (
+from pdbv.catalog import (
     Catalog,
     CatalogError,
     InvalidNameError,
@@ -213,7 +212,7 @@ def test_runs_and_task_memo(cat):
     cat.record_task(run, spec_task)
     cat.finish_run(run, "succeeded")
     assert cat.task_outputs("k" * 64) is None
-    from catalog import ArtifactSpec
+    from pdbv.catalog import ArtifactSpec
 
     d, n = cat.objects.put_bytes(b"2")
     [a] = cat.commit([ArtifactSpec("ds", "y", "blob", d, n, parents=[(art, "input")])], run_id=run,

@@ -11,7 +11,7 @@ import sys
 import textwrap
 import time
 
-from catalog import Catalog
+from pdbv.catalog import Catalog
 
 WRITERS = 8
 PUTS = 50
@@ -48,7 +48,7 @@ def test_eight_processes_fifty_puts_each_lose_and_duplicate_nothing(tmp_path):
 CRASH_WRITER = textwrap.dedent("""
     import os, sys
     import pyarrow as pa
-    from catalog import Catalog
+    from pdbv.catalog import Catalog
     cat = Catalog(sys.argv[1])
     print("ready", flush=True)
     i = 0

@@ -11,10 +11,9 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 from conftest import SHARED_DATA, needs_shared_data
-
-from ingest import read_bvh
-from ingest.samples import sample_paths
-from workflows.cli import main
+from pdbv.ingest import read_bvh
+from pdbv.ingest.samples import sample_paths
+from pdbv.workflows.cli import main
 
 PDBV = str(Path(sys.executable).parent / "pdbv")
 
@@ -54,7 +53,7 @@ def ingested(tmp_path_factory):
     broken = sample_paths()[2].read_bytes()
     (data / "broken.bvh").write_bytes(broken[: len(broken) // 2])  # truncated mid MOTION
     (data / "MANIFEST.tsv").write_text("path\tlabel\tstyle\n131_01.bvh\twalk\tnormal\n131_02.bvh\thop\tsad\n")
-    from ingest import deepmimic_clips
+    from pdbv.ingest import deepmimic_clips
 
     proc = pdbv("ingest", str(data), deepmimic_clips()["walk"], "--dataset", "takes", "--workers", "2",
                 cwd=work, check=False)

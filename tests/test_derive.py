@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from derive.errors import DeriveError
-from derive.grouping import (
+from pdbv.derive.errors import DeriveError
+from pdbv.derive.grouping import (
     MetaLevels,
     adjusted_rand_index,
     sap_epsilon,
@@ -14,7 +13,7 @@ from derive.grouping import (
     transition_model,
     weighted_purity,
 )
-from derive.isomap import (
+from pdbv.derive.isomap import (
     ContinuousSTIsomap,
     PCAEmbedding,
     SegmentedSTIsomap,
@@ -31,7 +30,7 @@ from derive.isomap import (
     symmetric_graph,
     temporal_windows,
 )
-from derive.segmentation import (
+from pdbv.derive.segmentation import (
     Interval,
     KinematicCentroidParams,
     ZFunctionParams,
@@ -39,8 +38,8 @@ from derive.segmentation import (
     segment_manual,
     segment_zfunction,
 )
-from derive.synthetic import abc_stream
-from derive.timenorm import time_normalize
+from pdbv.derive.synthetic import abc_stream
+from pdbv.derive.timenorm import time_normalize
 
 
 def abc_segments(seed: int, **kw):
@@ -240,7 +239,7 @@ def test_kinematic_centroid_segmentation_places_boundaries_at_swing_ends():
 
 
 def test_manual_segments_checked_against_clip():
-    from ingest import Segment
+    from pdbv.ingest import Segment
 
     assert segment_manual("c", 100, [Segment(0, 50), Segment(50, 100)])[1] == Interval("c", 50, 100)
     with pytest.raises(DeriveError, match="past"):

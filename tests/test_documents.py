@@ -7,10 +7,9 @@ import random
 import time
 
 import pytest
-
-from workflows.documents import MAX_DEPTH, load_toml, load_yaml
-from workflows.errors import WorkflowError
-from workflows.spec import bundled_workflows, load_workflow, parse_override
+from pdbv.workflows.documents import MAX_DEPTH, load_toml, load_yaml
+from pdbv.workflows.errors import WorkflowError
+from pdbv.workflows.spec import bundled_workflows, load_workflow, parse_override
 
 LAUGHS = "name: x\n" + "".join(
     f"l{i}: &l{i} [" + ",".join([f"*l{i - 1}" if i else '"lol"'] * 9) + "]\n" for i in range(10)) + "stages: *l9\n"

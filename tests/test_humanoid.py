@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from ingest import deepmimic_clips, load_bvh, read_deepmimic
-from ingest.samples import sample_paths
-from synthesize.errors import SynthesizeError
-from synthesize.humanoid import TrackingParams, track
+from pdbv.ingest import deepmimic_clips, load_bvh, read_deepmimic
+from pdbv.ingest.samples import sample_paths
+from pdbv.synthesize.errors import SynthesizeError
+from pdbv.synthesize.humanoid import TrackingParams, track
 
 
 @pytest.fixture(scope="module")
@@ -59,9 +58,8 @@ def test_imitate_cli_stores_rollout_motion_mcap_and_filmstrip(tmp_path):
 
     from conftest import run_pdbv
     from mcap.reader import make_reader
-
-    from catalog import Catalog
-    from ingest import read_bvh
+    from pdbv.catalog import Catalog
+    from pdbv.ingest import read_bvh
 
     def run(*args):
         return run_pdbv(*args, catalog=tmp_path / "cat")
@@ -87,8 +85,7 @@ def test_imitate_cli_stores_rollout_motion_mcap_and_filmstrip(tmp_path):
 @pytest.mark.parametrize("source", ["cmu", "iclone", "bandai"])
 def test_retargeting_keeps_leg_joints_and_grounds_the_feet(source):
     from conftest import SHARED_DATA
-
-    from synthesize.retarget import retarget_metrics, retarget_to_humanoid
+    from pdbv.synthesize.retarget import retarget_metrics, retarget_to_humanoid
 
     if source == "bandai":
         path = SHARED_DATA / "bandai-namco-1" / "dataset-1_walk_normal_001.bvh"
@@ -107,7 +104,7 @@ def test_retargeting_keeps_leg_joints_and_grounds_the_feet(source):
 
 
 def test_retargeting_the_humanoid_to_itself_changes_nothing(walk):
-    from synthesize.retarget import retarget_metrics, retarget_to_humanoid
+    from pdbv.synthesize.retarget import retarget_metrics, retarget_to_humanoid
 
     again = retarget_to_humanoid(walk)
     m = retarget_metrics(walk, again)

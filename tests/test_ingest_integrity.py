@@ -12,10 +12,9 @@ from pathlib import Path
 
 import pytest
 from mcap_fuzz import base_case, build
-
-from catalog import Catalog
-from ingest.samples import sample_paths
-from workflows.ingest import ingest_paths
+from pdbv.catalog import Catalog
+from pdbv.ingest.samples import sample_paths
+from pdbv.workflows.ingest import ingest_paths
 
 
 def _orphans(cat: Catalog) -> list[str]:
@@ -115,7 +114,7 @@ def test_a_read_only_catalog_fails_each_file_and_changes_nothing(dask_client, tm
         before = sorted(p.name for p in (disk / "cat").rglob("*"))
         subprocess.run(["mount", "-o", "remount,ro", str(disk)], check=True)
         try:
-            from catalog import StorageError
+            from pdbv.catalog import StorageError
 
             with pytest.raises(StorageError, match="read-only|readonly"):
                 cat = Catalog(disk / "cat")

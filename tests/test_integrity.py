@@ -16,8 +16,7 @@ from pathlib import Path
 
 import pyarrow as pa
 import pytest
-
-from catalog import (
+from pdbv.catalog import (
     Catalog,
     CatalogError,
     CorruptObjectError,
@@ -104,7 +103,7 @@ def test_gc_racing_eight_writers_never_deletes_what_they_commit(tmp_path):
 
 
 def test_commit_of_an_object_gc_removed_fails_loudly(cat):
-    from catalog import ArtifactSpec, IntegrityError
+    from pdbv.catalog import ArtifactSpec, IntegrityError
 
     digest, size = cat.objects.put_bytes(b"in flight")
     assert cat.gc(dry_run=False, grace_s=0).unreferenced == [digest]
@@ -186,7 +185,7 @@ def test_a_huge_version_number_is_an_invalid_reference(cat):
 
 RUN_DRIVER = textwrap.dedent("""
     import sys, time
-    from catalog import Catalog
+    from pdbv.catalog import Catalog
     cat = Catalog(sys.argv[1])
     print(cat.start_run("wf", "ds"), flush=True)
     time.sleep(600)
@@ -207,7 +206,7 @@ def test_a_killed_run_shows_as_abandoned(tmp_path):
 
 
 def test_a_run_with_a_stale_heartbeat_is_abandoned(cat):
-    from catalog.core import HEARTBEAT_STALE_S
+    from pdbv.catalog.core import HEARTBEAT_STALE_S
 
     run_id = cat.start_run("wf", "ds")
     cat._db.execute("UPDATE runs SET host = 'elsewhere', heartbeat = ? WHERE id = ?",
@@ -247,9 +246,8 @@ def test_an_npz_with_object_arrays_is_a_typed_decode_error():
     import io
 
     import numpy as np
-
-    from workflows.codecs import codec
-    from workflows.errors import ArtifactDecodeError
+    from pdbv.workflows.codecs import codec
+    from pdbv.workflows.errors import ArtifactDecodeError
 
     buf = io.BytesIO()
     np.savez(buf, bad=np.array([{"a": 1}], dtype=object))
@@ -282,11 +280,10 @@ def test_catalog_init_refuses_a_memory_store_in_one_line(tmp_path):
 
 def test_a_flipped_bit_in_a_motion_stops_export_and_runs_and_caches_nothing(tmp_path, dask_client):
     from conftest import run_pdbv
-
-    from ingest.samples import sample_paths
-    from workflows import RunFailed, run_workflow
-    from workflows.ingest import ingest_paths
-    from workflows.spec import load_workflow
+    from pdbv.ingest.samples import sample_paths
+    from pdbv.workflows import RunFailed, run_workflow
+    from pdbv.workflows.ingest import ingest_paths
+    from pdbv.workflows.spec import load_workflow
 
     root = tmp_path / "cat"
     cat = Catalog(root)

@@ -11,10 +11,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_fuzz import base_case, build
-
-from capture.synthetic import SyntheticRig, render_session
-from ingest import Camera, load_bvh, read_session, resample, write_session
-from ingest.samples import sample_paths
+from pdbv.capture.synthetic import SyntheticRig, render_session
+from pdbv.ingest import Camera, load_bvh, read_session, resample, write_session
+from pdbv.ingest.samples import sample_paths
 
 RIG = SyntheticRig(n_cameras=3, width=64, height=48, background_frames=4)
 
@@ -52,8 +51,8 @@ def test_a_packed_session_whose_frames_start_at_zero_is_in_order():
 
 
 def test_the_rollout_mcap_is_in_log_time_order():
-    from ingest import deepmimic_clips, read_deepmimic
-    from synthesize.humanoid import TrackingParams, rollout_mcap, track
+    from pdbv.ingest import deepmimic_clips, read_deepmimic
+    from pdbv.synthesize.humanoid import TrackingParams, rollout_mcap, track
 
     walk = read_deepmimic(deepmimic_clips()["walk"])
     rollout = track(walk, TrackingParams(mode="replay"))

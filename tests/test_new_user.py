@@ -7,9 +7,8 @@ import shutil
 
 import numpy as np
 import pytest
-
-from catalog import ArtifactSpec, Catalog
-from ingest import (
+from pdbv.catalog import ArtifactSpec, Catalog
+from pdbv.ingest import (
     Motion,
     NormalizeParams,
     bvh_to_motion,
@@ -21,11 +20,11 @@ from ingest import (
     parse_bvh,
     read_deepmimic,
 )
-from ingest.motion import Skeleton
-from ingest.normalize import preset_joints
-from ingest.samples import sample_paths
-from workflows import WorkflowError
-from workflows.runner import dataset_items
+from pdbv.ingest.motion import Skeleton
+from pdbv.ingest.normalize import preset_joints
+from pdbv.ingest.samples import sample_paths
+from pdbv.workflows import WorkflowError
+from pdbv.workflows.runner import dataset_items
 
 
 # 1. --canonical then the demo workflow: the body preset on canonical names
@@ -35,7 +34,7 @@ def test_body_preset_finds_joints_after_canonical_renaming(take):
     renamed = normalize(motion, NormalizeParams(dofs="body", canonical=True, frame_rate=30))
     joints = preset_joints(renamed.skeleton, "body", renamed.metadata)
     assert len(joints) >= 15 and "left_shoulder" in joints and "pelvis" in joints
-    from ingest import feature_view
+    from pdbv.ingest import feature_view
 
     assert feature_view(renamed, joints=joints, include_root=False).values.shape[1] == 3 * (len(joints) - 1)
 
@@ -61,8 +60,8 @@ def test_derived_motions_are_not_source_motions_unless_named(cat):
 
 # 3. names say what made them
 def test_outputs_of_different_commands_do_not_share_a_name():
-    from workflows.cli import _imitate_stage
-    from workflows.spec import load_workflow
+    from pdbv.workflows.cli import _imitate_stage
+    from pdbv.workflows.spec import load_workflow
 
     class Art:
         def __init__(self, name, member):
@@ -105,8 +104,7 @@ def test_every_kind_of_motion_pdbv_writes_re_reads_at_its_scale(kind):
 
 def test_a_captured_motion_exported_through_the_cli_re_ingests_at_its_scale(tmp_path):
     from conftest import run_pdbv
-
-    from ingest import motion_to_table
+    from pdbv.ingest import motion_to_table
 
     root = tmp_path / "cat"
     cat = Catalog(root)
@@ -116,7 +114,7 @@ def test_a_captured_motion_exported_through_the_cli_re_ingests_at_its_scale(tmp_
     out = run_pdbv("export", "bvh", "studio/s.captured", "-o", tmp_path / "s.bvh", catalog=root)
     assert "units cm" in out
     run_pdbv("ingest", tmp_path / "s.bvh", "-d", "back", "--workers", "1", catalog=root)
-    from ingest import table_to_motion
+    from pdbv.ingest import table_to_motion
 
     again = table_to_motion(Catalog(root).read_table("back/s.motion"))
     np.testing.assert_allclose(again.joint_positions(), motion.joint_positions(), atol=1e-5)
@@ -124,7 +122,7 @@ def test_a_captured_motion_exported_through_the_cli_re_ingests_at_its_scale(tmp_
 
 # 5. each file takes the manifest of its own folder
 def test_files_of_two_folders_take_their_own_manifests(cat, dask_client, tmp_path):
-    from workflows.ingest import ingest_paths
+    from pdbv.workflows.ingest import ingest_paths
 
     for folder, take, label in (("gestures", 0, "wave"), ("locomotion", 1, "walk")):
         (tmp_path / folder).mkdir()
@@ -139,9 +137,9 @@ def test_files_of_two_folders_take_their_own_manifests(cat, dask_client, tmp_pat
 
 # 6. carving defaults to the visual hull (T = N)
 def test_carving_defaults_to_every_camera():
-    from capture.carving import VoxelGrid, build_lookup_table, carve
-    from capture.synthetic import SyntheticRig, rig_cameras
-    from workflows.stages import CarveParams
+    from pdbv.capture.carving import VoxelGrid, build_lookup_table, carve
+    from pdbv.capture.synthetic import SyntheticRig, rig_cameras
+    from pdbv.workflows.stages import CarveParams
 
     cams = rig_cameras(SyntheticRig(n_cameras=2, width=40, height=30), np.zeros(3))
     table = build_lookup_table(VoxelGrid.from_bounds(np.array([[-0.5, 0, -0.5], [0.5, 1.8, 0.5]]), 12), cams)
@@ -155,8 +153,8 @@ def test_carving_defaults_to_every_camera():
 def test_a_subject_leaving_the_rig_is_warned_about_with_a_rig_that_covers_it():
     import dataclasses
 
-    from capture.synthetic import SyntheticRig, render_session
-    from ingest import resample
+    from pdbv.capture.synthetic import SyntheticRig, render_session
+    from pdbv.ingest import resample
 
     motion = load_bvh(next(p for p in sample_paths() if p.stem == "cmu_006_02"))
     motion = resample(motion, 5.0)  # 6 s of travel, 5.4 m of path

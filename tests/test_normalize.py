@@ -7,8 +7,7 @@ import io
 import numpy as np
 import pytest
 from conftest import SHARED_DATA, needs_shared_data
-
-from ingest import (
+from pdbv.ingest import (
     MotionError,
     NormalizeParams,
     SegFileError,
@@ -30,8 +29,8 @@ from ingest import (
     select_joints,
     table_to_motion,
 )
-from ingest.errors import DeepMimicError
-from ingest.samples import sample_paths
+from pdbv.ingest.errors import DeepMimicError
+from pdbv.ingest.samples import sample_paths
 
 
 @pytest.fixture(scope="module")
@@ -108,7 +107,7 @@ def test_upper_body_and_global_motion_variants(cmu):
 @needs_shared_data
 def test_canonical_names_unify_sources(cmu, iclone):
     bandai = load_bvh(SHARED_DATA / "bandai-namco-1" / "dataset-1_walk_normal_001.bvh")
-    from ingest import read_deepmimic
+    from pdbv.ingest import read_deepmimic
 
     dm = read_deepmimic(deepmimic_clips()["walk"])
     for motion, source_name in [(cmu, "LeftShoulder"), (iclone, "CC_Base_L_Upperarm"), (bandai, "UpperArm_L"),
@@ -123,9 +122,8 @@ def test_canonical_names_unify_sources(cmu, iclone):
 
 
 def test_feature_view_has_no_wraparound_jumps():
+    from pdbv.ingest import continuous_quaternions
     from scipy.spatial.transform import Rotation
-
-    from ingest import continuous_quaternions
 
     # A joint turning through +-180 degrees about z: Euler angles (and scipy's rotvec) jump,
     # the exponential map of the continuous quaternions does not (up to a full turn).
@@ -183,7 +181,7 @@ def test_seg_round_trip_and_errors():
 
 
 def test_manifest_labels(tmp_path):
-    from ingest import labels_for, read_manifest
+    from pdbv.ingest import labels_for, read_manifest
 
     (tmp_path / "m.tsv").write_text("path\tlabel\tframes\nsub/a.bvh\twalk\t10\n")
     manifest = read_manifest(tmp_path / "m.tsv")
@@ -193,7 +191,7 @@ def test_manifest_labels(tmp_path):
 
 
 def test_motion_validation():
-    from ingest import Motion, Skeleton
+    from pdbv.ingest import Motion, Skeleton
 
     sk = Skeleton(("a",), np.array([-1]), np.zeros((1, 3)), ((),))
     with pytest.raises(MotionError):
@@ -207,9 +205,8 @@ def test_motion_validation():
 
 
 def test_fast_quaternion_paths_match_scipy():
+    from pdbv.ingest import quaternion, read_bvh
     from scipy.spatial.transform import Rotation
-
-    from ingest import quaternion, read_bvh
 
     for path in sample_paths():
         bvh = read_bvh(path)
@@ -241,7 +238,7 @@ def test_fast_quaternion_paths_match_scipy():
 
 
 def test_deepmimic_motion_exports_to_bvh_and_back():
-    from ingest import bvh_to_motion, format_bvh, motion_to_bvh, parse_bvh
+    from pdbv.ingest import bvh_to_motion, format_bvh, motion_to_bvh, parse_bvh
 
     walk = read_deepmimic(deepmimic_clips()["walk"])
     again = bvh_to_motion(parse_bvh(format_bvh(motion_to_bvh(walk), precision=None)), units="m")

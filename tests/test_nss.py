@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import SHARED_DATA, needs_shared_data
-
-from capture import CapsuleBody, VoxelGrid, occupancy, occupied_points
-from capture.nss import NonlinearSphericalShells, SkeletonCurve, thin_points
-from capture.synthetic import capture_volume_of
-from ingest import load_bvh
+from pdbv.capture import CapsuleBody, VoxelGrid, occupancy, occupied_points
+from pdbv.capture.nss import NonlinearSphericalShells, SkeletonCurve, thin_points
+from pdbv.capture.synthetic import capture_volume_of
+from pdbv.ingest import load_bvh
 
 
 def _body(segments) -> CapsuleBody:
@@ -132,8 +131,8 @@ def _waving(frames: int = 16) -> list[CapsuleBody]:
 
 
 def test_model_and_motion_capture_recovers_the_moving_body(tmp_path):
-    from capture.model import capture_motion, matched_joint_errors
-    from ingest import load_bvh, motion_to_bvh, write_bvh
+    from pdbv.capture.model import capture_motion, matched_joint_errors
+    from pdbv.ingest import load_bvh, motion_to_bvh, write_bvh
 
     bodies = _waving()
     curves = [NonlinearSphericalShells().fit_transform(_points(b)) for b in bodies]
@@ -160,8 +159,8 @@ def test_model_and_motion_capture_recovers_the_moving_body(tmp_path):
 
 
 def test_a_captured_five_limb_model_is_labelled_and_retargets_to_the_humanoid():
-    from capture.model import capture_motion, human_joint_positions
-    from synthesize.retarget import retarget_metrics, retarget_to_humanoid
+    from pdbv.capture.model import capture_motion, human_joint_positions
+    from pdbv.synthesize.retarget import retarget_metrics, retarget_to_humanoid
 
     bodies = _waving(frames=10)
     curves = [NonlinearSphericalShells().fit_transform(_points(b)) for b in bodies]
@@ -184,7 +183,7 @@ def test_a_captured_five_limb_model_is_labelled_and_retargets_to_the_humanoid():
 
 
 def test_labelling_needs_five_limbs():
-    from capture.model import capture_motion, human_joint_positions
+    from pdbv.capture.model import capture_motion, human_joint_positions
 
     curves = [NonlinearSphericalShells().fit_transform(_points(TREE))] * 3
     motion, _, _ = capture_motion(curves, frame_rate=15.0)
@@ -193,7 +192,7 @@ def test_labelling_needs_five_limbs():
 
 
 def test_a_limb_missing_from_some_frames_is_interpolated_there():
-    from capture.model import capture_motion
+    from pdbv.capture.model import capture_motion
 
     bodies = _waving(frames=12)
     hidden = (5, 6)
@@ -225,7 +224,7 @@ def test_limbs_beside_each_other_are_split_where_the_volume_does_not_join_them()
     # A Bandai Namco punch whose fist passes close beside the other arm (frames 52-58 at
     # 30 fps): the two are near in the intrinsic space too, so the seed's clustering by
     # intrinsic proximity alone merges them; the volume's own adjacency keeps them apart.
-    from capture.body import capsule_body, limb_tips
+    from pdbv.capture.body import capsule_body, limb_tips
 
     motion = load_bvh(SHARED_DATA / "bandai-namco-1" / "dataset-1_punch_normal_002.bvh").with_frames(slice(0, 60, 2))
     body = capsule_body(motion)

@@ -7,8 +7,7 @@ import json
 
 import pytest
 from mcap_fuzz import base_case, build, fuzz
-
-from ingest import SessionCorruptError, SessionError, read_session
+from pdbv.ingest import SessionCorruptError, SessionError, read_session
 
 
 def test_a_slice_of_the_fuzz_campaign_raises_only_typed_errors():

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pdbv.synthesize.encoding import controller_encoding, execute_controller, trajectory_encoding
+from pdbv.synthesize.synthesis import concatenation_synthesis, forward_model_synthesis
 from test_vocabulary import LENGTH, abc_vocab  # noqa: F401  (the shared synthetic vocabulary)
-
-from synthesize.encoding import controller_encoding, execute_controller, trajectory_encoding
-from synthesize.synthesis import concatenation_synthesis, forward_model_synthesis
 
 
 def _model_parts(vocab):
@@ -90,7 +89,7 @@ def test_encoding_marks_uncovered_postures_unknown(abc_vocab):  # noqa: F811
 
 
 def test_restart_turns_dead_ends_into_new_performances():
-    from derive.vocabulary import Flowfield
+    from pdbv.derive.vocabulary import Flowfield
 
     a = np.linspace(0, 1, 20)[None, :, None] * np.ones((3, 1, 2))
     b = 5 + a  # far from a's end: a has no covered successor

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_derive import abc_segments
-
-from derive.errors import DeriveError
-from derive.grouping import MetaLevels, adjusted_rand_index, sap_epsilon, sweep_and_prune
-from derive.isomap import SegmentedSTIsomap
-from derive.vocabulary import (
+from pdbv.derive.errors import DeriveError
+from pdbv.derive.grouping import MetaLevels, adjusted_rand_index, sap_epsilon, sweep_and_prune
+from pdbv.derive.isomap import SegmentedSTIsomap
+from pdbv.derive.vocabulary import (
     EagerEvaluation,
     Flowfield,
     VocabularyParams,
@@ -19,6 +17,7 @@ from derive.vocabulary import (
     shepard_interpolate,
     unit_ball,
 )
+from test_derive import abc_segments
 
 LENGTH = 20
 

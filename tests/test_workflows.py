@@ -12,8 +12,7 @@ from pathlib import Path
 
 import pytest
 import stages_for_tests  # noqa: F401  (registers t_parse, t_scale, t_sum)
-
-from workflows import RunFailed, WorkflowError, parse_workflow, run_workflow
+from pdbv.workflows import RunFailed, WorkflowError, parse_workflow, run_workflow
 
 TESTS = Path(__file__).resolve().parent
 
@@ -174,7 +173,7 @@ def test_validation_errors_before_anything_runs(cat, change, message):
 
 
 def test_set_overrides_and_yaml_line_numbers(tmp_path):
-    from workflows import load_workflow
+    from pdbv.workflows import load_workflow
 
     path = tmp_path / "wf.yaml"
     path.write_text("name: wf\nstages:\n  parse:\n    stage: t_parse\n    for_each: source\n"
@@ -207,9 +206,9 @@ def test_empty_dataset_is_a_clear_error(cat):
 
 
 def test_demo_workflow_on_ingested_samples(cat, dask_client):
-    from ingest.samples import sample_paths
-    from workflows import load_workflow
-    from workflows.ingest import ingest_paths
+    from pdbv.ingest.samples import sample_paths
+    from pdbv.workflows import load_workflow
+    from pdbv.workflows.ingest import ingest_paths
 
     files = sample_paths()[:3]
     report = ingest_paths(cat, files, "cmu", client=dask_client)
@@ -227,9 +226,9 @@ def test_demo_workflow_on_ingested_samples(cat, dask_client):
 
 
 def test_derive_workflow_on_real_takes(cat, dask_client):
-    from ingest.samples import sample_paths
-    from workflows import load_workflow
-    from workflows.ingest import ingest_paths
+    from pdbv.ingest.samples import sample_paths
+    from pdbv.workflows import load_workflow
+    from pdbv.workflows.ingest import ingest_paths
 
     ingest_paths(cat, sample_paths()[:3], "cmu131", client=dask_client)  # one skeleton: the CMU 31-joint takes
     result = run_workflow(cat, load_workflow("derive", ["groups.c_sap=0.05"]), "cmu131", client=dask_client)
@@ -254,10 +253,10 @@ def test_derive_workflow_on_real_takes(cat, dask_client):
 
 
 def test_manual_segmentation_through_seg_files(cat, dask_client, tmp_path):
-    from ingest import Segment, write_seg
-    from ingest.samples import sample_paths
-    from workflows import load_workflow
-    from workflows.ingest import ingest_paths
+    from pdbv.ingest import Segment, write_seg
+    from pdbv.ingest.samples import sample_paths
+    from pdbv.workflows import load_workflow
+    from pdbv.workflows.ingest import ingest_paths
 
     takes = sample_paths()[:2]
     for take in takes:
@@ -275,9 +274,9 @@ def test_manual_segmentation_through_seg_files(cat, dask_client, tmp_path):
 
 
 def test_continuous_embedding_workflow(cat, dask_client):
-    from ingest.samples import sample_paths
-    from workflows import load_workflow
-    from workflows.ingest import ingest_paths
+    from pdbv.ingest.samples import sample_paths
+    from pdbv.workflows import load_workflow
+    from pdbv.workflows.ingest import ingest_paths
 
     ingest_paths(cat, sample_paths()[:1], "cont", client=dask_client, overrides=["motion.frame_rate=30"])
     result = run_workflow(cat, load_workflow("derive-continuous", ["frames.exact_max=100", "frames.landmarks=60"]),
@@ -290,8 +289,7 @@ def test_continuous_embedding_workflow(cat, dask_client):
 
 def test_synthesize_and_classify_through_the_cli(tmp_path):
     from conftest import run_pdbv
-
-    from ingest.samples import sample_paths
+    from pdbv.ingest.samples import sample_paths
 
     def run(*args):
         return run_pdbv(*args, catalog=tmp_path / "cat")
@@ -316,8 +314,8 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
                            env=dict(os.environ, PDBV_CATALOG=str(tmp_path / "cat")), stdin=subprocess.DEVNULL)
     assert short.returncode == 3 and "stopped short" in short.stderr and "rad/s^3" in short.stdout
     run("export", "bvh", "v/synthesis-forward-3000f-seed0-restart.motion", "-o", str(tmp_path / "s.bvh"))
-    from catalog import Catalog
-    from ingest import read_bvh
+    from pdbv.catalog import Catalog
+    from pdbv.ingest import read_bvh
 
     assert read_bvh(tmp_path / "s.bvh").n_frames == 3000
     cat = Catalog(tmp_path / "cat")
@@ -327,9 +325,9 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
 
 
 def test_feedback_property_workflow(cat, dask_client):
-    from ingest.samples import sample_paths
-    from workflows import load_workflow
-    from workflows.ingest import ingest_paths
+    from pdbv.ingest.samples import sample_paths
+    from pdbv.workflows import load_workflow
+    from pdbv.workflows.ingest import ingest_paths
 
     ingest_paths(cat, sample_paths()[:3], "fb", client=dask_client)
     assert run_workflow(cat, load_workflow("pdbv", ["groups.c_sap=0.05"]), "fb", client=dask_client).status == "succeeded"
@@ -347,14 +345,15 @@ def test_a_stage_code_version_covers_the_library_code_under_it():
     import hashlib
     import inspect
 
-    import workflows.stages  # noqa: F401 (registers the stages)
-    from workflows.registry import _module_file, code_dependencies, get_stage
+    import pdbv.workflows.stages  # noqa: F401 (registers the stages)
+    from pdbv.workflows.registry import _module_file, code_dependencies, get_stage
 
     deps = code_dependencies(get_stage("capture_model_motion").func)
     # Its own lazy imports, what those import, and so on; never the workflows plumbing.
-    assert {"capture.model", "capture.nss", "derive.isomap", "derive.grouping", "ingest.motion"} <= set(deps)
+    assert {"pdbv.capture.model", "pdbv.capture.nss", "pdbv.derive.isomap", "pdbv.derive.grouping",
+            "pdbv.ingest.motion"} <= set(deps)
     assert not any(d.startswith("workflows") for d in deps)
-    assert "capture.synthetic" not in deps
+    assert "pdbv.capture.synthetic" not in deps
     stage = get_stage("capture_model_motion")
     digest = hashlib.sha256(inspect.getsource(stage.func).encode())
     for name in deps:

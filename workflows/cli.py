@@ -11,11 +11,10 @@ import traceback
 from pathlib import Path
 
 import click
+from pdbv.catalog import Catalog, CatalogError, StorageError, parse_ref, sanitize_name
+from pdbv.catalog.objects import GC_GRACE_S
 from rich.console import Console
 from rich.table import Table
-
-from catalog import Catalog, CatalogError, StorageError, parse_ref, sanitize_name
-from catalog.objects import GC_GRACE_S
 
 from .errors import RunFailed, WorkflowError
 from .runner import WORKER_TIMEOUT_S
@@ -87,7 +86,7 @@ class PdbvGroup(click.Group):
             debug = isinstance(ctx.obj, Context) and ctx.obj.debug
             if debug:
                 traceback.print_exc()
-            from ingest import IngestError
+            from pdbv.ingest import IngestError
 
             known = (CatalogError, WorkflowError, RunFailed, IngestError, OSError)
             prefix = "" if isinstance(exc, known) else f"{type(exc).__name__}: "
@@ -325,8 +324,8 @@ def export_bvh(ctx: Context, ref, output, units, precision):
     Example:
       pdbv export bvh cmu-sample/131_01.motion -o 131_01.bvh
     """
-    from ingest import motion_to_bvh, table_to_motion, write_bvh
-    from ingest.skeletons import resolve_units
+    from pdbv.ingest import motion_to_bvh, table_to_motion, write_bvh
+    from pdbv.ingest.skeletons import resolve_units
 
     cat = ctx.open()
     art = cat.get(ref)
@@ -352,7 +351,7 @@ def export_ply(ctx: Context, ref, frame, output):
     Example:
       pdbv export ply caps/kick.volumes.volumes --frame 5 -o kick5.ply
     """
-    from capture import VolumeSequence, occupied_points, point_cloud_ply
+    from pdbv.capture import VolumeSequence, occupied_points, point_cloud_ply
 
     from .codecs import codec
 
@@ -984,7 +983,7 @@ def classify_cmd(ctx: Context, dataset, motion, interval, horizon, space, vocab_
     Example:
       pdbv classify cmu-131 131_02.motion --interval 10 --horizon 10
     """
-    from catalog import validate_name
+    from pdbv.catalog import validate_name
 
     validate_name(motion, "artifact")
     member = motion.rsplit(".", 1)[0]
@@ -1125,8 +1124,7 @@ def capture_pack(cameras, backgrounds, frame_rate, subject, rig, image_format, o
     from pathlib import Path
 
     import cv2
-
-    from ingest import calibration_from_opencv, write_session
+    from pdbv.ingest import calibration_from_opencv, write_session
 
     def images_in(folder: Path) -> list[Path]:
         files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
@@ -1259,7 +1257,7 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
     """
     import time
 
-    from ingest.samples import SAMPLES_DIR, sample_paths
+    from pdbv.ingest.samples import SAMPLES_DIR, sample_paths
 
     from .ingest import ingest_paths
     from .progress import RunProgress

@@ -14,8 +14,7 @@ from typing import Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
-
-from catalog import OCTET, PARQUET, table_to_parquet_bytes
+from pdbv.catalog import OCTET, PARQUET, table_to_parquet_bytes
 
 from .errors import ArtifactDecodeError, WorkflowError
 
@@ -34,13 +33,13 @@ def _parquet_decode(data: bytes) -> pa.Table:
 
 
 def _motion_encode(motion) -> bytes:
-    from ingest import motion_to_table
+    from pdbv.ingest import motion_to_table
 
     return table_to_parquet_bytes(motion_to_table(motion))
 
 
 def _motion_decode(data: bytes):
-    from ingest import table_to_motion
+    from pdbv.ingest import table_to_motion
 
     return table_to_motion(_parquet_decode(data))
 
@@ -107,7 +106,7 @@ def codec(kind: str) -> Codec:
 def _typed_decode(kind: str, decode: Callable[[bytes], Any]) -> Callable[[bytes], Any]:
     """Decode failures of any library (numpy's "allow_pickle=False", pyarrow, json) as one
     typed error naming the kind; errors of our own packages pass through as they are."""
-    from ingest import IngestError
+    from pdbv.ingest import IngestError
 
     def run(data: bytes) -> Any:
         try:

@@ -15,8 +15,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from catalog import ArtifactSpec, Catalog, CatalogError, sanitize_name, sha256_bytes
-from ingest import IngestError, labels_for, read_manifest
+from pdbv.catalog import ArtifactSpec, Catalog, CatalogError, sanitize_name, sha256_bytes
+from pdbv.ingest import IngestError, labels_for, read_manifest
 
 from .errors import WorkflowError
 from .runner import Item, RunResult, run_workflow
@@ -212,7 +212,7 @@ def _source_item(cat: Catalog, path: Path, kind: str, member: str, dataset: str,
         meta["labels"] = file_labels
         meta.update({k: v for k, v in file_labels.items() if k not in meta})
     if dry_run:
-        from catalog import sha256_file
+        from pdbv.catalog import sha256_file
 
         digest, size = sha256_file(path), path.stat().st_size
     else:
@@ -227,7 +227,7 @@ def _source_item(cat: Catalog, path: Path, kind: str, member: str, dataset: str,
 def _ingest_seg_files(cat: Catalog, files: Sequence[Path], dataset: str, dry_run: bool) -> tuple[list, list]:
     """Validate and register manual segmentation files as ``<member>.seg`` artifacts (their
     member is the file stem, which should be the stem of the motion they segment)."""
-    from ingest import IngestError, parse_seg
+    from pdbv.ingest import IngestError, parse_seg
 
     ingested, failed = [], []
     for path, member in zip(files, member_names(files), strict=True):

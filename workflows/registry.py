@@ -109,7 +109,11 @@ class StageDef:
 
 
 # The packages whose code a stage's results depend on (workflows itself is plumbing).
-LIBRARY_PACKAGES = ("catalog", "ingest", "capture", "derive", "synthesize")
+LIBRARY_PACKAGES = ("pdbv.catalog", "pdbv.ingest", "pdbv.capture", "pdbv.derive", "pdbv.synthesize")
+
+
+def _is_library(module: str) -> bool:
+    return ".".join(module.split(".")[:2]) in LIBRARY_PACKAGES
 
 
 @functools.cache
@@ -147,7 +151,7 @@ def _library_imports(tree: ast.AST, package: str) -> set:
         else:
             continue
         for n in names:
-            if n.split(".")[0] in LIBRARY_PACKAGES and _module_file(n) is not None:
+            if _is_library(n) and _module_file(n) is not None:
                 out.add(n)
     return out
 
@@ -167,7 +171,7 @@ def code_dependencies(func: Callable) -> tuple[str, ...]:
     for name in func.__code__.co_names:
         value = getattr(module, name, None)
         mod = getattr(value, "__module__", None) or getattr(value, "__name__", None)
-        if isinstance(mod, str) and mod.split(".")[0] in LIBRARY_PACKAGES and _module_file(mod):
+        if isinstance(mod, str) and _is_library(mod) and _module_file(mod):
             todo.add(mod)
     seen: set = set()
     while todo:

@@ -32,8 +32,8 @@ from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from typing import Any
 
-from catalog import Artifact, ArtifactSpec, Catalog, CatalogError, canonical_json, sha256_bytes
-from catalog.core import HEARTBEAT_S, utcnow
+from pdbv.catalog import Artifact, ArtifactSpec, Catalog, CatalogError, canonical_json, sha256_bytes
+from pdbv.catalog.core import HEARTBEAT_S, utcnow
 
 from .codecs import codec
 from .errors import RunFailed, WorkflowError
@@ -144,7 +144,7 @@ Progress = Callable[[str, Slot, "RunResult | None"], None]
 
 @lru_cache(maxsize=8)
 def _store(url: str):
-    from catalog import open_object_store
+    from pdbv.catalog import open_object_store
 
     return open_object_store(url)
 

@@ -46,8 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-
-from catalog import validate_name
+from pdbv.catalog import validate_name
 
 from .documents import MAX_DOCUMENT_BYTES, load_toml, load_yaml
 from .errors import WorkflowError

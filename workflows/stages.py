@@ -11,12 +11,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pyarrow as pa
-
-from capture.nss import NonlinearSphericalShells
-from capture.silhouettes import SilhouetteParams
-from capture.synthetic import SyntheticRig
-from derive.vocabulary import VocabularyParams
-from ingest import (
+from pdbv.capture.nss import NonlinearSphericalShells
+from pdbv.capture.silhouettes import SilhouetteParams
+from pdbv.capture.synthetic import SyntheticRig
+from pdbv.derive.vocabulary import VocabularyParams
+from pdbv.ingest import (
     NormalizeParams,
     bvh_to_motion,
     canonical_joint_positions,
@@ -28,7 +27,7 @@ from ingest import (
     preset_joints,
     table_to_features,
 )
-from synthesize.humanoid import KD_RATIO
+from pdbv.synthesize.humanoid import KD_RATIO
 
 from .registry import Output, StageContext, stage
 
@@ -114,7 +113,7 @@ def _views(features: list, ctx: StageContext):
        params=SummaryParams, version="1")
 def motion_summary(*, features: list, params: SummaryParams, ctx: StageContext) -> dict:
     """Per clip: frames, duration, DOF count, mean z-function and end-effector path lengths."""
-    from derive.zfunction import z_function
+    from pdbv.derive.zfunction import z_function
 
     rows = []
     for clip, view in _views(features, ctx):
@@ -137,8 +136,8 @@ def motion_summary(*, features: list, params: SummaryParams, ctx: StageContext) 
        params=SummaryParams, version="1")
 def feature_report(*, features: list, params: SummaryParams, ctx: StageContext) -> dict:
     """A PNG: each clip's z-function over time (where it pauses) and its hands' paths."""
-    from derive.zfunction import z_function
-    from ingest.figures import png_bytes, pyplot
+    from pdbv.derive.zfunction import z_function
+    from pdbv.ingest.figures import png_bytes, pyplot
 
     plt = pyplot()
 
@@ -214,7 +213,7 @@ class SegmentParams:
        params=SegmentParams, version="1")
 def segment_motion(*, motion, params: SegmentParams, ctx: StageContext) -> dict:
     """Segment one clip by z-function or kinematic centroid (clip ends are boundaries)."""
-    from derive.segmentation import (
+    from pdbv.derive.segmentation import (
         KinematicCentroidParams,
         ZFunctionParams,
         segment_kinematic_centroid,
@@ -235,7 +234,7 @@ def segment_motion(*, motion, params: SegmentParams, ctx: StageContext) -> dict:
         ee = feature_view(motion).end_effectors if params.idle_pass else None
         intervals = segment_kinematic_centroid(clip, canonical_joint_positions(motion), motion.frame_rate, kp, ee)
     else:
-        from derive.errors import DeriveError
+        from pdbv.derive.errors import DeriveError
 
         raise DeriveError(f"unknown segmentation method {params.method!r} (zfunction, kinematic-centroid)")
     from dataclasses import asdict
@@ -255,8 +254,8 @@ class ManualSegmentParams:
        params=ManualSegmentParams, version="1")
 def segment_manual_stage(*, motion, seg: bytes, params, ctx: StageContext) -> dict:
     """Segments from a manual ``.seg`` file (seed 4.2.1), checked against the clip's frames."""
-    from derive.segmentation import segment_manual
-    from ingest import parse_seg
+    from pdbv.derive.segmentation import segment_manual
+    from pdbv.ingest import parse_seg
 
     source = ctx.input_metadata["seg"].get("source_path", ctx.input_names["seg"])
     intervals = segment_manual(ctx.member or "clip", motion.n_frames, parse_seg(seg, source=source))
@@ -323,9 +322,9 @@ def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool,
     Returns the (N_s, length * D) matrix, the clip of each segment, starts, ends, the DOF
     names, and the feature views by clip.
     """
-    from derive.errors import DeriveError
-    from derive.segmentation import Interval
-    from derive.timenorm import time_normalize
+    from pdbv.derive.errors import DeriveError
+    from pdbv.derive.segmentation import Interval
+    from pdbv.derive.timenorm import time_normalize
 
     rows, clip_col, start_col, end_col, views = [], [], [], [], {}
     dof_names = None
@@ -359,7 +358,7 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
     and embed them with segmented ST-Isomap, spatial Isomap or PCA."""
     from dataclasses import asdict
 
-    from derive.isomap import embed
+    from pdbv.derive.isomap import embed
 
     X, clips, start_col, end_col, dof_names, _ = segment_matrix(
         _by_member(ctx, "motions", motions), _by_member(ctx, "segments", segments), params.dofs,
@@ -425,8 +424,8 @@ class GroupParams:
        outputs={"groups": "groups", "transitions": "table", "report": "report"}, params=GroupParams, version="1")
 def group_segments(*, embedding, distances, params: GroupParams, ctx: StageContext) -> dict:
     """Sweep-and-prune primitive groups, their transition model, meta levels, and a picture."""
-    from derive.grouping import MetaLevels, sap_epsilon, sweep_and_prune, transition_model
-    from derive.report import derivation_report
+    from pdbv.derive.grouping import MetaLevels, sap_epsilon, sweep_and_prune, transition_model
+    from pdbv.derive.report import derivation_report
 
     ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
     Y = np.column_stack([embedding.column(c).to_numpy() for c in ycols])
@@ -502,7 +501,7 @@ class FrameEmbedParams:
 def embed_frames(*, motions: list, params: FrameEmbedParams, ctx: StageContext) -> dict:
     """Embed every frame of the dataset (one stream; clips are hard boundaries) with
     sequentially continuous ST-Isomap and Landmark MDS."""
-    from derive.isomap import ContinuousSTIsomap
+    from pdbv.derive.isomap import ContinuousSTIsomap
 
     parts, clip_col, frame_col = [], [], []
     for member, motion in sorted(_by_member(ctx, "motions", motions).items()):
@@ -540,8 +539,8 @@ def embed_frames(*, motions: list, params: FrameEmbedParams, ctx: StageContext) 
 def build_vocabulary(*, motions: list, segments: list, embedding, groups, params: VocabularyParams,
                      ctx: StageContext) -> dict:
     """Eager evaluation and flowfields per primitive, meta-level behaviours, and the vocabulary tables."""
-    from derive.report import vocabulary_report
-    from derive.vocabulary import derive_vocabulary
+    from pdbv.derive.report import vocabulary_report
+    from pdbv.derive.vocabulary import derive_vocabulary
 
     emb_meta = ctx.input_metadata["embedding"]
     emb_params = emb_meta.get("parameters", {})
@@ -581,7 +580,7 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
 # -- synthesize: synthesis, classification -------------------------------------------------
 
 def _only(items: list, what: str):
-    from derive.errors import DeriveError
+    from pdbv.derive.errors import DeriveError
 
     if len(items) != 1:
         raise DeriveError(f"expected one {what} artifact, found {len(items)}: choose with dataset:KIND?name=GLOB")
@@ -590,7 +589,7 @@ def _only(items: list, what: str):
 
 def _vocabulary_models(primitives, transitions, flowfields, k: int = 8, support_factor: float = 3.0):
     """Flowfield models, initial probabilities and the primitive transition matrix of stored tables."""
-    from derive.vocabulary import Flowfield, trajectories_from_table
+    from pdbv.derive.vocabulary import Flowfield, trajectories_from_table
 
     models = {p: Flowfield(k, support_factor).fit(traj) for p, (traj, _) in trajectories_from_table(flowfields).items()}
     prims = primitives.to_pylist()
@@ -609,8 +608,8 @@ def _base_motion(motions: list, ctx: StageContext, clip: str | None):
 
 
 def _end_effector_fn(base, dof_names):
-    from ingest import features_to_motion
-    from ingest.features import end_effector_indices
+    from pdbv.ingest import features_to_motion
+    from pdbv.ingest.features import end_effector_indices
 
     idx, names = end_effector_indices(base)
     hands = [i for i, n in zip(idx, names, strict=True) if n.endswith("wrist")] or idx
@@ -665,10 +664,10 @@ class SynthesisParams:
        outputs={"motion": "synthesis", "report": "report"}, params=SynthesisParams, version="1")
 def synthesize_motion(*, primitives, transitions, flowfields, motions, params: SynthesisParams, ctx: StageContext):
     """Synthesize a motion from a vocabulary: a posture per frame and its active primitive."""
-    from derive.errors import DeriveError
-    from ingest import features_to_motion, motion_to_table
-    from synthesize.report import end_effector_report
-    from synthesize.synthesis import concatenation_synthesis, forward_model_synthesis
+    from pdbv.derive.errors import DeriveError
+    from pdbv.ingest import features_to_motion, motion_to_table
+    from pdbv.synthesize.report import end_effector_report
+    from pdbv.synthesize.synthesis import concatenation_synthesis, forward_model_synthesis
 
     prim_meta = _only(ctx.input_metadata["primitives"], "primitives")
     prim_t, trans_t, flow_t = (_only(primitives, "primitives"), _only(transitions, "transitions"),
@@ -730,10 +729,10 @@ def classify_motion(*, primitives, flowfields, motion, motions, exemplars, param
     """Trajectory encoding of a motion by a vocabulary: per-interval primitive labels, match
     scores, the controller string and the encoded trajectory; which primitives and
     behaviours won, and the activity label their exemplars carry where the takes have one."""
-    from derive.errors import DeriveError
-    from ingest import features_to_motion, motion_to_table
-    from synthesize.encoding import controller_encoding, trajectory_encoding
-    from synthesize.report import end_effector_report
+    from pdbv.derive.errors import DeriveError
+    from pdbv.ingest import features_to_motion, motion_to_table
+    from pdbv.synthesize.encoding import controller_encoding, trajectory_encoding
+    from pdbv.synthesize.report import end_effector_report
 
     prim_meta = _only(ctx.input_metadata["primitives"], "primitives")
     dof_names = prim_meta["dof_names"]
@@ -833,7 +832,7 @@ class CompareParams:
 
 
 def _mean_trajectories(flowfields) -> dict:
-    from derive.vocabulary import trajectories_from_table
+    from pdbv.derive.vocabulary import trajectories_from_table
 
     return {p: traj.mean(axis=0) for p, (traj, _) in trajectories_from_table(flowfields).items()}
 
@@ -918,8 +917,8 @@ class ImitateParams:
 def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
     """Track a motion with the pybullet DeepMimic humanoid (DIRECT mode): per-frame link poses
     and errors, the performed motion, an MCAP of FrameTransforms, and a filmstrip."""
-    from ingest import motion_to_table
-    from synthesize.humanoid import (
+    from pdbv.ingest import motion_to_table
+    from pdbv.synthesize.humanoid import (
         TrackingParams,
         filmstrip_png,
         rollout_mcap,
@@ -927,14 +926,14 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
         track,
         tracked_motion,
     )
-    from synthesize.retarget import retarget_metrics, retarget_to_humanoid
+    from pdbv.synthesize.retarget import retarget_metrics, retarget_to_humanoid
 
     extra = {}
     if params.retarget and "right_knee" not in motion.skeleton.names:
         source = motion
         labelled = None
         if source.metadata.get("source") == "pdbv capture":  # a derived model: label its limbs first
-            from capture.model import human_joint_positions
+            from pdbv.capture.model import human_joint_positions
 
             labelled = human_joint_positions(source)
         motion = retarget_to_humanoid(source, labelled)
@@ -962,7 +961,7 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
 def validate_capture_session(*, session: bytes, params: None, ctx: StageContext) -> dict:
     """Validate a capture-session MCAP (CRCs, calibrations, image sizes, time stamps, frame
     sets) and extract its calibration: cameras, capture volume, frame times."""
-    from ingest import read_session
+    from pdbv.ingest import read_session
 
     meta = ctx.input_metadata["session"]
     parsed = read_session(session, source=meta.get("source_path", ctx.input_names["session"]))
@@ -996,7 +995,7 @@ class GridParams:
 
 
 def _capture_bounds(calibration: dict, extent: float) -> np.ndarray:
-    from ingest import Camera
+    from pdbv.ingest import Camera
 
     if calibration.get("capture_volume"):
         return np.asarray(calibration["capture_volume"], dtype=np.float64)
@@ -1018,8 +1017,8 @@ def carving_lookup_table(*, calibration: dict, params: GridParams, ctx: StageCon
     """The voxel grid of the capture volume and every voxel centre's pixel in every camera.
 
     It depends only on (grid, calibration): the workflow's memo reuses it for every run."""
-    from capture.carving import VoxelGrid, build_lookup_table
-    from ingest import Camera
+    from pdbv.capture.carving import VoxelGrid, build_lookup_table
+    from pdbv.ingest import Camera
 
     grid = VoxelGrid.from_bounds(_capture_bounds(calibration, params.extent), params.resolution,
                                  params.voxel_size or None)
@@ -1041,8 +1040,8 @@ def extract_silhouettes(*, calibration: dict, session: bytes, params: Silhouette
 
     ``calibration`` (from ingest) carries the session's frame count, by which the workflow
     splits the session into tasks."""
-    from capture.silhouettes import pack_masks, session_silhouettes
-    from ingest import read_session
+    from pdbv.capture.silhouettes import pack_masks, session_silhouettes
+    from pdbv.ingest import read_session
 
     parsed = read_session(session, source=ctx.input_names["session"])
     start, stop = _frames_of(ctx, parsed.n_frames)
@@ -1073,8 +1072,8 @@ class CarveParams:
        params=CarveParams, version="2")
 def carve_volumes(*, silhouettes: dict, table: dict, params: CarveParams, ctx: StageContext) -> dict:
     """Voxel carving of the task's frames through the lookup table."""
-    from capture.carving import LookupTable, VolumeSequence, carve
-    from capture.silhouettes import unpack_masks
+    from pdbv.capture.carving import LookupTable, VolumeSequence, carve
+    from pdbv.capture.silhouettes import unpack_masks
 
     lut = LookupTable.from_arrays(table)
     cams = [str(c) for c in silhouettes["cameras"]]
@@ -1109,10 +1108,10 @@ def assemble_volumes(*, session: bytes, silhouettes: list, volumes: list, params
                      ctx: StageContext) -> dict:
     """One session's volume batches as one ``volume-sequence``, with its pictures: one frame's
     silhouettes in every camera and the carved volume from two viewpoints."""
-    from capture.carving import VolumeSequence, occupied_points
-    from capture.report import silhouettes_png, volume_png
-    from capture.silhouettes import unpack_masks
-    from ingest import read_session
+    from pdbv.capture.carving import VolumeSequence, occupied_points
+    from pdbv.capture.report import silhouettes_png, volume_png
+    from pdbv.capture.silhouettes import unpack_masks
+    from pdbv.ingest import read_session
 
     seq = VolumeSequence.concatenate([VolumeSequence.from_arrays(v) for v in volumes])
     parsed = read_session(session, source=ctx.input_names["session"])
@@ -1163,9 +1162,9 @@ def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: Stage
     """Film a motion with a synthetic multi-camera rig: the capture-session MCAP, its
     calibration (read back from the MCAP, so it is validated), and the ground truth: joint
     positions per frame and occupancy on the default carving grid."""
-    from capture import VolumeSequence, VoxelGrid, render_session
-    from capture.body import occupancy
-    from ingest import read_session, resample
+    from pdbv.capture import VolumeSequence, VoxelGrid, render_session
+    from pdbv.capture.body import occupancy
+    from pdbv.ingest import read_session, resample
 
     if params.step < 1 or params.start < 0 or params.start >= motion.n_frames:
         raise ValueError(f"start={params.start}, step={params.step} do not fit a motion of {motion.n_frames} frames")
@@ -1226,9 +1225,9 @@ def skeleton_curves(*, volumes: dict, params: SkeletonCurveParams, ctx: StageCon
     volume and its skeleton curve."""
     import dataclasses
 
-    from capture import VolumeSequence, occupied_points
-    from capture.nss import NonlinearSphericalShells
-    from capture.report import skeleton_curve_png
+    from pdbv.capture import VolumeSequence, occupied_points
+    from pdbv.capture.nss import NonlinearSphericalShells
+    from pdbv.capture.report import skeleton_curve_png
 
     seq = VolumeSequence.from_arrays(volumes)
     options = {f.name: getattr(params, f.name) for f in dataclasses.fields(params) if f.name != "picture_frame"}
@@ -1277,8 +1276,8 @@ def capture_model_motion(*, volumes: dict, curves: list, params: ModelMotionPara
     """Model and motion capture from the skeleton curves of a sequence (three passes; the
     curves may come in frame batches): a kinematic model derived from the volumes alone and
     its motion, BVH-exportable."""
-    from capture.model import capture_motion
-    from capture.nss import SkeletonCurve
+    from pdbv.capture.model import capture_motion
+    from pdbv.capture.nss import SkeletonCurve
 
     df = pa.concat_tables(curves).to_pandas()
     frames = sorted(df["frame"].unique())

@@ -13,8 +13,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-
-from catalog import Catalog, NotFoundError
+from pdbv.catalog import Catalog, NotFoundError
 
 TABLES = ("primitives", "exemplars", "transitions", "meta_levels", "flowfields")
 
@@ -73,7 +72,7 @@ class VocabularyRef:
 
     def trajectories(self, primitive: int) -> tuple[np.ndarray, np.ndarray]:
         """A primitive's stored flowfield trajectories (T, steps, D) and their kinds."""
-        from derive.vocabulary import trajectories_from_table
+        from pdbv.derive.vocabulary import trajectories_from_table
 
         found = trajectories_from_table(self.table("flowfields")).get(int(primitive))
         if found is None:
@@ -82,7 +81,7 @@ class VocabularyRef:
 
     def flowfield(self, primitive: int, **kwargs):
         """The primitive's flowfield forward model, rebuilt from the stored trajectories."""
-        from derive.vocabulary import Flowfield
+        from pdbv.derive.vocabulary import Flowfield
 
         traj, _ = self.trajectories(primitive)
         return Flowfield(**kwargs).fit(traj)
@@ -90,7 +89,7 @@ class VocabularyRef:
     def export_bvh(self, primitive: int, folder: str | os.PathLike, samples: int = 5) -> list[Path]:
         """Write the primitive's exemplars (the source frames) and ``samples`` sampled
         trajectories as BVH files on the source skeleton; return the paths."""
-        from ingest import features_to_motion, motion_to_bvh, table_to_motion, write_bvh
+        from pdbv.ingest import features_to_motion, motion_to_bvh, table_to_motion, write_bvh
 
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
