@@ -18,6 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import add_data_and_json_arguments, best_of, print_table, write_json  # noqa: E402
+
 from pdbv.ingest import bvh_to_motion, format_bvh, parse_bvh, read_bvh  # noqa: E402
 from pdbv.ingest.samples import sample_paths  # noqa: E402
 

@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import print_table  # noqa: E402
 from _data import BANDAI, window  # noqa: E402
+
 from pdbv.capture import (  # noqa: E402
     SyntheticRig,
     VoxelGrid,

@@ -32,6 +32,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import add_data_and_json_arguments, print_table, write_json  # noqa: E402
+
 from pdbv.catalog import Catalog, sha256_bytes  # noqa: E402
 
 MOTION_MB = 20.0
@@ -63,6 +64,7 @@ def ms(values: list[float]) -> str:
 def motion_table(data_dir: str | None):
     """A ~20 MB Parquet motion: the largest BVH of the folder, normalized, frames repeated."""
     import pyarrow as pa
+
     from pdbv.catalog import table_to_parquet_bytes
     from pdbv.ingest import load_bvh, motion_to_table
     from pdbv.ingest.samples import sample_paths

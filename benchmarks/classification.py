@@ -25,6 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import print_table  # noqa: E402
 from _data import JOINTS_42, bandai_takes, load_features  # noqa: E402
+
 from pdbv.derive.grouping import MetaLevels, sap_epsilon, sweep_and_prune  # noqa: E402
 from pdbv.derive.isomap import SegmentedSTIsomap  # noqa: E402
 from pdbv.derive.segmentation import KinematicCentroidParams, segment_kinematic_centroid  # noqa: E402

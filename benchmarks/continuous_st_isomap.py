@@ -19,6 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _data import stream_42dof  # noqa: E402
+
 from pdbv.derive.isomap import ContinuousSTIsomap  # noqa: E402
 
 

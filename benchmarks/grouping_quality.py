@@ -29,6 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import print_table  # noqa: E402
 from _data import JOINTS_42, bandai_takes, load_features  # noqa: E402
+
 from pdbv.derive.grouping import (  # noqa: E402
     MetaLevels,
     adjusted_rand_index,

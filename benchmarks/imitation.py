@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import print_table  # noqa: E402
 from _data import BANDAI  # noqa: E402
+
 from pdbv.ingest import deepmimic_clips, load_bvh, read_deepmimic  # noqa: E402
 from pdbv.ingest.samples import sample_paths  # noqa: E402
 from pdbv.synthesize.humanoid import TrackingParams, track  # noqa: E402

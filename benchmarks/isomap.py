@@ -20,6 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import print_table  # noqa: E402
 from _data import stream_42dof  # noqa: E402
+
 from pdbv.derive.isomap import SegmentedSTIsomap, SpatialIsomap  # noqa: E402
 
 

@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from _common import print_table  # noqa: E402
 from _data import window  # noqa: E402
 from carving import TAKES, benchmark_grid  # noqa: E402
+
 from pdbv.capture import SyntheticRig, build_lookup_table, carve, occupancy_iou, rig_cameras  # noqa: E402
 from pdbv.capture.body import capsule_body, occupancy  # noqa: E402
 from pdbv.capture.synthetic import BodyRenderer, capture_volume_of  # noqa: E402

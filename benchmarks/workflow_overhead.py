@@ -21,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import noop_stage  # noqa: E402,F401
 from _common import print_table  # noqa: E402
+
 from pdbv.catalog import Catalog  # noqa: E402
 from pdbv.workflows import parse_workflow, run_workflow  # noqa: E402
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from pdbv.ingest import Motion
 from pdbv.ingest.skeletons import family_of
 

@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
 from pdbv.ingest import Camera
 
 NOT_SEEN = -1

@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from pdbv.ingest import Motion, Skeleton, continuous_quaternions
 
 from .nss import SkeletonCurve

@@ -230,8 +230,9 @@ class NonlinearSphericalShells:
         self.random_state = random_state
 
     def fit(self, points: np.ndarray) -> NonlinearSphericalShells:
-        from pdbv.derive.isomap import SpatialIsomap, knn, symmetric_graph
         from scipy.sparse.csgraph import connected_components
+
+        from pdbv.derive.isomap import SpatialIsomap, knn, symmetric_graph
 
         points = np.asarray(points, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != 3:

@@ -24,6 +24,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
+
 from pdbv.ingest import Camera, Motion, write_session
 
 from .body import CapsuleBody, capsule_body

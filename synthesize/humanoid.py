@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from pdbv.ingest import Motion, exponential_map, quaternion, rotation_vectors_to_quaternions
 
 from .errors import SynthesizeError

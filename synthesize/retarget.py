@@ -23,9 +23,10 @@ Inputs and outputs are Motions; :func:`retarget_metrics` measures the result.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
+
 from pdbv.ingest import Motion, canonical_joint_positions, continuous_quaternions
 from pdbv.ingest.deepmimic import humanoid_skeleton
-from scipy.spatial.transform import Rotation
 
 from .errors import SynthesizeError
 

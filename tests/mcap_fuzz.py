@@ -23,6 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
+
 from pdbv.ingest import SessionError, read_session  # noqa: E402
 
 CAMERAS = ("c0", "c1")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import SHARED_DATA, needs_shared_data, shared_bvh_files
+
 from pdbv.ingest import (
     BvhDataError,
     BvhSyntaxError,

@@ -6,6 +6,7 @@ import numpy as np
 from bvh_fuzz import fuzz
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from pdbv.ingest import BvhFile, BvhJoint, format_bvh, parse_bvh
 from pdbv.ingest.samples import sample_paths
 

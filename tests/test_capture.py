@@ -10,6 +10,7 @@ import json
 
 import numpy as np
 import pytest
+
 from pdbv.capture import (
     BackgroundModel,
     SilhouetteParams,
@@ -277,6 +278,7 @@ def test_rendering_and_carving_agree_on_lens_distortion():
 
 def test_volume_sequence_round_trip_and_ply(synthetic, tmp_path):
     import open3d as o3d
+
     from pdbv.capture import occupied_points, point_cloud_ply
 
     grid = _grid(synthetic, 32)
@@ -295,6 +297,7 @@ def test_volume_sequence_round_trip_and_ply(synthetic, tmp_path):
 
 def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     from conftest import run_pdbv
+
     from pdbv.catalog import Catalog
     from pdbv.workflows.codecs import codec
 
@@ -328,6 +331,7 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     # The captured motion leaves as BVH, readable by pdbv and by bvhio.
     run_pdbv("export", "bvh", "caps/walk.captured", "-o", tmp_path / "captured.bvh", catalog=catalog)
     import bvhio
+
     from pdbv.ingest import load_bvh as read_motion
 
     captured = read_motion(tmp_path / "captured.bvh", units="m")
@@ -337,6 +341,7 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
 
 def test_bad_session_ingest_stores_nothing(tmp_path, synthetic):
     from conftest import run_pdbv
+
     from pdbv.catalog import Catalog
 
     catalog = tmp_path / "cat"
@@ -356,6 +361,7 @@ def test_bad_session_ingest_stores_nothing(tmp_path, synthetic):
 
 def test_synthetic_session_stage_keeps_ground_truth(tmp_path):
     from conftest import run_pdbv
+
     from pdbv.catalog import Catalog
 
     catalog = tmp_path / "cat"
@@ -480,6 +486,7 @@ def test_hostile_messages_with_valid_crcs_raise_only_typed_errors():
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
     from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+
     from pdbv.ingest import SessionError
 
     png = cv2.imencode(".png", np.zeros((6, 8, 3), np.uint8))[1].tobytes()

@@ -7,6 +7,7 @@ import os
 
 import pyarrow as pa
 import pytest
+
 from pdbv.catalog import (
     Catalog,
     CatalogError,

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 from conftest import SHARED_DATA, needs_shared_data
+
 from pdbv.ingest import read_bvh
 from pdbv.ingest.samples import sample_paths
 from pdbv.workflows.cli import main

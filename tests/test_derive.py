@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from pdbv.derive.errors import DeriveError
 from pdbv.derive.grouping import (
     MetaLevels,

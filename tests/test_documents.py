@@ -7,6 +7,7 @@ import random
 import time
 
 import pytest
+
 from pdbv.workflows.documents import MAX_DEPTH, load_toml, load_yaml
 from pdbv.workflows.errors import WorkflowError
 from pdbv.workflows.spec import bundled_workflows, load_workflow, parse_override

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from pdbv.ingest import deepmimic_clips, load_bvh, read_deepmimic
 from pdbv.ingest.samples import sample_paths
 from pdbv.synthesize.errors import SynthesizeError
@@ -58,6 +59,7 @@ def test_imitate_cli_stores_rollout_motion_mcap_and_filmstrip(tmp_path):
 
     from conftest import run_pdbv
     from mcap.reader import make_reader
+
     from pdbv.catalog import Catalog
     from pdbv.ingest import read_bvh
 
@@ -85,6 +87,7 @@ def test_imitate_cli_stores_rollout_motion_mcap_and_filmstrip(tmp_path):
 @pytest.mark.parametrize("source", ["cmu", "iclone", "bandai"])
 def test_retargeting_keeps_leg_joints_and_grounds_the_feet(source):
     from conftest import SHARED_DATA
+
     from pdbv.synthesize.retarget import retarget_metrics, retarget_to_humanoid
 
     if source == "bandai":

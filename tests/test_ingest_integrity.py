@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from mcap_fuzz import base_case, build
+
 from pdbv.catalog import Catalog
 from pdbv.ingest.samples import sample_paths
 from pdbv.workflows.ingest import ingest_paths

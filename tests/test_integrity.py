@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pyarrow as pa
 import pytest
+
 from pdbv.catalog import (
     Catalog,
     CatalogError,
@@ -246,6 +247,7 @@ def test_an_npz_with_object_arrays_is_a_typed_decode_error():
     import io
 
     import numpy as np
+
     from pdbv.workflows.codecs import codec
     from pdbv.workflows.errors import ArtifactDecodeError
 
@@ -280,6 +282,7 @@ def test_catalog_init_refuses_a_memory_store_in_one_line(tmp_path):
 
 def test_a_flipped_bit_in_a_motion_stops_export_and_runs_and_caches_nothing(tmp_path, dask_client):
     from conftest import run_pdbv
+
     from pdbv.ingest.samples import sample_paths
     from pdbv.workflows import RunFailed, run_workflow
     from pdbv.workflows.ingest import ingest_paths

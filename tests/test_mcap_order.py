@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_fuzz import base_case, build
+
 from pdbv.capture.synthetic import SyntheticRig, render_session
 from pdbv.ingest import Camera, load_bvh, read_session, resample, write_session
 from pdbv.ingest.samples import sample_paths

@@ -7,6 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
+
 from pdbv.catalog import ArtifactSpec, Catalog
 from pdbv.ingest import (
     Motion,
@@ -104,6 +105,7 @@ def test_every_kind_of_motion_pdbv_writes_re_reads_at_its_scale(kind):
 
 def test_a_captured_motion_exported_through_the_cli_re_ingests_at_its_scale(tmp_path):
     from conftest import run_pdbv
+
     from pdbv.ingest import motion_to_table
 
     root = tmp_path / "cat"

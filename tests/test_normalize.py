@@ -7,6 +7,7 @@ import io
 import numpy as np
 import pytest
 from conftest import SHARED_DATA, needs_shared_data
+
 from pdbv.ingest import (
     MotionError,
     NormalizeParams,
@@ -122,8 +123,9 @@ def test_canonical_names_unify_sources(cmu, iclone):
 
 
 def test_feature_view_has_no_wraparound_jumps():
-    from pdbv.ingest import continuous_quaternions
     from scipy.spatial.transform import Rotation
+
+    from pdbv.ingest import continuous_quaternions
 
     # A joint turning through +-180 degrees about z: Euler angles (and scipy's rotvec) jump,
     # the exponential map of the continuous quaternions does not (up to a full turn).
@@ -205,8 +207,9 @@ def test_motion_validation():
 
 
 def test_fast_quaternion_paths_match_scipy():
-    from pdbv.ingest import quaternion, read_bvh
     from scipy.spatial.transform import Rotation
+
+    from pdbv.ingest import quaternion, read_bvh
 
     for path in sample_paths():
         bvh = read_bvh(path)

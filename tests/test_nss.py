@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import SHARED_DATA, needs_shared_data
+
 from pdbv.capture import CapsuleBody, VoxelGrid, occupancy, occupied_points
 from pdbv.capture.nss import NonlinearSphericalShells, SkeletonCurve, thin_points
 from pdbv.capture.synthetic import capture_volume_of

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from conftest import REPO
+
 from pdbv.ingest.samples import sample_paths
 
 PDBV = str(Path(sys.executable).parent / "pdbv")

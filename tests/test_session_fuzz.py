@@ -7,6 +7,7 @@ import json
 
 import pytest
 from mcap_fuzz import base_case, build, fuzz
+
 from pdbv.ingest import SessionCorruptError, SessionError, read_session
 
 

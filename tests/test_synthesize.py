@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_vocabulary import LENGTH, abc_vocab  # noqa: F401  (the shared synthetic vocabulary)
+
 from pdbv.synthesize.encoding import controller_encoding, execute_controller, trajectory_encoding
 from pdbv.synthesize.synthesis import concatenation_synthesis, forward_model_synthesis
-from test_vocabulary import LENGTH, abc_vocab  # noqa: F401  (the shared synthetic vocabulary)
 
 
 def _model_parts(vocab):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_derive import abc_segments
+
 from pdbv.derive.errors import DeriveError
 from pdbv.derive.grouping import MetaLevels, adjusted_rand_index, sap_epsilon, sweep_and_prune
 from pdbv.derive.isomap import SegmentedSTIsomap
@@ -17,7 +19,6 @@ from pdbv.derive.vocabulary import (
     shepard_interpolate,
     unit_ball,
 )
-from test_derive import abc_segments
 
 LENGTH = 20
 

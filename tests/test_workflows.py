@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import stages_for_tests  # noqa: F401  (registers t_parse, t_scale, t_sum)
+
 from pdbv.workflows import RunFailed, WorkflowError, parse_workflow, run_workflow
 
 TESTS = Path(__file__).resolve().parent
@@ -289,6 +290,7 @@ def test_continuous_embedding_workflow(cat, dask_client):
 
 def test_synthesize_and_classify_through_the_cli(tmp_path):
     from conftest import run_pdbv
+
     from pdbv.ingest.samples import sample_paths
 
     def run(*args):
@@ -322,6 +324,15 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
     synth = cat.get("v/synthesis-forward-3000f-seed0-restart.motion")
     assert {p.name.rsplit(".", 1)[-1] for p, _ in cat.parents(synth)} >= {"primitives", "transitions", "flowfields"}
     assert cat.sql("SELECT count(DISTINCT primitive) AS n FROM synthesis").to_pylist()[0]["n"] >= 1
+    # The flowfields are rebuilt downstream with the parameters that built them.
+    from pdbv.derive.vocabulary import VocabularyParams
+    from pdbv.workflows.stages import _empty_transitions, _vocabulary_models
+
+    flows = cat.get("v/vocabulary.flowfields")
+    assert flows.metadata["k"] == VocabularyParams.k and flows.metadata["support_factor"] == VocabularyParams.support_factor
+    models, _, _ = _vocabulary_models(cat.read_table("v/vocabulary.primitives"), _empty_transitions(),
+                                      cat.read_table(flows), {"k": 3, "support_factor": 7.5})
+    assert models and all(m.k == 3 and m.support_factor == 7.5 for m in models.values())
 
 
 def test_feedback_property_workflow(cat, dask_client):

@@ -11,10 +11,11 @@ import traceback
 from pathlib import Path
 
 import click
-from pdbv.catalog import Catalog, CatalogError, StorageError, parse_ref, sanitize_name
-from pdbv.catalog.objects import GC_GRACE_S
 from rich.console import Console
 from rich.table import Table
+
+from pdbv.catalog import Catalog, CatalogError, StorageError, parse_ref, sanitize_name
+from pdbv.catalog.objects import GC_GRACE_S
 
 from .errors import RunFailed, WorkflowError
 from .runner import WORKER_TIMEOUT_S
@@ -1124,6 +1125,7 @@ def capture_pack(cameras, backgrounds, frame_rate, subject, rig, image_format, o
     from pathlib import Path
 
     import cv2
+
     from pdbv.ingest import calibration_from_opencv, write_session
 
     def images_in(folder: Path) -> list[Path]:

@@ -14,6 +14,7 @@ from typing import Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
 from pdbv.catalog import OCTET, PARQUET, table_to_parquet_bytes
 
 from .errors import ArtifactDecodeError, WorkflowError

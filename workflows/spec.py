@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
 from pdbv.catalog import validate_name
 
 from .documents import MAX_DOCUMENT_BYTES, load_toml, load_yaml

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pyarrow as pa
+
 from pdbv.capture.nss import NonlinearSphericalShells
 from pdbv.capture.silhouettes import SilhouetteParams
 from pdbv.capture.synthetic import SyntheticRig
@@ -571,8 +572,11 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
         "exemplars": Output(vocab.exemplars, {"table": "exemplars"}),
         "transitions": Output(vocab.transitions, {"table": "transitions"}),
         "meta_levels": Output(vocab.meta_levels, {"table": "meta_levels", "levels": len(levels) - 1}),
+        # The flowfield model's own parameters go with its table: synthesis and classification
+        # rebuild the models from it with the k and support factor that built them.
         "flowfields": Output(vocab.flowfields, {"table": "flowfields", "stride": params.store_stride,
-                                                "dof_names": dof_names}),
+                                                "dof_names": dof_names, "k": params.k,
+                                                "support_factor": params.support_factor}),
         "report": Output(png, {"primitives": prim.num_rows}, media_type="image/png"),
     }
 
@@ -587,10 +591,14 @@ def _only(items: list, what: str):
     return items[0]
 
 
-def _vocabulary_models(primitives, transitions, flowfields, k: int = 8, support_factor: float = 3.0):
-    """Flowfield models, initial probabilities and the primitive transition matrix of stored tables."""
+def _vocabulary_models(primitives, transitions, flowfields, flowfield_meta: dict):
+    """Flowfield models, initial probabilities and the primitive transition matrix of stored
+    tables; the models rebuilt with the ``k`` and ``support_factor`` recorded on the
+    flowfields artifact (the library's defaults for vocabularies stored before they were)."""
     from pdbv.derive.vocabulary import Flowfield, trajectories_from_table
 
+    k = int(flowfield_meta.get("k", VocabularyParams.k))
+    support_factor = float(flowfield_meta.get("support_factor", VocabularyParams.support_factor))
     models = {p: Flowfield(k, support_factor).fit(traj) for p, (traj, _) in trajectories_from_table(flowfields).items()}
     prims = primitives.to_pylist()
     initial = {r["primitive"]: r["initial_probability"] for r in prims}
@@ -672,7 +680,8 @@ def synthesize_motion(*, primitives, transitions, flowfields, motions, params: S
     prim_meta = _only(ctx.input_metadata["primitives"], "primitives")
     prim_t, trans_t, flow_t = (_only(primitives, "primitives"), _only(transitions, "transitions"),
                                _only(flowfields, "flowfields"))
-    models, initial, trans = _vocabulary_models(prim_t, trans_t, flow_t)
+    models, initial, trans = _vocabulary_models(prim_t, trans_t, flow_t,
+                                                _only(ctx.input_metadata["flowfields"], "flowfields"))
     if params.method == "forward":
         result = forward_model_synthesis(models, initial, trans, params.frames, params.seed, params.end_progress,
                                          speed=params.speed, max_jump=params.max_jump, restart=params.restart)
@@ -737,7 +746,8 @@ def classify_motion(*, primitives, flowfields, motion, motions, exemplars, param
     prim_meta = _only(ctx.input_metadata["primitives"], "primitives")
     dof_names = prim_meta["dof_names"]
     models, _, _ = _vocabulary_models(_only(primitives, "primitives"), _empty_transitions(),
-                                      _only(flowfields, "flowfields"))
+                                      _only(flowfields, "flowfields"),
+                                      _only(ctx.input_metadata["flowfields"], "flowfields"))
     names = [n.rsplit(".", 1)[0] for n in dof_names[::3]]
     try:
         view = feature_view(motion, joints=names, include_root=any(n.endswith(".tx") for n in dof_names))

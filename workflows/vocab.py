@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+
 from pdbv.catalog import Catalog, NotFoundError
 
 TABLES = ("primitives", "exemplars", "transitions", "meta_levels", "flowfields")
