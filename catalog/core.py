@@ -32,11 +32,10 @@ from .errors import (
     NotFoundError,
     StorageError,
 )
+from .media import OCTET, PARQUET
 from .names import validate_key, validate_name, validate_tag
 from .objects import GC_GRACE_S, ObjectStore, open_object_store, sha256_bytes
 
-PARQUET = "application/vnd.apache.parquet"
-OCTET = "application/octet-stream"
 DB_FILE = "catalog.sqlite"
 BUSY_TIMEOUT_S = 60.0
 # A local object store inside the catalog folder is recorded relative to it, so a copied or

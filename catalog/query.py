@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from .errors import CorruptObjectError, NotFoundError, QueryError, QueryRefusedError
+from .media import PARQUET
 
 if TYPE_CHECKING:
     from .core import Catalog
@@ -90,8 +91,6 @@ def run_sql(cat: Catalog, query: str, params: Sequence | None = None, *, all_ver
     """See :meth:`catalog.Catalog.sql`."""
     import duckdb
     import pyarrow as pa
-
-    from .core import PARQUET
 
     con = duckdb.connect(":memory:")
     try:

@@ -464,6 +464,7 @@ def workflows_stages():
     """List the registered stage functions with their inputs, outputs and parameters."""
     import dataclasses
 
+    from . import stages  # noqa: F401  (registers the built-in stages)
     from .registry import all_stages
 
     rows = []

@@ -222,9 +222,10 @@ def stage(
 
 
 def get_stage(name: str) -> StageDef:
-    """The registered stage ``name``; :class:`WorkflowError` listing the known ones if absent."""
-    from . import stages  # noqa: F401  (registers the built-in stages)
+    """The registered stage ``name``; :class:`WorkflowError` listing the known ones if absent.
 
+    The built-in stages register when ``pdbv.workflows.stages`` is imported (the workflow
+    loader does that); the registry imports no stages itself."""
     try:
         return STAGES[name]
     except KeyError:
@@ -232,8 +233,7 @@ def get_stage(name: str) -> StageDef:
 
 
 def all_stages() -> dict[str, StageDef]:
-    from . import stages  # noqa: F401
-
+    """Every registered stage by name."""
     return dict(sorted(STAGES.items()))
 
 

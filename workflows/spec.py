@@ -49,6 +49,7 @@ import yaml
 
 from pdbv.catalog import validate_name
 
+from . import stages as _builtin_stages  # noqa: F401  (registers the built-in stages)
 from .documents import MAX_DOCUMENT_BYTES, load_toml, load_yaml
 from .errors import WorkflowError
 from .registry import StageDef, get_stage
