@@ -122,7 +122,10 @@ def test_landmark_mds_matches_exact_mds():
     Ye, _ = classical_mds(dijkstra(graph, directed=False), 3)
     for k in range(2):
         assert abs(np.corrcoef(Yl[:, k], Ye[:, k])[0, 1]) > 0.99
-    assert D.shape == (1500, 1500)
+    # The landmark embedding keeps the exact one's pairwise distances (a subset of 300 points).
+    sub = np.arange(0, len(P), 5)
+    assert np.corrcoef(pairwise_distances(Yl[sub]).ravel(), pairwise_distances(Ye[sub]).ravel())[0, 1] > 0.99
+    assert np.corrcoef(pairwise_distances(Ye[sub]).ravel(), D[np.ix_(sub, sub)].ravel())[0, 1] > 0.9
 
 
 def test_disconnected_spatial_isomap_is_linked_or_separated_never_nan():
@@ -142,7 +145,8 @@ def test_disconnected_spatial_isomap_is_linked_or_separated_never_nan():
 def test_st_isomap_over_several_clips_reports_components():
     X, clips, _ = abc_segments(0, n_cycles=6, n_clips=3, amplitude=(0.5, 2.0))
     model = SegmentedSTIsomap(n_neighbors=3).fit(X, clips)
-    assert model.n_graph_components_ >= 1 and np.isfinite(model.embedding_).all()
+    # Three clips, linked into one graph by their common temporal neighbours (no ATN crosses clips).
+    assert model.n_graph_components_ == 1 and np.isfinite(model.embedding_).all()
     atn = model.atn_pairs_
     assert np.all(clips[atn[:, 0]] == clips[atn[:, 1]])  # no ATN across clips
 
@@ -263,7 +267,12 @@ def test_continuous_st_isomap_exact_and_landmark():
     assert lm.dist_matrix_ is None and lm.landmark_distances_.shape == (120, len(angles))
     for k in range(2):
         assert abs(np.corrcoef(lm.embedding_[:, k], exact.embedding_[:, k])[0, 1]) > 0.95
-    assert weighted_purity(frame_truth, frame_truth) == 1.0
+    # Each frame's nearest frame outside its own temporal vicinity performs the same segment
+    # kind (measured 0.994; chance is 0.35).
+    dist = pairwise_distances(exact.embedding_)
+    frames = np.arange(len(dist))
+    dist[np.abs(frames[:, None] - frames[None, :]) < 10] = np.inf
+    assert (frame_truth[dist.argmin(axis=1)] == frame_truth).mean() > 0.9
 
 
 def test_temporal_windows_clamp_at_clip_ends():

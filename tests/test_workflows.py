@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import socket
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import stages_for_tests  # noqa: F401  (registers t_parse, t_scale, t_sum)
+from conftest import REPO
 
 from pdbv.workflows import RunFailed, WorkflowError, parse_workflow, run_workflow
 
@@ -221,9 +223,8 @@ def test_demo_workflow_on_ingested_samples(cat, dask_client):
     assert [r["frames"] for r in rows] == [994, 1247, 1102]
     [report_art] = result.outputs("report")
     assert cat.get_bytes(report_art)[:8] == b"\x89PNG\r\n\x1a\n"
-    t0 = time.perf_counter()
     again = run_workflow(cat, load_workflow("demo"), "cmu")  # no client: all cached, no cluster started
-    assert again.ran == 0 and time.perf_counter() - t0 < 5
+    assert again.ran == 0 and again.cached == 5
 
 
 def test_derive_workflow_on_real_takes(cat, dask_client):
@@ -353,24 +354,57 @@ def test_feedback_property_workflow(cat, dask_client):
 
 
 def test_a_stage_code_version_covers_the_library_code_under_it():
-    import hashlib
-    import inspect
-
     import pdbv.workflows.stages  # noqa: F401 (registers the stages)
-    from pdbv.workflows.registry import _module_file, code_dependencies, get_stage
+    from pdbv.workflows.registry import code_dependencies, get_stage
 
     deps = code_dependencies(get_stage("capture_model_motion").func)
     # Its own lazy imports, what those import, and so on; never the workflows plumbing.
     assert {"pdbv.capture.model", "pdbv.capture.nss", "pdbv.derive.isomap", "pdbv.derive.grouping",
             "pdbv.ingest.motion"} <= set(deps)
-    assert not any(d.startswith("workflows") for d in deps)
+    assert not any(d.startswith("pdbv.workflows") for d in deps)
     assert "pdbv.capture.synthetic" not in deps
-    stage = get_stage("capture_model_motion")
-    digest = hashlib.sha256(inspect.getsource(stage.func).encode())
-    for name in deps:
-        with open(_module_file(name), "rb") as f:
-            digest.update(name.encode() + b"\0" + f.read())
-    assert stage.code_version == f"{stage.version}+{digest.hexdigest()[:12]}"
+
+
+PROBE_STAGE = """
+from pdbv.workflows.registry import stage
+
+
+@stage("t_probe", inputs={"value": "blob"}, outputs={"out": "json"}, version="1")
+def t_probe(*, value, params, ctx):
+    from pdbv.derive._cache_probe_for_tests import VALUE
+
+    return {"out": {"value": VALUE}}
+"""
+
+
+def test_editing_a_library_module_under_a_stage_is_a_cache_miss(cat, tmp_path, monkeypatch):
+    from pdbv.workflows import registry
+
+    probe = REPO / "derive" / "_cache_probe_for_tests.py"
+    (tmp_path / "probe_stage.py").write_text(PROBE_STAGE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    # Worker processes of the runs' own clusters find the stage module through the environment.
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]))
+    import probe_stage  # noqa: F401  (registers t_probe)
+
+    cat.put_bytes("ds", "x.blob", b"x", kind="blob", member="x")
+    wf = parse_workflow({"name": "probe", "stages": {"probe": {"stage": "t_probe", "for_each": "value",
+                                                              "inputs": {"value": "dataset:blob"}}}}, "<probe>")
+
+    def run():
+        for cached in (registry._code_hash, registry.code_dependencies, registry._imports_of, registry._module_file):
+            cached.cache_clear()  # a new process would start with none of these
+        result = run_workflow(cat, wf, "ds", workers=1)
+        return result.ran, cat.get("ds/x.probe").metadata, json.loads(cat.get_bytes("ds/x.probe"))["value"]
+
+    try:
+        probe.write_text("VALUE = 1\n")
+        assert run()[0] == 1 and run()[0] == 0            # ran, then a cache hit
+        probe.write_text("VALUE = 2  # edited\n")
+        ran, _, value = run()
+        assert ran == 1 and value == 2                      # the edit under the stage reran it
+    finally:
+        probe.unlink(missing_ok=True)
 
 
 def test_a_scheduler_without_workers_is_given_up_on_after_the_timeout(cat):
