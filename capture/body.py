@@ -18,6 +18,8 @@ import numpy as np
 from pdbv.ingest import Motion
 from pdbv.ingest.skeletons import family_of
 
+from .errors import CaptureError
+
 # Radius (m) at the start of the capsule ending at a joint with this canonical name: an
 # adult's circumferences over 2 pi (thigh 55 cm, calf 37 cm, upper arm 32 cm, forearm 26 cm);
 # the trunk as a round 90 cm.
@@ -161,7 +163,7 @@ def capsule_body(motion: Motion, default_radius: float = 0.05, min_length: float
         radii.append(r)
         end_radii.append(r)
     if not names:
-        raise ValueError("the skeleton has no bone longer than min_length")
+        raise CaptureError("the skeleton has no bone longer than min_length")
     return CapsuleBody(names, np.stack(starts, axis=1), np.stack(ends, axis=1), np.asarray(radii), np.asarray(end_radii))
 
 

@@ -21,6 +21,8 @@ import numpy as np
 
 from pdbv.ingest import Camera
 
+from .errors import CaptureError
+
 NOT_SEEN = -1
 
 
@@ -49,7 +51,7 @@ class VoxelGrid:
         bounds = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
         extent = bounds[1] - bounds[0]
         if np.any(extent <= 0):
-            raise ValueError(f"bounds {bounds.tolist()} are empty")
+            raise CaptureError(f"bounds {bounds.tolist()} are empty")
         size = float(voxel_size) if voxel_size else float(extent.max() / resolution)
         shape = tuple(int(n) for n in np.maximum(np.ceil(extent / size - 1e-9), 1))
         return cls(tuple(float(x) for x in bounds[0]), size, shape)
@@ -154,20 +156,20 @@ def carve(masks: Mapping[str, np.ndarray] | Sequence[np.ndarray], table: LookupT
     if isinstance(masks, Mapping):
         missing = [c for c in table.cameras if c not in masks]
         if missing:
-            raise ValueError(f"no silhouette for camera(s) {missing}")
+            raise CaptureError(f"no silhouette for camera(s) {missing}")
         masks = [masks[c] for c in table.cameras]
     if len(masks) != n:
-        raise ValueError(f"{len(masks)} silhouettes for {n} cameras")
+        raise CaptureError(f"{len(masks)} silhouettes for {n} cameras")
     t = n if min_cameras is None else int(min_cameras)
     if not 1 <= t <= n:
-        raise ValueError(f"min_cameras must be within 1..{n}, got {t}")
+        raise CaptureError(f"min_cameras must be within 1..{n}, got {t}")
     allowed = n - t
     # A False sentinel after the last pixel: NOT_SEEN (-1) indexes it.
     flat = []
     for m, (w, h) in zip(masks, table.sizes, strict=True):
         m = np.asarray(m, dtype=bool)
         if m.shape != (h, w):
-            raise ValueError(f"a silhouette is {m.shape[1]}x{m.shape[0]}, its camera {w}x{h}")
+            raise CaptureError(f"a silhouette is {m.shape[1]}x{m.shape[0]}, its camera {w}x{h}")
         flat.append(np.append(m.ravel(), False))
     alive = None
     misses = None
@@ -229,10 +231,10 @@ class VolumeSequence:
     def concatenate(cls, parts: Sequence[VolumeSequence]) -> VolumeSequence:
         """Batches of one session in frame order as one sequence."""
         if not parts:
-            raise ValueError("no volume batches to concatenate")
+            raise CaptureError("no volume batches to concatenate")
         grids = {p.grid for p in parts}
         if len(grids) != 1:
-            raise ValueError("volume batches were carved on different grids")
+            raise CaptureError("volume batches were carved on different grids")
         return cls(parts[0].grid, np.concatenate([p.occupancy for p in parts]),
                    np.concatenate([p.frames for p in parts]), np.concatenate([p.times for p in parts]),
                    parts[0].min_cameras)

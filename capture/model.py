@@ -32,6 +32,7 @@ import numpy as np
 
 from pdbv.ingest import Motion, Skeleton, continuous_quaternions
 
+from .errors import CaptureError
 from .nss import SkeletonCurve
 
 
@@ -346,7 +347,7 @@ def capture_motion(curves: Sequence[SkeletonCurve], frame_rate: float, bend: flo
     """The three passes over a sequence of skeleton curves: the motion, its model, and the
     per-frame branch maps (model branch -> frame branch or None)."""
     if not curves:
-        raise ValueError("no skeleton curves")
+        raise CaptureError("no skeleton curves")
     frames, maps, model_parents = align_by_leaves(curves, bend)
     roots = np.array([c.points[0] for c in curves])
     model = derive_model(frames, maps, model_parents)
@@ -393,7 +394,7 @@ def human_joint_positions(motion: Motion, up_axis: int = 1, forward: np.ndarray 
     """
     sk = motion.skeleton
     if len(sk.end_sites) != 5:
-        raise ValueError(f"the captured model has {len(sk.end_sites)} limbs, not the five of a human body")
+        raise CaptureError(f"the captured model has {len(sk.end_sites)} limbs, not the five of a human body")
     pos = motion.joint_positions()
     tips = motion.end_site_positions()
     paths = []

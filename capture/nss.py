@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import CaptureError
+
 
 @dataclass
 class SkeletonCurve:
@@ -236,11 +238,11 @@ class NonlinearSphericalShells:
 
         points = np.asarray(points, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != 3:
-            raise ValueError(f"points must be (N, 3), got shape {points.shape}")
+            raise CaptureError(f"points must be (N, 3), got shape {points.shape}")
         if len(points) <= max(self.n_neighbors + 1, 20):
-            raise ValueError(f"{len(points)} volume points are too few for a skeleton curve")
+            raise CaptureError(f"{len(points)} volume points are too few for a skeleton curve")
         if self.neighborhood not in ("voxel", "knn"):
-            raise ValueError(f"neighborhood must be voxel or knn, got {self.neighborhood!r}")
+            raise CaptureError(f"neighborhood must be voxel or knn, got {self.neighborhood!r}")
         thin, cells, _ = thin_points(points, self.max_points)
         n = len(thin)
         if self.neighborhood == "voxel":

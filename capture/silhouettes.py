@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import CaptureError
+
 
 @dataclass
 class SilhouetteParams:
@@ -56,7 +58,7 @@ class BackgroundModel:
     def __init__(self, params: SilhouetteParams | None = None):
         self.params = params or SilhouetteParams()
         if self.params.method not in ("statistical", "mog2"):
-            raise ValueError(f"method must be statistical or mog2, got {self.params.method!r}")
+            raise CaptureError(f"method must be statistical or mog2, got {self.params.method!r}")
 
     def fit(self, background: np.ndarray) -> BackgroundModel:
         """Learn from background images (B, H, W, 3) uint8."""
@@ -64,7 +66,7 @@ class BackgroundModel:
 
         background = np.asarray(background)
         if background.ndim != 4 or len(background) == 0:
-            raise ValueError(f"background must be (B, H, W, 3) images, got shape {background.shape}")
+            raise CaptureError(f"background must be (B, H, W, 3) images, got shape {background.shape}")
         if self.params.method == "statistical":
             b = background.astype(np.float32)
             self.mean_ = b.mean(axis=0)
@@ -81,7 +83,7 @@ class BackgroundModel:
     def foreground(self, image: np.ndarray) -> np.ndarray:
         """The raw foreground mask of one image (H, W) bool, before clean-up."""
         if image.shape[:2] != self.shape_:
-            raise ValueError(f"image is {image.shape[1]}x{image.shape[0]}, the background "
+            raise CaptureError(f"image is {image.shape[1]}x{image.shape[0]}, the background "
                              f"{self.shape_[1]}x{self.shape_[0]}")
         if self.params.method == "statistical":
             return np.any(np.abs(image.astype(np.float32) - self.mean_) > self.limit_, axis=2)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import DeriveError
+
 
 def abc_stream(n_cycles: int = 30, frames_per_segment: int = 40, amplitude: tuple[float, float] = (0.15, 2.0),
                n_dof: int = 6, noise: float = 0.005, n_clips: int = 1, jitter: float = 0.1, seed: int = 0):
@@ -46,7 +48,7 @@ def abc_stream(n_cycles: int = 30, frames_per_segment: int = 40, amplitude: tupl
         The primitive (0 = A, 1 = B, 2 = C) of each segment.
     """
     if n_dof < 6:
-        raise ValueError("abc_stream needs at least 6 DOF")
+        raise DeriveError("abc_stream needs at least 6 DOF")
     rng = np.random.default_rng(seed)
     frames, clip_of_frame, intervals, truth = [], [], [], []
     for clip in range(n_clips):

@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import butter, filtfilt
 
+from .errors import DeriveError
+
 
 def z_function(angles: np.ndarray, frame_rate: float, lowpass_hz: float | None = 3.0) -> np.ndarray:
     """Sum of squared joint-angle velocities per frame, optionally low-pass filtered.
@@ -29,7 +31,7 @@ def z_function(angles: np.ndarray, frame_rate: float, lowpass_hz: float | None =
     """
     angles = np.asarray(angles, dtype=np.float64)
     if angles.ndim != 2:
-        raise ValueError(f"angles must be (frames, dof), got shape {angles.shape}")
+        raise DeriveError(f"angles must be (frames, dof), got shape {angles.shape}")
     if len(angles) < 2:
         return np.zeros(len(angles))
     velocity = np.gradient(angles, 1.0 / frame_rate, axis=0)
@@ -37,7 +39,7 @@ def z_function(angles: np.ndarray, frame_rate: float, lowpass_hz: float | None =
     if lowpass_hz is not None:
         nyquist = 0.5 * frame_rate
         if not 0 < lowpass_hz < nyquist:
-            raise ValueError(f"lowpass_hz must be in (0, {nyquist}) for {frame_rate} fps, got {lowpass_hz}")
+            raise DeriveError(f"lowpass_hz must be in (0, {nyquist}) for {frame_rate} fps, got {lowpass_hz}")
         b, a = butter(2, lowpass_hz / nyquist)
         if len(z) > 3 * max(len(a), len(b)):
             z = np.maximum(filtfilt(b, a, z), 0.0)

@@ -550,7 +550,7 @@ def _check_metadata(metadata: dict, source: str) -> None:
 def _assemble(source, metadata, images, backgrounds, calibrations, transforms, sync_tolerance) -> CaptureSession:
     _check_metadata(metadata, source)
     if sync_tolerance is not None and not (math.isfinite(sync_tolerance) and sync_tolerance > 0):
-        raise ValueError(f"sync_tolerance must be a positive number of seconds, got {sync_tolerance!r}")
+        raise SessionError(f"sync_tolerance must be a positive number of seconds, got {sync_tolerance!r}")
     if not images:
         raise SessionMismatchError("no camera images (topics /cameras/<camera>/image)", source=source)
     cameras = {}
@@ -657,7 +657,7 @@ def write_session(cameras: Iterable[Camera], frames: Iterable[tuple[int, Mapping
     from scipy.spatial.transform import Rotation
 
     if image_format not in ("jpeg", "png", "raw"):
-        raise ValueError(f"image_format must be jpeg, png or raw, got {image_format!r}")
+        raise SessionError(f"image_format must be jpeg, png or raw, got {image_format!r}")
     cameras = list(cameras)
 
     def stamp(ns: int) -> Timestamp:
@@ -674,7 +674,7 @@ def write_session(cameras: Iterable[Camera], frames: Iterable[tuple[int, Mapping
                   cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444] if image_format == "jpeg" else [cv2.IMWRITE_PNG_COMPRESSION, 3]
         ok, enc = cv2.imencode("." + ("jpg" if image_format == "jpeg" else "png"), img[:, :, ::-1], params)
         if not ok:
-            raise ValueError(f"OpenCV could not encode a {image_format} image for camera {cam}")
+            raise SessionError(f"OpenCV could not encode a {image_format} image for camera {cam}")
         return CompressedImage(timestamp=stamp(ns), frame_id=cam, data=enc.tobytes(), format=image_format)
 
     frames = iter(frames)
@@ -710,7 +710,7 @@ def write_session(cameras: Iterable[Camera], frames: Iterable[tuple[int, Mapping
         for ns, by_camera in _chain_first(first, frames):
             ns = int(ns)
             if ns < last:
-                raise ValueError(f"frame times must not decrease: {ns} ns after {last} ns")
+                raise SessionError(f"frame times must not decrease: {ns} ns after {last} ns")
             last = ns
             for cam in cameras:
                 if cam.name in by_camera:

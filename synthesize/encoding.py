@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import SynthesizeError
+
 Positions = Callable[[np.ndarray], np.ndarray]
 
 
@@ -77,7 +79,7 @@ def trajectory_encoding(observed: np.ndarray, flowfields: Mapping[int, object], 
     """
     observed = np.asarray(observed, dtype=np.float64)
     if interval < 1 or horizon < 1:
-        raise ValueError("interval and horizon must be at least 1 frame")
+        raise SynthesizeError("interval and horizon must be at least 1 frame")
     prims = sorted(flowfields)
     starts = np.arange(0, max(len(observed) - 1, 1), interval)
     scores = np.full((len(starts), len(prims)), np.inf)

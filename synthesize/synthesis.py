@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import SynthesizeError
+
 
 @dataclass
 class SynthesisResult:
@@ -120,7 +122,7 @@ def concatenation_synthesis(trajectories: Mapping[int, np.ndarray], initial: Map
     prims = sorted(trajectories)
     current = _choose(rng, prims, np.array([initial.get(p, 0.0) for p in prims]))
     if current is None:
-        raise ValueError("no primitive has a positive initial probability")
+        raise SynthesizeError("no primitive has a positive initial probability")
     traj = trajectories[current][rng.integers(len(trajectories[current]))]
     postures, labels, switches = [traj], [np.full(len(traj), current)], [(0, current)]
     total = len(traj)
@@ -191,7 +193,7 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
         """A new performance: a primitive by initial probabilities, one of its starts."""
         first = _choose(rng, prims, np.array([initial.get(p, 0.0) for p in prims]))
         if first is None:
-            raise ValueError("no primitive has a positive initial probability")
+            raise SynthesizeError("no primitive has a positive initial probability")
         starts = flowfields[first].trajectories_[:, 0]
         return first, starts[rng.integers(len(starts))]
 

@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from mcap_fuzz import base_case, build
 
 from pdbv.capture.synthetic import SyntheticRig, render_session
-from pdbv.ingest import Camera, load_bvh, read_session, resample, write_session
+from pdbv.ingest import Camera, SessionError, load_bvh, read_session, resample, write_session
 from pdbv.ingest.samples import sample_paths
 
 RIG = SyntheticRig(n_cameras=3, width=64, height=48, background_frames=4)
@@ -47,7 +47,7 @@ def test_a_packed_session_whose_frames_start_at_zero_is_in_order():
                          image_format="png")
     times = log_times_in_file_order(data)
     assert times == sorted(times)
-    with pytest.raises(ValueError, match="must not decrease"):
+    with pytest.raises(SessionError, match="must not decrease"):
         write_session(cams, frames[::-1], {c.name: [img] for c in cams}, {"frame_rate": "30"}, image_format="png")
 
 

@@ -87,9 +87,13 @@ class PdbvGroup(click.Group):
             debug = isinstance(ctx.obj, Context) and ctx.obj.debug
             if debug:
                 traceback.print_exc()
+            from pdbv.capture.errors import CaptureError
+            from pdbv.derive.errors import DeriveError
             from pdbv.ingest import IngestError
+            from pdbv.synthesize.errors import SynthesizeError
 
-            known = (CatalogError, WorkflowError, RunFailed, IngestError, OSError)
+            known = (CatalogError, WorkflowError, RunFailed, IngestError, CaptureError, DeriveError, SynthesizeError,
+                     OSError)
             prefix = "" if isinstance(exc, known) else f"{type(exc).__name__}: "
             err.print(f"[bold red]pdbv: error:[/bold red] {prefix}{exc}", highlight=False, markup=True, soft_wrap=True)
             if not debug:

@@ -672,8 +672,8 @@ class SynthesisParams:
        outputs={"motion": "synthesis", "report": "report"}, params=SynthesisParams, version="1")
 def synthesize_motion(*, primitives, transitions, flowfields, motions, params: SynthesisParams, ctx: StageContext):
     """Synthesize a motion from a vocabulary: a posture per frame and its active primitive."""
-    from pdbv.derive.errors import DeriveError
     from pdbv.ingest import features_to_motion, motion_to_table
+    from pdbv.synthesize.errors import SynthesizeError
     from pdbv.synthesize.report import end_effector_report
     from pdbv.synthesize.synthesis import concatenation_synthesis, forward_model_synthesis
 
@@ -689,7 +689,7 @@ def synthesize_motion(*, primitives, transitions, flowfields, motions, params: S
         result = concatenation_synthesis({p: m.trajectories_ for p, m in models.items()}, initial, trans,
                                          params.frames, params.validity, params.seed)
     else:
-        raise DeriveError(f"unknown synthesis method {params.method!r} (forward, concatenation)")
+        raise SynthesizeError(f"unknown synthesis method {params.method!r} (forward, concatenation)")
     dof_names = prim_meta["dof_names"]
     base = _base_motion(motions, ctx, prim_meta.get("skeleton_clip"))
     rate = params.frame_rate or base.frame_rate
@@ -738,9 +738,9 @@ def classify_motion(*, primitives, flowfields, motion, motions, exemplars, param
     """Trajectory encoding of a motion by a vocabulary: per-interval primitive labels, match
     scores, the controller string and the encoded trajectory; which primitives and
     behaviours won, and the activity label their exemplars carry where the takes have one."""
-    from pdbv.derive.errors import DeriveError
     from pdbv.ingest import features_to_motion, motion_to_table
     from pdbv.synthesize.encoding import controller_encoding, trajectory_encoding
+    from pdbv.synthesize.errors import SynthesizeError
     from pdbv.synthesize.report import end_effector_report
 
     prim_meta = _only(ctx.input_metadata["primitives"], "primitives")
@@ -752,13 +752,13 @@ def classify_motion(*, primitives, flowfields, motion, motions, exemplars, param
     try:
         view = feature_view(motion, joints=names, include_root=any(n.endswith(".tx") for n in dof_names))
     except Exception as exc:
-        raise DeriveError(f"the motion lacks the vocabulary's joints ({exc})") from None
+        raise SynthesizeError(f"the motion lacks the vocabulary's joints ({exc})") from None
     if view.dof_names != dof_names:
-        raise DeriveError("the motion's features do not match the vocabulary's DOF")
+        raise SynthesizeError("the motion's features do not match the vocabulary's DOF")
     base = _base_motion(motions, ctx, prim_meta.get("skeleton_clip"))
     positions, ee_names = _end_effector_fn(base, dof_names)
     if params.space not in ("hands", "joints"):
-        raise DeriveError(f"space must be hands or joints, got {params.space!r}")
+        raise SynthesizeError(f"space must be hands or joints, got {params.space!r}")
     enc = trajectory_encoding(view.values, models, params.interval, params.horizon,
                               positions if params.space == "hands" else None)
     controller = controller_encoding(enc.labels)
