@@ -141,7 +141,7 @@ def test_files_of_two_folders_take_their_own_manifests(cat, dask_client, tmp_pat
 def test_carving_defaults_to_every_camera():
     from pdbv.capture.carving import VoxelGrid, build_lookup_table, carve
     from pdbv.capture.synthetic import SyntheticRig, rig_cameras
-    from pdbv.workflows.stages import CarveParams
+    from pdbv.workflows.stages.capture import CarveParams
 
     cams = rig_cameras(SyntheticRig(n_cameras=2, width=40, height=30), np.zeros(3))
     table = build_lookup_table(VoxelGrid.from_bounds(np.array([[-0.5, 0, -0.5], [0.5, 1.8, 0.5]]), 12), cams)

@@ -327,7 +327,7 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
     assert cat.sql("SELECT count(DISTINCT primitive) AS n FROM synthesis").to_pylist()[0]["n"] >= 1
     # The flowfields are rebuilt downstream with the parameters that built them.
     from pdbv.derive.vocabulary import VocabularyParams
-    from pdbv.workflows.stages import _empty_transitions, _vocabulary_models
+    from pdbv.workflows.stages.synthesize import _empty_transitions, _vocabulary_models
 
     flows = cat.get("v/vocabulary.flowfields")
     assert flows.metadata["k"] == VocabularyParams.k and flows.metadata["support_factor"] == VocabularyParams.support_factor

@@ -2,7 +2,7 @@
 
 This is the only package that opens the catalog, calls stage functions and writes their
 results back. Workflow files live in ``workflows/specs/`` (``demo``, ``ingest``); stages are
-registered in :mod:`workflows.stages`.
+registered in :mod:`pdbv.workflows.stages` (one module per domain).
 """
 
 from .errors import RunFailed, WorkflowError

@@ -157,7 +157,7 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
     """
     started = utcnow()
     t0 = time.perf_counter()
-    # Stages registered outside workflows.stages (plugins, tests) register on import.
+    # Stages registered outside pdbv.workflows.stages (plugins, tests) register on import.
     importlib.import_module(payload["module"])
     definition = get_stage(payload["stage"])
     store = _store(payload["objects"])

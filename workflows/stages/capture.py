@@ -1,0 +1,359 @@
+"""Markerless capture (seed App. A.1): sessions, carving, skeleton curves, model and motion.
+
+Each stage: decode inputs -> one library call -> encode outputs (see :mod:`pdbv.workflows.registry`).
+"""
+
+from __future__ import annotations
+
+import inspect
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from pdbv.capture.nss import NonlinearSphericalShells
+from pdbv.capture.silhouettes import SilhouetteParams
+from pdbv.capture.synthetic import SyntheticRig
+
+from ..registry import Output, StageContext, stage
+
+
+@stage("validate_capture_session", inputs={"session": "capture-session"}, outputs={"calibration": "json"},
+       version="2")
+def validate_capture_session(*, session: bytes, params: None, ctx: StageContext) -> dict:
+    """Validate a capture-session MCAP (CRCs, calibrations, image sizes, time stamps, frame
+    sets) and extract its calibration: cameras, capture volume, frame times."""
+    from pdbv.ingest import read_session
+
+    meta = ctx.input_metadata["session"]
+    parsed = read_session(session, source=meta.get("source_path", ctx.input_names["session"]))
+    decoded = parsed.check_images()  # broken pixels are refused here, not mid-capture
+    volume = parsed.capture_volume
+    calibration = {"cameras": [c.to_dict() for c in parsed.cameras.values()],
+                   "capture_volume": None if volume is None else volume.tolist(),
+                   "frame_times": parsed.frame_times.round(9).tolist(), "gaps": parsed.gaps,
+                   "metadata": parsed.metadata}
+    return {"calibration": Output(calibration, {**parsed.summary(), "images_decoded": decoded})}
+
+
+@dataclass
+class GridParams:
+    """Options of ``carving_lookup_table``.
+
+    Attributes
+    ----------
+    resolution : int
+        Voxels along the longest side of the bounds.
+    voxel_size : float
+        Metres; when set (> 0) it wins over ``resolution``.
+    extent : float
+        Without a ``capture_volume`` in the session: a cube of this edge (m) about the
+        point nearest every camera's optical axis.
+    """
+
+    resolution: int = 128
+    voxel_size: float = 0.0
+    extent: float = 2.0
+
+
+def _capture_bounds(calibration: dict, extent: float) -> np.ndarray:
+    from pdbv.ingest import Camera
+
+    if calibration.get("capture_volume"):
+        return np.asarray(calibration["capture_volume"], dtype=np.float64)
+    # The point nearest all optical axes: sum (I - d d^T) (p - c) = 0.
+    a, b = np.zeros((3, 3)), np.zeros(3)
+    for raw in calibration["cameras"]:
+        cam = Camera.from_dict(raw)
+        d = cam.rig_from_camera[:3, 2]
+        proj = np.eye(3) - np.outer(d, d)
+        a += proj
+        b += proj @ cam.center
+    centre = np.linalg.lstsq(a, b, rcond=None)[0]
+    return np.stack([centre - extent / 2, centre + extent / 2])
+
+
+@stage("carving_lookup_table", inputs={"calibration": "json"}, outputs={"table": "array"}, params=GridParams,
+       version="1")
+def carving_lookup_table(*, calibration: dict, params: GridParams, ctx: StageContext) -> dict:
+    """The voxel grid of the capture volume and every voxel centre's pixel in every camera.
+
+    It depends only on (grid, calibration): the workflow's memo reuses it for every run."""
+    from pdbv.capture.carving import VoxelGrid, build_lookup_table
+    from pdbv.ingest import Camera
+
+    grid = VoxelGrid.from_bounds(_capture_bounds(calibration, params.extent), params.resolution,
+                                 params.voxel_size or None)
+    table = build_lookup_table(grid, [Camera.from_dict(c) for c in calibration["cameras"]])
+    return {"table": Output(table.to_arrays(), {"digest": table.digest, "voxels": grid.n_voxels,
+                                                "shape": list(grid.shape), "voxel_size": grid.voxel_size,
+                                                "cameras": len(table.cameras)})}
+
+
+def _frames_of(ctx: StageContext, n: int) -> tuple[int, int]:
+    start, stop = ctx.frames or (0, n)
+    return start, min(stop, n)
+
+
+@stage("extract_silhouettes", inputs={"calibration": "json", "session": "capture-session"},
+       outputs={"silhouettes": "array"}, params=SilhouetteParams, version="1")
+def extract_silhouettes(*, calibration: dict, session: bytes, params: SilhouetteParams, ctx: StageContext) -> dict:
+    """Silhouettes by background subtraction for the task's frames, every camera (bit-packed).
+
+    ``calibration`` (from ingest) carries the session's frame count, by which the workflow
+    splits the session into tasks."""
+    from pdbv.capture.silhouettes import pack_masks, session_silhouettes
+    from pdbv.ingest import read_session
+
+    parsed = read_session(session, source=ctx.input_names["session"])
+    start, stop = _frames_of(ctx, parsed.n_frames)
+    masks = session_silhouettes(parsed, params, start, stop)
+    names = list(parsed.cameras)
+    stacked = np.stack([masks[n] for n in names], axis=1)  # (F, C, H, W)
+    arrays = {"masks": pack_masks(stacked), "width": np.array(stacked.shape[-1]), "cameras": np.array(names),
+              "frames": np.arange(start, stop), "times": parsed.frame_times[start:stop]}
+    return {"silhouettes": Output(arrays, {"frames": [start, stop], "cameras": len(names),
+                                           "foreground_fraction": round(float(stacked.mean()), 5)})}
+
+
+@dataclass
+class CarveParams:
+    """Options of ``carve_volumes``.
+
+    Attributes
+    ----------
+    min_cameras : int
+        T: cameras that must see a voxel inside their silhouette; 0 means every camera
+        (T = N, the visual hull), which measured best on the default rig.
+    """
+
+    min_cameras: int = 0
+
+
+@stage("carve_volumes", inputs={"silhouettes": "array", "table": "array"}, outputs={"volumes": "volume-sequence"},
+       params=CarveParams, version="2")
+def carve_volumes(*, silhouettes: dict, table: dict, params: CarveParams, ctx: StageContext) -> dict:
+    """Voxel carving of the task's frames through the lookup table."""
+    from pdbv.capture.carving import LookupTable, VolumeSequence, carve
+    from pdbv.capture.silhouettes import unpack_masks
+
+    lut = LookupTable.from_arrays(table)
+    cams = [str(c) for c in silhouettes["cameras"]]
+    if cams != lut.cameras:
+        raise ValueError(f"the silhouettes' cameras {cams} are not the lookup table's {lut.cameras}")
+    masks = unpack_masks(silhouettes["masks"], int(silhouettes["width"]))
+    t = params.min_cameras or len(cams)
+    occ = np.stack([carve(list(frame), lut, t) for frame in masks])
+    seq = VolumeSequence(lut.grid, occ, silhouettes["frames"], silhouettes["times"], t)
+    return {"volumes": Output(seq.to_arrays(), {"frames": [int(seq.frames[0]), int(seq.frames[-1]) + 1],
+                                                "min_cameras": t, "mean_voxels": float(occ.sum(axis=(1, 2, 3)).mean())})}
+
+
+@dataclass
+class VolumeReportParams:
+    """Options of ``assemble_volumes``.
+
+    Attributes
+    ----------
+    picture_frame : int
+        The frame the pictures show; -1: the middle one.
+    """
+
+    picture_frame: int = -1
+
+
+@stage("assemble_volumes", inputs={"session": "capture-session", "silhouettes": "list[array]",
+                                   "volumes": "list[volume-sequence]"},
+       outputs={"volumes": "volume-sequence", "silhouettes_report": "report", "volume_report": "report"},
+       params=VolumeReportParams, version="1")
+def assemble_volumes(*, session: bytes, silhouettes: list, volumes: list, params: VolumeReportParams,
+                     ctx: StageContext) -> dict:
+    """One session's volume batches as one ``volume-sequence``, with its pictures: one frame's
+    silhouettes in every camera and the carved volume from two viewpoints."""
+    from pdbv.capture.carving import VolumeSequence, occupied_points
+    from pdbv.capture.report import silhouettes_png, volume_png
+    from pdbv.capture.silhouettes import unpack_masks
+    from pdbv.ingest import read_session
+
+    seq = VolumeSequence.concatenate([VolumeSequence.from_arrays(v) for v in volumes])
+    parsed = read_session(session, source=ctx.input_names["session"])
+    k = len(seq.frames) // 2 if params.picture_frame < 0 else min(params.picture_frame, len(seq.frames) - 1)
+    frame = int(seq.frames[k])
+    part = next(s for s in silhouettes if frame in set(s["frames"].tolist()))
+    masks = unpack_masks(part["masks"][list(part["frames"]).index(frame)], int(part["width"]))
+    names = [str(c) for c in part["cameras"]]
+    sil_png = silhouettes_png({n: parsed.image(frame, n) for n in names}, dict(zip(names, masks, strict=True)),
+                              f"{ctx.member}: silhouettes of frame {frame}")
+    up = {"x": 0, "y": 1, "z": 2}.get(parsed.metadata.get("up_axis", "y"), 1)
+    vol_png = volume_png(occupied_points(seq.occupancy[k], seq.grid), f"{ctx.member}: frame {frame}", up_axis=up)
+    counts = seq.occupancy.reshape(len(seq.frames), -1).sum(axis=1)
+    empty = int((counts == 0).sum())
+    meta = {"frames": len(seq.frames), "shape": list(seq.grid.shape), "voxel_size": seq.grid.voxel_size,
+            "min_cameras": seq.min_cameras, "mean_voxels": float(counts.mean()), "empty_frames": empty,
+            "warnings": [f"{empty} of {len(seq.frames)} frames carve to no voxels (the subject outside some "
+                         f"camera's view, or empty silhouettes); later stages skip them"] if empty else []}
+    return {"volumes": Output(seq.to_arrays(), meta),
+            "silhouettes_report": Output(sil_png, {"frame": frame}, media_type="image/png"),
+            "volume_report": Output(vol_png, {"frame": frame}, media_type="image/png")}
+
+
+@dataclass
+class SyntheticSessionParams(SyntheticRig):
+    """Options of ``render_capture_session``: the rig (``capture.synthetic.SyntheticRig``)
+    and which frames to film.
+
+    Attributes
+    ----------
+    start, frames, step : int
+        The motion's frames ``start``, ``start + step``, ... (``frames`` of them; 0: to the end).
+    truth_resolution : int
+        Voxels along the longest side of the capture volume for the ground-truth occupancy
+        (the default grid of ``carving_lookup_table``).
+    """
+
+    start: int = 0
+    frames: int = 0
+    step: int = 1
+    truth_resolution: int = 128
+
+
+@stage("render_capture_session", inputs={"motion": "motion"},
+       outputs={"session": "capture-session", "calibration": "json", "truth_joints": "table",
+                "truth_volumes": "volume-sequence"}, params=SyntheticSessionParams, version="1")
+def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: StageContext) -> dict:
+    """Film a motion with a synthetic multi-camera rig: the capture-session MCAP, its
+    calibration (read back from the MCAP, so it is validated), and the ground truth: joint
+    positions per frame and occupancy on the default carving grid."""
+    from pdbv.capture import VolumeSequence, VoxelGrid, render_session
+    from pdbv.capture.body import occupancy
+    from pdbv.ingest import read_session, resample
+
+    if params.step < 1 or params.start < 0 or params.start >= motion.n_frames:
+        raise ValueError(f"start={params.start}, step={params.step} do not fit a motion of {motion.n_frames} frames")
+    stop = motion.n_frames if params.frames <= 0 else min(motion.n_frames, params.start + params.frames * params.step)
+    # Decimation by an integer step keeps the source frames themselves.
+    clip = resample(motion.with_frames(slice(params.start, stop)), motion.frame_rate / params.step)
+    synthetic = render_session(clip, params, subject=ctx.member or "synthetic")
+    parsed = read_session(synthetic.mcap, source=f"{ctx.member}.mcap")
+    calibration = {"cameras": [c.to_dict() for c in parsed.cameras.values()],
+                   "capture_volume": synthetic.capture_volume.tolist(), "frame_times": parsed.frame_times.tolist(),
+                   "gaps": parsed.gaps, "metadata": parsed.metadata}
+    rows = [{"frame": k, "time": k / clip.frame_rate, "joint": name, "x": float(p[k, 0]), "y": float(p[k, 1]),
+             "z": float(p[k, 2])} for name, p in synthetic.joint_positions.items() for k in range(clip.n_frames)]
+    grid = VoxelGrid.from_bounds(synthetic.capture_volume, params.truth_resolution)
+    occ = np.stack([occupancy(synthetic.body, grid, k) for k in range(clip.n_frames)])
+    truth = VolumeSequence(grid, occ, np.arange(clip.n_frames), parsed.frame_times, 0)
+    summary = parsed.summary()
+    coverage = {"frames_outside_view": len(synthetic.frames_outside), "covering_distance_m": synthetic.covering_distance,
+                "warnings": synthetic.warnings}
+    return {"session": Output(synthetic.mcap, {**summary, **coverage, "synthetic": True,
+                                               "source_motion": ctx.input_names["motion"]}),
+            "calibration": Output(calibration, summary),
+            "truth_joints": Output(pa.Table.from_pylist(rows), {"table": "truth_joints", "frames": clip.n_frames}),
+            "truth_volumes": Output(truth.to_arrays(), {"frames": clip.n_frames, "shape": list(grid.shape),
+                                                        "voxel_size": grid.voxel_size, "ground_truth": True})}
+
+
+# The library's defaults, so the stage and NonlinearSphericalShells cannot drift apart.
+_NSS = {k: v.default for k, v in inspect.signature(NonlinearSphericalShells).parameters.items()}
+
+
+@dataclass
+class SkeletonCurveParams:
+    """Options of ``skeleton_curves``; see ``capture.nss.NonlinearSphericalShells``.
+
+    Attributes
+    ----------
+    picture_frame : int
+        The frame the picture shows; -1: the middle one.
+    """
+
+    neighborhood: str = _NSS["neighborhood"]
+    n_neighbors: int = _NSS["n_neighbors"]
+    n_shells: int = _NSS["n_shells"]
+    landmarks: int = _NSS["landmarks"]
+    separation: float = _NSS["separation"]
+    min_branch_shells: int = _NSS["min_branch_shells"]
+    max_points: int = _NSS["max_points"]
+    split_disconnected: bool = _NSS["split_disconnected"]
+    picture_frame: int = -1
+
+
+@stage("skeleton_curves", inputs={"volumes": "volume-sequence"},
+       outputs={"curves": "skeleton-curves", "report": "report"}, params=SkeletonCurveParams, version="2")
+def skeleton_curves(*, volumes: dict, params: SkeletonCurveParams, ctx: StageContext) -> dict:
+    """Nonlinear spherical shells on every frame of a volume sequence: the skeleton curve per
+    frame (one row per node), and a picture of one frame's volume, its intrinsic "Da Vinci"
+    volume and its skeleton curve."""
+    import dataclasses
+
+    from pdbv.capture import VolumeSequence, occupied_points
+    from pdbv.capture.nss import NonlinearSphericalShells
+    from pdbv.capture.report import skeleton_curve_png
+
+    seq = VolumeSequence.from_arrays(volumes)
+    options = {f.name: getattr(params, f.name) for f in dataclasses.fields(params) if f.name != "picture_frame"}
+    k_pic = len(seq.frames) // 2 if params.picture_frame < 0 else min(params.picture_frame, len(seq.frames) - 1)
+    tables, leaves, png = [], [], b""
+    for k, frame in enumerate(seq.frames):
+        points = occupied_points(seq.occupancy[k], seq.grid)
+        if len(points) < 50:
+            leaves.append(0)
+            continue
+        nss = NonlinearSphericalShells(**options).fit(points)
+        curve = nss.curve_
+        tables.append(curve.to_table(int(frame), float(seq.times[k])))
+        leaves.append(len(curve.leaves))
+        if k == k_pic:
+            png = skeleton_curve_png(nss.points_, nss.embedding_, curve, f"{ctx.member}: frame {int(frame)}")
+    if not tables:
+        raise ValueError("no frame of the volume sequence has enough occupied voxels for a skeleton curve")
+    table = pa.concat_tables(tables)
+    counts = np.bincount(leaves, minlength=6).tolist()
+    meta = {"table": "skeleton_curves", "frames": len(seq.frames), "leaves_histogram": counts,
+            "median_leaves": float(np.median(leaves))}
+    return {"curves": Output(table, meta), "report": Output(png, {"frame": int(seq.frames[k_pic])}, media_type="image/png")}
+
+
+@dataclass
+class ModelMotionParams:
+    """Options of ``capture_model_motion``; see ``capture.model``.
+
+    Attributes
+    ----------
+    bend : float
+        Pass 1: a link ends where the skeleton points leave its chord by this fraction of
+        the chord's length.
+    cutoff : float
+        Pass 3: low-pass cut-off of the joint positions, Hz (0: none).
+    """
+
+    bend: float = 0.12
+    cutoff: float = 6.0
+
+
+@stage("capture_model_motion", inputs={"volumes": "volume-sequence", "curves": "list[skeleton-curves]"},
+       outputs={"motion": "motion"}, params=ModelMotionParams, version="2")
+def capture_model_motion(*, volumes: dict, curves: list, params: ModelMotionParams, ctx: StageContext) -> dict:
+    """Model and motion capture from the skeleton curves of a sequence (three passes; the
+    curves may come in frame batches): a kinematic model derived from the volumes alone and
+    its motion, BVH-exportable."""
+    from pdbv.capture.model import capture_motion
+    from pdbv.capture.nss import SkeletonCurve
+
+    df = pa.concat_tables(curves).to_pandas()
+    frames = sorted(df["frame"].unique())
+    per_frame = [SkeletonCurve.from_table(df[df["frame"] == f].sort_values("node").to_dict("list")) for f in frames]
+    times = np.array([df.loc[df["frame"] == f, "time"].iloc[0] for f in frames])
+    rate = float(1.0 / np.median(np.diff(times))) if len(times) > 1 and np.all(np.diff(times) > 0) else 30.0
+    motion, model, maps = capture_motion(per_frame, rate, bend=params.bend, cutoff=params.cutoff)
+    motion.metadata.update({"source": "pdbv capture", "capture_frames": [int(f) for f in frames]})
+    seen = [float(np.mean([mp[m] is not None for mp in maps])) for m in range(len(model.parents))]
+    total = len(volumes["frames"])
+    meta = {"frames": motion.n_frames, "frame_rate": rate, "joints": motion.skeleton.n_joints,
+            "model_branches": len(model.parents), "branch_parents": model.parents,
+            "links_per_branch": [len(f) + 1 for f in model.fractions], "branch_seen_fraction": seen,
+            "session_frames": total,
+            "warnings": [f"the captured motion keeps {motion.n_frames} of the session's {total} frames: the others "
+                         "had no skeleton curve (empty volumes)"] if motion.n_frames < total else []}
+    return {"motion": Output(motion, meta)}

@@ -1,0 +1,426 @@
+"""Behaviour vocabularies (seed chapters 3-5): segmentation, embeddings, groups, vocabularies.
+
+Each stage: decode inputs -> one library call -> encode outputs (see :mod:`pdbv.workflows.registry`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyarrow as pa
+
+from pdbv.derive.vocabulary import VocabularyParams
+from pdbv.ingest import (
+    canonical_joint_positions,
+    feature_view,
+    preset_joints,
+)
+
+from ..registry import Output, StageContext, stage
+from ._common import _by_member
+
+
+@dataclass
+class SegmentParams:
+    """Options of the ``segment_motion`` stage (seed 4.2).
+
+    Attributes
+    ----------
+    method : str
+        ``zfunction`` or ``kinematic-centroid``.
+    dofs : str
+        Joint preset whose angles feed the z-function (``body``, ``upper-body``, ``full``).
+    lowpass_hz, threshold_stat, threshold_factor :
+        Z-function options (seed: 2 x mean).
+    substructures : list of str
+        Kinematic-centroid substructures in processing order (seed: right arm, left arm).
+    tau : float
+        Kinematic-centroid distance threshold, metres.
+    epsilon : int
+        Kinematic-centroid window half-width, frames.
+    idle_pass : bool
+        Kinematic-centroid final idle-detection pass.
+    min_length : int
+        Shortest segment, frames.
+    """
+
+    method: str = "kinematic-centroid"
+    dofs: str = "body"
+    lowpass_hz: float = 3.0
+    threshold_stat: str = "mean"
+    threshold_factor: float = 2.0
+    substructures: list = field(default_factory=lambda: ["right_arm", "left_arm"])
+    tau: float = 0.1
+    epsilon: int = 10
+    idle_pass: bool = False
+    min_length: int = 5
+
+
+@stage("segment_motion", inputs={"motion": "motion|synthesis"}, outputs={"segments": "segments"},
+       params=SegmentParams, version="1")
+def segment_motion(*, motion, params: SegmentParams, ctx: StageContext) -> dict:
+    """Segment one clip by z-function or kinematic centroid (clip ends are boundaries)."""
+    from pdbv.derive.segmentation import (
+        KinematicCentroidParams,
+        ZFunctionParams,
+        segment_kinematic_centroid,
+        segment_zfunction,
+    )
+
+    clip = ctx.member or "clip"
+    extra = {}
+    if params.method == "zfunction":
+        joints = preset_joints(motion.skeleton, params.dofs, motion.metadata)
+        view = feature_view(motion, joints=joints, include_root=False)
+        zp = ZFunctionParams(params.lowpass_hz, params.threshold_stat, params.threshold_factor, params.min_length)
+        intervals, z, threshold = segment_zfunction(clip, view.values, motion.frame_rate, zp)
+        extra = {"threshold": threshold, "z_mean": float(z.mean())}
+    elif params.method == "kinematic-centroid":
+        kp = KinematicCentroidParams(list(params.substructures), params.tau, params.epsilon, params.min_length,
+                                     params.idle_pass)
+        ee = feature_view(motion).end_effectors if params.idle_pass else None
+        intervals = segment_kinematic_centroid(clip, canonical_joint_positions(motion), motion.frame_rate, kp, ee)
+    else:
+        from pdbv.derive.errors import DeriveError
+
+        raise DeriveError(f"unknown segmentation method {params.method!r} (zfunction, kinematic-centroid)")
+    from dataclasses import asdict
+
+    table = _segments_table(intervals, params.method, asdict(params))
+    meta = {"table": "segments", "segments": len(intervals), "frames": motion.n_frames,
+            "mean_length": float(np.mean([iv.length for iv in intervals])), **extra}
+    return {"segments": Output(table, meta)}
+
+
+@dataclass
+class ManualSegmentParams:
+    """Options of ``segment_manual``: none; the ``.seg`` file is the segmentation."""
+
+
+@stage("segment_manual", inputs={"motion": "motion", "seg": "seg"}, outputs={"segments": "segments"},
+       params=ManualSegmentParams, version="1")
+def segment_manual_stage(*, motion, seg: bytes, params, ctx: StageContext) -> dict:
+    """Segments from a manual ``.seg`` file (seed 4.2.1), checked against the clip's frames."""
+    from pdbv.derive.segmentation import segment_manual
+    from pdbv.ingest import parse_seg
+
+    source = ctx.input_metadata["seg"].get("source_path", ctx.input_names["seg"])
+    intervals = segment_manual(ctx.member or "clip", motion.n_frames, parse_seg(seg, source=source))
+    return {"segments": Output(_segments_table(intervals, "manual"),
+                               {"table": "segments", "segments": len(intervals), "frames": motion.n_frames,
+                                "mean_length": float(np.mean([iv.length for iv in intervals]))})}
+
+
+def _segments_table(intervals, method: str, parameters: dict | None = None) -> pa.Table:
+    import json
+
+    return pa.table({
+        "clip": [iv.clip for iv in intervals], "start": [iv.start for iv in intervals],
+        "end": [iv.end for iv in intervals], "method": [method] * len(intervals),
+        "parameters": [json.dumps(parameters or {}, sort_keys=True)] * len(intervals),
+    })
+
+
+@dataclass
+class EmbedParams:
+    """Options of the ``embed_segments`` stage (seed 3.3.5, 4.2, 5.1).
+
+    Attributes
+    ----------
+    method : str
+        ``st-isomap`` (sequentially segmented), ``isomap`` (spatial) or ``pca``.
+    dofs : str
+        Joint preset of the segment features (``upper-body``, ``body``, ``full``).
+    include_root : bool
+        Include global position and orientation (the seed's 48 vs 42 DOF).
+    length : int
+        Time-normalization samples per segment, l (seed: 100).
+    n_neighbors : int
+        K (seed: 5).
+    c_ctn, c_atn : float
+        Seed: 10 and 1.
+    n_components : int
+        Seed: 15.
+    components : str
+        ``link`` or ``separate`` for disconnected graphs.
+    landmarks : int or None
+        Landmark MDS with this many MaxMin landmarks (None: exact shortest paths and MDS).
+    """
+
+    method: str = "st-isomap"
+    dofs: str = "body"
+    include_root: bool = False
+    length: int = 100
+    n_neighbors: int = 5
+    c_ctn: float = 10.0
+    c_atn: float = 1.0
+    n_components: int = 15
+    components: str = "link"
+    landmarks: int | None = None
+
+
+
+
+def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool, length: int):
+    """Time-normalized segments of every clip, in clip order then time order.
+
+    Returns the (N_s, length * D) matrix, the clip of each segment, starts, ends, the DOF
+    names, and the feature views by clip.
+    """
+    from pdbv.derive.errors import DeriveError
+    from pdbv.derive.segmentation import Interval
+    from pdbv.derive.timenorm import time_normalize
+
+    rows, clip_col, start_col, end_col, views = [], [], [], [], {}
+    dof_names = None
+    for member, table in sorted(segments.items()):
+        if member not in motions:
+            raise DeriveError(f"segments of {member!r} have no motion")
+        motion = motions[member]
+        joints = preset_joints(motion.skeleton, dofs, motion.metadata)
+        view = feature_view(motion, joints=joints, include_root=include_root)
+        if dof_names is not None and view.dof_names != dof_names:
+            raise DeriveError(f"clip {member!r} has DOF {view.dof_names[:3]}... unlike the other clips "
+                              f"({dof_names[:3]}...): derive needs one skeleton per dataset")
+        dof_names = view.dof_names
+        views[member] = view
+        ivs = [Interval(member, a, b) for a, b in zip(table.column("start").to_pylist(),
+                                                      table.column("end").to_pylist(), strict=True)]
+        matrix, _ = time_normalize(view.values, ivs, length, view.dof_names)
+        rows.append(matrix)
+        clip_col += [member] * len(ivs)
+        start_col += [iv.start for iv in ivs]
+        end_col += [iv.end for iv in ivs]
+    if not rows:
+        raise DeriveError("no segments to embed")
+    return np.vstack(rows), np.array(clip_col), start_col, end_col, dof_names, views
+
+
+@stage("embed_segments", inputs={"motions": "list[motion|synthesis]", "segments": "list[segments]"},
+       outputs={"embedding": "embedding", "distances": "array"}, params=EmbedParams, version="1")
+def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: StageContext) -> dict:
+    """Time-normalize every segment of the dataset (one stream; clips are hard boundaries)
+    and embed them with segmented ST-Isomap, spatial Isomap or PCA."""
+    from dataclasses import asdict
+
+    from pdbv.derive.isomap import embed
+
+    X, clips, start_col, end_col, dof_names, _ = segment_matrix(
+        _by_member(ctx, "motions", motions), _by_member(ctx, "segments", segments), params.dofs,
+        params.include_root, params.length)
+    clip_col = clips.tolist()
+    kwargs = dict(n_components=params.n_components)
+    if params.method == "st-isomap":
+        kwargs.update(n_neighbors=params.n_neighbors, c_ctn=params.c_ctn, c_atn=params.c_atn,
+                      components=params.components, landmarks=params.landmarks)
+    elif params.method == "isomap":
+        kwargs.update(n_neighbors=params.n_neighbors, components=params.components, landmarks=params.landmarks)
+    model = embed(params.method, X, clips, **kwargs)
+    Y = model.embedding_
+    cols = {"segment": np.arange(len(Y)), "clip": clip_col, "start": start_col, "end": end_col}
+    cols.update({f"y{k}": Y[:, k] for k in range(Y.shape[1])})
+    meta = {"table": "embedding", "method": params.method, "segments": int(len(Y)), "dofs": len(dof_names or []),
+            "parameters": asdict(params), "dof_names": dof_names,
+            "eigenvalues": [float(v) for v in model.eigenvalues_],
+            "residual_variance": float(getattr(model, "residual_variance_", float("nan")))
+            if hasattr(model, "residual_variance_") else None,
+            "graph_components": int(getattr(model, "n_graph_components_", 1)),
+            "ctn_pairs": int(len(getattr(model, "ctn_pairs_", []))),
+            "linked_edges": len(getattr(model, "linked_edges_", []))}
+    arrays = {"eigenvalues": np.asarray(model.eigenvalues_), "embedding": Y}
+    if getattr(model, "dist_matrix_", None) is not None:
+        arrays["geodesic"] = model.dist_matrix_
+    if getattr(model, "landmark_indices_", None) is not None:
+        arrays["landmarks"] = model.landmark_indices_
+        arrays["landmark_distances"] = model.landmark_distances_
+    if getattr(model, "ctn_pairs_", None) is not None:
+        arrays["ctn_pairs"] = model.ctn_pairs_
+    return {"embedding": Output(pa.table(cols), meta), "distances": Output(arrays, {"method": params.method})}
+
+
+@dataclass
+class GroupParams:
+    """Options of the ``group_segments`` stage (seed 4.3, 4.5).
+
+    Attributes
+    ----------
+    c_sap : float
+        Sweep-and-prune separation as a fraction of the embedding's bounding-box diagonal
+        (seed: 0.01).
+    eps : float or None
+        An absolute separation instead.
+    meta_levels : int
+        Meta levels above the primitives (0 for none).
+    meta_components, meta_c_ctn, meta_c_atn :
+        Seed: 5, 30, 500.
+    meta_c_sap : float
+    """
+
+    c_sap: float = 0.01
+    eps: float | None = None
+    meta_levels: int = 3
+    meta_components: int = 5
+    meta_c_ctn: float = 30.0
+    meta_c_atn: float = 500.0
+    meta_c_sap: float = 0.05
+
+
+@stage("group_segments", inputs={"embedding": "embedding", "distances": "array"},
+       outputs={"groups": "groups", "transitions": "table", "report": "report"}, params=GroupParams, version="1")
+def group_segments(*, embedding, distances, params: GroupParams, ctx: StageContext) -> dict:
+    """Sweep-and-prune primitive groups, their transition model, meta levels, and a picture."""
+    from pdbv.derive.grouping import MetaLevels, sap_epsilon, sweep_and_prune, transition_model
+    from pdbv.derive.report import derivation_report
+
+    ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
+    Y = np.column_stack([embedding.column(c).to_numpy() for c in ycols])
+    clips = np.array(embedding.column("clip").to_pylist())
+    eps = sap_epsilon(Y, params.c_sap, params.eps)
+    labels = sweep_and_prune(Y, eps)
+    model = transition_model(labels, clips)
+    levels = [labels]
+    level_info = []
+    if params.meta_levels > 0 and labels.max() > 0:
+        meta = MetaLevels(params.meta_levels, params.meta_components, params.meta_c_ctn, params.meta_c_atn,
+                          params.meta_c_sap).fit(Y, labels, clips)
+        for lv in meta.levels_:
+            levels.append(lv.labels)
+            level_info.append({"level": lv.level, "groups": lv.n_groups, "converged": lv.converged})
+    cols = {"segment": embedding.column("segment").to_numpy(), "clip": clips.tolist(),
+            "start": embedding.column("start").to_numpy(), "end": embedding.column("end").to_numpy()}
+    for k, lab in enumerate(levels, 1):
+        cols[f"level{k}"] = lab
+    trans_rows = []
+    for k, lab in enumerate(levels, 1):
+        tm = model if k == 1 else transition_model(lab, clips)
+        for a, b in zip(*np.nonzero(tm.counts), strict=True):
+            trans_rows.append({"level": k, "from_group": int(a), "to_group": int(b), "count": int(tm.counts[a, b]),
+                               "probability": float(tm.probabilities[a, b])})
+    png = derivation_report(Y, labels, clips, distances.get("geodesic"), distances.get("ctn_pairs"),
+                            model.probabilities, f"{embedding.num_rows} segments -> {labels.max() + 1} primitives",
+                            levels)
+    from dataclasses import asdict
+
+    meta = {"table": "groups", "primitives": int(labels.max() + 1), "eps": eps, "levels": level_info,
+            "parameters": asdict(params),
+            "initial": [float(v) for v in model.initial]}
+    return {"groups": Output(pa.table(cols), meta),
+            "transitions": Output(pa.Table.from_pylist(trans_rows) if trans_rows else
+                                  pa.table({"level": [], "from_group": [], "to_group": [], "count": [], "probability": []}),
+                                  {"table": "group_transitions"}),
+            "report": Output(png, {"primitives": int(labels.max() + 1)}, media_type="image/png")}
+
+
+@dataclass
+class FrameEmbedParams:
+    """Options of ``embed_frames``: sequentially continuous ST-Isomap (seed 3.3.4).
+
+    Attributes
+    ----------
+    dofs : str
+    include_root : bool
+    n_neighbors, n_components, window, eps_tv, c_ctn, c_atn :
+        See ``derive.isomap.ContinuousSTIsomap``.
+    landmarks : str or int
+        ``auto`` or a number of MaxMin landmarks (above ``exact_max`` frames).
+    exact_max : int
+    store_distances : bool
+        Keep the (landmark) geodesic distances in the ``distances`` artifact (M x N floats).
+    """
+
+    dofs: str = "upper-body"
+    include_root: bool = False
+    n_neighbors: int = 5
+    n_components: int = 15
+    window: int = 5
+    eps_tv: int = 15
+    c_ctn: float = 10.0
+    c_atn: float = 1.0
+    landmarks: str | int = "auto"
+    exact_max: int = 3000
+    store_distances: bool = False
+
+
+@stage("embed_frames", inputs={"motions": "list[motion]"}, outputs={"embedding": "embedding", "distances": "array"},
+       params=FrameEmbedParams, version="1")
+def embed_frames(*, motions: list, params: FrameEmbedParams, ctx: StageContext) -> dict:
+    """Embed every frame of the dataset (one stream; clips are hard boundaries) with
+    sequentially continuous ST-Isomap and Landmark MDS."""
+    from pdbv.derive.isomap import ContinuousSTIsomap
+
+    parts, clip_col, frame_col = [], [], []
+    for member, motion in sorted(_by_member(ctx, "motions", motions).items()):
+        joints = preset_joints(motion.skeleton, params.dofs, motion.metadata)
+        view = feature_view(motion, joints=joints, include_root=params.include_root)
+        parts.append(view.values)
+        clip_col += [member] * len(view.values)
+        frame_col += list(range(len(view.values)))
+    X = np.vstack(parts)
+    clips = np.array(clip_col)
+    landmarks = params.landmarks if params.landmarks == "auto" else int(params.landmarks)
+    model = ContinuousSTIsomap(params.n_neighbors, params.n_components, params.window, params.eps_tv, params.c_ctn,
+                               params.c_atn, landmarks, params.exact_max).fit(X, clips)
+    Y = model.embedding_
+    cols = {"frame": frame_col, "clip": clip_col, **{f"y{k}": Y[:, k] for k in range(Y.shape[1])}}
+    meta = {"table": "frame_embedding", "method": "continuous-st-isomap", "frames": int(len(Y)),
+            "eigenvalues": [float(v) for v in model.eigenvalues_], "residual_variance": float(model.residual_variance_),
+            "graph_components": int(model.n_graph_components_), "ctn_pairs": int(len(model.ctn_pairs_)),
+            "landmarks": None if model.landmark_indices_ is None else int(len(model.landmark_indices_))}
+    arrays = {"eigenvalues": np.asarray(model.eigenvalues_), "ctn_pairs": model.ctn_pairs_}
+    if model.landmark_indices_ is not None:
+        arrays["landmarks"] = model.landmark_indices_
+    if params.store_distances:
+        arrays["geodesic" if model.dist_matrix_ is not None else "landmark_distances"] = (
+            model.dist_matrix_ if model.dist_matrix_ is not None else model.landmark_distances_)
+    return {"embedding": Output(pa.table(cols), meta), "distances": Output(arrays, {"method": "continuous-st-isomap"})}
+
+
+@stage("build_vocabulary",
+       inputs={"motions": "list[motion|synthesis]", "segments": "list[segments]", "embedding": "embedding",
+               "groups": "groups"},
+       outputs={"primitives": "vocabulary", "exemplars": "vocabulary", "transitions": "vocabulary",
+                "meta_levels": "vocabulary", "flowfields": "vocabulary", "report": "report"},
+       params=VocabularyParams, version="1")
+def build_vocabulary(*, motions: list, segments: list, embedding, groups, params: VocabularyParams,
+                     ctx: StageContext) -> dict:
+    """Eager evaluation and flowfields per primitive, meta-level behaviours, and the vocabulary tables."""
+    from pdbv.derive.report import vocabulary_report
+    from pdbv.derive.vocabulary import derive_vocabulary
+
+    emb_meta = ctx.input_metadata["embedding"]
+    emb_params = emb_meta.get("parameters", {})
+    length = int(emb_params.get("length", 100))
+    by_motion = _by_member(ctx, "motions", motions)
+    X, clips, starts, ends, dof_names, _ = segment_matrix(
+        by_motion, _by_member(ctx, "segments", segments), emb_params.get("dofs", "body"),
+        bool(emb_params.get("include_root", False)), length)
+    ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
+    Y = np.column_stack([embedding.column(c).to_numpy() for c in ycols])
+    level_cols = sorted((c for c in groups.column_names if c.startswith("level")), key=lambda c: int(c[5:]))
+    levels = [groups.column(c).to_numpy() for c in level_cols]
+    vocab = derive_vocabulary(X, Y, clips, starts, ends, levels, length, params)
+    seg_method = segments[0].column("method")[0].as_py() if segments and segments[0].num_rows else None
+    provenance = {"segmentation": seg_method, "embedding_method": emb_meta.get("method"),
+                  "n_neighbors": emb_params.get("n_neighbors"), "c_ctn": emb_params.get("c_ctn"),
+                  "c_atn": emb_params.get("c_atn"), "c_sap": ctx.input_metadata["groups"].get("parameters", {}).get("c_sap")}
+    prim = vocab.primitives
+    for key, value in provenance.items():
+        prim = prim.append_column(key, pa.array([value] * prim.num_rows))
+    base = by_motion[sorted(by_motion)[0]]
+    png = vocabulary_report(vocab, length, dof_names, base,
+                            f"{prim.num_rows} primitives, {len(levels) - 1} meta level(s) "
+                            f"({provenance['segmentation']}, {provenance['embedding_method']})")
+    shared = {"dof_names": dof_names, "length": length, "skeleton_clip": sorted(by_motion)[0], **provenance}
+    return {
+        "primitives": Output(prim, {"table": "primitives", "primitives": prim.num_rows, **shared}),
+        "exemplars": Output(vocab.exemplars, {"table": "exemplars"}),
+        "transitions": Output(vocab.transitions, {"table": "transitions"}),
+        "meta_levels": Output(vocab.meta_levels, {"table": "meta_levels", "levels": len(levels) - 1}),
+        # The flowfield model's own parameters go with its table: synthesis and classification
+        # rebuild the models from it with the k and support factor that built them.
+        "flowfields": Output(vocab.flowfields, {"table": "flowfields", "stride": params.store_stride,
+                                                "dof_names": dof_names, "k": params.k,
+                                                "support_factor": params.support_factor}),
+        "report": Output(png, {"primitives": prim.num_rows}, media_type="image/png"),
+    }
