@@ -270,3 +270,19 @@ def point_cloud_ply(points: np.ndarray) -> bytes:
             return f.read()
     finally:
         os.unlink(path)
+
+
+def capture_bounds(cameras: Sequence[Camera], capture_volume, extent: float) -> np.ndarray:
+    """The box (2, 3) to carve: the session's ``capture_volume`` when it has one, else a cube
+    of side ``extent`` metres around the point nearest every camera's optical axis (the
+    least-squares solution of sum (I - d d^T)(p - c) = 0)."""
+    if capture_volume is not None and len(capture_volume):
+        return np.asarray(capture_volume, dtype=np.float64)
+    a, b = np.zeros((3, 3)), np.zeros(3)
+    for cam in cameras:
+        d = cam.rig_from_camera[:3, 2]
+        proj = np.eye(3) - np.outer(d, d)
+        a += proj
+        b += proj @ cam.center
+    centre = np.linalg.lstsq(a, b, rcond=None)[0]
+    return np.stack([centre - extent / 2, centre + extent / 2])

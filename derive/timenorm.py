@@ -52,3 +52,53 @@ def time_normalize(values: np.ndarray, intervals: Sequence, length: int = 100,
         rows.append(sampled.reshape(-1))
     names = [f"{n}@{k}" for k in range(length) for n in (dof_names or [f"dof{i}" for i in range(d)])]
     return np.array(rows).reshape(len(rows), length * d), names
+
+
+def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool, length: int):
+    """Time-normalized segments of every clip, in clip order then time order.
+
+    Parameters
+    ----------
+    motions : {clip: Motion}
+    segments : {clip: table with ``start`` and ``end`` columns (frames)}
+    dofs : str
+        A DOF preset (``full``, ``body``, ``upper-body``) of :func:`pdbv.ingest.preset_joints`.
+    include_root : bool
+    length : int
+        Samples per segment.
+
+    Returns
+    -------
+    X : ndarray, shape (N_s, length * D)
+    clips : ndarray of str, shape (N_s,)
+    starts, ends : list of int
+    dof_names : list of str
+    views : {clip: FeatureView}
+    """
+    from pdbv.ingest import feature_view, preset_joints
+
+    from .segmentation import Interval
+
+    rows, clip_col, start_col, end_col, views = [], [], [], [], {}
+    dof_names = None
+    for member, table in sorted(segments.items()):
+        if member not in motions:
+            raise DeriveError(f"segments of {member!r} have no motion")
+        motion = motions[member]
+        joints = preset_joints(motion.skeleton, dofs, motion.metadata)
+        view = feature_view(motion, joints=joints, include_root=include_root)
+        if dof_names is not None and view.dof_names != dof_names:
+            raise DeriveError(f"clip {member!r} has DOF {view.dof_names[:3]}... unlike the other clips "
+                              f"({dof_names[:3]}...): derive needs one skeleton per dataset")
+        dof_names = view.dof_names
+        views[member] = view
+        ivs = [Interval(member, a, b) for a, b in zip(table.column("start").to_pylist(),
+                                                      table.column("end").to_pylist(), strict=True)]
+        matrix, _ = time_normalize(view.values, ivs, length, view.dof_names)
+        rows.append(matrix)
+        clip_col += [member] * len(ivs)
+        start_col += [iv.start for iv in ivs]
+        end_col += [iv.end for iv in ivs]
+    if not rows:
+        raise DeriveError("no segments to embed")
+    return np.vstack(rows), np.array(clip_col), start_col, end_col, dof_names, views

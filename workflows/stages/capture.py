@@ -56,35 +56,19 @@ class GridParams:
     extent: float = 2.0
 
 
-def _capture_bounds(calibration: dict, extent: float) -> np.ndarray:
-    from pdbv.ingest import Camera
-
-    if calibration.get("capture_volume"):
-        return np.asarray(calibration["capture_volume"], dtype=np.float64)
-    # The point nearest all optical axes: sum (I - d d^T) (p - c) = 0.
-    a, b = np.zeros((3, 3)), np.zeros(3)
-    for raw in calibration["cameras"]:
-        cam = Camera.from_dict(raw)
-        d = cam.rig_from_camera[:3, 2]
-        proj = np.eye(3) - np.outer(d, d)
-        a += proj
-        b += proj @ cam.center
-    centre = np.linalg.lstsq(a, b, rcond=None)[0]
-    return np.stack([centre - extent / 2, centre + extent / 2])
-
-
 @stage("carving_lookup_table", inputs={"calibration": "json"}, outputs={"table": "array"}, params=GridParams,
        version="1")
 def carving_lookup_table(*, calibration: dict, params: GridParams, ctx: StageContext) -> dict:
     """The voxel grid of the capture volume and every voxel centre's pixel in every camera.
 
     It depends only on (grid, calibration): the workflow's memo reuses it for every run."""
-    from pdbv.capture.carving import VoxelGrid, build_lookup_table
+    from pdbv.capture.carving import VoxelGrid, build_lookup_table, capture_bounds
     from pdbv.ingest import Camera
 
-    grid = VoxelGrid.from_bounds(_capture_bounds(calibration, params.extent), params.resolution,
-                                 params.voxel_size or None)
-    table = build_lookup_table(grid, [Camera.from_dict(c) for c in calibration["cameras"]])
+    cameras = [Camera.from_dict(c) for c in calibration["cameras"]]
+    bounds = capture_bounds(cameras, calibration.get("capture_volume"), params.extent)
+    grid = VoxelGrid.from_bounds(bounds, params.resolution, params.voxel_size or None)
+    table = build_lookup_table(grid, cameras)
     return {"table": Output(table.to_arrays(), {"digest": table.digest, "voxels": grid.n_voxels,
                                                 "shape": list(grid.shape), "voxel_size": grid.voxel_size,
                                                 "cameras": len(table.cameras)})}

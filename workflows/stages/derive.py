@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyarrow as pa
 
+from pdbv.derive.timenorm import segment_matrix
 from pdbv.derive.vocabulary import VocabularyParams
 from pdbv.ingest import (
     canonical_joint_positions,
@@ -160,41 +161,6 @@ class EmbedParams:
     landmarks: int | None = None
 
 
-
-
-def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool, length: int):
-    """Time-normalized segments of every clip, in clip order then time order.
-
-    Returns the (N_s, length * D) matrix, the clip of each segment, starts, ends, the DOF
-    names, and the feature views by clip.
-    """
-    from pdbv.derive.errors import DeriveError
-    from pdbv.derive.segmentation import Interval
-    from pdbv.derive.timenorm import time_normalize
-
-    rows, clip_col, start_col, end_col, views = [], [], [], [], {}
-    dof_names = None
-    for member, table in sorted(segments.items()):
-        if member not in motions:
-            raise DeriveError(f"segments of {member!r} have no motion")
-        motion = motions[member]
-        joints = preset_joints(motion.skeleton, dofs, motion.metadata)
-        view = feature_view(motion, joints=joints, include_root=include_root)
-        if dof_names is not None and view.dof_names != dof_names:
-            raise DeriveError(f"clip {member!r} has DOF {view.dof_names[:3]}... unlike the other clips "
-                              f"({dof_names[:3]}...): derive needs one skeleton per dataset")
-        dof_names = view.dof_names
-        views[member] = view
-        ivs = [Interval(member, a, b) for a, b in zip(table.column("start").to_pylist(),
-                                                      table.column("end").to_pylist(), strict=True)]
-        matrix, _ = time_normalize(view.values, ivs, length, view.dof_names)
-        rows.append(matrix)
-        clip_col += [member] * len(ivs)
-        start_col += [iv.start for iv in ivs]
-        end_col += [iv.end for iv in ivs]
-    if not rows:
-        raise DeriveError("no segments to embed")
-    return np.vstack(rows), np.array(clip_col), start_col, end_col, dof_names, views
 
 
 @stage("embed_segments", inputs={"motions": "list[motion|synthesis]", "segments": "list[segments]"},
