@@ -468,3 +468,63 @@ def trajectories_from_table(flowfields) -> dict[int, tuple[np.ndarray, np.ndarra
         kind_of = {int(traj[r]): kinds[r] for r in rows}
         out[int(p)] = (postures[order].reshape(len(ids), per, -1), np.array([kind_of[int(t)] for t in ids]))
     return out
+
+
+def _mean_trajectories(flowfields) -> dict:
+    return {p: traj.mean(axis=0) for p, (traj, _) in trajectories_from_table(flowfields).items()}
+
+
+def compare_vocabularies(flowfields, transitions, derived_flowfields, derived_transitions,
+                         match_distance: float | None) -> dict:
+    """The feedback property (seed 5.2.5): how far a vocabulary derived from motion the first
+    one synthesized resembles it.
+
+    Parameters
+    ----------
+    flowfields, transitions : pyarrow.Table
+        The original vocabulary's ``flowfields`` and ``transitions`` tables.
+    derived_flowfields, derived_transitions : pyarrow.Table
+        The derived vocabulary's.
+    match_distance : float or None
+        A derived primitive matches the original primitive whose mean trajectory is nearest
+        when closer than this (radians, RMS over samples and DOF); None: the original's
+        median nearest-neighbour distance between its own primitives.
+
+    Returns
+    -------
+    dict
+        Primitive counts, matched primitives, originals covered, the distance used, and how
+        many derived level-1 transitions map onto original ones.
+    """
+    orig = _mean_trajectories(flowfields)
+    new = _mean_trajectories(derived_flowfields)
+    steps = min(min(t.shape[0] for t in orig.values()), min(t.shape[0] for t in new.values()))
+
+    def resample(t):
+        idx = np.linspace(0, len(t) - 1, steps)
+        return np.stack([np.interp(idx, np.arange(len(t)), t[:, d]) for d in range(t.shape[1])], axis=1)
+
+    o_keys, n_keys = sorted(orig), sorted(new)
+    original = np.stack([resample(orig[k]) for k in o_keys])
+    derived = np.stack([resample(new[k]) for k in n_keys])
+    dist = np.sqrt(((derived[:, None] - original[None]) ** 2).mean(axis=(2, 3)))  # (derived, original) RMS
+    if match_distance is None:
+        own = np.sqrt(((original[:, None] - original[None]) ** 2).mean(axis=(2, 3)))
+        np.fill_diagonal(own, np.inf)
+        threshold = float(np.median(own.min(axis=1))) if len(original) > 1 else float("inf")
+    else:
+        threshold = float(match_distance)
+    nearest = dist.argmin(axis=1)
+    matched = dist.min(axis=1) <= threshold
+    mapping = {n_keys[i]: o_keys[nearest[i]] for i in range(len(n_keys)) if matched[i]}
+    orig_edges = {(r["from_primitive"], r["to_primitive"]) for r in transitions.to_pylist() if r["level"] == 1}
+    new_edges = [(r["from_primitive"], r["to_primitive"]) for r in derived_transitions.to_pylist() if r["level"] == 1]
+    mapped = [(mapping[a], mapping[b]) for a, b in new_edges if a in mapping and b in mapping]
+    kept = sum(1 for e in mapped if e in orig_edges)
+    return {
+        "original_primitives": len(o_keys), "derived_primitives": len(n_keys),
+        "matched_primitives": int(matched.sum()), "original_primitives_covered": len(set(mapping.values())),
+        "match_distance": threshold, "median_nearest_distance": float(np.median(dist.min(axis=1))),
+        "derived_transitions": len(new_edges), "mappable_transitions": len(mapped),
+        "transitions_in_original": kept,
+    }

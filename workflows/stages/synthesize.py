@@ -269,12 +269,6 @@ class CompareParams:
     match_distance: float | None = None
 
 
-def _mean_trajectories(flowfields) -> dict:
-    from pdbv.derive.vocabulary import trajectories_from_table
-
-    return {p: traj.mean(axis=0) for p, (traj, _) in trajectories_from_table(flowfields).items()}
-
-
 @stage("compare_vocabularies",
        inputs={"primitives": "list[vocabulary]", "transitions": "list[vocabulary]", "flowfields": "list[vocabulary]",
                "derived_primitives": "vocabulary", "derived_transitions": "vocabulary", "derived_flowfields": "vocabulary"},
@@ -283,37 +277,8 @@ def compare_vocabularies(*, primitives, transitions, flowfields, derived_primiti
                          derived_flowfields, params: CompareParams, ctx: StageContext) -> dict:
     """The feedback property: does a vocabulary derived from synthesized motion resemble the
     original? Numbers of primitives, matched primitives (mean trajectories), transitions kept."""
-    orig = _mean_trajectories(_only(flowfields, "flowfields"))
-    new = _mean_trajectories(derived_flowfields)
-    steps = min(min(t.shape[0] for t in orig.values()), min(t.shape[0] for t in new.values()))
+    from pdbv.derive.vocabulary import compare_vocabularies as compare
 
-    def resample(t):
-        idx = np.linspace(0, len(t) - 1, steps)
-        return np.stack([np.interp(idx, np.arange(len(t)), t[:, d]) for d in range(t.shape[1])], axis=1)
-
-    o_keys, n_keys = sorted(orig), sorted(new)
-    original = np.stack([resample(orig[k]) for k in o_keys])
-    derived = np.stack([resample(new[k]) for k in n_keys])
-    dist = np.sqrt(((derived[:, None] - original[None]) ** 2).mean(axis=(2, 3)))  # (derived, original) RMS
-    if params.match_distance is None:
-        own = np.sqrt(((original[:, None] - original[None]) ** 2).mean(axis=(2, 3)))
-        np.fill_diagonal(own, np.inf)
-        threshold = float(np.median(own.min(axis=1))) if len(original) > 1 else float("inf")
-    else:
-        threshold = float(params.match_distance)
-    nearest = dist.argmin(axis=1)
-    matched = dist.min(axis=1) <= threshold
-    mapping = {n_keys[i]: o_keys[nearest[i]] for i in range(len(n_keys)) if matched[i]}
-    orig_edges = {(r["from_primitive"], r["to_primitive"]) for r in _only(transitions, "transitions").to_pylist()
-                  if r["level"] == 1}
-    new_edges = [(r["from_primitive"], r["to_primitive"]) for r in derived_transitions.to_pylist() if r["level"] == 1]
-    mapped = [(mapping[a], mapping[b]) for a, b in new_edges if a in mapping and b in mapping]
-    kept = sum(1 for e in mapped if e in orig_edges)
-    row = {
-        "original_primitives": len(o_keys), "derived_primitives": len(n_keys),
-        "matched_primitives": int(matched.sum()), "original_primitives_covered": len(set(mapping.values())),
-        "match_distance": threshold, "median_nearest_distance": float(np.median(dist.min(axis=1))),
-        "derived_transitions": len(new_edges), "mappable_transitions": len(mapped),
-        "transitions_in_original": kept,
-    }
+    row = compare(_only(flowfields, "flowfields"), _only(transitions, "transitions"), derived_flowfields,
+                  derived_transitions, params.match_distance)
     return {"comparison": Output(pa.Table.from_pylist([row]), {"table": "feedback", **row})}
