@@ -138,3 +138,46 @@ def vocabulary_report(vocabulary, length: int, dof_names: Sequence[str], base_mo
     fig.suptitle(title, fontsize=12)
     del length
     return _png(plt, fig)
+
+
+def feature_report_png(views, lowpass_hz: float) -> bytes:
+    """A PNG of each clip's z-function over time (where it pauses, with the seed's 2 x mean
+    threshold) and its hands' paths seen from the front.
+
+    Parameters
+    ----------
+    views : sequence of (clip name, FeatureView)
+    lowpass_hz : float
+        The z-function's low-pass cut-off, Hz.
+    """
+    from .zfunction import z_function
+
+    plt = pyplot()
+    views = list(views)
+    fig, axes = plt.subplots(len(views), 2, figsize=(12, 2.2 * len(views) + 0.6), squeeze=False,
+                             gridspec_kw={"width_ratios": [3, 1]})
+    for row, (clip, view) in enumerate(views):
+        z = z_function(view.values, view.frame_rate, lowpass_hz)
+        t = np.arange(len(z)) / view.frame_rate
+        ax = axes[row, 0]
+        ax.plot(t, z, lw=1.0, color="tab:blue")
+        ax.axhline(2 * z.mean(), color="tab:red", lw=0.8, ls="--", label="2 x mean (seed threshold)")
+        ax.set_title(f"{clip}: z-function, {len(view.dof_names)} DOF, {view.frame_rate:g} fps", fontsize=9, loc="left")
+        ax.set_ylabel("rad²/s²", fontsize=8)
+        ax.tick_params(labelsize=7)
+        if row == len(views) - 1:
+            ax.set_xlabel("time (s)", fontsize=8)
+        if row == 0:
+            ax.legend(fontsize=7, loc="upper right")
+        ax2 = axes[row, 1]
+        for e, name in enumerate(view.end_effector_names):
+            if name.endswith("wrist"):
+                ax2.plot(view.end_effectors[:, e, 0], view.end_effectors[:, e, 1], lw=0.8, label=name)
+        ax2.set_aspect("equal", adjustable="datalim")
+        ax2.set_title("hand paths, front view (x, y; m)", fontsize=8)
+        if row == 0:
+            ax2.legend(fontsize=6, loc="best")
+        ax2.tick_params(labelsize=6)
+    fig.suptitle(f"{len(views)} motions: joint-angle speed (z-function) and hand paths", fontsize=11)
+    fig.tight_layout()
+    return png_bytes(fig)
