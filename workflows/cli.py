@@ -155,24 +155,33 @@ def _print_result(result, title: str) -> None:
                   soft_wrap=True)
 
 
-def _run(ctx: Context, name: str, dataset: str, overrides, scheduler, workers, dry_run, keep_going,
-         worker_timeout: float):
+def _execute(ctx: Context, wf, dataset: str, *, run_parameters: dict, client=None, scheduler=None, workers=None,
+             keep_going: bool = False, worker_timeout: float = WORKER_TIMEOUT_S, dry_run: bool = False):
+    """The one way the CLI runs a workflow: a Runner on the catalog, with a progress bar, on
+    ``client`` (the demo's shared cluster), an existing ``scheduler``, or a local cluster."""
     from .progress import RunProgress
     from .runner import Runner
-    from .spec import load_workflow
 
-    wf = load_workflow(name, overrides)
-    cat = ctx.open(create=True)
-    runner = Runner(cat, wf, dataset, scheduler=scheduler, workers=workers, keep_going=keep_going,
-                    worker_timeout=worker_timeout)
+    runner = Runner(ctx.open(create=True), wf, dataset, client=client, scheduler=scheduler, workers=workers,
+                    keep_going=keep_going, worker_timeout=worker_timeout)
     try:
         if dry_run:
             return runner.dry_run()
         with RunProgress(len(runner.slots), f"{wf.name} on {dataset}") as progress:
             runner.progress = progress
-            return runner.run({"overrides": list(overrides), "workflow_file": wf.path})
+            return runner.run(run_parameters)
     finally:
         runner.close()
+
+
+def _run(ctx: Context, name: str, dataset: str, overrides, scheduler, workers, dry_run, keep_going,
+         worker_timeout: float):
+    from .spec import load_workflow
+
+    wf = load_workflow(name, overrides)
+    return _execute(ctx, wf, dataset, scheduler=scheduler, workers=workers, keep_going=keep_going,
+                    worker_timeout=worker_timeout, dry_run=dry_run,
+                    run_parameters={"overrides": list(overrides), "workflow_file": wf.path})
 
 
 @main.command("run")
@@ -897,18 +906,10 @@ def _run_one_stage(ctx: Context, doc: dict, dataset: str, scheduler, workers, ti
 
 
 def _run_doc(ctx: Context, doc: dict, dataset: str, scheduler, workers):
-    from .progress import RunProgress
-    from .runner import Runner
     from .spec import parse_workflow
 
-    wf = parse_workflow(doc, f"<pdbv {doc['name']}>")
-    runner = Runner(ctx.open(), wf, dataset, scheduler=scheduler, workers=workers)
-    try:
-        with RunProgress(len(runner.slots), f"{wf.name} on {dataset}") as progress:
-            runner.progress = progress
-            return runner.run({"workflow": doc})
-    finally:
-        runner.close()
+    return _execute(ctx, parse_workflow(doc, f"<pdbv {doc['name']}>"), dataset, scheduler=scheduler, workers=workers,
+                    run_parameters={"workflow": doc})
 
 
 @main.command("synthesize")
@@ -1347,14 +1348,14 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
 
 def _demo_client(scheduler: str | None, workers: int | None):
     """One dask client for the whole demo (a cluster started once, not per run)."""
-    from distributed import Client, LocalCluster
+    from distributed import Client
+
+    from .runner import local_client
 
     if scheduler:
         return Client(scheduler, timeout="20s")
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.CRITICAL)
-    client = Client(cluster)
-    client._pdbv_cluster = cluster
+    client = local_client(workers)
+    client._pdbv_cluster = client.cluster
     return client
 
 
@@ -1375,15 +1376,11 @@ def _demo_capture(ctx: Context, cat, files, client) -> None:
 
 
 def _run_on(ctx: Context, workflow, dataset: str, client, overrides=()):
-    from .progress import RunProgress
-    from .runner import Runner
     from .spec import load_workflow
 
     wf = load_workflow(workflow, overrides) if isinstance(workflow, str) else workflow
-    runner = Runner(ctx.open(create=True), wf, dataset, client=client)
-    with RunProgress(len(runner.slots), f"{wf.name} on {dataset}") as progress:
-        runner.progress = progress
-        return runner.run({"workflow_file": wf.path, "overrides": list(overrides)})
+    return _execute(ctx, wf, dataset, client=client,
+                    run_parameters={"workflow_file": wf.path, "overrides": list(overrides)})
 
 
 if __name__ == "__main__":

@@ -202,6 +202,18 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
 
 # -- on the driver -------------------------------------------------------------------------
 
+def local_client(workers: int | None = None):
+    """A dask client on a new LocalCluster of ``workers`` single-threaded processes (default:
+    one per core); ``client.cluster`` is the cluster to close after the client."""
+    from distributed import Client, LocalCluster
+
+    n = workers or os.cpu_count() or 1
+    log.info("starting a local dask cluster: %d worker process(es)", n)
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                           silence_logs=logging.CRITICAL)
+    return Client(cluster)
+
+
 def _external(source: str) -> bool:
     return source == "files" or source.startswith("dataset:")
 
@@ -425,7 +437,7 @@ class Runner:
     def _ensure_client(self):
         if self.client is not None:
             return self.client
-        from distributed import Client, LocalCluster
+        from distributed import Client
 
         if self.scheduler:
             log.info("connecting to dask scheduler %s", self.scheduler)
@@ -442,11 +454,8 @@ class Runner:
                         f"{self.worker_timeout:.0f} s (start some with `dask worker {self.scheduler}`, "
                         "or wait longer with --worker-timeout)") from None
         else:
-            n = self.workers or os.cpu_count() or 1
-            log.info("starting a local dask cluster: %d worker process(es)", n)
-            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                         dashboard_address=":0", silence_logs=logging.CRITICAL)
-            self.client = Client(self._cluster)
+            self.client = local_client(self.workers)
+            self._cluster = self.client.cluster
         self._own_client = True
         return self.client
 
