@@ -149,12 +149,10 @@ def _decode_hierarchy(data: bytes, source: str) -> str:
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        bad = data[exc.start:exc.start + 1]
         controls = sum(b < 9 or 13 < b < 32 for b in data[:4096])
         if controls:
             raise NotTextError("binary data: not a BVH text file", source=source, offset=exc.start) from None
         # Old exporters write Latin-1 joint names; that is text, not garbage.
-        del bad
         return data.decode("latin-1")
 
 
@@ -313,7 +311,6 @@ def _parse_hierarchy(text: str, source: str) -> tuple[list[BvhJoint], list]:
 
 def _frames_header(lines: list[str], first_lineno: int, source: str) -> tuple[int, str, int]:
     """Parse the 'Frames:' and 'Frame Time:' lines; return (frames, frame_time_text, lines used)."""
-    used = 0
     frames = frame_time = None
     idx = 0
     while idx < len(lines) and (frames is None or frame_time is None):
@@ -558,7 +555,6 @@ def format_bvh(bvh: BvhFile, precision: int | None = 6) -> bytes:
         children.setdefault(j.parent, []).append(("joint", idx))
     for parent, offset in bvh.end_sites:
         children.setdefault(parent, []).append(("end", offset))
-    off_fmt = precision if precision is not None else None
 
     # An explicit stack, not recursion: skeletons thousands of joints deep parse, so they
     # must write too. Entries: (action, joint index or end-site offset, depth).
@@ -572,13 +568,13 @@ def format_bvh(bvh: BvhFile, precision: int | None = 6) -> bytes:
             elif action == "end":
                 out.append(f"{pad}End Site")
                 out.append(pad + "{")
-                out.append(f"{pad}\tOFFSET " + " ".join(_format_number(v, off_fmt) for v in item))
+                out.append(f"{pad}\tOFFSET " + " ".join(_format_number(v, precision) for v in item))
                 out.append(pad + "}")
             else:
                 j = bvh.joints[item]
                 out.append(f"{pad}{'ROOT' if j.parent < 0 else 'JOINT'} {j.name}")
                 out.append(pad + "{")
-                out.append(f"{pad}\tOFFSET " + " ".join(_format_number(v, off_fmt) for v in j.offset))
+                out.append(f"{pad}\tOFFSET " + " ".join(_format_number(v, precision) for v in j.offset))
                 out.append(f"{pad}\tCHANNELS {len(j.channels)}" + "".join(f" {c}" for c in j.channels))
                 stack.append(("close", item, depth))
                 stack.extend((("open" if kind == "joint" else "end"), child, depth + 1)
