@@ -301,10 +301,25 @@ def _atn_pairs(clips: np.ndarray) -> np.ndarray:
     return np.stack([i, i + 1], axis=1)
 
 
-class _EmbeddingMixin:
+COMPONENT_MODES = ("link", "separate")
+
+
+class _ParamsMixin:
+    """scikit-learn's ``get_params``: the constructor's arguments as they were set."""
+
+    def get_params(self, deep: bool = False) -> dict:
+        import inspect
+
+        names = [p for p in inspect.signature(type(self).__init__).parameters if p != "self"]
+        return {name: getattr(self, name) for name in names}
+
+
+class _EmbeddingMixin(_ParamsMixin):
     """Shortest paths and (landmark) MDS over a built graph; shared by the estimators."""
 
     def _embed(self, graph: csr_matrix, X: np.ndarray | None, D: np.ndarray | None) -> np.ndarray:
+        if self.components not in COMPONENT_MODES:
+            raise DeriveError(f"components must be one of {', '.join(COMPONENT_MODES)}, got {self.components!r}")
         n = graph.shape[0]
         n_comp, labels = connected_components(graph, directed=False)
         self.n_graph_components_ = int(n_comp)
@@ -635,8 +650,11 @@ def nontrivial_neighbors(cand: np.ndarray, cand_d: np.ndarray, clips: np.ndarray
     return np.array(keys, dtype=np.int64), np.array([pairs[p] for p in keys])
 
 
-class PCAEmbedding:
+class PCAEmbedding(_ParamsMixin):
     """PCA (the linear baseline, seed 5.2.2.1): centred data projected on the top principal axes.
+
+    It exposes what the Isomap estimators expose, where it has a meaning for a linear map: no
+    neighbourhood graph (one component, nothing linked), no geodesic or landmark distances.
 
     Attributes
     ----------
@@ -645,6 +663,12 @@ class PCAEmbedding:
     explained_variance_ : ndarray (n_components,)
     eigenvalues_ : ndarray (n_components,)
         The same as explained_variance_, for uniformity with the Isomaps.
+    residual_variance_ : float
+        ``1 - r^2`` between input and embedding distances (the Isomaps' measure, with
+        Euclidean in place of geodesic distances).
+    n_graph_components_ : int
+        1; ``graph_component_labels_`` all 0, ``linked_edges_`` empty.
+    dist_matrix_, landmark_indices_, landmark_distances_ : None
     """
 
     def __init__(self, n_components: int = 15):
@@ -669,6 +693,12 @@ class PCAEmbedding:
             Y = np.hstack([Y, np.zeros((len(X), self.n_components - k))])
         self.embedding_ = Y
         self.n_graph_components_ = 1
+        self.graph_component_labels_ = np.zeros(len(X), dtype=np.int64)
+        self.linked_edges_ = []
+        self.dist_matrix_ = self.landmark_indices_ = self.landmark_distances_ = None
+        sub = np.arange(len(X)) if len(X) <= 1000 else np.sort(np.random.default_rng(0).choice(len(X), 1000,
+                                                                                              replace=False))
+        self.residual_variance_ = residual_variance(pairwise_distances(X[sub]), Y[sub])
         return self
 
     def fit_transform(self, X, clips=None) -> np.ndarray:

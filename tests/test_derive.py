@@ -305,3 +305,18 @@ def test_clip_shorter_than_a_window_is_clamped_not_an_error():
     assert np.isfinite(model.embedding_).all()
     W = temporal_windows(X, clips, 5)
     assert np.array_equal(W[100].reshape(11, 4)[0], X[100]) and np.array_equal(W[102].reshape(11, 4)[-1], X[102])
+
+
+def test_estimators_share_an_interface_and_validate_components():
+    from pdbv.derive.isomap import PCAEmbedding, SpatialIsomap
+
+    X, clips, _ = abc_segments(0, n_cycles=4, n_clips=2, amplitude=(0.5, 2.0))
+    for model in (PCAEmbedding(n_components=3), SpatialIsomap(n_neighbors=4, n_components=3),
+                  SegmentedSTIsomap(n_neighbors=3, n_components=3)):
+        model.fit(X, clips)
+        assert model.embedding_.shape == (len(X), 3)
+        assert 0.0 <= model.residual_variance_ < 0.5
+        assert model.n_graph_components_ == len(set(model.graph_component_labels_.tolist()))
+        assert model.get_params()["n_components"] == 3
+    with pytest.raises(DeriveError, match="components must be one of link, separate"):
+        SegmentedSTIsomap(n_neighbors=3, components="joined").fit(X, clips)
