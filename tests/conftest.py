@@ -45,13 +45,35 @@ def dask_client():
     cluster.close()
 
 
+SHARED_SCHEDULER: list = []  # the session cluster's address, once it runs
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _shared_scheduler(dask_client):
+    """CLI tests run their `pdbv` subprocesses on the session's cluster (--scheduler) instead
+    of starting a LocalCluster in each; the README tour still starts its own, as users do."""
+    SHARED_SCHEDULER.append(dask_client.scheduler.address)
+    yield
+    SHARED_SCHEDULER.clear()
+
+
+def on_shared_cluster(args) -> list[str]:
+    """``args`` with ``--workers N`` replaced by ``--scheduler`` of the session cluster."""
+    args = [str(a) for a in args]
+    if SHARED_SCHEDULER and "--workers" in args:
+        k = args.index("--workers")
+        args[k:k + 2] = ["--scheduler", SHARED_SCHEDULER[0]]
+    return args
+
+
 def run_pdbv(*args, catalog, check=True, timeout=300, with_stderr=False):
     """Run the installed ``pdbv`` command as a user would, against catalog ``catalog``; its
     standard output (and error, with ``with_stderr``)."""
     import subprocess
 
     pdbv = str(Path(sys.executable).parent / "pdbv")
-    proc = subprocess.run([pdbv, *map(str, args)], capture_output=True, text=True, timeout=timeout,
+    args = on_shared_cluster(args)
+    proc = subprocess.run([pdbv, *args], capture_output=True, text=True, timeout=timeout,
                           env=dict(os.environ, PDBV_CATALOG=str(catalog)), stdin=subprocess.DEVNULL)
     if check:
         assert proc.returncode == 0, f"pdbv {' '.join(map(str, args))}: {proc.stdout}{proc.stderr}"

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from conftest import SHARED_DATA, needs_shared_data
+from conftest import SHARED_DATA, needs_shared_data, on_shared_cluster
 
 from pdbv.ingest import read_bvh
 from pdbv.ingest.samples import sample_paths
@@ -20,6 +20,7 @@ PDBV = str(Path(sys.executable).parent / "pdbv")
 
 
 def pdbv(*args, cwd, check=True, env=None):
+    args = on_shared_cluster(args)
     proc = subprocess.run([PDBV, *args], cwd=cwd, capture_output=True, text=True, timeout=300,
                           env=dict(os.environ, **(env or {})), stdin=subprocess.DEVNULL)
     if check and proc.returncode != 0:

@@ -312,8 +312,10 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
     out = run("classify", "v", "131_02.motion", "--workers", "1")
     assert "controller: [" in out and "end-effector error over them" in out and "predicted " in out
     assert "activity: n/a" in out and "won " in out  # the takes carry no labels
-    short = subprocess.run([str(Path(sys.executable).parent / "pdbv"), "synthesize", "v", "--frames", "20000",
-                            "--max-jump", "0", "--workers", "1"], capture_output=True, text=True, timeout=300,
+    from conftest import on_shared_cluster
+
+    short = subprocess.run([str(Path(sys.executable).parent / "pdbv"), *on_shared_cluster(
+                            ["synthesize", "v", "--frames", "20000", "--max-jump", "0", "--workers", "1"])], capture_output=True, text=True, timeout=300,
                            env=dict(os.environ, PDBV_CATALOG=str(tmp_path / "cat")), stdin=subprocess.DEVNULL)
     assert short.returncode == 3 and "stopped short" in short.stderr and "rad/s^3" in short.stdout
     run("export", "bvh", "v/synthesis-forward-3000f-seed0-restart.motion", "-o", str(tmp_path / "s.bvh"))
