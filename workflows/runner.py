@@ -509,6 +509,15 @@ class Runner:
                 if item.pending is not None and item.pending.key in by_key:
                     item.artifact = by_key[item.pending.key]
 
+    def _fail(self, run_id: int, slot: Slot, exc: BaseException, result: RunResult) -> None:
+        """Mark a task failed with its error (and traceback), and record it in the run."""
+        slot.status = "failed"
+        slot.error = _excerpt(f"{type(exc).__name__}: {exc}")
+        slot.traceback = "".join(traceback.format_exception(exc))
+        self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key, status="failed",
+                                          error=slot.error, ended=utcnow(), parameters=self._params(slot)))
+        self.progress("failed", slot, result)
+
     def dry_run(self) -> RunResult:
         """Resolve what can be resolved without running anything."""
         for sname in self.wf.order:
@@ -581,26 +590,15 @@ class Runner:
                 try:
                     outcome = fut.result()
                 except Exception as exc:  # the stage's own error, re-raised from the worker
-                    slot.status = "failed"
-                    slot.error = _excerpt(f"{type(exc).__name__}: {exc}")
-                    slot.traceback = "".join(traceback.format_exception(exc))
+                    self._fail(run_id, slot, exc, result)
                     failures.append(slot)
-                    self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
-                                                      status="failed", error=slot.error, ended=utcnow(),
-                                                      parameters=self._params(slot)))
-                    self.progress("failed", slot, result)
                     continue
                 try:
                     self._commit(run_id, slot, outcome)
                 except CatalogError as exc:  # e.g. metadata that is not JSON: this task fails, not the run
                     self.cat.discard_unreferenced(d["digest"] for d in outcome["outputs"].values())
-                    slot.status = "failed"
-                    slot.error = _excerpt(f"{type(exc).__name__}: {exc}")
+                    self._fail(run_id, slot, exc, result)
                     failures.append(slot)
-                    self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
-                                                      status="failed", error=slot.error, ended=utcnow(),
-                                                      parameters=self._params(slot)))
-                    self.progress("failed", slot, result)
                     continue
                 slot.status = "done"
                 slot.seconds = outcome["seconds"]

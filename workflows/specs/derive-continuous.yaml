@@ -11,5 +11,4 @@ stages:
       dofs: upper-body
       window: 5
       eps_tv: 15
-      n_neighbors: 5
       landmarks: auto

@@ -31,9 +31,6 @@ stages:
       method: st-isomap
       dofs: body
       length: 100
-      n_neighbors: 5
-      c_ctn: 10.0
-      c_atn: 1.0
       n_components: 15
   groups:
     stage: group_segments
@@ -41,6 +38,10 @@ stages:
       embedding: embedding.embedding
       distances: embedding.distances
     params:
+      # Coarser than the seed's 0.01 (the library default): on the three bundled 131_0x takes
+      # 0.01 makes each of the 38 segments its own primitive (measured 2026-12-15), 0.05 gives
+      # 10 primitives, the largest of 29 exemplars. Chosen on those takes, not held out: issue #17 replaces it
+      # with a value chosen by leave-one-style-out.
       c_sap: 0.05
       meta_levels: 3
   vocabulary:
