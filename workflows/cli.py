@@ -1383,5 +1383,27 @@ def _run_on(ctx: Context, workflow, dataset: str, client, overrides=()):
                     run_parameters={"workflow_file": wf.path, "overrides": list(overrides)})
 
 
+def entry() -> None:
+    """The `pdbv` console script: ``main``, then an exit that skips interpreter teardown.
+
+    A command that had finished and printed its output still died with SIGABRT
+    ("terminate called without an active exception") in about one of a few hundred runs:
+    a native thread pool (pyarrow's) torn down during interpreter shutdown. Everything a
+    command writes is committed or closed before it returns, so nothing needs that teardown.
+    """
+    try:
+        main(standalone_mode=True)
+        code = 0
+    except SystemExit as exc:
+        if exc.code is None or isinstance(exc.code, int):
+            code = exc.code or 0
+        else:
+            print(exc.code, file=sys.stderr)
+            code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    main()
+    entry()
