@@ -475,7 +475,7 @@ def _mean_trajectories(flowfields) -> dict:
 
 
 def compare_vocabularies(flowfields, transitions, derived_flowfields, derived_transitions,
-                         match_distance: float | None) -> dict:
+                         match_distance: float | None = None) -> dict:
     """The feedback property (seed 5.2.5): how far a vocabulary derived from motion the first
     one synthesized resembles it.
 

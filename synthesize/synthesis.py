@@ -101,7 +101,7 @@ def _successor(rng, flowfields, transitions, current: int, posture: np.ndarray, 
 
 
 def concatenation_synthesis(trajectories: Mapping[int, np.ndarray], initial: Mapping[int, float],
-                            transitions: np.ndarray, n_frames: int, validity: float, seed: int = 0
+                            transitions: np.ndarray, n_frames: int, validity: float = 0.5, seed: int = 0
                             ) -> SynthesisResult:
     """Concatenate eagerly evaluated trajectories (seed 6.1).
 
@@ -159,7 +159,7 @@ def concatenation_synthesis(trajectories: Mapping[int, np.ndarray], initial: Map
 
 def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[int, float], transitions: np.ndarray,
                             n_frames: int, seed: int = 0, end_progress: float = 0.95, max_steps_per_primitive: int = 2000,
-                            speed: str = "local", max_jump: float = 0.0, restart: bool = False) -> SynthesisResult:
+                            speed: str = "local", max_jump: float = 0.5, restart: bool = False) -> SynthesisResult:
     """Drive the flowfields frame by frame (seed 6.1, 5.2.4).
 
     Parameters
@@ -180,7 +180,8 @@ def forward_model_synthesis(flowfields: Mapping[int, object], initial: Mapping[i
     max_jump : float
         At a switch, a successor whose flowfield does not cover the posture may still be
         entered if one of its trajectory starts lies within ``max_jump`` (joint-angle units):
-        synthesis jumps there, and the jump is recorded (it shows in the jerk). 0: never.
+        synthesis jumps there, and the jump is recorded (it shows in the jerk). 0: never
+        (the seed's rule: a dead end instead).
     restart : bool
         At a dead end, begin a new performance (a primitive by initial probabilities, one
         of its starts) instead of stopping, as a new take would; each restart is recorded

@@ -195,6 +195,56 @@ def _code_hash(func: Callable) -> str:
     return digest.hexdigest()[:12]
 
 
+def library_default(owner: Any, name: str) -> Any:
+    """A stage parameter field whose default is the library's own: ``owner``'s dataclass
+    field ``name``, or the keyword ``name`` of ``owner``'s signature (a class's constructor
+    or a function). The link is kept in the field's metadata (``library``), so the defaults
+    have one home and a test checks every stage against it."""
+    value = _library_value(owner, name)
+    metadata = {"library": (owner, name)}
+    if isinstance(value, (list, dict, set)):
+        return field(default_factory=lambda: type(value)(value), metadata=metadata)
+    return field(default=value, metadata=metadata)
+
+
+def _library_value(owner: Any, name: str) -> Any:
+    if dataclasses.is_dataclass(owner):
+        for f in dataclasses.fields(owner):
+            if f.name == name:
+                if f.default is not dataclasses.MISSING:
+                    return f.default
+                if f.default_factory is not dataclasses.MISSING:
+                    return f.default_factory()
+                break
+        raise TypeError(f"{owner.__qualname__} has no field {name!r} with a default")
+    parameter = inspect.signature(owner).parameters.get(name)
+    if parameter is None or parameter.default is inspect.Parameter.empty:
+        raise TypeError(f"{owner.__qualname__} has no keyword {name!r} with a default")
+    return parameter.default
+
+
+def library_defaults(params: Any) -> dict[str, Any]:
+    """``{field: library default}`` for the fields of stage parameter dataclass ``params``
+    declared with :func:`library_default` (read from the library now)."""
+    out = {}
+    for f in dataclasses.fields(params):
+        link = f.metadata.get("library")
+        if link is not None:
+            out[f.name] = _library_value(*link)
+    return out
+
+
+def library_kwargs(params: Any, owner: Any) -> dict[str, Any]:
+    """The values of ``params`` (a stage parameter instance) whose fields come from
+    ``owner``, by the owner's own names: what the stage passes to that library call."""
+    out = {}
+    for f in dataclasses.fields(params):
+        link = f.metadata.get("library")
+        if link is not None and link[0] is owner:
+            out[link[1]] = getattr(params, f.name)
+    return out
+
+
 STAGES: dict[str, StageDef] = {}
 
 

@@ -131,8 +131,16 @@ def _stage_lines(text: str) -> dict[str, int]:
     return lines
 
 
-def load_workflow(name_or_path: str | os.PathLike, overrides: Sequence[str] = ()) -> Workflow:
-    """Read, apply ``--set stage.param=value`` overrides, and validate a workflow."""
+def load_workflow(name_or_path: str | os.PathLike, overrides: Sequence[str] = (), *,
+                  params: Mapping[str, Mapping[str, Any]] | None = None,
+                  inputs: Mapping[str, Mapping[str, str]] | None = None,
+                  rename: Mapping[str, str] | None = None) -> Workflow:
+    """Read, apply ``--set stage.param=value`` overrides, and validate a workflow.
+
+    ``params`` and ``inputs`` set parameters and input sources of stages by their names in
+    the file (plain values, as a program gives them); ``rename`` renames stages (so their
+    artifacts), as the CLI names one-stage runs after what made them. See :func:`parse_workflow`.
+    """
     path = find_workflow(name_or_path)
     if path.stat().st_size > MAX_DOCUMENT_BYTES:
         raise WorkflowError(f"{path}: {path.stat().st_size:,} bytes is over the {MAX_DOCUMENT_BYTES:,} a workflow "
@@ -143,7 +151,41 @@ def load_workflow(name_or_path: str | os.PathLike, overrides: Sequence[str] = ()
         raise WorkflowError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     doc = load_toml(text, str(path)) if path.suffix == ".toml" else load_yaml(text, str(path))
     lines = _stage_lines(text) if path.suffix != ".toml" else {}
-    return parse_workflow(doc, str(path), lines, overrides)
+    return parse_workflow(doc, str(path), lines, overrides, params=params, inputs=inputs, rename=rename)
+
+
+def _edited(doc: Any, path: str, lines: dict[str, int], params: Mapping, inputs: Mapping, rename: Mapping):
+    """``doc`` with stage parameters and inputs set and stages renamed (a copy)."""
+    if not isinstance(doc, dict) or not isinstance(doc.get("stages"), dict):
+        return doc, lines
+    stages = {name: dict(raw) if isinstance(raw, dict) else raw for name, raw in doc["stages"].items()}
+    for what, edits in (("params", params), ("inputs", inputs), ("rename", rename)):
+        for sname in edits:
+            if sname not in stages:
+                raise WorkflowError(f"{path}: no stage {sname!r} to edit ({what}; stages: {', '.join(stages)})")
+    for sname, values in params.items():
+        stages[sname]["params"] = {**(stages[sname].get("params") or {}), **values}
+    for sname, values in inputs.items():
+        stages[sname]["inputs"] = {**(stages[sname].get("inputs") or {}), **values}
+    renamed = {}
+    for sname, raw in stages.items():
+        new = rename.get(sname, sname)
+        if new in renamed:
+            raise WorkflowError(f"{path}: renaming stage {sname!r} to {new!r}: that name is taken")
+        renamed[new] = raw
+        if sname in lines:
+            lines[new] = lines.pop(sname)
+    for raw in renamed.values():
+        if isinstance(raw, dict) and isinstance(raw.get("inputs"), dict):
+            raw["inputs"] = {k: _renamed_source(v, rename) for k, v in raw["inputs"].items()}
+    return {**doc, "stages": renamed}, lines
+
+
+def _renamed_source(source: Any, rename: Mapping[str, str]) -> Any:
+    if not isinstance(source, str) or _is_external(source):
+        return source
+    up, dot, output = source.partition(".")
+    return rename.get(up, up) + dot + output
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
@@ -162,9 +204,14 @@ def parse_override(text: str) -> tuple[str, str, Any]:
 
 
 def parse_workflow(doc: Any, path: str, lines: Mapping[str, int] | None = None,
-                   overrides: Sequence[str] = ()) -> Workflow:
-    """Validate a workflow document (already parsed from YAML/TOML)."""
-    lines = lines or {}
+                   overrides: Sequence[str] = (), *, params: Mapping[str, Mapping[str, Any]] | None = None,
+                   inputs: Mapping[str, Mapping[str, str]] | None = None,
+                   rename: Mapping[str, str] | None = None) -> Workflow:
+    """Validate a workflow document (already parsed from YAML/TOML), with the edits of
+    :func:`load_workflow` applied first (they are validated like the file's own text)."""
+    lines = dict(lines or {})
+    if params or inputs or rename:
+        doc, lines = _edited(doc, path, lines, params or {}, inputs or {}, rename or {})
     if not isinstance(doc, dict):
         raise WorkflowError(f"{path}: a workflow file is a mapping with 'name' and 'stages'")
     unknown_top = sorted(set(doc) - {"name", "description", "stages"})

@@ -11,8 +11,6 @@ stages:
     for_each: calibration
     inputs:
       calibration: dataset:json?name=*.calibration
-    params:
-      resolution: 128
   silhouettes:
     stage: extract_silhouettes
     for_each: [calibration, session]

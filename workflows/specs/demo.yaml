@@ -8,19 +8,12 @@ stages:
     for_each: motion
     inputs:
       motion: dataset:motion
-    params:
-      dofs: body
-      include_root: false
     retries: 1
   summary:
     stage: motion_summary
     inputs:
       features: features
-    params:
-      lowpass_hz: 3.0
   report:
     stage: feature_report
     inputs:
       features: features
-    params:
-      lowpass_hz: 3.0

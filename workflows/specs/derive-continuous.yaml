@@ -7,8 +7,3 @@ stages:
     stage: embed_frames
     inputs:
       motions: dataset:motion
-    params:
-      dofs: upper-body
-      window: 5
-      eps_tv: 15
-      landmarks: auto

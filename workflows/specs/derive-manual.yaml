@@ -14,17 +14,8 @@ stages:
     inputs:
       motions: dataset:motion
       segments: segments
-    params:
-      method: st-isomap
-      n_neighbors: 5
-      c_ctn: 10.0
-      c_atn: 1.0
-      n_components: 15
   groups:
     stage: group_segments
     inputs:
       embedding: embedding.embedding
       distances: embedding.distances
-    params:
-      c_sap: 0.01
-      meta_levels: 3

@@ -14,16 +14,14 @@ stages:
       flowfields: dataset:vocabulary?name=vocabulary.flowfields
       motions: dataset:motion
     params:
-      method: forward
+      # Enough motion to derive a vocabulary from (the bundled takes are ~3,000 frames), and
+      # never stopped short by a dead end: a new performance begins instead.
       frames: 5000
       restart: true
-      seed: 0
   fsegments:
     stage: segment_motion
     inputs:
       motion: fsynthesis.motion
-    params:
-      method: kinematic-centroid
   fembedding:
     stage: embed_segments
     inputs:
@@ -35,6 +33,8 @@ stages:
       embedding: fembedding.embedding
       distances: fembedding.distances
     params:
+      # The separation of the pdbv workflow whose vocabulary this is compared with (see
+      # pdbv.yaml): the two derivations differ only in their input motion.
       c_sap: 0.05
   fvocabulary:
     stage: build_vocabulary

@@ -8,8 +8,3 @@ stages:
     for_each: source
     inputs:
       source: files
-    params:
-      units: auto
-      dofs: full
-      global_motion: true
-      canonical: false

@@ -9,29 +9,16 @@ stages:
     for_each: source
     inputs:
       source: dataset:bvh
-    params:
-      units: auto
-      dofs: full
   segments:
     stage: segment_motion
     for_each: motion
     inputs:
       motion: motion
-    params:
-      method: kinematic-centroid
-      substructures: [right_arm, left_arm]
-      tau: 0.1
-      epsilon: 10
   embedding:
     stage: embed_segments
     inputs:
       motions: motion
       segments: segments
-    params:
-      method: st-isomap
-      dofs: body
-      length: 100
-      n_components: 15
   groups:
     stage: group_segments
     inputs:
@@ -43,7 +30,6 @@ stages:
       # 10 primitives, the largest of 29 exemplars. Chosen on those takes, not held out: issue #17 replaces it
       # with a value chosen by leave-one-style-out.
       c_sap: 0.05
-      meta_levels: 3
   vocabulary:
     stage: build_vocabulary
     inputs:
@@ -51,6 +37,3 @@ stages:
       segments: segments
       embedding: embedding.embedding
       groups: groups.groups
-    params:
-      n_samples: 30
-      method: shepard

@@ -10,7 +10,3 @@ stages:
       transitions: dataset:vocabulary?name=vocabulary.transitions
       flowfields: dataset:vocabulary?name=vocabulary.flowfields
       motions: dataset:motion
-    params:
-      method: forward
-      frames: 1000
-      seed: 0

@@ -5,17 +5,17 @@ Each stage: decode inputs -> one library call -> encode outputs (see :mod:`pdbv.
 
 from __future__ import annotations
 
-import inspect
 from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
 
+from pdbv.capture.model import capture_motion
 from pdbv.capture.nss import NonlinearSphericalShells
 from pdbv.capture.silhouettes import SilhouetteParams
 from pdbv.capture.synthetic import SyntheticRig
 
-from ..registry import Output, StageContext, stage
+from ..registry import Output, StageContext, library_default, library_kwargs, stage
 
 
 @stage("validate_capture_session", inputs={"session": "capture-session"}, outputs={"calibration": "json"},
@@ -238,10 +238,6 @@ def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: Stage
                                                         "voxel_size": grid.voxel_size, "ground_truth": True})}
 
 
-# The library's defaults, so the stage and NonlinearSphericalShells cannot drift apart.
-_NSS = {k: v.default for k, v in inspect.signature(NonlinearSphericalShells).parameters.items()}
-
-
 @dataclass
 class SkeletonCurveParams:
     """Options of ``skeleton_curves``; see ``capture.nss.NonlinearSphericalShells``.
@@ -252,14 +248,14 @@ class SkeletonCurveParams:
         The frame the picture shows; -1: the middle one.
     """
 
-    neighborhood: str = _NSS["neighborhood"]
-    n_neighbors: int = _NSS["n_neighbors"]
-    n_shells: int = _NSS["n_shells"]
-    landmarks: int = _NSS["landmarks"]
-    separation: float = _NSS["separation"]
-    min_branch_shells: int = _NSS["min_branch_shells"]
-    max_points: int = _NSS["max_points"]
-    split_disconnected: bool = _NSS["split_disconnected"]
+    neighborhood: str = library_default(NonlinearSphericalShells, "neighborhood")
+    n_neighbors: int = library_default(NonlinearSphericalShells, "n_neighbors")
+    n_shells: int = library_default(NonlinearSphericalShells, "n_shells")
+    landmarks: int = library_default(NonlinearSphericalShells, "landmarks")
+    separation: float = library_default(NonlinearSphericalShells, "separation")
+    min_branch_shells: int = library_default(NonlinearSphericalShells, "min_branch_shells")
+    max_points: int = library_default(NonlinearSphericalShells, "max_points")
+    split_disconnected: bool = library_default(NonlinearSphericalShells, "split_disconnected")
     picture_frame: int = -1
 
 
@@ -269,14 +265,11 @@ def skeleton_curves(*, volumes: dict, params: SkeletonCurveParams, ctx: StageCon
     """Nonlinear spherical shells on every frame of a volume sequence: the skeleton curve per
     frame (one row per node), and a picture of one frame's volume, its intrinsic "Da Vinci"
     volume and its skeleton curve."""
-    import dataclasses
-
     from pdbv.capture import VolumeSequence, occupied_points
-    from pdbv.capture.nss import NonlinearSphericalShells
     from pdbv.capture.report import skeleton_curve_png
 
     seq = VolumeSequence.from_arrays(volumes)
-    options = {f.name: getattr(params, f.name) for f in dataclasses.fields(params) if f.name != "picture_frame"}
+    options = library_kwargs(params, NonlinearSphericalShells)
     k_pic = len(seq.frames) // 2 if params.picture_frame < 0 else min(params.picture_frame, len(seq.frames) - 1)
     tables, leaves, png = [], [], b""
     for k, frame in enumerate(seq.frames):
@@ -312,8 +305,8 @@ class ModelMotionParams:
         Pass 3: low-pass cut-off of the joint positions, Hz (0: none).
     """
 
-    bend: float = 0.12
-    cutoff: float = 6.0
+    bend: float = library_default(capture_motion, "bend")
+    cutoff: float = library_default(capture_motion, "cutoff")
 
 
 @stage("capture_model_motion", inputs={"volumes": "volume-sequence", "curves": "list[skeleton-curves]"},
@@ -322,7 +315,6 @@ def capture_model_motion(*, volumes: dict, curves: list, params: ModelMotionPara
     """Model and motion capture from the skeleton curves of a sequence (three passes; the
     curves may come in frame batches): a kinematic model derived from the volumes alone and
     its motion, BVH-exportable."""
-    from pdbv.capture.model import capture_motion
     from pdbv.capture.nss import SkeletonCurve
 
     df = pa.concat_tables(curves).to_pandas()
@@ -330,7 +322,7 @@ def capture_model_motion(*, volumes: dict, curves: list, params: ModelMotionPara
     per_frame = [SkeletonCurve.from_table(df[df["frame"] == f].sort_values("node").to_dict("list")) for f in frames]
     times = np.array([df.loc[df["frame"] == f, "time"].iloc[0] for f in frames])
     rate = float(1.0 / np.median(np.diff(times))) if len(times) > 1 and np.all(np.diff(times) > 0) else 30.0
-    motion, model, maps = capture_motion(per_frame, rate, bend=params.bend, cutoff=params.cutoff)
+    motion, model, maps = capture_motion(per_frame, rate, **library_kwargs(params, capture_motion))
     motion.metadata.update({"source": "pdbv capture", "capture_frames": [int(f) for f in frames]})
     seen = [float(np.mean([mp[m] is not None for mp in maps])) for m in range(len(model.parents))]
     total = len(volumes["frames"])

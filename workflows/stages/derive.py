@@ -5,11 +5,14 @@ Each stage: decode inputs -> one library call -> encode outputs (see :mod:`pdbv.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
 
+from pdbv.derive.grouping import MetaLevels, sap_epsilon
+from pdbv.derive.isomap import ContinuousSTIsomap, SegmentedSTIsomap
+from pdbv.derive.segmentation import KinematicCentroidParams, ZFunctionParams
 from pdbv.derive.timenorm import segment_matrix
 from pdbv.derive.vocabulary import VocabularyParams
 from pdbv.ingest import (
@@ -18,7 +21,7 @@ from pdbv.ingest import (
     preset_joints,
 )
 
-from ..registry import Output, StageContext, stage
+from ..registry import Output, StageContext, library_default, library_kwargs, stage
 from ._common import _by_member
 
 
@@ -48,38 +51,34 @@ class SegmentParams:
 
     method: str = "kinematic-centroid"
     dofs: str = "body"
-    lowpass_hz: float = 3.0
-    threshold_stat: str = "mean"
-    threshold_factor: float = 2.0
-    substructures: list = field(default_factory=lambda: ["right_arm", "left_arm"])
-    tau: float = 0.1
-    epsilon: int = 10
-    idle_pass: bool = False
-    min_length: int = 5
+    lowpass_hz: float | None = library_default(ZFunctionParams, "lowpass_hz")
+    threshold_stat: str = library_default(ZFunctionParams, "threshold_stat")
+    threshold_factor: float = library_default(ZFunctionParams, "threshold_factor")
+    substructures: list = library_default(KinematicCentroidParams, "substructures")
+    tau: float = library_default(KinematicCentroidParams, "tau")
+    epsilon: int = library_default(KinematicCentroidParams, "epsilon")
+    idle_pass: bool = library_default(KinematicCentroidParams, "idle_pass")
+    # Both methods take it; the library gives both the same default (a test checks).
+    min_length: int = library_default(ZFunctionParams, "min_length")
 
 
 @stage("segment_motion", inputs={"motion": "motion|synthesis"}, outputs={"segments": "segments"},
        params=SegmentParams, version="1")
 def segment_motion(*, motion, params: SegmentParams, ctx: StageContext) -> dict:
     """Segment one clip by z-function or kinematic centroid (clip ends are boundaries)."""
-    from pdbv.derive.segmentation import (
-        KinematicCentroidParams,
-        ZFunctionParams,
-        segment_kinematic_centroid,
-        segment_zfunction,
-    )
+    from pdbv.derive.segmentation import segment_kinematic_centroid, segment_zfunction
 
     clip = ctx.member or "clip"
     extra = {}
     if params.method == "zfunction":
         joints = preset_joints(motion.skeleton, params.dofs, motion.metadata)
         view = feature_view(motion, joints=joints, include_root=False)
-        zp = ZFunctionParams(params.lowpass_hz, params.threshold_stat, params.threshold_factor, params.min_length)
+        zp = ZFunctionParams(**library_kwargs(params, ZFunctionParams))
         intervals, z, threshold = segment_zfunction(clip, view.values, motion.frame_rate, zp)
         extra = {"threshold": threshold, "z_mean": float(z.mean())}
     elif params.method == "kinematic-centroid":
-        kp = KinematicCentroidParams(list(params.substructures), params.tau, params.epsilon, params.min_length,
-                                     params.idle_pass)
+        kp = KinematicCentroidParams(**{**library_kwargs(params, KinematicCentroidParams),
+                                        "substructures": list(params.substructures), "min_length": params.min_length})
         ee = feature_view(motion).end_effectors if params.idle_pass else None
         intervals = segment_kinematic_centroid(clip, canonical_joint_positions(motion), motion.frame_rate, kp, ee)
     else:
@@ -153,14 +152,12 @@ class EmbedParams:
     dofs: str = "body"
     include_root: bool = False
     length: int = 100
-    n_neighbors: int = 5
-    c_ctn: float = 10.0
-    c_atn: float = 1.0
-    n_components: int = 15
-    components: str = "link"
-    landmarks: int | None = None
-
-
+    n_neighbors: int = library_default(SegmentedSTIsomap, "n_neighbors")
+    c_ctn: float = library_default(SegmentedSTIsomap, "c_ctn")
+    c_atn: float = library_default(SegmentedSTIsomap, "c_atn")
+    n_components: int = library_default(SegmentedSTIsomap, "n_components")
+    components: str = library_default(SegmentedSTIsomap, "components")
+    landmarks: int | None = library_default(SegmentedSTIsomap, "landmarks")
 
 
 @stage("embed_segments", inputs={"motions": "list[motion|synthesis]", "segments": "list[segments]"},
@@ -223,20 +220,20 @@ class GroupParams:
     meta_c_sap : float
     """
 
-    c_sap: float = 0.01
-    eps: float | None = None
-    meta_levels: int = 3
-    meta_components: int = 5
-    meta_c_ctn: float = 30.0
-    meta_c_atn: float = 500.0
-    meta_c_sap: float = 0.05
+    c_sap: float = library_default(sap_epsilon, "c_sap")
+    eps: float | None = library_default(sap_epsilon, "eps")
+    meta_levels: int = library_default(MetaLevels, "n_levels")
+    meta_components: int = library_default(MetaLevels, "n_components")
+    meta_c_ctn: float = library_default(MetaLevels, "c_ctn")
+    meta_c_atn: float = library_default(MetaLevels, "c_atn")
+    meta_c_sap: float = library_default(MetaLevels, "c_sap")
 
 
 @stage("group_segments", inputs={"embedding": "embedding", "distances": "array"},
        outputs={"groups": "groups", "transitions": "table", "report": "report"}, params=GroupParams, version="1")
 def group_segments(*, embedding, distances, params: GroupParams, ctx: StageContext) -> dict:
     """Sweep-and-prune primitive groups, their transition model, meta levels, and a picture."""
-    from pdbv.derive.grouping import MetaLevels, sap_epsilon, sweep_and_prune, transition_model
+    from pdbv.derive.grouping import sweep_and_prune, transition_model
     from pdbv.derive.report import derivation_report
 
     ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
@@ -248,8 +245,7 @@ def group_segments(*, embedding, distances, params: GroupParams, ctx: StageConte
     levels = [labels]
     level_info = []
     if params.meta_levels > 0 and labels.max() > 0:
-        meta = MetaLevels(params.meta_levels, params.meta_components, params.meta_c_ctn, params.meta_c_atn,
-                          params.meta_c_sap).fit(Y, labels, clips)
+        meta = MetaLevels(**library_kwargs(params, MetaLevels)).fit(Y, labels, clips)
         for lv in meta.levels_:
             levels.append(lv.labels)
             level_info.append({"level": lv.level, "groups": lv.n_groups, "converged": lv.converged})
@@ -297,14 +293,14 @@ class FrameEmbedParams:
 
     dofs: str = "upper-body"
     include_root: bool = False
-    n_neighbors: int = 5
-    n_components: int = 15
-    window: int = 5
-    eps_tv: int = 15
-    c_ctn: float = 10.0
-    c_atn: float = 1.0
-    landmarks: str | int = "auto"
-    exact_max: int = 3000
+    n_neighbors: int = library_default(ContinuousSTIsomap, "n_neighbors")
+    n_components: int = library_default(ContinuousSTIsomap, "n_components")
+    window: int = library_default(ContinuousSTIsomap, "window")
+    eps_tv: int = library_default(ContinuousSTIsomap, "eps_tv")
+    c_ctn: float = library_default(ContinuousSTIsomap, "c_ctn")
+    c_atn: float = library_default(ContinuousSTIsomap, "c_atn")
+    landmarks: str | int = library_default(ContinuousSTIsomap, "landmarks")
+    exact_max: int = library_default(ContinuousSTIsomap, "exact_max")
     store_distances: bool = False
 
 
@@ -313,8 +309,6 @@ class FrameEmbedParams:
 def embed_frames(*, motions: list, params: FrameEmbedParams, ctx: StageContext) -> dict:
     """Embed every frame of the dataset (one stream; clips are hard boundaries) with
     sequentially continuous ST-Isomap and Landmark MDS."""
-    from pdbv.derive.isomap import ContinuousSTIsomap
-
     parts, clip_col, frame_col = [], [], []
     for member, motion in sorted(_by_member(ctx, "motions", motions).items()):
         joints = preset_joints(motion.skeleton, params.dofs, motion.metadata)
@@ -325,8 +319,7 @@ def embed_frames(*, motions: list, params: FrameEmbedParams, ctx: StageContext) 
     X = np.vstack(parts)
     clips = np.array(clip_col)
     landmarks = params.landmarks if params.landmarks == "auto" else int(params.landmarks)
-    model = ContinuousSTIsomap(params.n_neighbors, params.n_components, params.window, params.eps_tv, params.c_ctn,
-                               params.c_atn, landmarks, params.exact_max).fit(X, clips)
+    model = ContinuousSTIsomap(**{**library_kwargs(params, ContinuousSTIsomap), "landmarks": landmarks}).fit(X, clips)
     Y = model.embedding_
     cols = {"frame": frame_col, "clip": clip_col, **{f"y{k}": Y[:, k] for k in range(Y.shape[1])}}
     meta = {"table": "frame_embedding", "method": "continuous-st-isomap", "frames": int(len(Y)),

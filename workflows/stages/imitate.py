@@ -7,9 +7,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pdbv.synthesize.humanoid import KD_RATIO
+from pdbv.synthesize.humanoid import TrackingParams
 
-from ..registry import Output, StageContext, stage
+from ..registry import Output, StageContext, library_default, library_kwargs, stage
 
 
 @dataclass
@@ -32,10 +32,12 @@ class ImitateParams:
         Retarget a motion of another skeleton (CMU, Bandai Namco, IClone) to the humanoid first.
     """
 
-    mode: str = "pinned"
-    root_assist: float = 0.0
-    sim_rate: float = 240.0
-    kd_ratio: float = KD_RATIO
+    mode: str = library_default(TrackingParams, "mode")
+    root_assist: float = library_default(TrackingParams, "root_assist")
+    sim_rate: float = library_default(TrackingParams, "sim_rate")
+    kd_ratio: float = library_default(TrackingParams, "kd_ratio")
+    # The stage's own choice: its filmstrip output should show something, where a library
+    # call renders nothing unless asked (TrackingParams.filmstrip_frames is 0).
     filmstrip_frames: int = 6
     retarget: bool = True
 
@@ -48,7 +50,6 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
     and errors, the performed motion, an MCAP of FrameTransforms, and a filmstrip."""
     from pdbv.ingest import motion_to_table
     from pdbv.synthesize.humanoid import (
-        TrackingParams,
         filmstrip_png,
         rollout_mcap,
         rollout_table,
@@ -67,8 +68,8 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
             labelled = human_joint_positions(source)
         motion = retarget_to_humanoid(source, labelled)
         extra = {f"retarget_{k}": v for k, v in retarget_metrics(source, motion, labelled).items()}
-    rollout = track(motion, TrackingParams(mode=params.mode, root_assist=params.root_assist, sim_rate=params.sim_rate,
-                                           kd_ratio=params.kd_ratio, filmstrip_frames=params.filmstrip_frames))
+    rollout = track(motion, TrackingParams(**library_kwargs(params, TrackingParams),
+                                           filmstrip_frames=params.filmstrip_frames))
     metrics = {**rollout.metrics, **extra}
     tracked = tracked_motion(rollout, motion)
     outputs = {

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyarrow as pa
 
+from pdbv.derive.zfunction import z_function
 from pdbv.ingest import (
     NormalizeParams,
     bvh_to_motion,
@@ -22,7 +23,7 @@ from pdbv.ingest import (
     table_to_features,
 )
 
-from ..registry import Output, StageContext, stage
+from ..registry import Output, StageContext, library_default, stage
 
 
 @stage("normalize_source", inputs={"source": "bvh|deepmimic"}, outputs={"motion": "motion"},
@@ -93,7 +94,7 @@ class SummaryParams:
         Low-pass cut-off of the z-function (seed 4.2.2), Hz.
     """
 
-    lowpass_hz: float = 3.0
+    lowpass_hz: float = library_default(z_function, "lowpass_hz")
 
 
 def _views(features: list, ctx: StageContext):
@@ -106,8 +107,6 @@ def _views(features: list, ctx: StageContext):
        params=SummaryParams, version="1")
 def motion_summary(*, features: list, params: SummaryParams, ctx: StageContext) -> dict:
     """Per clip: frames, duration, DOF count, mean z-function and end-effector path lengths."""
-    from pdbv.derive.zfunction import z_function
-
     rows = []
     for clip, view in _views(features, ctx):
         z = z_function(view.values, view.frame_rate, params.lowpass_hz)

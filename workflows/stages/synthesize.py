@@ -11,11 +11,12 @@ import numpy as np
 import pyarrow as pa
 
 from pdbv.derive.vocabulary import VocabularyParams
-from pdbv.ingest import (
-    feature_view,
-)
+from pdbv.derive.vocabulary import compare_vocabularies as _compare
+from pdbv.ingest import feature_view
+from pdbv.synthesize.encoding import trajectory_encoding
+from pdbv.synthesize.synthesis import concatenation_synthesis, forward_model_synthesis
 
-from ..registry import Output, StageContext, stage
+from ..registry import Output, StageContext, library_default, library_kwargs, stage
 from ._common import _by_member, _only
 
 
@@ -85,12 +86,12 @@ class SynthesisParams:
 
     method: str = "forward"
     frames: int = 1000
-    validity: float = 0.5
-    end_progress: float = 0.95
-    seed: int = 0
-    speed: str = "local"
-    max_jump: float = 0.5
-    restart: bool = False
+    validity: float = library_default(concatenation_synthesis, "validity")
+    end_progress: float = library_default(forward_model_synthesis, "end_progress")
+    seed: int = library_default(forward_model_synthesis, "seed")
+    speed: str = library_default(forward_model_synthesis, "speed")
+    max_jump: float = library_default(forward_model_synthesis, "max_jump")
+    restart: bool = library_default(forward_model_synthesis, "restart")
     frame_rate: float | None = None
 
 
@@ -103,7 +104,6 @@ def synthesize_motion(*, primitives, transitions, flowfields, motions, params: S
     from pdbv.ingest import features_to_motion, motion_to_table
     from pdbv.synthesize.errors import SynthesizeError
     from pdbv.synthesize.report import end_effector_report
-    from pdbv.synthesize.synthesis import concatenation_synthesis, forward_model_synthesis
 
     prim_meta = _only(ctx.input_metadata["primitives"], "primitives")
     prim_t, trans_t, flow_t = (_only(primitives, "primitives"), _only(transitions, "transitions"),
@@ -111,11 +111,11 @@ def synthesize_motion(*, primitives, transitions, flowfields, motions, params: S
     models, initial, trans = _vocabulary_models(prim_t, trans_t, flow_t,
                                                 _only(ctx.input_metadata["flowfields"], "flowfields"))
     if params.method == "forward":
-        result = forward_model_synthesis(models, initial, trans, params.frames, params.seed, params.end_progress,
-                                         speed=params.speed, max_jump=params.max_jump, restart=params.restart)
+        result = forward_model_synthesis(models, initial, trans, params.frames,
+                                         **library_kwargs(params, forward_model_synthesis))
     elif params.method == "concatenation":
         result = concatenation_synthesis({p: m.trajectories_ for p, m in models.items()}, initial, trans,
-                                         params.frames, params.validity, params.seed)
+                                         params.frames, validity=params.validity, seed=params.seed)
     else:
         raise SynthesizeError(f"unknown synthesis method {params.method!r} (forward, concatenation)")
     dof_names = prim_meta["dof_names"]
@@ -153,8 +153,8 @@ class ClassifyParams:
         ``hands`` (end-effector positions, the seed's match) or ``joints``.
     """
 
-    interval: int = 10
-    horizon: int = 10
+    interval: int = library_default(trajectory_encoding, "interval")
+    horizon: int = library_default(trajectory_encoding, "horizon")
     space: str = "hands"
 
 
@@ -167,7 +167,7 @@ def classify_motion(*, primitives, flowfields, motion, motions, exemplars, param
     scores, the controller string and the encoded trajectory; which primitives and
     behaviours won, and the activity label their exemplars carry where the takes have one."""
     from pdbv.ingest import features_to_motion, motion_to_table
-    from pdbv.synthesize.encoding import controller_encoding, trajectory_encoding
+    from pdbv.synthesize.encoding import controller_encoding
     from pdbv.synthesize.errors import SynthesizeError
     from pdbv.synthesize.report import end_effector_report
 
@@ -266,7 +266,7 @@ class CompareParams:
         nearest-neighbour distance between its own primitives.
     """
 
-    match_distance: float | None = None
+    match_distance: float | None = library_default(_compare, "match_distance")
 
 
 @stage("compare_vocabularies",
@@ -277,8 +277,6 @@ def compare_vocabularies(*, primitives, transitions, flowfields, derived_primiti
                          derived_flowfields, params: CompareParams, ctx: StageContext) -> dict:
     """The feedback property: does a vocabulary derived from synthesized motion resemble the
     original? Numbers of primitives, matched primitives (mean trajectories), transitions kept."""
-    from pdbv.derive.vocabulary import compare_vocabularies as compare
-
-    row = compare(_only(flowfields, "flowfields"), _only(transitions, "transitions"), derived_flowfields,
+    row = _compare(_only(flowfields, "flowfields"), _only(transitions, "transitions"), derived_flowfields,
                   derived_transitions, params.match_distance)
     return {"comparison": Output(pa.Table.from_pylist([row]), {"table": "feedback", **row})}
