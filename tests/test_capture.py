@@ -585,7 +585,7 @@ def test_capsules_taper_like_limbs_and_occupancy_follows_the_cone():
 
 
 def test_capture_synth_help_states_the_rigs_own_defaults():
-    from pdbv.workflows.cli import capture_synth
+    from pdbv.workflows.cli.capture import capture_synth
 
     shown = {p.name: getattr(p, "show_default", None) for p in capture_synth.params}
     assert float(shown["distance"]) == SyntheticRig.distance

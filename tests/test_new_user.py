@@ -61,7 +61,7 @@ def test_derived_motions_are_not_source_motions_unless_named(cat):
 
 # 3. names say what made them
 def test_outputs_of_different_commands_do_not_share_a_name():
-    from pdbv.workflows.cli import _imitate_stage
+    from pdbv.workflows.cli.synthesize import _imitate_stage
     from pdbv.workflows.spec import load_workflow
 
     class Art:

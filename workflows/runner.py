@@ -214,6 +214,37 @@ def local_client(workers: int | None = None):
     return Client(cluster)
 
 
+def connect(scheduler: str | None = None, workers: int | None = None, worker_timeout: float = WORKER_TIMEOUT_S):
+    """The one way to a dask client: on the existing cluster at ``scheduler`` (waiting up to
+    ``worker_timeout`` s for a first worker if it has none), else on a new local cluster
+    (:func:`local_client`). Close it with :func:`disconnect`."""
+    if not scheduler:
+        return local_client(workers)
+    from distributed import Client
+
+    log.info("connecting to dask scheduler %s", scheduler)
+    client = Client(scheduler, timeout="20s")
+    if not client.scheduler_info().get("workers"):
+        log.warning("waiting up to %.0f s for a worker to join dask scheduler %s "
+                    "(tasks cannot start before one does)", worker_timeout, scheduler)
+        try:
+            client.wait_for_workers(1, timeout=worker_timeout)
+        except (TimeoutError, OSError):
+            client.close()
+            raise WorkflowError(
+                f"dask scheduler {scheduler} has no workers: none joined within {worker_timeout:.0f} s (start "
+                f"some with `dask worker {scheduler}`, or wait longer with --worker-timeout)") from None
+    return client
+
+
+def disconnect(client) -> None:
+    """Close a client from :func:`connect`, and the local cluster it started, if any."""
+    cluster = client.cluster  # None for a client of an existing scheduler
+    client.close()
+    if cluster is not None:
+        cluster.close()
+
+
 def _external(source: str) -> bool:
     return source == "files" or source.startswith("dataset:")
 
@@ -277,7 +308,6 @@ class Runner:
         self.worker_timeout = worker_timeout
         self.keep_going = keep_going
         self.progress = progress or (lambda event, slot, result: None)
-        self._cluster = None
         self._own_client = False
         self.slots: dict[tuple, Slot] = {}
         self.external: dict[str, list[Item]] = {}
@@ -435,36 +465,15 @@ class Runner:
     # running
 
     def _ensure_client(self):
-        if self.client is not None:
-            return self.client
-        from distributed import Client
-
-        if self.scheduler:
-            log.info("connecting to dask scheduler %s", self.scheduler)
-            self.client = Client(self.scheduler, timeout="20s")
+        if self.client is None:
+            self.client = connect(self.scheduler, self.workers, self.worker_timeout)
             self._own_client = True
-            if not self.client.scheduler_info().get("workers"):
-                log.warning("waiting up to %.0f s for a worker to join dask scheduler %s "
-                            "(tasks cannot start before one does)", self.worker_timeout, self.scheduler)
-                try:
-                    self.client.wait_for_workers(1, timeout=self.worker_timeout)
-                except (TimeoutError, OSError):
-                    raise WorkflowError(
-                        f"dask scheduler {self.scheduler} has no workers: none joined within "
-                        f"{self.worker_timeout:.0f} s (start some with `dask worker {self.scheduler}`, "
-                        "or wait longer with --worker-timeout)") from None
-        else:
-            self.client = local_client(self.workers)
-            self._cluster = self.client.cluster
-        self._own_client = True
         return self.client
 
     def close(self) -> None:
         if self._own_client and self.client is not None:
-            self.client.close()
-            if self._cluster is not None:
-                self._cluster.close()
-            self.client = self._cluster = None
+            disconnect(self.client)
+            self.client = None
 
     def _payload(self, slot: Slot) -> dict:
         spec = self.wf.stages[slot.stage]

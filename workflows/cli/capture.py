@@ -1,0 +1,174 @@
+"""`pdbv capture`: building capture sessions, or filming synthetic ones with ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from pdbv.catalog import CatalogError, parse_ref
+
+from .main import Context, main, pass_ctx
+from .render import (
+    err,
+    human_size,
+    out,
+)
+from .run import run_one_stage, stage_default
+
+_RENDER = "render_capture_session"
+
+
+@main.group("capture")
+def capture_group():
+    """Multi-camera capture sessions: build them, or film synthetic ones with ground truth.
+
+    \b
+    Real sessions are MCAP files (format in the README; `pdbv capture pack` makes one from
+    image folders and OpenCV calibrations) ingested with `pdbv ingest SESSION.mcap -d
+    DATASET`; `pdbv run capture -d DATASET` then takes every session of the dataset from
+    silhouettes and carving (a volume-sequence) to skeleton curves and a captured motion
+    (DATASET/SESSION.captured, BVH-exportable, imitable).
+    """
+
+
+@capture_group.command("pack")
+@click.option("--camera", "cameras", multiple=True, required=True, metavar="NAME=CALIB.yaml:IMAGES_DIR",
+              help="A camera: its OpenCV calibration (cv2.FileStorage YAML/JSON) and a folder of its frames.")
+@click.option("--background", "backgrounds", multiple=True, metavar="NAME=DIR",
+              help="A folder of a camera's background frames (no subject); every camera needs one.")
+@click.option("--frame-rate", type=float, required=True, help="Frames per second of the image sequences.")
+@click.option("--subject", default="", help="Session metadata: who was captured.")
+@click.option("--rig", default="", help="Session metadata: the camera rig.")
+@click.option("--format", "image_format", type=click.Choice(["png", "jpeg"]), default="png", show_default=True)
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
+def capture_pack(cameras, backgrounds, frame_rate, subject, rig, image_format, output):
+    """Pack per-camera image folders and OpenCV calibrations into a capture-session MCAP.
+
+    Frames are the folders' PNG/JPEG files in name order, the k-th of every camera at time
+    k / FRAME_RATE. Each calibration gives K, distortion and image size, and the camera's
+    pose from rvec/tvec (as cv2.calibrateCamera or cv2.solvePnP return them: rig to camera).
+
+    \b
+    Example:
+      pdbv capture pack --camera left=left.yaml:left/ --camera right=right.yaml:right/ \\
+          --background left=bg/left --background right=bg/right --frame-rate 30 -o take1.mcap
+      pdbv ingest take1.mcap -d studio
+    """
+    from pathlib import Path
+
+    import cv2
+
+    from pdbv.ingest import calibration_from_opencv, write_session
+
+    def images_in(folder: Path) -> list[Path]:
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+        if not files:
+            raise click.BadParameter(f"{folder}: no .png/.jpg images", param_hint="--camera/--background")
+        return files
+
+    def read_image(path: Path):
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise click.BadParameter(f"{path}: OpenCV cannot read this image")
+        return img[:, :, ::-1]
+
+    cams, folders = [], {}
+    for text in cameras:
+        name, eq, rest = text.partition("=")
+        calib, colon, folder = rest.rpartition(":")
+        if not eq or not colon or not name:
+            raise click.BadParameter(f"expected NAME=CALIB.yaml:IMAGES_DIR, got {text!r}", param_hint="--camera")
+        cams.append(calibration_from_opencv(Path(calib).read_text(), name, source=calib))
+        folders[name] = images_in(Path(folder))
+    bg = {}
+    for text in backgrounds:
+        name, eq, folder = text.partition("=")
+        if name not in folders:
+            raise click.BadParameter(f"{text!r}: no camera {name!r}", param_hint="--background")
+        bg[name] = [read_image(p) for p in images_in(Path(folder))]
+    counts = {n: len(f) for n, f in folders.items()}
+    n_frames = min(counts.values())
+    if len(set(counts.values())) > 1:
+        err.print(f"cameras have {counts} frames: packing the first {n_frames} of each", highlight=False)
+
+    def frames():
+        for k in range(n_frames):
+            yield int(round(k * 1e9 / frame_rate)), {n: read_image(f[k]) for n, f in folders.items()}
+
+    data = write_session(cams, frames(), bg, {"subject": subject, "rig": rig, "frame_rate": f"{frame_rate:g}",
+                                              "units": "m"}, image_format=image_format)
+    with open(output, "wb") as f:
+        f.write(data)
+    out.print(f"wrote {output}: {len(cams)} cameras, {n_frames} frames, {human_size(len(data))}")
+
+
+@capture_group.command("synth")
+@click.argument("ref")
+@click.option("--cameras", "n_cameras", type=click.IntRange(2, 64), default=stage_default(_RENDER, "n_cameras"),
+              show_default=True)
+@click.option("--size", default=f"{stage_default(_RENDER, 'width')}x{stage_default(_RENDER, 'height')}",
+              show_default=True, help="Image size WIDTHxHEIGHT.")
+@click.option("--start", type=click.IntRange(0), default=stage_default(_RENDER, "start"), show_default=True,
+              help="First frame of the motion.")
+# The stage's default is every frame (a workflow films whole takes); a command line is for a look.
+@click.option("--frames", type=click.IntRange(0), default=30, show_default=True,
+              help="Frames to film (0: all, the workflow stage's default).")
+@click.option("--step", type=click.IntRange(1), default=stage_default(_RENDER, "step"), show_default=True,
+              help="Take every STEP-th frame.")
+@click.option("--format", "image_format", type=click.Choice(["jpeg", "png", "raw"]),
+              default=stage_default(_RENDER, "image_format"), show_default=True)
+@click.option("--no-distortion", is_flag=True, help="Ideal pinhole lenses (default: mild barrel distortion).")
+@click.option("--distance", type=click.FloatRange(0.5, 20.0), default=stage_default(_RENDER, "distance"),
+              show_default=True, help="Metres from the subject's centre to every camera.")
+@click.option("--height", "camera_height", type=click.FloatRange(0.0, 20.0),
+              default=stage_default(_RENDER, "camera_height"), show_default=True,
+              help="Metres above the floor of every camera.")
+@click.option("--even-spacing", is_flag=True,
+              help="Cameras every 360/N degrees (facing each other in pairs) instead of on N distinct lines of sight.")
+@click.option("--seed", type=int, default=stage_default(_RENDER, "seed"), show_default=True)
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Also write the session MCAP here.")
+@click.option("--scheduler", metavar="ADDRESS")
+@click.option("--workers", type=click.IntRange(1))
+@pass_ctx
+def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image_format, no_distortion, distance,
+                  camera_height, even_spacing, seed, output, scheduler, workers):
+    """Film motion REF (dataset/name) with a synthetic rig into a capture session.
+
+    A body of tapered capsules along the bones (adult limb girths) is ray-cast (open3d)
+    into calibrated cameras around the subject, each on its own line of sight, over a
+    textured backdrop with sensor noise. Stored in REF's dataset, with lineage: the session
+    (capture-session MCAP), its calibration, and the ground truth (joint positions per
+    frame, occupancy on the default carving grid).
+
+    \b
+    Examples:
+      pdbv capture synth cmu-sample/131_01.motion --frames 30 -o walk.mcap
+      pdbv run capture -d cmu-sample
+    """
+    try:
+        width, height = (int(x) for x in size.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected WIDTHxHEIGHT, got {size!r}", param_hint="--size") from None
+    dataset, _, _ = parse_ref(ref)
+    art = ctx.open().get(ref)
+    if art.kind != "motion":
+        raise CatalogError(f"{art.ref} is a {art.kind}, not a motion")
+    params = {"n_cameras": n_cameras, "width": width, "height": height, "start": start, "frames": frames, "step": step,
+              "image_format": image_format, "seed": seed, "distinct_lines": not even_spacing, "distance": distance,
+              "camera_height": camera_height, "high_camera_height": camera_height}
+    if no_distortion:
+        params["distortion"] = [0.0] * 5
+    produced = run_one_stage(ctx, "capture-synth", dataset, "synth", inputs={"motion": f"dataset:motion?name={art.name}"},
+                             params=params, title="capture synth", scheduler=scheduler, workers=workers)
+    cat = ctx.open()
+    session = produced["session"]
+    m = session.metadata
+    out.print(f"session {session.ref}: {len(m['cameras'])} cameras, {m['frames']} frames at {m['frame_rate']:g} fps, "
+              f"{human_size(session.size)}", highlight=False)
+    for name in ("calibration", "truth_joints", "truth_volumes"):
+        out.print(f"  {name}: {produced[name].ref}", highlight=False)
+    if output:
+        with open(output, "wb") as f:
+            f.write(cat.get_bytes(session))
+        out.print(f"wrote {output}")
