@@ -587,6 +587,9 @@ def test_capsules_taper_like_limbs_and_occupancy_follows_the_cone():
 def test_capture_synth_help_states_the_rigs_own_defaults():
     from pdbv.workflows.cli.capture import capture_synth
 
-    shown = {p.name: getattr(p, "show_default", None) for p in capture_synth.params}
-    assert float(shown["distance"]) == SyntheticRig.distance
-    assert float(shown["camera_height"]) == SyntheticRig.camera_height == SyntheticRig.high_camera_height
+    default = {p.name: p.default for p in capture_synth.params}
+    assert default["distance"] == SyntheticRig.distance
+    assert default["camera_height"] == SyntheticRig.camera_height == SyntheticRig.high_camera_height
+    assert default["n_cameras"] == SyntheticRig.n_cameras and default["seed"] == SyntheticRig.seed
+    assert default["size"] == f"{SyntheticRig.width}x{SyntheticRig.height}"
+    assert all(p.show_default for p in capture_synth.params if p.name in ("distance", "camera_height", "size"))

@@ -214,6 +214,27 @@ def local_client(workers: int | None = None):
     return Client(cluster)
 
 
+def batch_member(member: str, frames: tuple[int, int]) -> str:
+    """The member name of a frame batch of ``member``: ``NAME+f00000-00030`` (a name, never
+    parsed back: a slot keeps its base member and frame range)."""
+    return f"{member}+f{frames[0]:05d}-{frames[1]:05d}"
+
+
+def artifact_name(member: str | None, stage: str, output: str | None = None) -> str:
+    """The name of a stage output's artifact: ``[MEMBER.]STAGE[.OUTPUT]`` (the output named
+    only for stages with several); :func:`artifact_name_parts` is its inverse."""
+    base = f"{stage}.{output}" if output else stage
+    return f"{member}.{base}" if member else base
+
+
+def artifact_name_parts(name: str, member: str | None) -> tuple[str | None, str, str | None]:
+    """``(member, stage, output)`` of an artifact name made by :func:`artifact_name` (stage
+    names have no '.'; the member, which may, is the artifact's own)."""
+    rest = name[len(member) + 1:] if member and name.startswith(member + ".") else name
+    stage, _, output = rest.partition(".")
+    return (member if rest is not name else None), stage, (output or None)
+
+
 def connect(scheduler: str | None = None, workers: int | None = None, worker_timeout: float = WORKER_TIMEOUT_S):
     """The one way to a dask client: on the existing cluster at ``scheduler`` (waiting up to
     ``worker_timeout`` s for a first worker if it has none), else on a new local cluster
@@ -324,12 +345,13 @@ class Runner:
             self.external[source] = items
         return self.external[source]
 
-    def _members_of(self, sname: str, input_name: str) -> list[str]:
+    def _members_of(self, sname: str, input_name: str) -> list[tuple[str, str]]:
+        """``(member, base)`` of each item of an input: a frame batch's base is its member."""
         source = self.wf.stages[sname].inputs[input_name]
         if source == "files" or source.startswith("dataset:"):
-            return [i.member for i in self._source_items(source)]
+            return [(i.member, i.member) for i in self._source_items(source)]
         up = source.split(".")[0]
-        return [s.member for s in self.slots.values() if s.stage == up]
+        return [(s.member, s.base or s.member) for s in self.slots.values() if s.stage == up]
 
     def _batched(self, stage: str) -> bool:
         return any(s.frames is not None for s in self.slots.values() if s.stage == stage)
@@ -348,15 +370,15 @@ class Runner:
         if not isinstance(frames, int) or frames < 1:
             raise WorkflowError(f"{self.wf.where(sname)}frames_per_task: {item.name} records no frame count")
         n = spec.frames_per_task
-        return [(f"{member}+f{a:05d}-{min(a + n, frames):05d}", (a, min(a + n, frames))) for a in range(0, frames, n)]
+        return [(batch_member(member, (a, min(a + n, frames))), (a, min(a + n, frames))) for a in range(0, frames, n)]
 
     def _plan(self) -> None:
         for sname in self.wf.order:
             spec = self.wf.stages[sname]
             if spec.for_each:
                 member_sets = [self._members_of(sname, fe) for fe in spec.for_each]
-                bases = [set(ms) | {m.split("+f", 1)[0] for m in ms} for ms in member_sets[1:]]
-                members = [m for m in member_sets[0] if all(m in b or m.split("+f", 1)[0] in b for b in bases)]
+                known = [{m for m, _ in ms} | {b for _, b in ms} for ms in member_sets[1:]]
+                members = [m for m, b in member_sets[0] if all(m in k or b in k for k in known)]
                 if len(set(members)) != len(members):
                     dupes = sorted({m for m in members if members.count(m) > 1})
                     raise WorkflowError(f"{self.wf.where(sname)}members {dupes} appear twice in {spec.for_each[0]!r}")
@@ -420,8 +442,7 @@ class Runner:
 
     def _output_name(self, slot: Slot, output: str) -> str:
         spec = self.wf.stages[slot.stage]
-        base = slot.stage if len(spec.definition.outputs) == 1 else f"{slot.stage}.{output}"
-        return f"{slot.member}.{base}" if slot.member else base
+        return artifact_name(slot.member, slot.stage, output if len(spec.definition.outputs) > 1 else None)
 
     def _params(self, slot: Slot) -> dict:
         spec = self.wf.stages[slot.stage]

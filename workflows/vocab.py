@@ -16,6 +16,8 @@ import numpy as np
 
 from pdbv.catalog import Catalog, NotFoundError
 
+from .runner import artifact_name_parts
+
 TABLES = ("primitives", "exemplars", "transitions", "meta_levels", "flowfields")
 
 
@@ -25,7 +27,7 @@ def list_vocabularies(cat: Catalog, dataset: str | None = None) -> list[dict]:
     for art in cat.ls(dataset, kind="vocabulary"):
         if art.metadata.get("table") != "primitives":
             continue
-        stage = art.name.rsplit(".", 1)[0]
+        stage = artifact_name_parts(art.name, art.member)[1]
         out.append(dict(dataset=art.dataset, name=stage, version=art.version, primitives=art.metadata.get("primitives"),
                         segmentation=art.metadata.get("segmentation"), embedding=art.metadata.get("embedding_method"),
                         created=art.created, run_id=art.run_id))

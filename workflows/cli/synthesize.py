@@ -8,6 +8,7 @@ import click
 
 from pdbv.catalog import parse_ref, sanitize_name
 
+from ..runner import artifact_name_parts
 from .main import EXIT_SHORT, Context, main, pass_ctx
 from .render import err, out
 from .run import run_one_stage, stage_default
@@ -107,8 +108,9 @@ def classify_cmd(ctx: Context, dataset, motion, interval, horizon, space, vocab_
     from pdbv.catalog import validate_name
 
     validate_name(motion, "artifact")
-    member = motion.rsplit(".", 1)[0]
-    stage_name = f"classify-{member}".replace(".", "-")
+    art = ctx.open().get(f"{dataset}/{motion}")
+    member, stage, _ = artifact_name_parts(art.name, art.member)
+    stage_name = sanitize_name(f"classify-{member or stage}".replace(".", "-"))
     produced = run_one_stage(ctx, "classify", dataset, "classify", name=stage_name,
                              inputs={**_vocab_inputs(vocab_name, ("primitives", "flowfields", "exemplars")),
                                      "motion": f"dataset:motion?name={motion}"},
@@ -196,8 +198,8 @@ def _imitate_stage(art, mode: str, assist: float) -> str:
     name = f"imitate-{mode}"
     if mode == "free" and assist:
         name += f"-assist{assist:g}N"
-    member = art.member or art.name.rsplit(".", 1)[0]
-    what = art.name[len(member) + 1:] if art.name.startswith(member + ".") else art.name
+    member, stage, output = artifact_name_parts(art.name, art.member)
+    what = ".".join(p for p in (stage, output) if p) if member else (output or "")
     if what not in ("motion", ""):  # a derived motion of the member: member.captured, member.tracked
         name += "-of-" + what
     return sanitize_name(name.replace(".", "-"))
