@@ -157,156 +157,186 @@ def _decode_hierarchy(data: bytes, source: str) -> str:
 
 
 def _parse_hierarchy(text: str, source: str) -> tuple[list[BvhJoint], list]:
-    lines = text.splitlines()
-    joints: list[BvhJoint] = []
-    end_sites: list = []
-    # Stack entries: ("joint", index) or ("end", parent index); None marks "expecting '{'".
-    stack: list[tuple[str, int]] = []
-    pending: tuple[str, int] | None = None
-    current: tuple[str, int] | None = None
-    seen_root = False
-    names: dict[str, int] = {}
-    started = False
+    """The joints and end sites of a HIERARCHY section (``text`` ends before ``MOTION``)."""
+    return _HierarchyParser(source).parse(text.splitlines())
 
-    def fail(msg: str, lineno: int) -> None:
-        raise BvhSyntaxError(msg, source=source, line=lineno)
 
-    for lineno, raw in enumerate(lines, 1):
-        line = raw.strip()
+class _HierarchyParser:
+    """A HIERARCHY section, a token at a time: one handler per keyword, each taking the rest
+    of its line and returning what is left of it (a line may hold several tokens, as in
+    ``End Site { OFFSET 0 1 0 }``)."""
+
+    def __init__(self, source: str):
+        self.source = source
+        self.joints: list[BvhJoint] = []
+        self.end_sites: list = []
+        # Open blocks: ("joint", index) or ("end", index into end_sites).
+        self.stack: list[tuple[str, int]] = []
+        self.pending: tuple[str, int] | None = None  # declared, expecting its '{'
+        self.current: tuple[str, int] | None = None
+        self.names: dict[str, int] = {}
+        self.seen_root = False
+        self.lineno = 0
+
+    def fail(self, msg: str, lineno: int | None = None) -> None:
+        raise BvhSyntaxError(msg, source=self.source, line=lineno or self.lineno)
+
+    def parse(self, lines: list[str]) -> tuple[list[BvhJoint], list]:
+        started = False
+        for self.lineno, raw in enumerate(lines, 1):
+            line = raw.strip()
+            if not started:
+                if not line:
+                    continue
+                if line.upper() != "HIERARCHY":
+                    self.fail(f"expected 'HIERARCHY' as the first line, found {line[:40]!r}")
+                started = True
+                continue
+            while line:
+                line = self._token(line)
+        last = len(lines)
         if not started:
-            if not line:
-                continue
-            if line.upper() != "HIERARCHY":
-                fail(f"expected 'HIERARCHY' as the first line, found {line[:40]!r}", lineno)
-            started = True
-            continue
-        while line:
-            if line.startswith("{"):
-                if pending is None:
-                    fail("unexpected '{' (no ROOT, JOINT or End Site before it)", lineno)
-                stack.append(pending)
-                current, pending = pending, None
-                line = line[1:].strip()
-                continue
-            if line.startswith("}"):
-                if pending is not None:
-                    fail(f"expected '{{' to open {pending[0]} block, found '}}'", lineno)
-                if not stack:
-                    fail("unmatched '}'", lineno)
-                closed = stack.pop()
-                if closed[0] == "joint" and joints[closed[1]].offset is None:
-                    fail(f"joint {joints[closed[1]].name!r} has no OFFSET", lineno)
-                if closed[0] == "end" and end_sites[closed[1]][1] is None:
-                    fail("End Site has no OFFSET", lineno)
-                current = stack[-1] if stack else None
-                line = line[1:].strip()
-                continue
-            if pending is not None:
-                fail(f"expected '{{' after {pending[0]} declaration, found {line[:40]!r}", lineno)
-            word, _, rest = line.partition(" ")
-            if "\t" in word:
-                word, _, more = word.partition("\t")
-                rest = (more + " " + rest).strip()
-            rest = rest.strip()
-            key = word.upper()
-            opens = False
-            if key in ("ROOT", "JOINT"):
-                if rest.endswith("{"):
-                    rest, opens = rest[:-1].strip(), True
-                if not rest or "{" in rest or "}" in rest:
-                    fail(f"{key} needs a joint name", lineno)
-                if key == "ROOT":
-                    if stack:
-                        fail("ROOT inside another joint's block (missing '}'?)", lineno)
-                    parent = -1
-                    seen_root = True
-                else:
-                    if not stack or current is None or current[0] != "joint":
-                        fail("JOINT outside a ROOT or JOINT block", lineno)
-                    parent = current[1]
-                if rest in names:
-                    fail(f"duplicate joint name {rest[:60]!r} (first at line {joints[names[rest]].line})", lineno)
-                names[rest] = len(joints)
-                joints.append(BvhJoint(rest, parent, None, (), lineno))
-                pending = ("joint", len(joints) - 1)
-                line = "{" if opens else ""
-                continue
-            if key == "END":
-                # "End Site", "End Site {", or a whole block on one line: "End Site { OFFSET 0 1 0 }"
-                if rest[:4].lower() != "site" or (rest[4:5] and rest[4:5] not in " \t{"):
-                    fail(f"expected 'End Site', found {line[:40]!r}", lineno)
-                if not stack or current is None or current[0] != "joint":
-                    fail("End Site outside a joint block", lineno)
-                end_sites.append((current[1], None))
-                pending = ("end", len(end_sites) - 1)
-                line = rest[4:].strip()
-                continue
-            if key == "OFFSET":
-                if current is None:
-                    fail("OFFSET outside a joint block", lineno)
-                parts = rest.replace("}", " } ").split()
-                tail = ""
-                if "}" in parts:
-                    cut = parts.index("}")
-                    tail, parts = " ".join(parts[cut:]), parts[:cut]
-                if len(parts) != 3:
-                    fail(f"OFFSET needs 3 numbers, found {len(parts)}", lineno)
-                try:
-                    off = np.array([_number(p) for p in parts])
-                except ValueError:
-                    fail(f"OFFSET values must be numbers, found {rest[:60]!r}", lineno)
-                if not np.all(np.isfinite(off)):
-                    fail(f"OFFSET values must be finite, found {rest[:60]!r}", lineno)
-                if current[0] == "joint":
-                    if joints[current[1]].offset is not None:
-                        fail(f"second OFFSET for joint {joints[current[1]].name!r}", lineno)
-                    joints[current[1]].offset = off
-                else:
-                    end_sites[current[1]] = (end_sites[current[1]][0], off)
-                line = tail
-                continue
-            if key == "CHANNELS":
-                if current is None or current[0] != "joint":
-                    fail("CHANNELS outside a joint block", lineno)
-                parts = rest.split()
-                if not parts:
-                    fail("CHANNELS needs a count and channel names", lineno)
-                try:
-                    if not parts[0].isdigit():
-                        raise ValueError(parts[0])
-                    count = int(parts[0])
-                except ValueError:
-                    fail(f"CHANNELS count must be an integer, found {parts[0][:30]!r}", lineno)
-                names_given = parts[1:]
-                if count != len(names_given):
-                    fail(f"CHANNELS says {count} but names {len(names_given)} channels", lineno)
-                if count > 6 or count < 0:
-                    fail(f"CHANNELS count must be 0 to 6, found {count}", lineno)
-                chans = []
-                for c in names_given:
-                    canon = _CHANNEL_LOOKUP.get(c.lower())
-                    if canon is None:
-                        fail(f"unknown channel {c[:30]!r} (expected one of {', '.join(VALID_CHANNELS)})", lineno)
-                    if canon in chans:
-                        fail(f"channel {canon} listed twice", lineno)
-                    chans.append(canon)
-                j = joints[current[1]]
-                if j.channels:
-                    fail(f"second CHANNELS line for joint {j.name!r}", lineno)
-                j.channels = tuple(chans)
-                line = ""
-                continue
-            if key == "HIERARCHY":
-                fail("second HIERARCHY keyword", lineno)
-            fail(f"unknown keyword {word[:40]!r} in HIERARCHY (expected ROOT, JOINT, End Site, OFFSET, CHANNELS, '}}')", lineno)
-    last = len(lines)
-    if not started:
-        raise BvhSyntaxError("empty file: expected 'HIERARCHY'", source=source, line=1)
-    if pending is not None or stack:
-        fail(f"HIERARCHY ends with {len(stack) + (pending is not None)} unclosed block(s): missing '}}'", last)
-    if not seen_root:
-        fail("HIERARCHY has no ROOT", last)
-    return joints, [(p, o) for p, o in end_sites]
+            raise BvhSyntaxError("empty file: expected 'HIERARCHY'", source=self.source, line=1)
+        if self.pending is not None or self.stack:
+            self.fail(f"HIERARCHY ends with {len(self.stack) + (self.pending is not None)} unclosed block(s): "
+                      "missing '}'", last)
+        if not self.seen_root:
+            self.fail("HIERARCHY has no ROOT", last)
+        return self.joints, [(p, o) for p, o in self.end_sites]
+
+    def _token(self, line: str) -> str:
+        if line.startswith("{"):
+            return self._open(line[1:].strip())
+        if line.startswith("}"):
+            return self._close(line[1:].strip())
+        if self.pending is not None:
+            self.fail(f"expected '{{' after {self.pending[0]} declaration, found {line[:40]!r}")
+        word, _, rest = line.partition(" ")
+        if "\t" in word:
+            word, _, more = word.partition("\t")
+            rest = (more + " " + rest).strip()
+        rest = rest.strip()
+        key = word.upper()
+        if key in ("ROOT", "JOINT"):
+            return self._joint(key, rest)
+        handler = {"END": self._end_site, "OFFSET": self._offset, "CHANNELS": self._channels}.get(key)
+        if handler is not None:
+            return handler(rest, line)
+        if key == "HIERARCHY":
+            self.fail("second HIERARCHY keyword")
+        self.fail(f"unknown keyword {word[:40]!r} in HIERARCHY (expected ROOT, JOINT, End Site, OFFSET, CHANNELS, "
+                  "'}')")
+        return ""
+
+    def _open(self, rest: str) -> str:
+        if self.pending is None:
+            self.fail("unexpected '{' (no ROOT, JOINT or End Site before it)")
+        self.stack.append(self.pending)
+        self.current, self.pending = self.pending, None
+        return rest
+
+    def _close(self, rest: str) -> str:
+        if self.pending is not None:
+            self.fail(f"expected '{{' to open {self.pending[0]} block, found '}}'")
+        if not self.stack:
+            self.fail("unmatched '}'")
+        kind, index = self.stack.pop()
+        if kind == "joint" and self.joints[index].offset is None:
+            self.fail(f"joint {self.joints[index].name!r} has no OFFSET")
+        if kind == "end" and self.end_sites[index][1] is None:
+            self.fail("End Site has no OFFSET")
+        self.current = self.stack[-1] if self.stack else None
+        return rest
+
+    def _in_joint(self) -> bool:
+        return bool(self.stack) and self.current is not None and self.current[0] == "joint"
+
+    def _joint(self, key: str, rest: str) -> str:
+        opens = rest.endswith("{")
+        if opens:
+            rest = rest[:-1].strip()
+        if not rest or "{" in rest or "}" in rest:
+            self.fail(f"{key} needs a joint name")
+        if key == "ROOT":
+            if self.stack:
+                self.fail("ROOT inside another joint's block (missing '}'?)")
+            parent = -1
+            self.seen_root = True
+        else:
+            if not self._in_joint():
+                self.fail("JOINT outside a ROOT or JOINT block")
+            parent = self.current[1]
+        if rest in self.names:
+            self.fail(f"duplicate joint name {rest[:60]!r} (first at line {self.joints[self.names[rest]].line})")
+        self.names[rest] = len(self.joints)
+        self.joints.append(BvhJoint(rest, parent, None, (), self.lineno))
+        self.pending = ("joint", len(self.joints) - 1)
+        return "{" if opens else ""
+
+    def _end_site(self, rest: str, line: str) -> str:
+        # "End Site", "End Site {", or a whole block on one line: "End Site { OFFSET 0 1 0 }"
+        if rest[:4].lower() != "site" or (rest[4:5] and rest[4:5] not in " \t{"):
+            self.fail(f"expected 'End Site', found {line[:40]!r}")
+        if not self._in_joint():
+            self.fail("End Site outside a joint block")
+        self.end_sites.append((self.current[1], None))
+        self.pending = ("end", len(self.end_sites) - 1)
+        return rest[4:].strip()
+
+    def _offset(self, rest: str, line: str) -> str:
+        if self.current is None:
+            self.fail("OFFSET outside a joint block")
+        parts = rest.replace("}", " } ").split()
+        tail = ""
+        if "}" in parts:
+            cut = parts.index("}")
+            tail, parts = " ".join(parts[cut:]), parts[:cut]
+        if len(parts) != 3:
+            self.fail(f"OFFSET needs 3 numbers, found {len(parts)}")
+        try:
+            off = np.array([_number(p) for p in parts])
+        except ValueError:
+            self.fail(f"OFFSET values must be numbers, found {rest[:60]!r}")
+        if not np.all(np.isfinite(off)):
+            self.fail(f"OFFSET values must be finite, found {rest[:60]!r}")
+        kind, index = self.current
+        if kind == "joint":
+            if self.joints[index].offset is not None:
+                self.fail(f"second OFFSET for joint {self.joints[index].name!r}")
+            self.joints[index].offset = off
+        else:
+            self.end_sites[index] = (self.end_sites[index][0], off)
+        return tail
+
+    def _channels(self, rest: str, line: str) -> str:
+        if self.current is None or self.current[0] != "joint":
+            self.fail("CHANNELS outside a joint block")
+        parts = rest.split()
+        if not parts:
+            self.fail("CHANNELS needs a count and channel names")
+        if not parts[0].isdigit():
+            self.fail(f"CHANNELS count must be an integer, found {parts[0][:30]!r}")
+        count, given = int(parts[0]), parts[1:]
+        if count != len(given):
+            self.fail(f"CHANNELS says {count} but names {len(given)} channels")
+        if count > 6:
+            self.fail(f"CHANNELS count must be 0 to 6, found {count}")
+        joint = self.joints[self.current[1]]
+        if joint.channels:
+            self.fail(f"second CHANNELS line for joint {joint.name!r}")
+        joint.channels = tuple(self._channel_names(given))
+        return ""
+
+    def _channel_names(self, given: list[str]) -> list[str]:
+        chans: list[str] = []
+        for c in given:
+            canon = _CHANNEL_LOOKUP.get(c.lower())
+            if canon is None:
+                self.fail(f"unknown channel {c[:30]!r} (expected one of {', '.join(VALID_CHANNELS)})")
+            if canon in chans:
+                self.fail(f"channel {canon} listed twice")
+            chans.append(canon)
+        return chans
 
 
 def _frames_header(lines: list[str], first_lineno: int, source: str) -> tuple[int, str, int]:

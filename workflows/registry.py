@@ -290,51 +290,57 @@ def all_stages() -> dict[str, StageDef]:
 def coerce(value: Any, hint: Any, what: str) -> Any:
     """Check ``value`` against a type hint, converting where it is lossless (int -> float)."""
     origin = typing.get_origin(hint)
-    args = typing.get_args(hint)
     if hint is Any:
         return value
     if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return coerce(value, arg, what)
-            except WorkflowError as exc:
-                errors.append(str(exc))
-        raise WorkflowError(errors[0] if errors else f"{what}: {value!r} does not fit {hint}")
+        return _coerce_union(value, typing.get_args(hint), what)
     if origin is typing.Literal:
+        args = typing.get_args(hint)
         if value not in args:
             raise WorkflowError(f"{what} must be one of {', '.join(map(repr, args))}, got {_short_repr(value)}")
         return value
     if origin in (list, tuple) or hint in (list, tuple):
         if isinstance(value, str) or not isinstance(value, (list, tuple)):
             raise WorkflowError(f"{what} must be a list, got {_short_repr(value)}")
-        item = args[0] if args else Any
-        return [coerce(v, item, what) for v in value]
+        args = typing.get_args(hint)
+        return [coerce(v, args[0] if args else Any, what) for v in value]
     if origin is dict or hint is dict:
         if not isinstance(value, dict):
             raise WorkflowError(f"{what} must be a mapping, got {_short_repr(value)}")
         return dict(value)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise WorkflowError(f"{what} must be true or false, got {_short_repr(value)}")
+    return _coerce_scalar(value, hint, what)
+
+
+def _coerce_union(value: Any, args: tuple, what: str) -> Any:
+    if value is None and type(None) in args:
+        return None
+    errors = []
+    for arg in args:
+        if arg is type(None):
+            continue
+        try:
+            return coerce(value, arg, what)
+        except WorkflowError as exc:
+            errors.append(str(exc))
+    raise WorkflowError(errors[0] if errors else f"{what}: {value!r} does not fit {args}")
+
+
+# hint -> (accepts, what it must be); bool is refused where a number is asked (YAML's true is not 1).
+_SCALARS = {
+    bool: (lambda v: isinstance(v, bool), "true or false"),
+    int: (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+    float: (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool), "a number"),
+    str: (lambda v: isinstance(v, str), "a string"),
+}
+
+
+def _coerce_scalar(value: Any, hint: Any, what: str) -> Any:
+    if hint not in _SCALARS:
         return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise WorkflowError(f"{what} must be an integer, got {_short_repr(value)}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise WorkflowError(f"{what} must be a number, got {_short_repr(value)}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise WorkflowError(f"{what} must be a string, got {_short_repr(value)}")
-        return value
-    return value
+    accepts, must_be = _SCALARS[hint]
+    if not accepts(value):
+        raise WorkflowError(f"{what} must be {must_be}, got {_short_repr(value)}")
+    return float(value) if hint is float else value
 
 
 def _short_repr(value: Any, limit: int = 80) -> str:

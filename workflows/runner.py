@@ -561,73 +561,26 @@ class Runner:
         return RunResult(None, self.wf.name, self.dataset, "dry-run", list(self.slots.values()), dry_run=True)
 
     def run(self, run_parameters: Mapping | None = None) -> RunResult:
-        from distributed import as_completed
-
+        """Run the plan: slots whose inputs are ready are taken from the cache or submitted,
+        finished tasks are committed as they complete, until nothing is left to start."""
         t_start = time.perf_counter()
         run_id = self.cat.start_run(self.wf.name, self.dataset, dict(run_parameters or {}),
                                     scheduler=self.scheduler or ("client" if self.client else "local"))
         result = RunResult(run_id, self.wf.name, self.dataset, "running", list(self.slots.values()))
         heartbeat = _Heartbeat(self.cat.root, run_id)
-        futures: dict[Any, Slot] = {}
-        queue = None
+        running = _Running()
         failures: list[Slot] = []
         try:
             while True:
-                progressed = False
-                for slot in self.slots.values():
-                    if slot.status != "waiting":
-                        continue
-                    if self._blocked(slot):
-                        slot.status = "skipped"
-                        self.progress("skipped", slot, result)
-                        progressed = True
-                        continue
-                    if failures and not self.keep_going:
-                        continue
-                    if not self._ready(slot):
-                        continue
-                    progressed = True
-                    slot.inputs = self._resolve_inputs(slot)
-                    slot.key = self._task_key(slot)
-                    if self._lookup_cache(slot):
-                        pending = self._pending_specs(slot)
-                        if pending:
-                            self._adopt_pending(pending, self.cat.commit(pending, run_id=run_id))
-                        slot.status = "cached"
-                        now = utcnow()
-                        self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key,
-                                                          status="cached", cache_hit=True, started=now, ended=now,
-                                                          seconds=0.0, parameters=self._params(slot)))
-                        self.progress("cached", slot, result)
-                        continue
-                    client = self._ensure_client()
-                    spec = self.wf.stages[slot.stage]
-                    fut = client.submit(execute_task, self._payload(slot), pure=False, retries=spec.retries,
-                                        key=f"{slot.stage}-{slot.member or '_'}-{slot.key[:16]}-r{run_id}")
-                    slot.status = "running"
-                    futures[fut] = slot
-                    if queue is None:
-                        queue = as_completed([fut], with_results=False)
-                    else:
-                        queue.add(fut)
-                    self.progress("started", slot, result)
-                if progressed:
+                if self._start_ready(run_id, result, running, failures):
                     continue
-                if not futures:
+                if not running.futures:
                     break
-                fut = next(queue)
-                slot = futures.pop(fut)
-                try:
-                    outcome = fut.result()
-                except Exception as exc:  # the stage's own error, re-raised from the worker
-                    self._fail(run_id, slot, exc, result)
-                    failures.append(slot)
-                    continue
-                try:
-                    self._commit(run_id, slot, outcome)
-                except CatalogError as exc:  # e.g. metadata that is not JSON: this task fails, not the run
-                    self.cat.discard_unreferenced(d["digest"] for d in outcome["outputs"].values())
-                    self._fail(run_id, slot, exc, result)
+                slot, outcome, error = running.next()
+                if error is None:
+                    error = self._commit_outcome(run_id, slot, outcome)
+                if error is not None:
+                    self._fail(run_id, slot, error, result)
                     failures.append(slot)
                     continue
                 slot.status = "done"
@@ -642,8 +595,7 @@ class Runner:
             result.status = status
             result.seconds = time.perf_counter() - t_start
         except BaseException as exc:
-            for fut in futures:
-                fut.cancel()
+            running.cancel()
             self.cat.finish_run(run_id, "failed", _excerpt(f"{type(exc).__name__}: {exc}"))
             raise
         finally:
@@ -653,6 +605,84 @@ class Runner:
             raise RunFailed(f"stage {first.stage!r}" + (f" (member {first.member})" if first.member else "")
                             + f" failed: {first.error}", run_id=run_id, failures=failures)
         return result
+
+    def _start_ready(self, run_id: int, result: RunResult, running: _Running, failures: list[Slot]) -> bool:
+        """Skip slots whose inputs failed, and take from the cache or submit those whose
+        inputs are ready; whether any slot changed."""
+        progressed = False
+        for slot in self.slots.values():
+            if slot.status != "waiting":
+                continue
+            if self._blocked(slot):
+                slot.status = "skipped"
+                self.progress("skipped", slot, result)
+                progressed = True
+                continue
+            if (failures and not self.keep_going) or not self._ready(slot):
+                continue
+            progressed = True
+            slot.inputs = self._resolve_inputs(slot)
+            slot.key = self._task_key(slot)
+            if self._lookup_cache(slot):
+                self._record_cached(run_id, slot)
+                self.progress("cached", slot, result)
+                continue
+            spec = self.wf.stages[slot.stage]
+            running.submit(self._ensure_client(), slot, self._payload(slot), spec.retries,
+                           f"{slot.stage}-{slot.member or '_'}-{slot.key[:16]}-r{run_id}")
+            slot.status = "running"
+            self.progress("started", slot, result)
+        return progressed
+
+    def _record_cached(self, run_id: int, slot: Slot) -> None:
+        pending = self._pending_specs(slot)
+        if pending:
+            self._adopt_pending(pending, self.cat.commit(pending, run_id=run_id))
+        slot.status = "cached"
+        now = utcnow()
+        self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key, status="cached",
+                                          cache_hit=True, started=now, ended=now, seconds=0.0,
+                                          parameters=self._params(slot)))
+
+    def _commit_outcome(self, run_id: int, slot: Slot, outcome: dict) -> Exception | None:
+        """Commit a finished task's outputs; the error if that failed (the task fails, not the run)."""
+        try:
+            self._commit(run_id, slot, outcome)
+        except CatalogError as exc:  # e.g. metadata that is not JSON
+            self.cat.discard_unreferenced(d["digest"] for d in outcome["outputs"].values())
+            return exc
+        return None
+
+
+class _Running:
+    """The tasks submitted and not yet collected, in completion order."""
+
+    def __init__(self):
+        self.futures: dict[Any, Slot] = {}
+        self._queue = None
+
+    def submit(self, client, slot: Slot, payload: dict, retries: int, key: str) -> None:
+        from distributed import as_completed
+
+        fut = client.submit(execute_task, payload, pure=False, retries=retries, key=key)
+        self.futures[fut] = slot
+        if self._queue is None:
+            self._queue = as_completed([fut], with_results=False)
+        else:
+            self._queue.add(fut)
+
+    def next(self) -> tuple[Slot, dict | None, Exception | None]:
+        """The next task to finish: its slot, and its outcome or the error it raised on its worker."""
+        fut = next(self._queue)
+        slot = self.futures.pop(fut)
+        try:
+            return slot, fut.result(), None
+        except Exception as exc:  # the stage's own error, re-raised from the worker
+            return slot, None, exc
+
+    def cancel(self) -> None:
+        for fut in self.futures:
+            fut.cancel()
 
 
 MAX_ERROR_CHARS = 1000

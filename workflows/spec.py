@@ -228,124 +228,148 @@ def parse_workflow(doc: Any, path: str, lines: Mapping[str, int] | None = None,
     stages: dict[str, StageSpec] = {}
     for sname, raw in raw_stages.items():
         where = f"{path}:{lines[sname]}: " if sname in lines else f"{path}: "
-        try:
-            validate_name(str(sname), "stage")
-        except ValueError as exc:
-            raise WorkflowError(f"{where}{exc}") from None
-        if "." in str(sname):
-            raise WorkflowError(f"{where}stage name {sname!r} must not contain '.'")
-        if not isinstance(raw, dict) or "stage" not in raw:
-            raise WorkflowError(f"{where}stage {sname!r} needs a 'stage:' naming a registered stage function")
-        extra = sorted(set(raw) - _STAGE_KEYS)
-        if extra:
-            raise WorkflowError(f"{where}stage {sname!r}: unknown key(s) {', '.join(extra)} (expected {', '.join(sorted(_STAGE_KEYS))})")
-        for_each = raw.get("for_each") or []
-        if isinstance(for_each, str):
-            for_each = [for_each]
-        retries = raw.get("retries", 0)
-        if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
-            raise WorkflowError(f"{where}stage {sname!r}: retries must be a non-negative integer")
-        inputs = raw.get("inputs") or {}
-        params = raw.get("params") or {}
-        if not isinstance(inputs, dict) or not isinstance(params, dict):
-            raise WorkflowError(f"{where}stage {sname!r}: 'inputs' and 'params' must be mappings")
-        batch = raw.get("frames_per_task")
-        if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
-            raise WorkflowError(f"{where}stage {sname!r}: frames_per_task must be a positive integer")
-        if batch is not None and not for_each:
-            raise WorkflowError(f"{where}stage {sname!r}: frames_per_task splits the members of for_each; add one")
-        stages[str(sname)] = StageSpec(str(sname), str(raw["stage"]), {str(k): str(v) for k, v in inputs.items()},
-                                       dict(params), [str(x) for x in for_each], retries, lines.get(sname),
-                                       frames_per_task=batch)
+        stages[str(sname)] = _stage_spec(sname, raw, where, lines.get(sname))
     wf = Workflow(name, path, stages, str(doc.get("description") or ""))
     for text in overrides:
-        sname, param, value = parse_override(text)
-        if sname not in stages:
-            raise WorkflowError(f"--set {text}: no stage {sname!r} in {path} (stages: {', '.join(stages)})")
-        if param == "frames_per_task":  # a key of the stage, not a parameter of its function
-            if stages[sname].frames_per_task is None or isinstance(value, bool) or not isinstance(value, int) \
-                    or value < 1:
-                raise WorkflowError(f"--set {text}: frames_per_task takes a positive integer, on a stage that "
-                                    "already runs in frame batches")
-            stages[sname].frames_per_task = value
-            continue
-        stages[sname].params[param] = value
+        _apply_override(stages, text, path)
     _validate(wf)
     return wf
 
 
+def _stage_spec(sname: Any, raw: Any, where: str, line: int | None) -> StageSpec:
+    """One stage as written, checked for shape (its function and kinds are checked later)."""
+    try:
+        validate_name(str(sname), "stage")
+    except ValueError as exc:
+        raise WorkflowError(f"{where}{exc}") from None
+    if "." in str(sname):
+        raise WorkflowError(f"{where}stage name {sname!r} must not contain '.'")
+    if not isinstance(raw, dict) or "stage" not in raw:
+        raise WorkflowError(f"{where}stage {sname!r} needs a 'stage:' naming a registered stage function")
+    extra = sorted(set(raw) - _STAGE_KEYS)
+    if extra:
+        raise WorkflowError(f"{where}stage {sname!r}: unknown key(s) {', '.join(extra)} "
+                            f"(expected {', '.join(sorted(_STAGE_KEYS))})")
+    for_each = raw.get("for_each") or []
+    if isinstance(for_each, str):
+        for_each = [for_each]
+    retries = raw.get("retries", 0)
+    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+        raise WorkflowError(f"{where}stage {sname!r}: retries must be a non-negative integer")
+    inputs = raw.get("inputs") or {}
+    params = raw.get("params") or {}
+    if not isinstance(inputs, dict) or not isinstance(params, dict):
+        raise WorkflowError(f"{where}stage {sname!r}: 'inputs' and 'params' must be mappings")
+    batch = raw.get("frames_per_task")
+    if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
+        raise WorkflowError(f"{where}stage {sname!r}: frames_per_task must be a positive integer")
+    if batch is not None and not for_each:
+        raise WorkflowError(f"{where}stage {sname!r}: frames_per_task splits the members of for_each; add one")
+    return StageSpec(str(sname), str(raw["stage"]), {str(k): str(v) for k, v in inputs.items()}, dict(params),
+                     [str(x) for x in for_each], retries, line, frames_per_task=batch)
+
+
+def _apply_override(stages: dict[str, StageSpec], text: str, path: str) -> None:
+    """One ``--set stage.param=value``."""
+    sname, param, value = parse_override(text)
+    if sname not in stages:
+        raise WorkflowError(f"--set {text}: no stage {sname!r} in {path} (stages: {', '.join(stages)})")
+    if param == "frames_per_task":  # a key of the stage, not a parameter of its function
+        if stages[sname].frames_per_task is None or isinstance(value, bool) or not isinstance(value, int) \
+                or value < 1:
+            raise WorkflowError(f"--set {text}: frames_per_task takes a positive integer, on a stage that "
+                                "already runs in frame batches")
+        stages[sname].frames_per_task = value
+        return
+    stages[sname].params[param] = value
+
+
 def _validate(wf: Workflow) -> None:
     for spec in wf.stages.values():
-        where = wf.where(spec.name)
-        try:
-            spec.definition = get_stage(spec.stage)
-        except WorkflowError as exc:
-            raise WorkflowError(f"{where}{exc}") from None
-        definition = spec.definition
-        definition.make_params(spec.params, where)
-        missing = sorted(set(definition.inputs) - set(spec.inputs))
-        if missing:
-            raise WorkflowError(f"{where}missing input(s) {', '.join(missing)} for stage function {spec.stage!r}")
-        extra = sorted(set(spec.inputs) - set(definition.inputs))
-        if extra:
-            raise WorkflowError(f"{where}stage function {spec.stage!r} has no input(s) {', '.join(extra)} "
-                                f"(inputs: {', '.join(definition.inputs)})")
-        for fe in spec.for_each:
-            if fe not in spec.inputs:
-                raise WorkflowError(f"{where}for_each names {fe!r}, which is not one of its inputs")
-        if spec.frames_per_task and not _is_external(spec.inputs[spec.for_each[0]]):
-            raise WorkflowError(f"{where}frames_per_task needs its first for_each input from the dataset (whose "
-                                "artifacts record their frame counts); a stage after it inherits its batches")
-        for input_name, source in spec.inputs.items():
-            _, kinds = definition.input_kinds(input_name)
-            if source == "files":
-                continue
-            if source.startswith("dataset:"):
-                kind, _, query = source[len("dataset:"):].partition("?")
-                if query and not query.startswith("name="):
-                    raise WorkflowError(f"{where}input {input_name!r}: {source!r}: the only selector is ?name=GLOB")
-                if kind not in kinds:
-                    raise WorkflowError(f"{where}input {input_name!r} takes {'|'.join(kinds)}, but {source!r} gives {kind}")
-                continue
-            up, _, output = source.partition(".")
-            if up not in wf.stages:
-                raise WorkflowError(f"{where}input {input_name!r} reads {source!r}: no such stage "
-                                    f"(stages: {', '.join(wf.stages)}; or use dataset:KIND)")
-            if up == spec.name:
-                raise WorkflowError(f"{where}input {input_name!r} reads the stage itself (a cycle)")
-    order = _toposort(wf)
-    wf.order = order
+        _check_stage(wf, spec)
+    wf.order = _toposort(wf)
     # Kinds and fan-out along stage edges, now that every definition is known.
-    for sname in order:
-        spec = wf.stages[sname]
-        for input_name, source in spec.inputs.items():
-            if _is_external(source):
-                continue
-            up, _, output = source.partition(".")
-            up_def = wf.stages[up].definition
-            if not output:
-                if len(up_def.outputs) != 1:
-                    raise WorkflowError(f"{wf.where(sname)}input {input_name!r}: stage {up!r} has outputs "
-                                        f"{', '.join(up_def.outputs)}; name one as {up}.OUTPUT")
-                output = next(iter(up_def.outputs))
-            if output not in up_def.outputs:
-                raise WorkflowError(f"{wf.where(sname)}input {input_name!r}: stage {up!r} has no output {output!r}")
-            kind = up_def.outputs[output]
-            _, kinds = spec.definition.input_kinds(input_name)
-            if kind not in kinds:
-                raise WorkflowError(f"{wf.where(sname)}input {input_name!r} takes {'|'.join(kinds)}, "
-                                    f"but {source!r} gives {kind}")
-        for input_name in spec.inputs:
-            is_list, _ = spec.definition.input_kinds(input_name)
-            fanned = fans_out(wf, sname, input_name)
-            if input_name in spec.for_each:
-                if is_list:
-                    raise WorkflowError(f"{wf.where(sname)}for_each over {input_name!r}, but the stage takes a list there")
-                if not fanned:
-                    raise WorkflowError(f"{wf.where(sname)}for_each over {input_name!r}, which has one item")
-            elif fanned and not is_list:
-                raise WorkflowError(f"{wf.where(sname)}input {input_name!r} has one item per member; "
-                                    f"add 'for_each: {input_name}' (the stage takes one {spec.definition.inputs[input_name]})")
+    for sname in wf.order:
+        _check_edges(wf, wf.stages[sname])
+
+
+def _check_stage(wf: Workflow, spec: StageSpec) -> None:
+    """A stage against its registered function: parameters, inputs, for_each, sources."""
+    where = wf.where(spec.name)
+    try:
+        spec.definition = get_stage(spec.stage)
+    except WorkflowError as exc:
+        raise WorkflowError(f"{where}{exc}") from None
+    definition = spec.definition
+    definition.make_params(spec.params, where)
+    missing = sorted(set(definition.inputs) - set(spec.inputs))
+    if missing:
+        raise WorkflowError(f"{where}missing input(s) {', '.join(missing)} for stage function {spec.stage!r}")
+    extra = sorted(set(spec.inputs) - set(definition.inputs))
+    if extra:
+        raise WorkflowError(f"{where}stage function {spec.stage!r} has no input(s) {', '.join(extra)} "
+                            f"(inputs: {', '.join(definition.inputs)})")
+    for fe in spec.for_each:
+        if fe not in spec.inputs:
+            raise WorkflowError(f"{where}for_each names {fe!r}, which is not one of its inputs")
+    if spec.frames_per_task and not _is_external(spec.inputs[spec.for_each[0]]):
+        raise WorkflowError(f"{where}frames_per_task needs its first for_each input from the dataset (whose "
+                            "artifacts record their frame counts); a stage after it inherits its batches")
+    for input_name, source in spec.inputs.items():
+        _check_source(wf, spec, input_name, source)
+
+
+def _check_source(wf: Workflow, spec: StageSpec, input_name: str, source: str) -> None:
+    where = wf.where(spec.name)
+    _, kinds = spec.definition.input_kinds(input_name)
+    if source == "files":
+        return
+    if source.startswith("dataset:"):
+        kind, _, query = source[len("dataset:"):].partition("?")
+        if query and not query.startswith("name="):
+            raise WorkflowError(f"{where}input {input_name!r}: {source!r}: the only selector is ?name=GLOB")
+        if kind not in kinds:
+            raise WorkflowError(f"{where}input {input_name!r} takes {'|'.join(kinds)}, but {source!r} gives {kind}")
+        return
+    up = source.partition(".")[0]
+    if up not in wf.stages:
+        raise WorkflowError(f"{where}input {input_name!r} reads {source!r}: no such stage "
+                            f"(stages: {', '.join(wf.stages)}; or use dataset:KIND)")
+    if up == spec.name:
+        raise WorkflowError(f"{where}input {input_name!r} reads the stage itself (a cycle)")
+
+
+def _check_edges(wf: Workflow, spec: StageSpec) -> None:
+    """The kinds a stage's inputs receive from upstream stages, and fan-out against for_each."""
+    sname = spec.name
+    for input_name, source in spec.inputs.items():
+        if _is_external(source):
+            continue
+        up, _, output = source.partition(".")
+        up_def = wf.stages[up].definition
+        if not output:
+            if len(up_def.outputs) != 1:
+                raise WorkflowError(f"{wf.where(sname)}input {input_name!r}: stage {up!r} has outputs "
+                                    f"{', '.join(up_def.outputs)}; name one as {up}.OUTPUT")
+            output = next(iter(up_def.outputs))
+        if output not in up_def.outputs:
+            raise WorkflowError(f"{wf.where(sname)}input {input_name!r}: stage {up!r} has no output {output!r}")
+        kind = up_def.outputs[output]
+        _, kinds = spec.definition.input_kinds(input_name)
+        if kind not in kinds:
+            raise WorkflowError(f"{wf.where(sname)}input {input_name!r} takes {'|'.join(kinds)}, "
+                                f"but {source!r} gives {kind}")
+    for input_name in spec.inputs:
+        is_list, _ = spec.definition.input_kinds(input_name)
+        fanned = fans_out(wf, sname, input_name)
+        if input_name in spec.for_each:
+            if is_list:
+                raise WorkflowError(f"{wf.where(sname)}for_each over {input_name!r}, but the stage takes a list there")
+            if not fanned:
+                raise WorkflowError(f"{wf.where(sname)}for_each over {input_name!r}, which has one item")
+        elif fanned and not is_list:
+            raise WorkflowError(f"{wf.where(sname)}input {input_name!r} has one item per member; "
+                                f"add 'for_each: {input_name}' (the stage takes one {spec.definition.inputs[input_name]})")
 
 
 def fans_out(wf: Workflow, sname: str, input_name: str) -> bool:
