@@ -20,6 +20,7 @@ from .bvh import (
     snap_frame_rate,
     write_bvh,
 )
+from .camera import Camera, calibration_from_opencv
 from .deepmimic import deepmimic_clips, humanoid_skeleton, parse_deepmimic, read_deepmimic
 from .errors import (
     BvhDataError,
@@ -62,7 +63,9 @@ from .normalize import (
 )
 from .parquet import motion_to_table, table_to_motion
 from .seg import Segment, check_segments, format_seg, parse_seg, read_seg, write_seg
-from .session import Camera, CaptureSession, calibration_from_opencv, read_session, write_session
+from .session import CaptureSession
+from .session_reader import read_session
+from .session_writer import write_session
 from .skeletons import FAMILIES, UNIT_SCALE, SkeletonFamily, detect_family
 
 __all__ = [
