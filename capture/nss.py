@@ -336,65 +336,89 @@ def _split_by_graph(labels: np.ndarray, graph, min_piece: int = 4) -> np.ndarray
 
 
 def _refine(X, Y, r, members, shells, parents, root, min_branch_shells) -> SkeletonCurve:
-    members = [np.asarray(mm) for mm in members]
-    alive = np.ones(len(members), dtype=bool)
-
-    def children(i):
-        return [c for c in np.flatnonzero(alive & (parents == i))]
-
-    def absorb(into: int, node: int) -> None:
-        members[into] = np.concatenate([members[into], members[node]])
-        for c in children(node):
-            parents[c] = into
-        alive[node] = False
-
-    # The root: the chain of innermost shells with a single cluster each.
-    while True:
-        ch = children(root)
-        if len(ch) != 1 or sum(alive & (shells == shells[ch[0]])) != 1:
-            break
-        absorb(root, ch[0])
-        shells[root] = shells[ch[0]]
+    tree = _ClusterTree(members, shells, parents, root)
+    tree.merge_root_chain()
     changed = True
     while changed:
+        changed = tree.prune_noise_branches(min_branch_shells)
+        changed = tree.merge_adjacent_branchings() or changed
+    return tree.curve(X, Y, r)
+
+
+class _ClusterTree:
+    """The shell clusters as a tree (``parents``; ``members`` the points of each), refined
+    by merging nodes into others (:meth:`absorb`)."""
+
+    def __init__(self, members, shells, parents, root):
+        self.members = [np.asarray(mm) for mm in members]
+        self.shells, self.parents, self.root = shells, parents, root
+        self.alive = np.ones(len(self.members), dtype=bool)
+
+    def children(self, i: int) -> list:
+        return [c for c in np.flatnonzero(self.alive & (self.parents == i))]
+
+    def absorb(self, into: int, node: int) -> None:
+        self.members[into] = np.concatenate([self.members[into], self.members[node]])
+        for c in self.children(node):
+            self.parents[c] = into
+        self.alive[node] = False
+
+    def merge_root_chain(self) -> None:
+        """The root: the chain of innermost shells with a single cluster each."""
+        root = self.root
+        while True:
+            ch = self.children(root)
+            if len(ch) != 1 or sum(self.alive & (self.shells == self.shells[ch[0]])) != 1:
+                break
+            self.absorb(root, ch[0])
+            self.shells[root] = self.shells[ch[0]]
+
+    def prune_noise_branches(self, min_branch_shells: int) -> bool:
+        """Noise branches (indicator node -> leaf in fewer than ``min_branch_shells`` shells)
+        merged into the node they hang from; whether any was."""
         changed = False
-        # Noise branches: indicator node -> leaf in fewer than min_branch_shells shells.
-        for leaf in [i for i in np.flatnonzero(alive) if not children(i) and i != root]:
+        for leaf in [i for i in np.flatnonzero(self.alive) if not self.children(i) and i != self.root]:
             path = [leaf]
-            while parents[path[-1]] >= 0 and len(children(parents[path[-1]])) == 1 and parents[path[-1]] != root:
-                path.append(parents[path[-1]])
-            top = parents[path[-1]]
+            while self.parents[path[-1]] >= 0 and len(self.children(self.parents[path[-1]])) == 1 \
+                    and self.parents[path[-1]] != self.root:
+                path.append(self.parents[path[-1]])
+            top = self.parents[path[-1]]
             if top < 0 or len(path) >= min_branch_shells:
                 continue
-            if top != root and len(children(top)) < 2:
+            if top != self.root and len(self.children(top)) < 2:
                 continue
             for node in path:
-                absorb(top, node)
+                self.absorb(top, node)
             changed = True
-        # Adjacent branching nodes are one.
-        for i in np.flatnonzero(alive):
-            p = parents[i]
-            if p < 0 or not alive[p] or len(children(i)) < 2 or len(children(p)) < 2:
+        return changed
+
+    def merge_adjacent_branchings(self) -> bool:
+        """Two branching nodes in adjacent shells are one: the first such pair merged."""
+        for i in np.flatnonzero(self.alive):
+            p = self.parents[i]
+            if p < 0 or not self.alive[p] or len(self.children(i)) < 2 or len(self.children(p)) < 2:
                 continue
-            if abs(shells[i] - shells[p]) <= 1:
-                absorb(p, i)
-                changed = True
-                break
-    keep = np.flatnonzero(alive)
-    new_index = {old: k for k, old in enumerate([root, *[i for i in keep if i != root]])}
-    nodes = sorted(new_index, key=new_index.get)
-    point_nodes = np.full(len(X), -1)
-    pts, intr, sizes, new_parents, new_shells = [], [], [], [], []
-    for old in nodes:
-        ix = members[old]
-        point_nodes[ix] = new_index[old]
-        leafish = old != root and not children(old)
-        if leafish and len(ix) > 3:  # the outer half: nearer the extremity
-            ix = ix[r[ix] >= np.median(r[ix])]
-        pts.append(X[ix].mean(axis=0))
-        intr.append(Y[ix].mean(axis=0))
-        sizes.append(len(members[old]))
-        new_parents.append(-1 if parents[old] < 0 or old == root else new_index[parents[old]])
-        new_shells.append(shells[old])
-    return SkeletonCurve(np.array(pts), np.array(intr), np.array(new_parents), np.array(new_shells),
-                         np.array(sizes), point_nodes)
+            if abs(self.shells[i] - self.shells[p]) <= 1:
+                self.absorb(p, i)
+                return True
+        return False
+
+    def curve(self, X, Y, r) -> SkeletonCurve:
+        """The skeleton curve of the living nodes, root first."""
+        root, parents = self.root, self.parents
+        keep = np.flatnonzero(self.alive)
+        new_index = {old: k for k, old in enumerate([root, *[i for i in keep if i != root]])}
+        point_nodes = np.full(len(X), -1)
+        pts, intr, sizes, new_parents, new_shells = [], [], [], [], []
+        for old in sorted(new_index, key=new_index.get):
+            ix = self.members[old]
+            point_nodes[ix] = new_index[old]
+            if old != root and not self.children(old) and len(ix) > 3:  # a leaf: its outer half, nearer the extremity
+                ix = ix[r[ix] >= np.median(r[ix])]
+            pts.append(X[ix].mean(axis=0))
+            intr.append(Y[ix].mean(axis=0))
+            sizes.append(len(self.members[old]))
+            new_parents.append(-1 if parents[old] < 0 or old == root else new_index[parents[old]])
+            new_shells.append(self.shells[old])
+        return SkeletonCurve(np.array(pts), np.array(intr), np.array(new_parents), np.array(new_shells),
+                             np.array(sizes), point_nodes)

@@ -128,27 +128,32 @@ def mutate_fields(case: dict, rng: random.Random) -> None:
         k = rng.randrange(len(frames))
         frames[k] = (rng.choice(HOSTILE_TIMES + [frames[0][0]]), *frames[k][1:])
     else:
-        frames = case["images"][rng.choice(CAMERAS)]
-        k = rng.randrange(len(frames))
-        log_time, fmt, data = frames[k]
-        choice = rng.randrange(6)
-        if choice == 0:
-            data = data[: rng.randrange(len(data))]
-        elif choice == 1:
-            b = bytearray(data)
-            for _ in range(rng.randint(1, 6)):
-                b[rng.randrange(len(b))] = rng.randrange(256)
-            data = bytes(b)
-        elif choice == 2:
-            data = _png(WIDTH + 3, HEIGHT)
-        elif choice == 3:  # a PNG header that declares a huge image
-            data = data[:16] + (2 ** 31 - 1).to_bytes(4, "big") + (2 ** 31 - 1).to_bytes(4, "big") + data[24:]
-        elif choice == 4:
-            fmt = rng.choice(["jpeg", "bmp", "PNG", "", "x" * 3000])
-        else:
-            data = b"\xff\xd8" + bytes(rng.randrange(256) for _ in range(40))
-            fmt = "jpeg"
-        frames[k] = (log_time, fmt, data)
+        _mutate_image(case, rng)
+
+
+def _mutate_image(case: dict, rng: random.Random) -> None:
+    """Cut, flip or replace one image's bytes, or give it a hostile format."""
+    frames = case["images"][rng.choice(CAMERAS)]
+    k = rng.randrange(len(frames))
+    log_time, fmt, data = frames[k]
+    choice = rng.randrange(6)
+    if choice == 0:
+        data = data[: rng.randrange(len(data))]
+    elif choice == 1:
+        b = bytearray(data)
+        for _ in range(rng.randint(1, 6)):
+            b[rng.randrange(len(b))] = rng.randrange(256)
+        data = bytes(b)
+    elif choice == 2:
+        data = _png(WIDTH + 3, HEIGHT)
+    elif choice == 3:  # a PNG header that declares a huge image
+        data = data[:16] + (2 ** 31 - 1).to_bytes(4, "big") + (2 ** 31 - 1).to_bytes(4, "big") + data[24:]
+    elif choice == 4:
+        fmt = rng.choice(["jpeg", "bmp", "PNG", "", "x" * 3000])
+    else:
+        data = b"\xff\xd8" + bytes(rng.randrange(256) for _ in range(40))
+        fmt = "jpeg"
+    frames[k] = (log_time, fmt, data)
 
 
 def mutate_bytes(data: bytes, rng: random.Random) -> bytes:
