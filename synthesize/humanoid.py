@@ -228,114 +228,166 @@ def _check_skeleton(motion: Motion) -> None:
             "track DeepMimic clips, or retarget the motion first (synthesize.retarget.retarget_to_humanoid)")
 
 
+_TRACKED = ["root", *SPHERICAL, *REVOLUTE, "right_wrist", "left_wrist"]
+
+
 def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
     """Track ``motion`` (on the humanoid's skeleton) with the humanoid; see the module docstring."""
     params = params or TrackingParams()
     if params.mode not in ("replay", "pinned", "free"):
         raise SynthesizeError(f"mode must be replay, pinned or free, got {params.mode!r}")
     _check_skeleton(motion)
-    rate = motion.frame_rate
-    substeps = max(1, int(round(params.sim_rate / rate)))
-    names = ["root", *SPHERICAL, *REVOLUTE, "right_wrist", "left_wrist"]
-    ref_world = motion.joint_positions()
-    ref_idx = [motion.skeleton.index(n) for n in names]
-    kd = {n: params.kd.get(n, params.kp[n] * params.kd_ratio) for n in params.kp}
-    with Humanoid(1.0 / (rate * substeps)) as h:
-        pb = h.pb
-        root0, rq0, q0, a0 = reference_pose(motion, 0)
-        h.set_pose(root0, rq0, q0, a0)
-        iterations = params.solver_iterations or (8 if params.mode == "pinned" else 50)
-        pb.setPhysicsEngineParameter(numSolverIterations=int(iterations), physicsClientId=h.client)
-        if params.mode == "pinned":
-            # Pinned, the body hangs in the reference's place: ground contacts would only fight
-            # the constraint (the feet of a lunge push against a torso that cannot move).
-            for link in [-1, *h.joints.values()]:
-                pb.setCollisionFilterPair(h.body, h.plane, link, -1, 0, physicsClientId=h.client)
-            h.constraint = pb.createConstraint(h.body, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], list(root0),
-                                               childFrameOrientation=list(rq0), physicsClientId=h.client)
-        n = motion.n_frames
-        film = set(np.linspace(0, n - 1, params.filmstrip_frames).round().astype(int).tolist()) \
-            if params.filmstrip_frames else set()
-        images = []
-        joint_q = np.zeros((n, len(SPHERICAL), 4))
-        hinge = np.zeros((n, len(REVOLUTE)))
-        positions = np.zeros((n, len(names), 3))
-        orientations = np.zeros((n, len(names), 4))
-        assist = np.zeros(n)
-        fell_at = None
-        foot_links = {h.joints[f] for f in FEET}
-        link_joint = {j: nm for nm, j in h.joints.items()}
-
-        def link_height_ref(k: int, link: int) -> float:
-            name = link_joint.get(link, "root")
-            idx = motion.skeleton.index(name) if name in motion.skeleton.names else 0
-            return float(ref_world[k, idx, 1])
-
+    substeps = max(1, int(round(params.sim_rate / motion.frame_rate)))
+    n = motion.n_frames
+    film = set(np.linspace(0, n - 1, params.filmstrip_frames).round().astype(int).tolist()) \
+        if params.filmstrip_frames else set()
+    record = _Record(n)
+    with Humanoid(1.0 / (motion.frame_rate * substeps)) as h:
+        _set_up(h, motion, params)
         wall0 = time.perf_counter()  # the real-time factor counts planning and simulation, not loading
-        plan = _servo_plan(motion, substeps) if params.mode != "replay" else None
-        idx = h._servo_ids
-        kps = [float(params.kp[nm]) for nm in (*SPHERICAL, *REVOLUTE)]
-        kds = [float(kd[nm]) for nm in (*SPHERICAL, *REVOLUTE)]
-        forces = [[float(params.max_force[nm])] * 3 for nm in SPHERICAL] + \
-                 [[float(params.max_force[nm])] for nm in REVOLUTE]
-        ref_root = motion.translations[:, 0].tolist()
-        ref_root_q = motion.rotations[:, 0].tolist()
-        contacts = params.mode == "free"
+        servo = _Servo(h, motion, params, substeps) if params.mode != "replay" else None
+        falls = _FallDetector(h, motion, params) if params.mode == "free" else None
         for k in range(n):
-            if k > 0:
-                if params.mode == "replay":
-                    h.set_pose(*reference_pose(motion, k))
-                else:
-                    targets_k, vels = plan[k - 1]
-                    if params.mode == "pinned":  # the torso goes where the reference's goes this frame
-                        pb.changeConstraint(h.constraint, ref_root[k], ref_root_q[k], maxForce=1e6,
-                                            physicsClientId=h.client)
-                    for targets in targets_k:
-                        # Stable PD is computed from the state at each call: once per physics step.
-                        pb.setJointMotorControlMultiDofArray(h.body, idx, pb.STABLE_PD_CONTROL, targetPositions=targets,
-                                                             targetVelocities=vels, positionGains=kps,
-                                                             velocityGains=kds, forces=forces, physicsClientId=h.client)
-                        if contacts and params.root_assist > 0:
-                            base = np.array(pb.getBasePositionAndOrientation(h.body, physicsClientId=h.client)[0])
-                            f = params.assist_gain * (np.asarray(ref_root[k]) - base)
-                            norm = np.linalg.norm(f)
-                            if norm > params.root_assist:
-                                f *= params.root_assist / norm
-                            assist[k] = max(assist[k], float(np.linalg.norm(f)))
-                            pb.applyExternalForce(h.body, -1, f.tolist(), base.tolist(), pb.WORLD_FRAME,
-                                                  physicsClientId=h.client)
-                        pb.stepSimulation(physicsClientId=h.client)
-            positions[k], orientations[k] = h.link_frames(names)
-            joint_q[k], hinge[k] = h.joint_arrays()
+            if k > 0 and servo is None:
+                h.set_pose(*reference_pose(motion, k))
+            elif k > 0:
+                record.assist[k] = servo.step(k)
+            record.positions[k], record.orientations[k] = h.link_frames(_TRACKED)
+            record.joint_q[k], record.hinge[k] = h.joint_arrays()
             if k in film:
-                images.append((k, h.render(positions[k, 0])))
-            if contacts and fell_at is None:
-                low = positions[k, 0, 1] < params.fall_height * ref_world[k, ref_idx[0], 1]
-                touching = any(c[3] not in foot_links and link_height_ref(k, c[3]) > params.contact_margin
-                               for c in pb.getContactPoints(h.body, h.plane, physicsClientId=h.client))
-                if low or touching:
-                    fell_at = k / rate
+                record.images.append((k, h.render(record.positions[k, 0])))
+            if falls is not None and record.fell_at is None and falls.fallen(k, record.positions[k, 0, 1]):
+                record.fell_at = k / motion.frame_rate
         wall = time.perf_counter() - wall0
-    roots = positions[:, 0]
+    return _rollout(motion, params, record, wall)
+
+
+def _set_up(h: Humanoid, motion: Motion, params: TrackingParams) -> None:
+    """The first reference pose, the solver, and in pinned mode the torso's constraint."""
+    pb = h.pb
+    root0, rq0, q0, a0 = reference_pose(motion, 0)
+    h.set_pose(root0, rq0, q0, a0)
+    iterations = params.solver_iterations or (8 if params.mode == "pinned" else 50)
+    pb.setPhysicsEngineParameter(numSolverIterations=int(iterations), physicsClientId=h.client)
+    if params.mode == "pinned":
+        # Pinned, the body hangs in the reference's place: ground contacts would only fight
+        # the constraint (the feet of a lunge push against a torso that cannot move).
+        for link in [-1, *h.joints.values()]:
+            pb.setCollisionFilterPair(h.body, h.plane, link, -1, 0, physicsClientId=h.client)
+        h.constraint = pb.createConstraint(h.body, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], list(root0),
+                                           childFrameOrientation=list(rq0), physicsClientId=h.client)
+
+
+@dataclass
+class _Record:
+    """What a rollout records per frame."""
+
+    n: int
+    images: list = field(default_factory=list)
+    fell_at: float | None = None
+
+    def __post_init__(self):
+        self.joint_q = np.zeros((self.n, len(SPHERICAL), 4))
+        self.hinge = np.zeros((self.n, len(REVOLUTE)))
+        self.positions = np.zeros((self.n, len(_TRACKED), 3))
+        self.orientations = np.zeros((self.n, len(_TRACKED), 4))
+        self.assist = np.zeros(self.n)
+
+
+class _Servo:
+    """Stable-PD servos toward the reference, one motor call per physics step; in pinned mode
+    the torso's constraint follows the reference, in free mode an optional root assist."""
+
+    def __init__(self, h: Humanoid, motion: Motion, params: TrackingParams, substeps: int):
+        self.h, self.params = h, params
+        self.plan = _servo_plan(motion, substeps)
+        kd = {nm: params.kd.get(nm, params.kp[nm] * params.kd_ratio) for nm in params.kp}
+        self.kps = [float(params.kp[nm]) for nm in (*SPHERICAL, *REVOLUTE)]
+        self.kds = [float(kd[nm]) for nm in (*SPHERICAL, *REVOLUTE)]
+        self.forces = [[float(params.max_force[nm])] * 3 for nm in SPHERICAL] + \
+                      [[float(params.max_force[nm])] for nm in REVOLUTE]
+        self.ref_root = motion.translations[:, 0].tolist()
+        self.ref_root_q = motion.rotations[:, 0].tolist()
+        self.assisted = params.mode == "free" and params.root_assist > 0
+
+    def step(self, k: int) -> float:
+        """Simulate from frame k - 1 to frame k; the largest assist force applied (N)."""
+        h, pb = self.h, self.h.pb
+        targets_k, vels = self.plan[k - 1]
+        if self.params.mode == "pinned":  # the torso goes where the reference's goes this frame
+            pb.changeConstraint(h.constraint, self.ref_root[k], self.ref_root_q[k], maxForce=1e6,
+                                physicsClientId=h.client)
+        assist = 0.0
+        for targets in targets_k:
+            # Stable PD is computed from the state at each call: once per physics step.
+            pb.setJointMotorControlMultiDofArray(h.body, h._servo_ids, pb.STABLE_PD_CONTROL, targetPositions=targets,
+                                                 targetVelocities=vels, positionGains=self.kps,
+                                                 velocityGains=self.kds, forces=self.forces, physicsClientId=h.client)
+            if self.assisted:
+                assist = max(assist, self._assist(k))
+            pb.stepSimulation(physicsClientId=h.client)
+        return assist
+
+    def _assist(self, k: int) -> float:
+        h, pb, cap = self.h, self.h.pb, self.params.root_assist
+        base = np.array(pb.getBasePositionAndOrientation(h.body, physicsClientId=h.client)[0])
+        f = self.params.assist_gain * (np.asarray(self.ref_root[k]) - base)
+        norm = np.linalg.norm(f)
+        if norm > cap:
+            f *= cap / norm
+        pb.applyExternalForce(h.body, -1, f.tolist(), base.tolist(), pb.WORLD_FRAME, physicsClientId=h.client)
+        return float(np.linalg.norm(f))
+
+
+class _FallDetector:
+    """Free mode: the root sinks below ``fall_height`` of the reference's, or a link other
+    than a foot touches the ground where the reference holds it above ``contact_margin``."""
+
+    def __init__(self, h: Humanoid, motion: Motion, params: TrackingParams):
+        self.h, self.motion, self.params = h, motion, params
+        self.ref_world = motion.joint_positions()
+        self.root_index = motion.skeleton.index("root")
+        self.feet = {h.joints[f] for f in FEET}
+        self.link_joint = {j: nm for nm, j in h.joints.items()}
+
+    def _reference_height(self, k: int, link: int) -> float:
+        name = self.link_joint.get(link, "root")
+        idx = self.motion.skeleton.index(name) if name in self.motion.skeleton.names else 0
+        return float(self.ref_world[k, idx, 1])
+
+    def fallen(self, k: int, root_height: float) -> bool:
+        if root_height < self.params.fall_height * self.ref_world[k, self.root_index, 1]:
+            return True
+        contacts = self.h.pb.getContactPoints(self.h.body, self.h.plane, physicsClientId=self.h.client)
+        return any(c[3] not in self.feet and self._reference_height(k, c[3]) > self.params.contact_margin
+                   for c in contacts)
+
+
+def _rollout(motion: Motion, params: TrackingParams, record: _Record, wall: float) -> Rollout:
+    """The rollout and its metrics: joint, end-effector and root errors against the reference."""
     sk = motion.skeleton
+    ref = motion.joint_positions()[:, [sk.index(nm) for nm in _TRACKED]]
+    roots = record.positions[:, 0]
     ref_q = motion.rotations[:, [sk.index(nm) for nm in SPHERICAL]]
-    dots = np.clip(np.abs(np.einsum("fjc,fjc->fj", joint_q, ref_q)), 0.0, 1.0)
-    hinge_err = np.abs((hinge - _hinge_angles(motion) + np.pi) % (2 * np.pi) - np.pi)
+    dots = np.clip(np.abs(np.einsum("fjc,fjc->fj", record.joint_q, ref_q)), 0.0, 1.0)
+    hinge_err = np.abs((record.hinge - _hinge_angles(motion) + np.pi) % (2 * np.pi) - np.pi)
     errors = np.concatenate([2.0 * np.arccos(dots), hinge_err], axis=1)
-    ee = [names.index(v) for v in END_EFFECTORS.values()]
-    ref = ref_world[:, ref_idx]
-    ee_err = np.linalg.norm(positions[:, ee] - ref[:, ee], axis=-1)
+    ee = [_TRACKED.index(v) for v in END_EFFECTORS.values()]
+    ee_err = np.linalg.norm(record.positions[:, ee] - ref[:, ee], axis=-1)
+    assist = record.assist
     metrics = {
         "mode": params.mode, "frames": int(motion.n_frames), "mean_joint_error_rad": float(errors.mean()),
         "max_joint_error_rad": float(errors.max()), "mean_end_effector_error_m": float(ee_err.mean()),
         "max_end_effector_error_m": float(ee_err.max()),
         "root_error_m": float(np.linalg.norm(roots - ref[:, 0], axis=1).mean()),
-        "time_to_fall_s": fell_at, "mean_assist_force_n": float(assist.mean()), "max_assist_force_n": float(assist.max()),
+        "time_to_fall_s": record.fell_at, "mean_assist_force_n": float(assist.mean()),
+        "max_assist_force_n": float(assist.max()),
         "real_time_factor": float(motion.duration / wall) if wall > 0 else None,
     }
-    return Rollout(np.arange(motion.n_frames) / rate, errors, positions, orientations, names, ref, roots, assist,
-                   fell_at, metrics, joint_names=[*SPHERICAL, *REVOLUTE], joint_quaternions=joint_q,
-                   hinge_angles=hinge, images=images)
+    return Rollout(np.arange(motion.n_frames) / motion.frame_rate, errors, record.positions, record.orientations,
+                   list(_TRACKED), ref, roots, assist, record.fell_at, metrics,
+                   joint_names=[*SPHERICAL, *REVOLUTE], joint_quaternions=record.joint_q,
+                   hinge_angles=record.hinge, images=record.images)
 
 
 def tracked_motion(rollout: Rollout, reference: Motion) -> Motion:
