@@ -705,10 +705,23 @@ class PCAEmbedding(_ParamsMixin):
         return self.fit(X, clips).embedding_
 
 
-def embed(method: str, X: np.ndarray, clips: Sequence | None = None, **params):
-    """Fit the named method (``st-isomap``, ``isomap``, ``pca``, ``continuous-st-isomap``)."""
+def _estimator(method: str) -> type:
     estimators = {"st-isomap": SegmentedSTIsomap, "isomap": SpatialIsomap, "pca": PCAEmbedding,
                   "continuous-st-isomap": ContinuousSTIsomap}
     if method not in estimators:
         raise DeriveError(f"unknown embedding method {method!r} (known: {', '.join(estimators)})")
-    return estimators[method](**params).fit(X, clips)
+    return estimators[method]
+
+
+def embed(method: str, X: np.ndarray, clips: Sequence | None = None, **params):
+    """Fit the named method (``st-isomap``, ``isomap``, ``pca``, ``continuous-st-isomap``)."""
+    return _estimator(method)(**params).fit(X, clips)
+
+
+def embedding_options(method: str, options: dict) -> dict:
+    """The entries of ``options`` that the named method's estimator takes (a workflow's
+    embedding parameters hold every method's; each method reads its own)."""
+    import inspect
+
+    accepted = inspect.signature(_estimator(method)).parameters
+    return {k: v for k, v in options.items() if k in accepted}

@@ -181,3 +181,50 @@ def feature_report_png(views, lowpass_hz: float) -> bytes:
     fig.suptitle(f"{len(views)} motions: joint-angle speed (z-function) and hand paths", fontsize=11)
     fig.tight_layout()
     return png_bytes(fig)
+
+
+def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
+    """A PNG of a vocabulary's scores: primitive purity beside the baselines at the same group
+    count and chance, cross-style sharing, meta-level ARI, and classification accuracy per
+    held-out group for the vocabulary and the baselines."""
+    plt, fig = _figure(figsize=(13, 4.2))
+    axes = fig.subplots(1, 3)
+    prim = summary.get("primitives")
+    if prim is None:
+        for ax in axes:
+            ax.axis("off")
+        axes[1].text(0.5, 0.5, summary.get("warning", "no labels"), ha="center", va="center", wrap=True)
+        return _png(plt, fig)
+    names = ["vocabulary", "PCA (matched)", "spatial Isomap (matched)", "chance"]
+    values = [prim["purity"], prim["baselines"]["pca"]["purity_matched"],
+              prim["baselines"]["isomap"]["purity_matched"], prim["chance_purity"]]
+    axes[0].bar(names, values, color=["tab:blue", "tab:gray", "tab:gray", "lightgray"])
+    axes[0].set_ylim(0, 1)
+    axes[0].set_title(f"{prim['count']} primitives: purity vs activity", fontsize=9)
+    axes[0].tick_params(axis="x", labelsize=7, rotation=20)
+    shares = {"cross-take pairs": prim.get("cross_take_share"), "cross-style pairs": prim.get("cross_style_share"),
+              "cross-style precision": prim.get("cross_style_precision")}
+    meta = (summary.get("meta") or {}).get("levels") or []
+    shares.update({f"meta level {m['level']} ARI": m["ari"] for m in meta})
+    keys = [k for k, v in shares.items() if v is not None]
+    axes[1].barh(keys, [shares[k] for k in keys], color="tab:green")
+    axes[1].set_xlim(min(0.0, *[shares[k] for k in keys]) if keys else 0, 1)
+    axes[1].set_title("shared across takes and styles; meta levels", fontsize=9)
+    axes[1].tick_params(labelsize=7)
+    if folds:
+        held = [f["held_out"] for f in folds]
+        x = np.arange(len(held))
+        for k, (key, color) in enumerate((("vocabulary", "tab:blue"), ("nn_pca", "tab:orange"),
+                                          ("majority", "lightgray"))):
+            axes[2].bar(x + (k - 1) * 0.27, [f.get(key) or 0 for f in folds], 0.27, color=color, label=key)
+        axes[2].set_xticks(x, held, rotation=60, fontsize=6)
+        axes[2].set_ylim(0, 1)
+        axes[2].legend(fontsize=7)
+        c = summary["classification"]
+        axes[2].set_title(f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}, "
+                          f"1-NN PCA {c['nn_pca']:.2f}, majority {c['majority']:.2f}", fontsize=8)
+    else:
+        axes[2].axis("off")
+    fig.suptitle(f"{summary['takes']} takes, {summary['segments']} segments "
+                 f"({summary['segments_per_take']:.1f} per take)", fontsize=10)
+    return _png(plt, fig)

@@ -102,3 +102,26 @@ def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool,
     if not rows:
         raise DeriveError("no segments to embed")
     return np.vstack(rows), np.array(clip_col), start_col, end_col, dof_names, views
+
+
+def take_matrix(views: dict, length: int) -> np.ndarray:
+    """Every clip's features time-normalised as one segment, in clip order.
+
+    Parameters
+    ----------
+    views : {clip: FeatureView}
+        As :func:`segment_matrix` returns them.
+    length : int
+        Samples per take.
+
+    Returns
+    -------
+    ndarray, shape (T, length * D)
+    """
+    from .segmentation import Interval
+
+    rows = [time_normalize(views[c].values, [Interval(c, 0, len(views[c].values))], length, views[c].dof_names)[0]
+            for c in sorted(views)]
+    if not rows:
+        raise DeriveError("no takes")
+    return np.vstack(rows)

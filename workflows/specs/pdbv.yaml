@@ -37,3 +37,10 @@ stages:
       segments: segments
       embedding: embedding.embedding
       groups: groups.groups
+  evaluation:
+    stage: evaluate_vocabulary
+    inputs:
+      motions: motion
+      segments: segments
+      embedding: embedding.embedding
+      groups: groups.groups

@@ -10,10 +10,11 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from pdbv.derive.evaluation import EvaluationParams
 from pdbv.derive.grouping import MetaLevels, sap_epsilon
 from pdbv.derive.isomap import ContinuousSTIsomap, SegmentedSTIsomap
 from pdbv.derive.segmentation import KinematicCentroidParams, ZFunctionParams
-from pdbv.derive.timenorm import segment_matrix
+from pdbv.derive.timenorm import segment_matrix, take_matrix
 from pdbv.derive.vocabulary import VocabularyParams
 from pdbv.ingest import (
     canonical_joint_positions,
@@ -167,19 +168,13 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
     and embed them with segmented ST-Isomap, spatial Isomap or PCA."""
     from dataclasses import asdict
 
-    from pdbv.derive.isomap import embed
+    from pdbv.derive.isomap import embed, embedding_options
 
     X, clips, start_col, end_col, dof_names, _ = segment_matrix(
         _by_member(ctx, "motions", motions), _by_member(ctx, "segments", segments), params.dofs,
         params.include_root, params.length)
     clip_col = clips.tolist()
-    kwargs = dict(n_components=params.n_components)
-    if params.method == "st-isomap":
-        kwargs.update(n_neighbors=params.n_neighbors, c_ctn=params.c_ctn, c_atn=params.c_atn,
-                      components=params.components, landmarks=params.landmarks)
-    elif params.method == "isomap":
-        kwargs.update(n_neighbors=params.n_neighbors, components=params.components, landmarks=params.landmarks)
-    model = embed(params.method, X, clips, **kwargs)
+    model = embed(params.method, X, clips, **embedding_options(params.method, asdict(params)))
     Y = model.embedding_
     cols = {"segment": np.arange(len(Y)), "clip": clip_col, "start": start_col, "end": end_col}
     cols.update({f"y{k}": Y[:, k] for k in range(Y.shape[1])})
@@ -383,3 +378,45 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
                                                 "support_factor": params.support_factor}),
         "report": Output(png, {"primitives": prim.num_rows}, media_type="image/png"),
     }
+
+
+@stage("evaluate_vocabulary",
+       inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "embedding", "groups": "groups"},
+       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="1")
+def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, params: EvaluationParams,
+                        ctx: StageContext) -> dict:
+    """Score the vocabulary against the takes' manifest labels: primitive and meta-level
+    purity, ARI and cross-style sharing beside PCA and spatial-Isomap baselines at the same
+    group count, and classification of takes in unseen groups (leave one style out) beside
+    the majority label and 1-NN on PCA of whole takes. Without labels, only segment counts."""
+    from pdbv.derive.evaluation import evaluate_vocabulary as evaluate
+    from pdbv.derive.evaluation import primitive_deriver
+    from pdbv.derive.isomap import embedding_options
+    from pdbv.derive.report import evaluation_report
+
+    emb_meta = ctx.input_metadata["embedding"]
+    emb = emb_meta.get("parameters", {})
+    length = int(emb.get("length", 100))
+    by_motion = _by_member(ctx, "motions", motions)
+    X, clips, starts, ends, _, views = segment_matrix(by_motion, _by_member(ctx, "segments", segments),
+                                                     emb.get("dofs", "body"), bool(emb.get("include_root", False)),
+                                                     length)
+    names = sorted(views)
+    index = {n: k for k, n in enumerate(names)}
+    meta_by = dict(zip(ctx.input_members["motions"], ctx.input_metadata["motions"], strict=True))
+    ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
+    level_cols = sorted((c for c in groups.column_names if c.startswith("level")), key=lambda c: int(c[5:]))
+    grouping = ctx.input_metadata["groups"].get("parameters", {})
+    method = emb.get("method", "st-isomap")
+    result = evaluate(X, np.array([index[c] for c in clips]), np.asarray(ends) - np.asarray(starts),
+                      np.column_stack([embedding.column(c).to_numpy() for c in ycols]),
+                      [groups.column(c).to_numpy() for c in level_cols], names,
+                      [meta_by[n].get(params.label_column) for n in names],
+                      [meta_by[n].get(params.group_column) for n in names], take_matrix(views, length),
+                      primitive_deriver(method, float(grouping.get("c_sap", 0.01)),
+                                        **embedding_options(method, emb)), params)
+    folds = pa.Table.from_pylist(result.folds) if result.folds else pa.table({"held_out": pa.array([], pa.string())})
+    return {"scores": Output(pa.Table.from_pylist(result.rows), {"table": "evaluation", "summary": result.summary}),
+            "folds": Output(folds, {"table": "evaluation_folds"}),
+            "report": Output(evaluation_report(result.summary, result.folds), {"takes": len(names)},
+                             media_type="image/png")}

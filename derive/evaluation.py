@@ -1,0 +1,395 @@
+"""How good is a vocabulary? Scores of its groups and of classification against labels.
+
+The seed judges its vocabularies by eye; these are the numbers a user needs to trust one on
+data it has not seen:
+
+- primitives (and each meta level) against activity labels: weighted purity, adjusted Rand
+  index, chance purity (labels shuffled over the same group sizes), and which same-group
+  pairs cross takes and styles, with the share of those that agree on the label;
+- the same at a matched group count for baselines (PCA, spatial Isomap) embedding the same
+  segments, since purity rises trivially with the number of groups;
+- classification of whole takes with leave-one-group-out over a column such as ``style``:
+  the vocabulary (re-derived on the training groups each time), the majority label, and a
+  1-nearest-neighbour on PCA of time-normalised takes.
+
+Everything here is pure compute on arrays; labels are strings per segment or per take.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import DeriveError
+from .grouping import adjusted_rand_index, sap_epsilon, sweep_and_prune, weighted_purity
+
+
+@dataclass
+class EvaluationParams:
+    """How a vocabulary is scored.
+
+    Attributes
+    ----------
+    label_column : str
+        The manifest column that holds the activity label.
+    group_column : str
+        The manifest column classification leaves out one value of at a time (unseen styles).
+    shuffles : int
+        Label shuffles averaged for chance purity.
+    pca_components : int
+        Dimensions of the PCA baselines.
+    take_length : int
+        Samples per take for the 1-NN baseline (takes are time-normalised to it).
+    continuous_neighbors : int
+        k of the cross-take kNN label agreement of frame embeddings.
+    random_state : int
+    """
+
+    label_column: str = "label"
+    group_column: str = "style"
+    shuffles: int = 20
+    pca_components: int = 15
+    take_length: int = 100
+    continuous_neighbors: int = 10
+    random_state: int = 0
+
+
+def _pairs(n: np.ndarray) -> float:
+    n = np.asarray(n, dtype=np.float64)
+    return float((n * (n - 1) / 2).sum())
+
+
+def pair_shares(groups: np.ndarray, labels: np.ndarray, takes: np.ndarray, styles: np.ndarray | None = None
+                ) -> dict:
+    """Of the pairs of segments that share a group: the share from different takes, from
+    different styles, and how many of each agree on the label (their precision).
+
+    Parameters
+    ----------
+    groups, labels, takes : ndarray, shape (N,)
+        Each segment's group, label and take.
+    styles : ndarray, shape (N,), optional
+        Each segment's style; without it the style shares are None.
+
+    Returns
+    -------
+    dict
+        ``pairs``, ``label_precision``, ``cross_take_share``, ``cross_take_precision``,
+        ``cross_style_share``, ``cross_style_precision`` (None where there is no pair).
+    """
+    groups, labels, takes = np.asarray(groups), np.asarray(labels), np.asarray(takes)
+    same = _count_pairs(groups)
+    same_label = _count_pairs(groups, labels)
+    out = {"pairs": same, "label_precision": same_label / same if same else None}
+    for name, by in (("take", takes), ("style", styles)):
+        if by is None:
+            out[f"cross_{name}_share"] = out[f"cross_{name}_precision"] = None
+            continue
+        by = np.asarray(by)
+        cross = same - _count_pairs(groups, by)
+        cross_label = same_label - _count_pairs(groups, labels, by)
+        out[f"cross_{name}_share"] = cross / same if same else None
+        out[f"cross_{name}_precision"] = cross_label / cross if cross else None
+    return out
+
+
+def _count_pairs(*keys: np.ndarray) -> float:
+    """Unordered pairs of items that agree on every key."""
+    joined = np.array(["\x1f".join(map(str, row)) for row in zip(*keys, strict=True)])
+    _, counts = np.unique(joined, return_counts=True)
+    return _pairs(counts)
+
+
+def chance_purity(groups: np.ndarray, labels: np.ndarray, shuffles: int = 20, random_state: int = 0) -> float:
+    """Mean weighted purity with the labels shuffled over the same group sizes: what a
+    grouping of that shape scores by chance."""
+    rng = np.random.default_rng(random_state)
+    labels = np.asarray(labels)
+    return float(np.mean([weighted_purity(groups, rng.permutation(labels)) for _ in range(max(1, shuffles))]))
+
+
+def group_scores(groups: np.ndarray, labels: np.ndarray, takes: np.ndarray, styles: np.ndarray | None = None,
+                 shuffles: int = 20, random_state: int = 0) -> dict:
+    """Count, purity, ARI, chance purity and pair shares of one grouping of labelled segments."""
+    groups = np.asarray(groups)
+    sizes = np.bincount(np.unique(groups, return_inverse=True)[1])
+    return {"count": int(len(sizes)), "singletons": int((sizes == 1).sum()),
+            "largest_share": float(sizes.max() / sizes.sum()),
+            "purity": weighted_purity(groups, labels), "ari": adjusted_rand_index(groups, labels),
+            "chance_purity": chance_purity(groups, labels, shuffles, random_state),
+            **pair_shares(groups, labels, takes, styles)}
+
+
+def groups_at_count(Y: np.ndarray, n_target: int, iterations: int = 40) -> np.ndarray:
+    """Sweep-and-prune groups of embedding ``Y (N, d)`` whose count is nearest ``n_target``
+    (bisection on the separation, as a fraction of the bounding-box diagonal)."""
+    lo, hi = 1e-5, 2.0
+    best = sweep_and_prune(Y, sap_epsilon(Y, 0.01))
+    for _ in range(iterations):
+        mid = float(np.sqrt(lo * hi))
+        labels = sweep_and_prune(Y, sap_epsilon(Y, mid))
+        count = labels.max() + 1
+        if abs(count - n_target) < abs(best.max() + 1 - n_target):
+            best = labels
+        if count == n_target:
+            break
+        lo, hi = (mid, hi) if count > n_target else (lo, mid)
+    return best
+
+
+def majority_classify(train_labels: Sequence, n_test: int) -> list:
+    """The most common training label for every test item (ties: the first in sorted order)."""
+    counts = Counter(train_labels)
+    best = max(sorted(counts), key=lambda k: counts[k])
+    return [best] * n_test
+
+
+def nearest_neighbor_pca(train: np.ndarray, train_labels: Sequence, test: np.ndarray, n_components: int = 15
+                         ) -> list:
+    """1-NN on PCA (fit on the training rows) of fixed-length rows, e.g. time-normalised takes."""
+    train, test = np.asarray(train, dtype=np.float64), np.asarray(test, dtype=np.float64)
+    mean = train.mean(axis=0)
+    k = max(1, min(n_components, len(train) - 1, train.shape[1]))
+    _, _, vt = np.linalg.svd(train - mean, full_matrices=False)
+    A, B = (train - mean) @ vt[:k].T, (test - mean) @ vt[:k].T
+    d = ((B[:, None, :] - A[None, :, :]) ** 2).sum(-1)
+    labels = np.asarray(train_labels)
+    return labels[d.argmin(axis=1)].tolist()
+
+
+def leave_one_group_out(groups: Sequence) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """``(held-out value, train mask, test mask)`` over the distinct values of ``groups``,
+    skipping values that would leave nothing to train on."""
+    groups = np.asarray([str(g) for g in groups])
+    return [(g, groups != g, groups == g) for g in sorted(set(groups)) if (groups != g).any()]
+
+
+def accuracy(predicted: Sequence, truth: Sequence) -> float | None:
+    truth = list(truth)
+    return float(np.mean([p == t for p, t in zip(predicted, truth, strict=True)])) if truth else None
+
+
+def knn_label_agreement(Y: np.ndarray, labels: np.ndarray, takes: np.ndarray, k: int = 10) -> float:
+    """Mean share of each point's ``k`` nearest points from other takes that carry its label:
+    whether an embedding places the same activity together across takes."""
+    from scipy.spatial import cKDTree
+
+    Y, labels, takes = np.asarray(Y, dtype=np.float64), np.asarray(labels), np.asarray(takes)
+    if len(np.unique(takes)) < 2:
+        raise DeriveError("kNN label agreement needs points of at least two takes")
+    tree = cKDTree(Y)
+    # Ask for more than k: neighbours from the point's own take are skipped.
+    own = max(Counter(takes.tolist()).values())
+    _, idx = tree.query(Y, k=min(len(Y), k + own))
+    shares = []
+    for i, row in enumerate(np.atleast_2d(idx)):
+        other = [j for j in row if takes[j] != takes[i]][:k]
+        if other:
+            shares.append(float(np.mean(labels[other] == labels[i])))
+    return float(np.mean(shares))
+
+
+def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_groups: Sequence,
+                            vocabulary: Callable[[np.ndarray, np.ndarray], Sequence] | None = None,
+                            n_components: int = 15) -> dict:
+    """Leave-one-group-out accuracy of the vocabulary (``vocabulary(train_mask, test_mask)``
+    returns the test takes' predicted labels, deriving from the training takes alone) and
+    of the majority and 1-NN-PCA baselines on ``take_rows`` (T, D).
+
+    Returns
+    -------
+    dict
+        ``vocabulary``, ``majority``, ``nn_pca`` (mean accuracy over held-out groups),
+        ``folds`` (per held-out value: the accuracies and test count).
+    """
+    labels = np.asarray(take_labels)
+    folds = []
+    for held_out, train, test in leave_one_group_out(take_groups):
+        truth = labels[test].tolist()
+        fold = {"held_out": held_out, "takes": int(test.sum()),
+                "majority": accuracy(majority_classify(labels[train].tolist(), int(test.sum())), truth),
+                "nn_pca": accuracy(nearest_neighbor_pca(take_rows[train], labels[train], take_rows[test],
+                                                        n_components), truth)}
+        if vocabulary is not None:
+            fold["vocabulary"] = accuracy(list(vocabulary(train, test)), truth)
+        folds.append(fold)
+    if not folds:
+        raise DeriveError("classification needs at least two values of the group column")
+    weights = np.array([f["takes"] for f in folds], dtype=np.float64)
+    out = {"folds": folds}
+    for key in ("vocabulary", "majority", "nn_pca"):
+        values = [f.get(key) for f in folds]
+        out[key] = float(np.average(values, weights=weights)) if all(v is not None for v in values) else None
+    return out
+
+
+def primitive_deriver(method: str = "st-isomap", c_sap: float = 0.01, **embedding_params
+                      ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """``derive(X, clips) -> primitive labels``: the embedding and sweep-and-prune a
+    vocabulary was built with, to re-derive it on the training takes of each fold."""
+    from .isomap import embed
+
+    def derive(X: np.ndarray, clips: np.ndarray) -> np.ndarray:
+        Y = embed(method, X, clips, **embedding_params).embedding_
+        return sweep_and_prune(Y, sap_epsilon(Y, c_sap))
+
+    return derive
+
+
+def decode_by_primitives(train_segments: np.ndarray, train_primitives: np.ndarray, train_labels: Sequence,
+                         segments: np.ndarray, lengths: Sequence) -> tuple[str, dict]:
+    """The label of a take from the primitives its segments decode to.
+
+    Each segment (a time-normalised row) decodes to the primitive of its nearest training
+    segment; each primitive votes with its exemplars' label distribution, weighted by the
+    segment's length in frames.
+
+    Returns
+    -------
+    label : str
+    votes : dict
+        Label -> weight.
+    """
+    train_segments = np.asarray(train_segments, dtype=np.float64)
+    segments = np.asarray(segments, dtype=np.float64)
+    train_primitives = np.asarray(train_primitives)
+    train_labels = np.asarray(train_labels)
+    dist: dict[int, Counter] = {}
+    for p, lab in zip(train_primitives.tolist(), train_labels.tolist(), strict=True):
+        dist.setdefault(p, Counter())[lab] += 1
+    d = ((segments[:, None, :] - train_segments[None, :, :]) ** 2).sum(-1)
+    votes: Counter = Counter()
+    for j, length in zip(d.argmin(axis=1), lengths, strict=True):
+        counts = dist[int(train_primitives[j])]
+        total = sum(counts.values())
+        for lab, c in counts.items():
+            votes[lab] += float(length) * c / total
+    best = max(sorted(votes), key=lambda k: votes[k])
+    return best, dict(votes)
+
+
+@dataclass
+class Evaluation:
+    """The scores of one vocabulary: long-form rows ``{scope, method, metric, value}``, the
+    classification folds, and the same as a nested summary (what benchmarks report)."""
+
+    rows: list
+    folds: list
+    summary: dict
+
+
+def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment_lengths: np.ndarray,
+                        embedding: np.ndarray, levels: Sequence[np.ndarray], take_names: Sequence[str],
+                        take_labels: Sequence, take_groups: Sequence, take_rows: np.ndarray,
+                        derive: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                        params: EvaluationParams | None = None) -> Evaluation:
+    """Score a vocabulary against take labels (see the module docstring).
+
+    Parameters
+    ----------
+    segments : ndarray, shape (N, l*D)
+        The time-normalised segments the vocabulary was derived from.
+    segment_takes : ndarray, shape (N,)
+        Each segment's take (an index into ``take_names``).
+    segment_lengths : ndarray, shape (N,)
+        Frames.
+    embedding : ndarray, shape (N, d)
+        The vocabulary's segment embedding.
+    levels : list of ndarray, shape (N,)
+        Primitive labels, then each meta level's.
+    take_names, take_labels, take_groups : sequence, length T
+        Labels and group values (``None`` or ``""`` where a take has none).
+    take_rows : ndarray, shape (T, L*D)
+        Time-normalised whole takes (the 1-NN baseline).
+    derive : callable
+        ``derive(X, clips) -> primitive labels``, re-run on each fold's training takes
+        (:func:`primitive_deriver`).
+    """
+    params = params or EvaluationParams()
+    segment_takes = np.asarray(segment_takes)
+    n_takes = len(take_names)
+    labels_t = np.array(["" if v is None else str(v) for v in take_labels])
+    groups_t = np.array(["" if v is None else str(v) for v in take_groups])
+    per_take = np.bincount(segment_takes, minlength=n_takes)
+    summary: dict = {"takes": n_takes, "segments": int(len(segments)),
+                     "segments_per_take": float(per_take.mean()) if n_takes else 0.0,
+                     "labelled_takes": int((labels_t != "").sum())}
+    rows = [{"scope": "segments", "method": "", "metric": "per_take", "value": summary["segments_per_take"]}]
+    labelled = labels_t[segment_takes] != ""
+    if labelled.sum() < 2 or len(set(labels_t[labels_t != ""])) < 2:
+        summary["warning"] = "fewer than two labels among the takes: only segment counts are scored"
+        return Evaluation(rows, [], summary)
+    seg_labels = labels_t[segment_takes][labelled]
+    seg_groups = groups_t[segment_takes][labelled]
+    seg_groups = seg_groups if (seg_groups != "").all() else None
+    seg_takes = segment_takes[labelled]
+    score = dict(shuffles=params.shuffles, random_state=params.random_state)
+    prim = np.asarray(levels[0])[labelled]
+    primitives = group_scores(prim, seg_labels, seg_takes, seg_groups, **score)
+    baselines = {}
+    for name, Y in _baseline_embeddings(segments, segment_takes, params).items():
+        matched = groups_at_count(Y, primitives["count"])[labelled]
+        baselines[name] = {"purity_matched": weighted_purity(matched, seg_labels),
+                           "ari_matched": adjusted_rand_index(matched, seg_labels),
+                           "count_matched": int(len(np.unique(matched)))}
+    primitives["baselines"] = baselines
+    summary["primitives"] = primitives
+    rows += _rows("primitives", "vocabulary", primitives)
+    for name, b in baselines.items():
+        rows += _rows("primitives", name, b)
+    meta = [{"level": k + 1, **group_scores(np.asarray(lv)[labelled], seg_labels, seg_takes, seg_groups, **score)}
+            for k, lv in enumerate(levels) if k > 0]
+    summary["meta"] = {"levels": meta, "ari": meta[-1]["ari"] if meta else None}
+    for m in meta:
+        rows += _rows("meta", f"level{m['level']}", m)
+    takes_ok = (labels_t != "") & (groups_t != "")
+    if len(set(groups_t[takes_ok])) >= 2:
+        classification = _classify(segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok,
+                                   np.asarray(take_rows), derive, params)
+        summary["classification"] = {k: v for k, v in classification.items() if k != "folds"}
+        summary["classification"]["group_column"] = params.group_column
+        rows += [{"scope": "classification", "method": k, "metric": "accuracy", "value": v}
+                 for k, v in summary["classification"].items() if isinstance(v, float)]
+        folds = classification["folds"]
+    else:
+        folds = []
+        summary["classification"] = None
+    return Evaluation(rows, folds, summary)
+
+
+def _rows(scope: str, method: str, values: dict) -> list:
+    return [{"scope": scope, "method": method, "metric": k, "value": float(v)}
+            for k, v in values.items() if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "level"]
+
+
+def _baseline_embeddings(segments: np.ndarray, clips: np.ndarray, params: EvaluationParams) -> dict:
+    """The baselines' embeddings of the same segments: PCA and spatial Isomap (components
+    linked, as ours are, so that graph connectivity is not what separates them)."""
+    from .isomap import PCAEmbedding, SpatialIsomap
+
+    k = min(params.pca_components, len(segments) - 1)
+    return {"pca": PCAEmbedding(k).fit(segments, clips).embedding_,
+            "isomap": SpatialIsomap(n_components=k).fit(segments, clips).embedding_}
+
+
+def _classify(segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok, take_rows, derive,
+              params: EvaluationParams) -> dict:
+    index = np.flatnonzero(takes_ok)
+
+    def vocabulary(train: np.ndarray, test: np.ndarray) -> list:
+        train_takes = index[train]
+        sel = np.isin(segment_takes, train_takes)
+        prim = derive(segments[sel], segment_takes[sel])
+        seg_labels = labels_t[segment_takes[sel]]
+        out = []
+        for t in index[test]:
+            mine = segment_takes == t
+            out.append(decode_by_primitives(segments[sel], prim, seg_labels, segments[mine],
+                                            np.asarray(segment_lengths)[mine])[0])
+        return out
+
+    return evaluate_classification(take_rows[index], labels_t[index], groups_t[index], vocabulary,
+                                   params.pca_components)
