@@ -5,11 +5,8 @@ from __future__ import annotations
 import click
 
 from .main import Context, main, pass_ctx
-from .render import (
-    out,
-    print_json,
-    print_table,
-)
+from .render import err, out, print_json, print_table
+from .run import run_one_stage, stage_default
 
 
 @main.group("vocab")
@@ -123,3 +120,66 @@ def vocab_export(ctx: Context, dataset, primitive, output, name, samples):
     out.print(f"wrote {len(paths)} BVH file(s) to {output}")
     for p in paths:
         out.print(f"  {p.name}")
+
+
+_EVALUATE = "evaluate_vocabulary"
+
+
+@main.command("evaluate")
+@click.argument("dataset")
+@click.option("--label-column", default=stage_default(_EVALUATE, "label_column"), show_default=True,
+              help="The manifest column with the activity label.")
+@click.option("--group-column", default=stage_default(_EVALUATE, "group_column"), show_default=True,
+              help="Classification leaves out one value of this column at a time (unseen styles).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.option("--scheduler", metavar="ADDRESS")
+@click.option("--workers", type=click.IntRange(1))
+@pass_ctx
+def evaluate_cmd(ctx: Context, dataset, label_column, group_column, as_json, scheduler, workers):
+    """Score DATASET's vocabulary against its takes' labels (ingested with a MANIFEST.tsv).
+
+    Primitives and meta levels: purity, adjusted Rand index and chance purity against the
+    labels, the share of same-primitive pairs that cross takes and styles and how often
+    those agree on the label, beside PCA and spatial Isomap grouped to the same count.
+    Classification: each value of --group-column held out in turn, the vocabulary derived
+    again from the rest, its takes classified by the primitives their segments decode to,
+    beside the majority label and 1-NN on PCA of whole takes. Stored (versioned, with
+    lineage) as the tables `evaluation` and `evaluation_folds` and a picture; the `pdbv`
+    workflow runs the same stage.
+
+    \b
+    Examples:
+      pdbv run pdbv -d gestures && pdbv evaluate gestures
+      pdbv catalog query "SELECT method, value FROM evaluation WHERE scope = 'classification'"
+    """
+    produced = run_one_stage(ctx, "evaluate", dataset, "evaluation", title="evaluate",
+                             params={"label_column": label_column, "group_column": group_column},
+                             scheduler=scheduler, workers=workers)
+    summary = produced["scores"].metadata["summary"]
+    if as_json:
+        return print_json(summary)
+    out.print(f"{summary['takes']} takes, {summary['segments']} segments ({summary['segments_per_take']:.1f} per "
+              "take)", highlight=False)
+    if "warning" in summary:
+        err.print(f"[yellow]{summary['warning']}[/yellow]", highlight=False)
+        return None
+    p = summary["primitives"]
+    b = p["baselines"]
+    print_table(f"primitives against {label_column}", ["groups", "count", "purity", "ARI", "chance purity",
+                                                       "cross-style pairs", "cross-style precision"],
+                [["vocabulary", p["count"], _f(p["purity"]), _f(p["ari"]), _f(p["chance_purity"]),
+                  _f(p["cross_style_share"]), _f(p["cross_style_precision"])],
+                 *[[f"{name} (same count)", v["count_matched"], _f(v["purity_matched"]), _f(v["ari_matched"]), "", "",
+                    ""] for name, v in b.items()],
+                 *[[f"meta level {m['level']}", m["count"], _f(m["purity"]), _f(m["ari"]), _f(m["chance_purity"]),
+                    _f(m["cross_style_share"]), _f(m["cross_style_precision"])] for m in summary["meta"]["levels"]]])
+    c = summary.get("classification")
+    if c:
+        out.print(f"classification of takes in unseen {group_column} values: vocabulary {_f(c['vocabulary'])}, "
+                  f"1-NN on PCA {_f(c['nn_pca'])}, majority {_f(c['majority'])}", highlight=False)
+    out.print(f"picture: {ctx.open().location(produced['report'])}", soft_wrap=True)
+    return None
+
+
+def _f(value) -> str:
+    return "n/a" if value is None else f"{value:.3f}"

@@ -23,7 +23,7 @@ from pdbv.ingest import (
 )
 
 from ..registry import Output, StageContext, library_default, library_kwargs, stage
-from ._common import _by_member
+from ._common import _by_member, _only
 
 
 @dataclass
@@ -381,7 +381,8 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
 
 
 @stage("evaluate_vocabulary",
-       inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "embedding", "groups": "groups"},
+       inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "list[embedding]",
+               "groups": "list[groups]"},
        outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="1")
 def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, params: EvaluationParams,
                         ctx: StageContext) -> dict:
@@ -394,8 +395,8 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
     from pdbv.derive.isomap import embedding_options
     from pdbv.derive.report import evaluation_report
 
-    emb_meta = ctx.input_metadata["embedding"]
-    emb = emb_meta.get("parameters", {})
+    embedding, groups = _only(embedding, "embedding"), _only(groups, "groups")
+    emb = _only(ctx.input_metadata["embedding"], "embedding").get("parameters", {})
     length = int(emb.get("length", 100))
     by_motion = _by_member(ctx, "motions", motions)
     X, clips, starts, ends, _, views = segment_matrix(by_motion, _by_member(ctx, "segments", segments),
@@ -406,7 +407,7 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
     meta_by = dict(zip(ctx.input_members["motions"], ctx.input_metadata["motions"], strict=True))
     ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
     level_cols = sorted((c for c in groups.column_names if c.startswith("level")), key=lambda c: int(c[5:]))
-    grouping = ctx.input_metadata["groups"].get("parameters", {})
+    grouping = _only(ctx.input_metadata["groups"], "groups").get("parameters", {})
     method = emb.get("method", "st-isomap")
     result = evaluate(X, np.array([index[c] for c in clips]), np.asarray(ends) - np.asarray(starts),
                       np.column_stack([embedding.column(c).to_numpy() for c in ycols]),
