@@ -55,6 +55,7 @@ from .errors import WorkflowError
 from .registry import StageDef, get_stage
 
 SPECS_DIR = Path(__file__).parent / "specs"
+PRESETS_FILE = Path(__file__).parent / "presets.yaml"
 MAX_SET_VALUE_BYTES = 64 * 1024
 _STAGE_KEYS = {"stage", "inputs", "params", "for_each", "frames_per_task", "retries", "description"}
 
@@ -131,15 +132,35 @@ def _stage_lines(text: str) -> dict[str, int]:
     return lines
 
 
+def presets() -> dict[str, dict]:
+    """The bundled parameter presets: name -> {stage function: {parameter: value}}."""
+    return load_yaml(PRESETS_FILE.read_text(encoding="utf-8"), str(PRESETS_FILE)) or {}
+
+
+def preset_params(wf_doc: Any, preset: str) -> dict[str, dict]:
+    """``{stage name: parameters}`` that preset ``preset`` gives the stages of a workflow
+    document (every stage that runs one of the preset's stage functions)."""
+    known = presets()
+    if preset not in known:
+        raise WorkflowError(f"no preset {preset!r} (presets: {', '.join(sorted(known))})")
+    stages = wf_doc.get("stages") if isinstance(wf_doc, dict) else None
+    out = {}
+    for sname, raw in (stages or {}).items():
+        if isinstance(raw, dict) and raw.get("stage") in known[preset]:
+            out[sname] = dict(known[preset][raw["stage"]])
+    return out
+
+
 def load_workflow(name_or_path: str | os.PathLike, overrides: Sequence[str] = (), *,
                   params: Mapping[str, Mapping[str, Any]] | None = None,
                   inputs: Mapping[str, Mapping[str, str]] | None = None,
-                  rename: Mapping[str, str] | None = None) -> Workflow:
+                  rename: Mapping[str, str] | None = None, preset: str | None = None) -> Workflow:
     """Read, apply ``--set stage.param=value`` overrides, and validate a workflow.
 
     ``params`` and ``inputs`` set parameters and input sources of stages by their names in
     the file (plain values, as a program gives them); ``rename`` renames stages (so their
-    artifacts), as the CLI names one-stage runs after what made them. See :func:`parse_workflow`.
+    artifacts), as the CLI names one-stage runs after what made them; ``preset`` applies a
+    bundled preset (:func:`presets`) first. See :func:`parse_workflow`.
     """
     path = find_workflow(name_or_path)
     if path.stat().st_size > MAX_DOCUMENT_BYTES:
@@ -151,6 +172,11 @@ def load_workflow(name_or_path: str | os.PathLike, overrides: Sequence[str] = ()
         raise WorkflowError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     doc = load_toml(text, str(path)) if path.suffix == ".toml" else load_yaml(text, str(path))
     lines = _stage_lines(text) if path.suffix != ".toml" else {}
+    if preset:
+        given = preset_params(doc, preset)
+        for sname, values in (params or {}).items():
+            given[sname] = {**given.get(sname, {}), **values}
+        params = given
     return parse_workflow(doc, str(path), lines, overrides, params=params, inputs=inputs, rename=rename)
 
 

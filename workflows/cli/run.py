@@ -42,14 +42,15 @@ def execute(ctx: Context, wf, dataset: str, *, run_parameters: dict, client=None
 
 
 def run_named(ctx: Context, workflow: str, dataset: str, *, overrides=(), params=None, inputs=None, rename=None,
-              **options):
+              preset: str | None = None, **options):
     """Load a workflow (a bundled name or a file) with its edits (see ``spec.load_workflow``)
     and :func:`execute` it; the run records what was asked for."""
     from ..spec import load_workflow
 
-    wf = load_workflow(workflow, overrides, params=params, inputs=inputs, rename=rename)
+    wf = load_workflow(workflow, overrides, params=params, inputs=inputs, rename=rename, preset=preset)
     asked = {"workflow_file": wf.path, "overrides": list(overrides)}
-    asked.update({k: v for k, v in (("params", params), ("inputs", inputs), ("rename", rename)) if v})
+    asked.update({k: v for k, v in (("params", params), ("inputs", inputs), ("rename", rename), ("preset", preset))
+                  if v})
     return execute(ctx, wf, dataset, run_parameters=asked, **options)
 
 
@@ -86,6 +87,9 @@ def stage_default(stage: str, param: str):
 @click.option("--dataset", "-d", required=True, help="Dataset to run over.")
 @click.option("--set", "overrides", multiple=True, metavar="STAGE.PARAM=VALUE",
               help="Override a stage parameter (value read as YAML: 3, 0.5, true, [a, b]). Repeatable.")
+@click.option("--preset", metavar="NAME",
+              help="A bundled parameter preset for every stage it names (`seed`: the dissertation's exact "
+                   "configuration); --set still wins.")
 @click.option("--scheduler", metavar="ADDRESS", help="Run on an existing dask cluster (tcp://host:8786).")
 @click.option("--worker-timeout", type=click.FloatRange(0), default=WORKER_TIMEOUT_S, show_default=True,
               metavar="SECONDS", help="With --scheduler: how long to wait for a first worker to join a "
@@ -95,8 +99,8 @@ def stage_default(stage: str, param: str):
 @click.option("--keep-going", is_flag=True, help="Run every task that does not depend on a failed one.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @pass_ctx
-def run_cmd(ctx: Context, workflow, dataset, overrides, scheduler, worker_timeout, workers, dry_run, keep_going,
-            as_json):
+def run_cmd(ctx: Context, workflow, dataset, overrides, preset, scheduler, worker_timeout, workers, dry_run,
+            keep_going, as_json):
     """Run WORKFLOW (a bundled name such as `demo`, or a .yaml/.toml file) over a dataset.
 
     Tasks whose stage, code, parameters and inputs are unchanged since a finished run are
@@ -107,11 +111,12 @@ def run_cmd(ctx: Context, workflow, dataset, overrides, scheduler, worker_timeou
     Examples:
       pdbv run demo --dataset cmu-sample
       pdbv run demo -d cmu-sample --set summary.lowpass_hz=2.0 --dry-run
+      pdbv run pdbv -d gestures --preset seed
       pdbv run my-flow.yaml -d mocap --scheduler tcp://10.0.0.5:8786
     """
     try:
-        result = run_named(ctx, workflow, dataset, overrides=overrides, scheduler=scheduler, workers=workers,
-                           dry_run=dry_run, keep_going=keep_going, worker_timeout=worker_timeout)
+        result = run_named(ctx, workflow, dataset, overrides=overrides, preset=preset, scheduler=scheduler,
+                           workers=workers, dry_run=dry_run, keep_going=keep_going, worker_timeout=worker_timeout)
     except RunFailed as exc:
         if ctx.debug:
             print_tracebacks(exc.failures)

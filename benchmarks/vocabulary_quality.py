@@ -1,0 +1,189 @@
+"""Vocabulary quality on labelled takes: the product's own evaluation, beside baselines.
+
+Runs what a user runs on any folder of BVH files with a MANIFEST.tsv (columns ``file`` or
+``path``, the label column and the group column at least): the takes are ingested into a
+fresh catalog, the bundled ``pdbv`` workflow derives the vocabulary (at our defaults, then
+at the seed's exact configuration, ``--preset seed``) and its ``evaluation`` stage scores
+it without being told the labels in advance: primitives and meta levels against the labels,
+baselines at matched group counts, and leave-one-group-out classification of whole takes.
+
+Beside it, in the same run: the peer, scikit-learn's 1-nearest-neighbour classifier on
+scikit-learn PCA of the same time-normalised takes under the same folds (the ratio
+vocabulary / peer is printed), and sequentially continuous ST-Isomap of every frame against
+PCA of the same temporal windows (cross-take kNN label agreement).
+
+    python benchmarks/vocabulary_quality.py --data ../shared/data --only bow bye byebye guide
+    python benchmarks/vocabulary_quality.py --data DIR --label-column label --group-column style --json q.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import add_data_and_json_arguments, print_table, write_json  # noqa: E402
+from _data import SHARED  # noqa: E402
+
+from pdbv.catalog import Catalog  # noqa: E402
+from pdbv.derive.evaluation import knn_label_agreement, leave_one_group_out  # noqa: E402
+from pdbv.derive.isomap import ContinuousSTIsomap, temporal_windows  # noqa: E402
+from pdbv.derive.segmentation import Interval  # noqa: E402
+from pdbv.derive.timenorm import time_normalize  # noqa: E402
+from pdbv.ingest import feature_view, preset_joints, read_manifest, table_to_motion  # noqa: E402
+from pdbv.workflows.ingest import ingest_paths  # noqa: E402
+from pdbv.workflows.runner import connect, disconnect, run_workflow  # noqa: E402
+from pdbv.workflows.spec import load_workflow  # noqa: E402
+
+DATASET = "quality"
+
+
+def labelled_files(data: Path, label_column: str, group_column: str, only: list[str] | None):
+    """(BVH path, labels) of every file the folder's MANIFEST.tsv labels in both columns."""
+    manifest = data / "MANIFEST.tsv"
+    if not manifest.exists():
+        raise SystemExit(f"{data}: no MANIFEST.tsv (columns file/path, {label_column}, {group_column})")
+    labels = read_manifest(manifest)
+    out = []
+    for path in sorted(data.rglob("*.bvh")):
+        row = labels.get(str(path.resolve())) or labels.get(str(path)) or labels.get(path.name) or {}
+        label, group = row.get(label_column), row.get(group_column)
+        if label in (None, "") or group in (None, ""):
+            continue
+        if only and str(label) not in only:
+            continue
+        out.append((path, row))
+    if not out:
+        raise SystemExit(f"{data}: no BVH file has both {label_column!r} and {group_column!r} in MANIFEST.tsv")
+    return manifest, out
+
+
+def peer_classification(rows: np.ndarray, labels: np.ndarray, groups: np.ndarray, n_components: int) -> float:
+    """scikit-learn's 1-NN on scikit-learn's PCA, leave one group out (weighted by takes)."""
+    from sklearn.decomposition import PCA
+    from sklearn.neighbors import KNeighborsClassifier
+
+    correct = 0
+    for _, train, test in leave_one_group_out(groups):
+        pca = PCA(n_components=min(n_components, int(train.sum()) - 1)).fit(rows[train])
+        knn = KNeighborsClassifier(n_neighbors=1).fit(pca.transform(rows[train]), labels[train])
+        correct += int((knn.predict(pca.transform(rows[test])) == labels[test]).sum())
+    return correct / len(labels)
+
+
+def continuous_scores(cat: Catalog, label_column: str, k: int) -> dict:
+    """Sequentially continuous ST-Isomap of every frame (the derive-continuous stage's
+    defaults: upper-body DOF) and PCA of the same temporal windows: cross-take kNN agreement."""
+    from pdbv.derive.isomap import PCAEmbedding
+
+    defaults = ContinuousSTIsomap()
+    parts, clips, labels = [], [], []
+    for k_take, art in enumerate(sorted(cat.ls(DATASET, kind="motion"), key=lambda a: a.name)):
+        motion = table_to_motion(cat.read_table(art))
+        view = feature_view(motion, joints=preset_joints(motion.skeleton, "upper-body", motion.metadata),
+                            include_root=False)
+        parts.append(view.values)
+        clips += [k_take] * len(view.values)
+        labels += [str(art.metadata.get(label_column))] * len(view.values)
+    X, clips, labels = np.vstack(parts), np.array(clips), np.array(labels)
+    t0 = time.perf_counter()
+    Y = ContinuousSTIsomap().fit(X, clips).embedding_
+    seconds = time.perf_counter() - t0
+    windows = temporal_windows(X, clips, defaults.window)
+    P = PCAEmbedding(defaults.n_components).fit(windows).embedding_
+    return {"frames": int(len(X)), "knn_agreement": knn_label_agreement(Y, labels, clips, k),
+            "pca_knn_agreement": knn_label_agreement(P, labels, clips, k), "seconds": seconds}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_data_and_json_arguments(parser, "A folder of BVH files with a MANIFEST.tsv (default: ../shared/data).")
+    parser.add_argument("--label-column", default="label")
+    parser.add_argument("--group-column", default="style")
+    parser.add_argument("--only", nargs="+", metavar="LABEL", help="Only takes with these labels.")
+    parser.add_argument("--presets", nargs="+", default=["default", "seed"],
+                        help="Configurations to derive with: default (the pdbv workflow as bundled) and/or "
+                             "bundled presets such as seed.")
+    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--no-continuous", action="store_true", help="Skip continuous ST-Isomap.")
+    args = parser.parse_args()
+    data = Path(args.data) if args.data else SHARED
+    t_start = time.perf_counter()
+    manifest, files = labelled_files(data, args.label_column, args.group_column, args.only)
+    print(f"{len(files)} labelled takes in {data} "
+          f"({len({str(r[args.label_column]) for _, r in files})} labels, "
+          f"{len({str(r[args.group_column]) for _, r in files})} values of {args.group_column})")
+    result: dict = {"takes": len(files), "data": str(data)}
+    with tempfile.TemporaryDirectory(prefix="pdbv-quality-") as tmp:
+        cat = Catalog(Path(tmp) / "catalog", create=True)
+        client = connect(None, args.workers)
+        try:
+            t0 = time.perf_counter()
+            report = ingest_paths(cat, [p for p, _ in files], DATASET, manifest=manifest, client=client)
+            if report.failed:
+                raise SystemExit("ingest failed: " + "; ".join(e for _, e in report.failed[:3]))
+            result["ingest_seconds"] = time.perf_counter() - t0
+            runs = {}
+            for preset in args.presets:
+                wf = load_workflow("pdbv", [f"evaluation.label_column={args.label_column}",
+                                            f"evaluation.group_column={args.group_column}"],
+                                   preset=None if preset == "default" else preset)
+                t0 = time.perf_counter()
+                run = run_workflow(cat, wf, DATASET, client=client)
+                seconds = time.perf_counter() - t0
+                art = next(s for s in run.slots if s.stage == "evaluation").outputs["scores"].artifact
+                runs[preset] = {**art.metadata["summary"], "seconds": seconds}
+            if not args.no_continuous:
+                result["continuous"] = continuous_scores(cat, args.label_column, 10)
+        finally:
+            disconnect(client)
+        rows, labels, groups = [], [], []
+        for art in sorted(Catalog(Path(tmp) / "catalog").ls(DATASET, kind="motion"), key=lambda a: a.name):
+            motion = table_to_motion(Catalog(Path(tmp) / "catalog").read_table(art))
+            view = feature_view(motion, joints=preset_joints(motion.skeleton, "body", motion.metadata),
+                                include_root=False)
+            rows.append(time_normalize(view.values, [Interval(art.name, 0, len(view.values))], 100)[0][0])
+            labels.append(str(art.metadata.get(args.label_column)))
+            groups.append(str(art.metadata.get(args.group_column)))
+        peer = peer_classification(np.array(rows), np.array(labels), np.array(groups), 15)
+    main_run = runs[args.presets[0]]
+    result.update({k: v for k, v in main_run.items() if k not in ("takes",)})
+    result["peer"] = {"name": "scikit-learn KNeighborsClassifier(1) on PCA(15) of time-normalised takes",
+                      "accuracy": peer}
+    result["presets"] = runs
+    result["seconds"] = time.perf_counter() - t_start
+    table = []
+    for name, r in runs.items():
+        p, c = r.get("primitives") or {}, r.get("classification") or {}
+        b = p.get("baselines", {})
+        table.append([name, f"{r['segments_per_take']:.1f}", p.get("count"), _f(p.get("purity")),
+                      _f(b.get("pca", {}).get("purity_matched")), _f(b.get("isomap", {}).get("purity_matched")),
+                      _f(p.get("chance_purity")), _f(p.get("cross_style_share")), _f(p.get("cross_style_precision")),
+                      _f((r.get("meta") or {}).get("ari")), _f(c.get("vocabulary")), _f(c.get("nn_pca")),
+                      _f(c.get("majority")), _f(peer), f"{r['seconds']:.1f}"])
+    print_table(f"vocabulary quality ({args.label_column} against {args.group_column} held out)",
+                ["config", "seg/take", "primitives", "purity", "PCA@n", "Isomap@n", "chance", "x-style",
+                 "x-style prec", "meta ARI", "classify", "1-NN PCA", "majority", "peer", "derive s"], table)
+    c = main_run.get("classification") or {}
+    if c.get("vocabulary") is not None and peer:
+        print(f"\nclassification ratio vocabulary / peer (scikit-learn 1-NN): {c['vocabulary'] / peer:.2f}")
+    if "continuous" in result:
+        cs = result["continuous"]
+        print(f"continuous ST-Isomap, {cs['frames']} frames: cross-take 10-NN label agreement "
+              f"{cs['knn_agreement']:.3f} vs PCA of the same windows {cs['pca_knn_agreement']:.3f} "
+              f"({cs['seconds']:.1f} s)")
+    print(f"total {result['seconds']:.1f} s")
+    write_json(args.json, result)
+
+
+def _f(value) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,26 @@
+# Named parameter sets, keyed by stage function: `pdbv run WORKFLOW --preset NAME` applies
+# one to every stage of the workflow that runs that function (before any --set, which wins).
+seed:
+  # The dissertation's exact configuration (Jenkins 2003, ch. 4-5; ../shared/ALGORITHMS.md):
+  # kinematic-centroid segments (right arm, then left arm), time-normalised to l = 100,
+  # sequentially segmented ST-Isomap with K = 5, c_ctn = 10, c_atn = 1 and 15 dimensions,
+  # sweep-and-prune at c_sap = 0.01 of the bounding-box diagonal, meta levels with
+  # c_ctn = 30, c_atn = 500 and 5 dimensions. Stated in full so that it stays the seed's
+  # when the defaults move.
+  segment_motion:
+    method: kinematic-centroid
+    substructures: [right_arm, left_arm]
+    tau: 0.1
+    epsilon: 10
+  embed_segments:
+    method: st-isomap
+    length: 100
+    n_neighbors: 5
+    c_ctn: 10.0
+    c_atn: 1.0
+    n_components: 15
+  group_segments:
+    c_sap: 0.01
+    meta_components: 5
+    meta_c_ctn: 30.0
+    meta_c_atn: 500.0
