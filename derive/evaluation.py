@@ -226,15 +226,17 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
     return out
 
 
-def primitive_deriver(method: str = "st-isomap", c_sap: float = 0.01, **embedding_params
+def primitive_deriver(method: str = "st-isomap", c_sap: float | str = 0.01, **embedding_params
                       ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """``derive(X, clips) -> primitive labels``: the embedding and sweep-and-prune a
-    vocabulary was built with, to re-derive it on the training takes of each fold."""
+    vocabulary was built with, to re-derive it on the training takes of each fold (with
+    ``c_sap="auto"`` the scale is read again from each fold's data)."""
+    from .grouping import resolve_c_sap
     from .isomap import embed
 
     def derive(X: np.ndarray, clips: np.ndarray) -> np.ndarray:
         Y = embed(method, X, clips, **embedding_params).embedding_
-        return sweep_and_prune(Y, sap_epsilon(Y, c_sap))
+        return sweep_and_prune(Y, sap_epsilon(Y, resolve_c_sap(Y, c_sap)))
 
     return derive
 

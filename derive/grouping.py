@@ -31,6 +31,53 @@ def sap_epsilon(Y: np.ndarray, c_sap: float = 0.01, eps: float | None = None) ->
     return c_sap * diag
 
 
+# The scales choose_sap_scale tries: c_sap from 0.002 to 0.3 of the diagonal, log-spaced.
+SAP_SCALES = tuple(float(c) for c in np.geomspace(0.002, 0.3, 40))
+
+
+def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES) -> float:
+    """The sweep-and-prune scale read from the data: of the ``c_sap`` values in ``scales``,
+    the one whose groups are best separated by the mean silhouette (Rousseeuw 1987) over
+    the embedding, among groupings of at least two groups and at most half as many groups
+    as points (a grouping mostly of singletons describes nothing). Ties go to the coarser
+    scale. No labels and no group count are given.
+
+    Parameters
+    ----------
+    Y : ndarray, shape (N, d)
+    scales : sequence of float
+
+    Returns
+    -------
+    float
+        The chosen ``c_sap`` (the seed's 0.01 when no scale qualifies, e.g. N < 4).
+    """
+    from sklearn.metrics import silhouette_score
+
+    Y = np.asarray(Y, dtype=np.float64)
+    best, best_score = 0.01, -np.inf
+    seen: set = set()
+    for c in sorted(scales, reverse=True):
+        labels = sweep_and_prune(Y, sap_epsilon(Y, c))
+        n = int(labels.max()) + 1 if len(labels) else 0
+        if n < 2 or n > len(Y) / 2 or n in seen:
+            continue
+        seen.add(n)
+        score = float(silhouette_score(Y, labels))
+        if score > best_score + 1e-12:
+            best, best_score = float(c), score
+    return best
+
+
+def resolve_c_sap(Y: np.ndarray, c_sap: float | str) -> float:
+    """``c_sap`` as a number: ``"auto"`` is :func:`choose_sap_scale` on ``Y``."""
+    if isinstance(c_sap, str):
+        if c_sap != "auto":
+            raise DeriveError(f"c_sap must be a number or 'auto', got {c_sap!r}")
+        return choose_sap_scale(Y)
+    return float(c_sap)
+
+
 def sweep_and_prune(Y: np.ndarray, eps: float) -> np.ndarray:
     """Sweep-and-prune clustering (seed 4.3).
 

@@ -134,8 +134,9 @@ def test_demo_runs_and_rerun_changes_nothing(tmp_path):
     assert "capture of capture-sample: " in first.stdout and "capture-sample/cmu_006_02.captured" in first.stdout
     assert (tmp_path / "pdbv-demo" / "catalog.sqlite").exists()
     again = pdbv("demo", cwd=tmp_path)
-    # demo, pdbv and capture: 9 tasks each, all cached; and the synthetic session's one
-    assert again.stdout.count("nothing changed: 0 tasks ran, 9 cached.") == 3
+    # demo and capture: 9 tasks each, pdbv 10 (with its evaluation), all cached; and the synthetic session's one
+    assert again.stdout.count("nothing changed: 0 tasks ran, 9 cached.") == 2
+    assert again.stdout.count("nothing changed: 0 tasks ran, 10 cached.") == 1
     assert "nothing changed: 0 tasks ran, 1 cached." in again.stdout
     listing = json.loads(pdbv("--catalog", "pdbv-demo", "vocab", "ls", "--json", cwd=tmp_path).stdout)
     assert [(v["dataset"], v["segmentation"]) for v in listing] == [("cmu-131", "kinematic-centroid")]

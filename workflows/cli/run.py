@@ -61,15 +61,16 @@ def stage_outputs(result, stage: str) -> dict:
 
 
 def run_one_stage(ctx: Context, workflow: str, dataset: str, stage: str, *, name: str | None = None, params=None,
-                  inputs=None, title: str, **options) -> dict:
+                  inputs=None, title: str, show: bool = True, **options) -> dict:
     """Run a bundled one-stage workflow with ``stage``'s parameters and inputs set and the
     stage renamed to ``name`` (what made the result), print the run's summary, and return
-    its artifacts by output name."""
+    its artifacts by output name (``show=False``: no summary, for --json)."""
     name = name or stage
     result = run_named(ctx, workflow, dataset, params={stage: params} if params else None,
                        inputs={stage: inputs} if inputs else None,
                        rename={stage: name} if name != stage else None, **options)
-    print_result(result, title)
+    if show:
+        print_result(result, title)
     return stage_outputs(result, name)
 
 

@@ -154,7 +154,7 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, as_json, sch
     """
     produced = run_one_stage(ctx, "evaluate", dataset, "evaluation", title="evaluate",
                              params={"label_column": label_column, "group_column": group_column},
-                             scheduler=scheduler, workers=workers)
+                             scheduler=scheduler, workers=workers, show=not as_json)
     summary = produced["scores"].metadata["summary"]
     if as_json:
         return print_json(summary)

@@ -25,11 +25,12 @@ stages:
       embedding: embedding.embedding
       distances: embedding.distances
     params:
-      # Coarser than the seed's 0.01 (the library default): on the three bundled 131_0x takes
-      # 0.01 makes each of the 38 segments its own primitive (measured 2026-12-15), 0.05 gives
-      # 10 primitives, the largest of 29 exemplars. Chosen on those takes, not held out: issue #17 replaces it
-      # with a value chosen by leave-one-style-out.
-      c_sap: 0.05
+      # The scale read from the data (the best-separated grouping by silhouette; see
+      # derive.grouping.choose_sap_scale), not a fixed fraction: the seed's 0.01 makes every
+      # bundled 131_0x segment its own primitive, and a fixed 0.05 left 2 primitives for 106
+      # locomotion takes. Held out by style (benchmarks/vocabulary_quality.py) it classifies
+      # and groups better than either; `--preset seed` gives the seed's 0.01.
+      c_sap: auto
   vocabulary:
     stage: build_vocabulary
     inputs:

@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 
 from pdbv.derive.evaluation import EvaluationParams
-from pdbv.derive.grouping import MetaLevels, sap_epsilon
+from pdbv.derive.grouping import MetaLevels, resolve_c_sap, sap_epsilon
 from pdbv.derive.isomap import ContinuousSTIsomap, SegmentedSTIsomap
 from pdbv.derive.segmentation import KinematicCentroidParams, ZFunctionParams
 from pdbv.derive.timenorm import segment_matrix, take_matrix
@@ -203,9 +203,9 @@ class GroupParams:
 
     Attributes
     ----------
-    c_sap : float
+    c_sap : float or "auto"
         Sweep-and-prune separation as a fraction of the embedding's bounding-box diagonal
-        (seed: 0.01).
+        (seed: 0.01); ``auto`` reads it from the data (``derive.grouping.choose_sap_scale``).
     eps : float or None
         An absolute separation instead.
     meta_levels : int
@@ -215,7 +215,7 @@ class GroupParams:
     meta_c_sap : float
     """
 
-    c_sap: float = library_default(sap_epsilon, "c_sap")
+    c_sap: float | str = library_default(sap_epsilon, "c_sap")
     eps: float | None = library_default(sap_epsilon, "eps")
     meta_levels: int = library_default(MetaLevels, "n_levels")
     meta_components: int = library_default(MetaLevels, "n_components")
@@ -234,7 +234,8 @@ def group_segments(*, embedding, distances, params: GroupParams, ctx: StageConte
     ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
     Y = np.column_stack([embedding.column(c).to_numpy() for c in ycols])
     clips = np.array(embedding.column("clip").to_pylist())
-    eps = sap_epsilon(Y, params.c_sap, params.eps)
+    c_sap = resolve_c_sap(Y, params.c_sap) if params.eps is None else None
+    eps = sap_epsilon(Y, c_sap or 0.01, params.eps)
     labels = sweep_and_prune(Y, eps)
     model = transition_model(labels, clips)
     levels = [labels]
@@ -259,7 +260,8 @@ def group_segments(*, embedding, distances, params: GroupParams, ctx: StageConte
                             levels)
     from dataclasses import asdict
 
-    meta = {"table": "groups", "primitives": int(labels.max() + 1), "eps": eps, "levels": level_info,
+    meta = {"table": "groups", "primitives": int(labels.max() + 1), "eps": eps, "c_sap_used": c_sap,
+            "levels": level_info,
             "parameters": asdict(params),
             "initial": [float(v) for v in model.initial]}
     return {"groups": Output(pa.table(cols), meta),
@@ -357,7 +359,9 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
     seg_method = segments[0].column("method")[0].as_py() if segments and segments[0].num_rows else None
     provenance = {"segmentation": seg_method, "embedding_method": emb_meta.get("method"),
                   "n_neighbors": emb_params.get("n_neighbors"), "c_ctn": emb_params.get("c_ctn"),
-                  "c_atn": emb_params.get("c_atn"), "c_sap": ctx.input_metadata["groups"].get("parameters", {}).get("c_sap")}
+                  "c_atn": emb_params.get("c_atn"),
+                  "c_sap": ctx.input_metadata["groups"].get("c_sap_used",
+                                                            ctx.input_metadata["groups"].get("parameters", {}).get("c_sap"))}
     prim = vocab.primitives
     for key, value in provenance.items():
         prim = prim.append_column(key, pa.array([value] * prim.num_rows))
@@ -414,7 +418,7 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
                       [groups.column(c).to_numpy() for c in level_cols], names,
                       [meta_by[n].get(params.label_column) for n in names],
                       [meta_by[n].get(params.group_column) for n in names], take_matrix(views, length),
-                      primitive_deriver(method, float(grouping.get("c_sap", 0.01)),
+                      primitive_deriver(method, grouping.get("c_sap", 0.01),
                                         **embedding_options(method, emb)), params)
     folds = pa.Table.from_pylist(result.folds) if result.folds else pa.table({"held_out": pa.array([], pa.string())})
     return {"scores": Output(pa.Table.from_pylist(result.rows), {"table": "evaluation", "summary": result.summary}),

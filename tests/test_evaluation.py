@@ -1,0 +1,158 @@
+"""Vocabulary quality: the scores, the baselines, the label-free scale, and `pdbv evaluate`."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from conftest import SHARED_DATA, needs_shared_data, run_pdbv
+
+from pdbv.derive.evaluation import (
+    chance_purity,
+    decode_by_primitives,
+    evaluate_classification,
+    group_scores,
+    groups_at_count,
+    knn_label_agreement,
+    leave_one_group_out,
+    nearest_neighbor_pca,
+    pair_shares,
+)
+from pdbv.derive.grouping import choose_sap_scale, resolve_c_sap, sap_epsilon, sweep_and_prune
+
+
+def test_pair_shares_count_same_group_pairs_across_takes_and_styles():
+    # group 0 holds segments 0, 1, 2; group 1 holds 3, 4. Pairs: (0,1) a/a s/s, (0,2) a/b s/t,
+    # (1,2) a/b s/t, (3,4) b/b t/s.
+    shares = pair_shares(np.array([0, 0, 0, 1, 1]), np.array(list("aabbb")), np.arange(5),
+                         np.array(["s", "s", "t", "t", "s"]))
+    assert shares["pairs"] == 4
+    assert shares["label_precision"] == pytest.approx(2 / 4)
+    assert shares["cross_take_share"] == 1.0 and shares["cross_take_precision"] == pytest.approx(2 / 4)
+    assert shares["cross_style_share"] == pytest.approx(3 / 4)
+    assert shares["cross_style_precision"] == pytest.approx(1 / 3)
+    # every pair within one take: nothing crosses
+    within = pair_shares(np.array([0, 0, 1, 1]), np.array(list("aabb")), np.array([0, 0, 1, 1]))
+    assert within["cross_take_share"] == 0.0 and within["cross_take_precision"] is None
+    assert within["cross_style_share"] is None
+
+
+def test_chance_purity_is_what_a_shuffled_grouping_of_the_same_sizes_scores():
+    labels = np.repeat(list("abcd"), 25)
+    perfect = np.repeat(np.arange(4), 25)
+    assert group_scores(perfect, labels, np.arange(100))["purity"] == 1.0
+    chance = chance_purity(perfect, labels, shuffles=50)
+    assert 0.25 <= chance < 0.45  # four equal groups of four equal labels, shuffled
+    singletons = np.arange(100)
+    assert chance_purity(singletons, labels) == 1.0  # purity of singletons is trivially 1
+
+
+def test_groups_at_count_finds_the_separation_that_gives_the_count():
+    rng = np.random.default_rng(0)
+    centres = np.array([[0, 0], [10, 0], [0, 10], [10, 10], [5, 20]], dtype=float)
+    Y = np.vstack([c + rng.normal(scale=0.3, size=(30, 2)) for c in centres])
+    for n in (1, 5):
+        assert groups_at_count(Y, n).max() + 1 == n
+    assert groups_at_count(Y, 7).max() + 1 == 7  # between 5 and 8 groups the bisection still lands on 7
+
+
+def test_choose_sap_scale_reads_the_number_of_blobs_from_the_data():
+    rng = np.random.default_rng(1)
+    centres = rng.uniform(-20, 20, size=(4, 3))
+    Y = np.vstack([c + rng.normal(scale=0.4, size=(40, 3)) for c in centres])
+    labels = sweep_and_prune(Y, sap_epsilon(Y, choose_sap_scale(Y)))
+    assert labels.max() + 1 == 4
+    assert resolve_c_sap(Y, 0.02) == 0.02
+    with pytest.raises(Exception, match="auto"):
+        resolve_c_sap(Y, "bogus")
+    assert choose_sap_scale(Y[:3]) == 0.01  # too few points for any grouping: the seed's value
+
+
+def test_decoding_votes_with_the_labels_of_the_primitives_segments_decode_to():
+    train = np.array([[0.0, 0.0], [0.1, 0.0], [5.0, 5.0], [5.1, 5.0]])
+    prims = np.array([0, 0, 1, 1])
+    label, votes = decode_by_primitives(train, prims, ["wave", "wave", "bow", "bow"],
+                                        np.array([[5.05, 4.9], [0.05, 0.1]]), [30, 10])
+    assert label == "bow" and votes == {"bow": 30.0, "wave": 10.0}
+
+
+def test_knn_label_agreement_separates_a_good_embedding_from_a_mixed_one():
+    rng = np.random.default_rng(2)
+    takes = np.repeat(np.arange(8), 20)
+    labels = np.where(takes % 2 == 0, "walk", "run")
+    good = np.where(labels[:, None] == "walk", 0.0, 10.0) + rng.normal(size=(160, 3))
+    mixed = rng.normal(size=(160, 3))
+    assert knn_label_agreement(good, labels, takes, 5) == 1.0
+    assert 0.3 < knn_label_agreement(mixed, labels, takes, 5) < 0.7
+
+
+def test_leave_one_group_out_classification_of_separable_takes():
+    rng = np.random.default_rng(3)
+    labels = np.array(["a", "b", "c"] * 4)
+    groups = np.repeat(["s1", "s2", "s3", "s4"], 3)
+    rows = np.array([{"a": 0.0, "b": 5.0, "c": 10.0}[lab] for lab in labels])[:, None] + rng.normal(
+        scale=0.2, size=(12, 6))
+    folds = leave_one_group_out(groups)
+    assert [f[0] for f in folds] == ["s1", "s2", "s3", "s4"] and all(f[2].sum() == 3 for f in folds)
+    assert nearest_neighbor_pca(rows[:9], labels[:9], rows[9:], 3) == labels[9:].tolist()
+    calls = []
+
+    def vocabulary(train, test):
+        calls.append((train.copy(), test.copy()))
+        return ["a"] * int(test.sum())
+
+    result = evaluate_classification(rows, labels, groups, vocabulary, n_components=3)
+    assert result["nn_pca"] == 1.0 and result["vocabulary"] == pytest.approx(1 / 3)
+    assert result["majority"] == pytest.approx(1 / 3)
+    assert all(not (tr & te).any() for tr, te in calls)  # a fold never trains on what it tests
+
+
+@needs_shared_data
+def test_pdbv_evaluate_scores_real_takes_in_unseen_styles(tmp_path):
+    """Two gestures in three styles of the real Bandai takes: the pdbv workflow runs its
+    evaluation, `pdbv evaluate` scores again and stores the same, queryable tables."""
+    import csv
+
+    with open(SHARED_DATA / "MANIFEST.tsv") as f:
+        rows = [r for r in csv.DictReader(f, delimiter="\t")
+                if r["label"] in ("bow", "byebye") and r["style"] in ("normal", "happy", "old")]
+    folder = tmp_path / "takes"
+    folder.mkdir()
+    for r in rows:
+        shutil.copy(SHARED_DATA / r["path"], folder)
+    with open(folder / "MANIFEST.tsv", "w") as f:
+        f.write("file\tlabel\tstyle\n" + "".join(f"{r['path'].rsplit('/', 1)[1]}\t{r['label']}\t{r['style']}\n"
+                                                 for r in rows))
+    catalog = tmp_path / "cat"
+    run_pdbv("ingest", folder, "-d", "g", "--workers", "2", catalog=catalog)
+    run_pdbv("run", "pdbv", "-d", "g", "--workers", "2", catalog=catalog)
+    summary = json.loads(run_pdbv("evaluate", "g", "--json", "--workers", "2", catalog=catalog))
+    assert summary["takes"] == len(rows) == 6 and summary["labelled_takes"] == 6
+    c = summary["classification"]
+    assert c["group_column"] == "style" and c["majority"] == pytest.approx(0.5)
+    assert 0.0 <= c["vocabulary"] <= 1.0 and 0.0 <= c["nn_pca"] <= 1.0
+    p = summary["primitives"]
+    assert p["count"] >= 2 and p["chance_purity"] <= p["purity"] <= 1.0
+    assert set(p["baselines"]) == {"pca", "isomap"}
+    folds = json.loads(run_pdbv("catalog", "query", "SELECT held_out, takes FROM evaluation_folds ORDER BY 1",
+                                "--json", catalog=catalog))
+    assert folds == [{"held_out": s, "takes": 2} for s in ("happy", "normal", "old")]
+    scored = json.loads(run_pdbv("catalog", "query", "SELECT value FROM evaluation WHERE scope = 'classification' "
+                                 "AND method = 'nn_pca'", "--json", catalog=catalog))
+    assert [r["value"] for r in scored] == [pytest.approx(c["nn_pca"])] * len(scored)
+    text = run_pdbv("evaluate", "g", "--group-column", "label", catalog=catalog)
+    # Holding out each label leaves a label the training takes never had: nothing classifies it.
+    assert "classification of takes in unseen label values: vocabulary 0.000" in text
+
+
+def test_evaluate_without_labels_scores_only_segments(tmp_path):
+    from pdbv.ingest.samples import sample_paths
+
+    catalog = tmp_path / "cat"
+    takes = [str(p) for p in sample_paths() if p.name.startswith("131_")]
+    run_pdbv("ingest", *takes, "-d", "c", "--no-manifest", "--workers", "2", catalog=catalog)
+    run_pdbv("run", "pdbv", "-d", "c", "--workers", "2", catalog=catalog)
+    out = run_pdbv("evaluate", "c", "--workers", "2", catalog=catalog, with_stderr=True)
+    assert "segments" in out and "fewer than two labels" in out
