@@ -35,7 +35,7 @@ def sap_epsilon(Y: np.ndarray, c_sap: float = 0.01, eps: float | None = None) ->
 SAP_SCALES = tuple(float(c) for c in np.geomspace(0.002, 0.3, 40))
 
 
-def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES) -> float:
+def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES, sample_size: int = 500, random_state: int = 0) -> float:
     """The sweep-and-prune scale read from the data: of the ``c_sap`` values in ``scales``,
     the one whose groups are best separated by the mean silhouette (Rousseeuw 1987) over
     the embedding, among groupings of at least two groups and at most half as many groups
@@ -46,6 +46,10 @@ def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES) -> float:
     ----------
     Y : ndarray, shape (N, d)
     scales : sequence of float
+    sample_size : int
+        Points the silhouette is computed on (a seeded sample when there are more; the
+        score is O(N^2)).
+    random_state : int
 
     Returns
     -------
@@ -63,7 +67,7 @@ def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES) -> float:
         if n < 2 or n > len(Y) / 2 or n in seen:
             continue
         seen.add(n)
-        score = float(silhouette_score(Y, labels))
+        score = float(silhouette_score(Y, labels, sample_size=min(sample_size, len(Y)), random_state=random_state))
         if score > best_score + 1e-12:
             best, best_score = float(c), score
     return best
