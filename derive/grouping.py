@@ -67,7 +67,11 @@ def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES, sample_size: int = 500, r
         if n < 2 or n > len(Y) / 2 or n in seen:
             continue
         seen.add(n)
-        score = float(silhouette_score(Y, labels, sample_size=min(sample_size, len(Y)), random_state=random_state))
+        try:
+            score = float(silhouette_score(Y, labels, sample_size=min(sample_size, len(Y)),
+                                           random_state=random_state))
+        except ValueError:  # the sample caught a single group (one group holds nearly every point)
+            continue
         if score > best_score + 1e-12:
             best, best_score = float(c), score
     return best
