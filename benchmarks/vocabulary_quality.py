@@ -70,7 +70,7 @@ def peer_classification(rows: np.ndarray, labels: np.ndarray, groups: np.ndarray
 
     correct = 0
     for _, train, test in leave_one_group_out(groups):
-        pca = PCA(n_components=min(n_components, int(train.sum()) - 1)).fit(rows[train])
+        pca = PCA(n_components=min(n_components, int(train.sum()) - 1), svd_solver="full").fit(rows[train])
         knn = KNeighborsClassifier(n_neighbors=1).fit(pca.transform(rows[train]), labels[train])
         correct += int((knn.predict(pca.transform(rows[test])) == labels[test]).sum())
     return correct / len(labels)
