@@ -424,12 +424,8 @@ def derive_vocabulary(X: np.ndarray, Y: np.ndarray, clips: np.ndarray, starts, e
         for m in members:
             ex_rows.append(dict(primitive=p, segment=int(m), clip=str(clips[m]), start=int(starts[m]), end=int(ends[m]),
                                 **{f"y{k}": float(Y[m, k]) for k in range(min(3, Y.shape[1]))}))
-        for t, traj in enumerate(np.concatenate([exemplar_traj, ev.trajectories])):
-            kind = "exemplar" if t < len(members) else "sample"
-            for step in range(0, length - 1, max(1, params.store_stride)):
-                flow_rows.append(dict(primitive=p, trajectory=t, kind=kind, step=step,
-                                      progress=step / (length - 1), posture=traj[step].tolist(),
-                                      gradient=(traj[step + 1] - traj[step]).tolist()))
+        flow_rows.append(_flowfield_columns(p, np.concatenate([exemplar_traj, ev.trajectories]), len(members),
+                                            length, params.store_stride))
     trans_rows = _transition_rows(labels, clips, np.arange(n_prim), 1, -1)
     meta_rows = []
     for k, lv in enumerate(levels[1:], start=2):
@@ -447,8 +443,42 @@ def derive_vocabulary(X: np.ndarray, Y: np.ndarray, clips: np.ndarray, starts, e
         transitions=pa.Table.from_pylist(trans_rows) if trans_rows else pa.table(empty_trans),
         meta_levels=pa.Table.from_pylist(meta_rows) if meta_rows else pa.table(
             {"level": [], "behavior": [], "primitive": [], "initial_probability": []}),
-        flowfields=pa.Table.from_pylist(flow_rows),
+        flowfields=_flowfield_table(flow_rows, D),
         models=models, samples=samples)
+
+
+def _flowfield_columns(primitive: int, trajectories: np.ndarray, n_exemplars: int, length: int, stride: int
+                       ) -> dict:
+    """One primitive's stored flowfield rows as columns: every ``stride``-th step of each
+    trajectory (T, length, D), its posture and its gradient (the next posture minus it)."""
+    steps = np.arange(0, length - 1, max(1, stride))
+    n_traj = len(trajectories)
+    return {"primitive": np.full(n_traj * len(steps), primitive), "trajectory": np.repeat(np.arange(n_traj), len(steps)),
+            "kind": np.repeat(np.where(np.arange(n_traj) < n_exemplars, "exemplar", "sample"), len(steps)),
+            "step": np.tile(steps, n_traj), "progress": np.tile(steps / (length - 1), n_traj),
+            "posture": trajectories[:, steps].reshape(-1, trajectories.shape[2]),
+            "gradient": (trajectories[:, steps + 1] - trajectories[:, steps]).reshape(-1, trajectories.shape[2])}
+
+
+def _flowfield_table(parts: list[dict], dofs: int):
+    """The ``flowfields`` table of every primitive's columns; posture and gradient are
+    list<double> columns of ``dofs`` values."""
+    import pyarrow as pa
+
+    def joined(key):
+        return np.concatenate([c[key] for c in parts]) if parts else np.zeros(0)
+
+    def vectors(key):
+        values = np.concatenate([c[key] for c in parts]) if parts else np.zeros((0, dofs))
+        offsets = np.arange(0, (len(values) + 1) * dofs, dofs, dtype=np.int32)
+        return pa.ListArray.from_arrays(pa.array(offsets), pa.array(values.ravel(), type=pa.float64()))
+
+    return pa.table({"primitive": pa.array(joined("primitive"), pa.int64()),
+                     "trajectory": pa.array(joined("trajectory"), pa.int64()),
+                     "kind": pa.array(joined("kind").astype(str).tolist() if parts else [], pa.string()),
+                     "step": pa.array(joined("step"), pa.int64()),
+                     "progress": pa.array(joined("progress"), pa.float64()),
+                     "posture": vectors("posture"), "gradient": vectors("gradient")})
 
 
 def trajectories_from_table(flowfields) -> dict[int, tuple[np.ndarray, np.ndarray]]:
