@@ -218,8 +218,9 @@ class MetaLevels:
         Divisor for the within-group neighbourhood distances (seed: 30).
     c_atn : float
         Divisor for adjacent temporal neighbours (seed: 500).
-    c_sap : float
-        Sweep-and-prune separation as a fraction of the bounding-box diagonal.
+    c_sap : float or "auto"
+        Sweep-and-prune separation as a fraction of the bounding-box diagonal; ``auto``
+        reads it from each level's embedding (:func:`choose_sap_scale`).
     eps : float, optional
         An absolute separation instead.
     stop_when_converged : bool
@@ -232,7 +233,7 @@ class MetaLevels:
     """
 
     def __init__(self, n_levels: int = 3, n_components: int = 5, c_ctn: float = 30.0, c_atn: float = 500.0,
-                 c_sap: float = 0.01, eps: float | None = None, stop_when_converged: bool = True):
+                 c_sap: float | str = 0.01, eps: float | None = None, stop_when_converged: bool = True):
         self.n_levels = n_levels
         self.n_components = n_components
         self.c_ctn = c_ctn
@@ -253,7 +254,7 @@ class MetaLevels:
         current_y, current = Y, labels
         for level in range(2, self.n_levels + 2):
             new_y, w = self._embed_level(current_y, current, clips)
-            eps = sap_epsilon(new_y, self.c_sap, self.eps)
+            eps = sap_epsilon(new_y, resolve_c_sap(new_y, self.c_sap) if self.eps is None else 0.01, self.eps)
             raw = sweep_and_prune(new_y, eps)
             merged = merge_to_lower(current, raw)
             converged = _same_partition(merged, current)

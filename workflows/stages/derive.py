@@ -221,7 +221,7 @@ class GroupParams:
     meta_components: int = library_default(MetaLevels, "n_components")
     meta_c_ctn: float = library_default(MetaLevels, "c_ctn")
     meta_c_atn: float = library_default(MetaLevels, "c_atn")
-    meta_c_sap: float = library_default(MetaLevels, "c_sap")
+    meta_c_sap: float | str = library_default(MetaLevels, "c_sap")
 
 
 @stage("group_segments", inputs={"embedding": "embedding", "distances": "array"},
