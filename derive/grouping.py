@@ -64,7 +64,9 @@ def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES, sample_size: int = 500, r
     for c in sorted(scales, reverse=True):
         labels = sweep_and_prune(Y, sap_epsilon(Y, c))
         n = int(labels.max()) + 1 if len(labels) else 0
-        if n < 2 or n > len(Y) / 2 or n in seen:
+        if n > len(Y) / 2:
+            break  # a finer scale only cuts more
+        if n < 2 or n in seen:
             continue
         seen.add(n)
         try:
