@@ -45,6 +45,8 @@ class EvaluationParams:
         Samples per take for the 1-NN baseline (takes are time-normalised to it).
     continuous_neighbors : int
         k of the cross-take kNN label agreement of frame embeddings.
+    threads : int
+        Classification folds computed at a time (each re-derives a vocabulary).
     random_state : int
     """
 
@@ -54,6 +56,7 @@ class EvaluationParams:
     pca_components: int = 15
     take_length: int = 100
     continuous_neighbors: int = 10
+    threads: int = 2
     random_state: int = 0
 
 
@@ -194,10 +197,11 @@ def knn_label_agreement(Y: np.ndarray, labels: np.ndarray, takes: np.ndarray, k:
 
 def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_groups: Sequence,
                             vocabulary: Callable[[np.ndarray, np.ndarray], Sequence] | None = None,
-                            n_components: int = 15) -> dict:
+                            n_components: int = 15, threads: int = 1) -> dict:
     """Leave-one-group-out accuracy of the vocabulary (``vocabulary(train_mask, test_mask)``
     returns the test takes' predicted labels, deriving from the training takes alone) and
-    of the majority and 1-NN-PCA baselines on ``take_rows`` (T, D).
+    of the majority and 1-NN-PCA baselines on ``take_rows`` (T, D), ``threads`` folds at a time
+    (the results do not depend on it).
 
     Returns
     -------
@@ -206,8 +210,8 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
         ``folds`` (per held-out value: the accuracies and test count).
     """
     labels = np.asarray(take_labels)
-    folds = []
-    for held_out, train, test in leave_one_group_out(take_groups):
+    def score(split) -> dict:
+        held_out, train, test = split
         truth = labels[test].tolist()
         fold = {"held_out": held_out, "takes": int(test.sum()),
                 "majority": accuracy(majority_classify(labels[train].tolist(), int(test.sum())), truth),
@@ -215,7 +219,17 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
                                                         n_components), truth)}
         if vocabulary is not None:
             fold["vocabulary"] = accuracy(list(vocabulary(train, test)), truth)
-        folds.append(fold)
+        return fold
+
+    splits = leave_one_group_out(take_groups)
+    if threads > 1 and len(splits) > 1:
+        # The folds are independent; BLAS, LAPACK and the graph searches release the GIL.
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            folds = list(pool.map(score, splits))
+    else:
+        folds = [score(split) for split in splits]
     if not folds:
         raise DeriveError("classification needs at least two values of the group column")
     weights = np.array([f["takes"] for f in folds], dtype=np.float64)
@@ -394,4 +408,4 @@ def _classify(segments, segment_takes, segment_lengths, labels_t, groups_t, take
         return out
 
     return evaluate_classification(take_rows[index], labels_t[index], groups_t[index], vocabulary,
-                                   params.pca_components)
+                                   params.pca_components, params.threads)
