@@ -27,15 +27,14 @@ stages:
     inputs:
       motions: fsynthesis.motion
       segments: fsegments
+  # The library's fixed c_sap (the seed's 0.01), not the pdbv workflow's data-read scale:
+  # on one long synthesized stream `auto` picks 2 groups (60 Bandai gestures, 2026-12-15: 2
+  # derived primitives, 1 matched), where 0.01 gives 18, 16 of them matching an original.
   fgroups:
     stage: group_segments
     inputs:
       embedding: fembedding.embedding
       distances: fembedding.distances
-    params:
-      # The separation of the pdbv workflow whose vocabulary this is compared with (see
-      # pdbv.yaml): the two derivations differ only in their input motion.
-      c_sap: 0.05
   fvocabulary:
     stage: build_vocabulary
     inputs:

@@ -231,8 +231,7 @@ def group_segments(*, embedding, distances, params: GroupParams, ctx: StageConte
     from pdbv.derive.grouping import sweep_and_prune, transition_model
     from pdbv.derive.report import derivation_report
 
-    ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
-    Y = np.column_stack([embedding.column(c).to_numpy() for c in ycols])
+    Y = _coordinates(embedding)
     clips = np.array(embedding.column("clip").to_pylist())
     c_sap = resolve_c_sap(Y, params.c_sap) if params.eps is None else None
     eps = sap_epsilon(Y, c_sap or 0.01, params.eps)
@@ -351,10 +350,8 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
     X, clips, starts, ends, dof_names, _ = segment_matrix(
         by_motion, _by_member(ctx, "segments", segments), emb_params.get("dofs", "body"),
         bool(emb_params.get("include_root", False)), length)
-    ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
-    Y = np.column_stack([embedding.column(c).to_numpy() for c in ycols])
-    level_cols = sorted((c for c in groups.column_names if c.startswith("level")), key=lambda c: int(c[5:]))
-    levels = [groups.column(c).to_numpy() for c in level_cols]
+    Y = _coordinates(embedding)
+    levels = _levels(groups)
     vocab = derive_vocabulary(X, Y, clips, starts, ends, levels, length, params)
     seg_method = segments[0].column("method")[0].as_py() if segments and segments[0].num_rows else None
     provenance = {"segmentation": seg_method, "embedding_method": emb_meta.get("method"),
@@ -409,13 +406,10 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
     names = sorted(views)
     index = {n: k for k, n in enumerate(names)}
     meta_by = dict(zip(ctx.input_members["motions"], ctx.input_metadata["motions"], strict=True))
-    ycols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
-    level_cols = sorted((c for c in groups.column_names if c.startswith("level")), key=lambda c: int(c[5:]))
     grouping = _only(ctx.input_metadata["groups"], "groups").get("parameters", {})
     method = emb.get("method", "st-isomap")
     result = evaluate(X, np.array([index[c] for c in clips]), np.asarray(ends) - np.asarray(starts),
-                      np.column_stack([embedding.column(c).to_numpy() for c in ycols]),
-                      [groups.column(c).to_numpy() for c in level_cols], names,
+                      _coordinates(embedding), _levels(groups), names,
                       [meta_by[n].get(params.label_column) for n in names],
                       [meta_by[n].get(params.group_column) for n in names], take_matrix(views, length),
                       primitive_deriver(method, grouping.get("c_sap", 0.01),
@@ -425,3 +419,15 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
             "folds": Output(folds, {"table": "evaluation_folds"}),
             "report": Output(evaluation_report(result.summary, result.folds), {"takes": len(names)},
                              media_type="image/png")}
+
+
+def _coordinates(embedding: pa.Table) -> np.ndarray:
+    """The (N, d) coordinates of an embedding table (columns y0, y1, ...)."""
+    cols = sorted((c for c in embedding.column_names if c.startswith("y") and c[1:].isdigit()), key=lambda c: int(c[1:]))
+    return np.column_stack([embedding.column(c).to_numpy() for c in cols])
+
+
+def _levels(groups: pa.Table) -> list[np.ndarray]:
+    """A groups table's labels per level (level1 = primitives, then the meta levels)."""
+    cols = sorted((c for c in groups.column_names if c.startswith("level")), key=lambda c: int(c[5:]))
+    return [groups.column(c).to_numpy() for c in cols]
