@@ -244,9 +244,9 @@ def track(motion: Motion, params: TrackingParams | None = None) -> Rollout:
     record = _Record(n)
     with Humanoid(1.0 / (motion.frame_rate * substeps)) as h:
         _set_up(h, motion, params)
+        falls = _FallDetector(h, motion, params) if params.mode == "free" else None
         wall0 = time.perf_counter()  # the real-time factor counts planning and simulation, not loading
         servo = _Servo(h, motion, params, substeps) if params.mode != "replay" else None
-        falls = _FallDetector(h, motion, params) if params.mode == "free" else None
         for k in range(n):
             if k > 0 and servo is None:
                 h.set_pose(*reference_pose(motion, k))
