@@ -165,10 +165,14 @@ def main() -> None:
                       _f(b.get("pca", {}).get("purity_matched")), _f(b.get("isomap", {}).get("purity_matched")),
                       _f(p.get("chance_purity")), _f(p.get("cross_style_share")), _f(p.get("cross_style_precision")),
                       _f((r.get("meta") or {}).get("ari")), _f(c.get("vocabulary")), _f(c.get("nn_pca")),
+                      _f(c.get("nn_pca_angles", c.get("nn_pca_positions"))),
                       _f(c.get("majority")), _f(peer), f"{r['seconds']:.1f}"])
     print_table(f"vocabulary quality ({args.label_column} against {args.group_column} held out)",
                 ["config", "seg/take", "primitives", "purity", "PCA@n", "Isomap@n", "chance", "x-style",
-                 "x-style prec", "meta ARI", "classify", "1-NN PCA", "majority", "peer", "derive s"], table)
+                 "x-style prec", "meta ARI", "classify", "1-NN PCA", "1-NN other", "majority", "peer",
+                 "derive s"], table)
+    print("(1-NN PCA: on the features the vocabulary compares; 1-NN other: on the other kind, joint angles "
+          "for positions and positions for angles; peer: scikit-learn on joint angles)")
     c = main_run.get("classification") or {}
     if c.get("vocabulary") is not None and peer:
         print(f"\nclassification ratio vocabulary / peer (scikit-learn 1-NN): {c['vocabulary'] / peer:.2f}")

@@ -197,26 +197,32 @@ def knn_label_agreement(Y: np.ndarray, labels: np.ndarray, takes: np.ndarray, k:
 
 def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_groups: Sequence,
                             vocabulary: Callable[[np.ndarray, np.ndarray], Sequence] | None = None,
-                            n_components: int = 15, threads: int = 1) -> dict:
+                            n_components: int = 15, threads: int = 1,
+                            other_rows: dict[str, np.ndarray] | None = None) -> dict:
     """Leave-one-group-out accuracy of the vocabulary (``vocabulary(train_mask, test_mask)``
     returns the test takes' predicted labels, deriving from the training takes alone) and
     of the majority and 1-NN-PCA baselines on ``take_rows`` (T, D), ``threads`` folds at a time
     (the results do not depend on it).
 
+    ``other_rows`` ({name: (T, D')}) adds a 1-NN-PCA baseline per entry, ``nn_pca_<name>``
+    (e.g. the same takes as joint angles when the vocabulary compares positions).
+
     Returns
     -------
     dict
-        ``vocabulary``, ``majority``, ``nn_pca`` (mean accuracy over held-out groups),
-        ``folds`` (per held-out value: the accuracies and test count).
+        ``vocabulary``, ``majority``, ``nn_pca``, ``nn_pca_<name>`` (mean accuracy over
+        held-out groups), ``folds`` (per held-out value: the accuracies and test count).
     """
     labels = np.asarray(take_labels)
+    nn_rows = {"nn_pca": np.asarray(take_rows), **{f"nn_pca_{k}": np.asarray(v) for k, v in (other_rows or {}).items()}}
+
     def score(split) -> dict:
         held_out, train, test = split
         truth = labels[test].tolist()
         fold = {"held_out": held_out, "takes": int(test.sum()),
-                "majority": accuracy(majority_classify(labels[train].tolist(), int(test.sum())), truth),
-                "nn_pca": accuracy(nearest_neighbor_pca(take_rows[train], labels[train], take_rows[test],
-                                                        n_components), truth)}
+                "majority": accuracy(majority_classify(labels[train].tolist(), int(test.sum())), truth)}
+        for key, rows in nn_rows.items():
+            fold[key] = accuracy(nearest_neighbor_pca(rows[train], labels[train], rows[test], n_components), truth)
         if vocabulary is not None:
             fold["vocabulary"] = accuracy(list(vocabulary(train, test)), truth)
         return fold
@@ -234,7 +240,7 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
         raise DeriveError("classification needs at least two values of the group column")
     weights = np.array([f["takes"] for f in folds], dtype=np.float64)
     out = {"folds": folds}
-    for key in ("vocabulary", "majority", "nn_pca"):
+    for key in ("vocabulary", "majority", *nn_rows):
         values = [f.get(key) for f in folds]
         out[key] = float(np.average(values, weights=weights)) if all(v is not None for v in values) else None
     return out
@@ -301,7 +307,8 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
                         embedding: np.ndarray, levels: Sequence[np.ndarray], take_names: Sequence[str],
                         take_labels: Sequence, take_groups: Sequence, take_rows: np.ndarray,
                         derive: Callable[[np.ndarray, np.ndarray], np.ndarray],
-                        params: EvaluationParams | None = None) -> Evaluation:
+                        params: EvaluationParams | None = None,
+                        other_take_rows: dict[str, np.ndarray] | None = None) -> Evaluation:
     """Score a vocabulary against take labels (see the module docstring).
 
     Parameters
@@ -319,10 +326,12 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
     take_names, take_labels, take_groups : sequence, length T
         Labels and group values (``None`` or ``""`` where a take has none).
     take_rows : ndarray, shape (T, L*D)
-        Time-normalised whole takes (the 1-NN baseline).
+        Time-normalised whole takes in the segments' features (the 1-NN baseline).
     derive : callable
         ``derive(X, clips) -> primitive labels``, re-run on each fold's training takes
         (:func:`primitive_deriver`).
+    other_take_rows : {name: ndarray, shape (T, L*D')}, optional
+        The same takes in other features, one more 1-NN baseline each (``nn_pca_<name>``).
     """
     params = params or EvaluationParams()
     segment_takes = np.asarray(segment_takes)
@@ -364,7 +373,7 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
     takes_ok = (labels_t != "") & (groups_t != "")
     if len(set(groups_t[takes_ok])) >= 2:
         classification = _classify(segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok,
-                                   np.asarray(take_rows), derive, params)
+                                   np.asarray(take_rows), derive, params, other_take_rows)
         summary["classification"] = {k: v for k, v in classification.items() if k != "folds"}
         summary["classification"]["group_column"] = params.group_column
         rows += [{"scope": "classification", "method": k, "metric": "accuracy", "value": v}
@@ -392,7 +401,7 @@ def _baseline_embeddings(segments: np.ndarray, clips: np.ndarray, params: Evalua
 
 
 def _classify(segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok, take_rows, derive,
-              params: EvaluationParams) -> dict:
+              params: EvaluationParams, other_take_rows: dict | None) -> dict:
     index = np.flatnonzero(takes_ok)
 
     def vocabulary(train: np.ndarray, test: np.ndarray) -> list:
@@ -407,5 +416,6 @@ def _classify(segments, segment_takes, segment_lengths, labels_t, groups_t, take
                                             np.asarray(segment_lengths)[mine])[0])
         return out
 
+    others = {k: np.asarray(v)[index] for k, v in (other_take_rows or {}).items()}
     return evaluate_classification(take_rows[index], labels_t[index], groups_t[index], vocabulary,
-                                   params.pca_components, params.threads)
+                                   params.pca_components, params.threads, others)

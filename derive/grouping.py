@@ -38,9 +38,12 @@ SAP_SCALES = tuple(float(c) for c in np.geomspace(0.002, 0.3, 40))
 def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES, sample_size: int = 500, random_state: int = 0) -> float:
     """The sweep-and-prune scale read from the data: of the ``c_sap`` values in ``scales``,
     the one whose groups are best separated by the mean silhouette (Rousseeuw 1987) over
-    the embedding, among groupings of at least two groups and at most half as many groups
-    as points (a grouping mostly of singletons describes nothing). Ties go to the coarser
-    scale. No labels and no group count are given.
+    the embedding, among groupings of at least two groups, at most half as many groups as
+    points (a grouping mostly of singletons describes nothing) and no group holding more
+    than half the points (nor does one that leaves most segments in one lump: where the
+    embedding is one continuum, sweep-and-prune chains it into a giant group that scores a
+    high silhouette against a few outliers). Ties go to the coarser scale. No labels and no
+    group count are given.
 
     Parameters
     ----------
@@ -66,7 +69,7 @@ def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES, sample_size: int = 500, r
         n = int(labels.max()) + 1 if len(labels) else 0
         if n > len(Y) / 2:
             break  # a finer scale only cuts more
-        if n < 2 or n in seen:
+        if n < 2 or n in seen or np.bincount(labels).max() > len(Y) / 2:
             continue
         seen.add(n)
         try:

@@ -214,15 +214,20 @@ def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
     if folds:
         held = [f["held_out"] for f in folds]
         x = np.arange(len(held))
-        for k, (key, color) in enumerate((("vocabulary", "tab:blue"), ("nn_pca", "tab:orange"),
-                                          ("majority", "lightgray"))):
-            axes[2].bar(x + (k - 1) * 0.27, [f.get(key) or 0 for f in folds], 0.27, color=color, label=key)
+        c = summary["classification"]
+        nn_keys = sorted(k for k in c if k.startswith("nn_pca") and c[k] is not None)
+        keys = ["vocabulary", *nn_keys, "majority"]
+        colors = ["tab:blue", "tab:orange", "tab:red", "tab:purple"][:len(keys) - 1] + ["lightgray"]
+        width = 0.8 / len(keys)
+        for k, (key, color) in enumerate(zip(keys, colors, strict=True)):
+            axes[2].bar(x + (k - (len(keys) - 1) / 2) * width, [f.get(key) or 0 for f in folds], width,
+                        color=color, label=key)
         axes[2].set_xticks(x, held, rotation=60, fontsize=6)
         axes[2].set_ylim(0, 1)
         axes[2].legend(fontsize=7)
-        c = summary["classification"]
+        nn_text = ", ".join(f"{k.replace('nn_pca', '1-NN PCA').replace('_', ' ')} {c[k]:.2f}" for k in nn_keys)
         axes[2].set_title(f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}, "
-                          f"1-NN PCA {c['nn_pca']:.2f}, majority {c['majority']:.2f}", fontsize=8)
+                          f"{nn_text}, majority {c['majority']:.2f}", fontsize=8)
     else:
         axes[2].axis("off")
     fig.suptitle(f"{summary['takes']} takes, {summary['segments']} segments "

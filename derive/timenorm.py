@@ -54,7 +54,30 @@ def time_normalize(values: np.ndarray, intervals: Sequence, length: int = 100,
     return np.array(rows).reshape(len(rows), length * d), names
 
 
-def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool, length: int):
+# What segments are compared by (embed_segments' ``features``): see :func:`clip_features`.
+FEATURE_KINDS = ("positions", "angles")
+
+
+def clip_features(motion, dofs: str, include_root: bool, features: str = "positions"):
+    """One clip's feature view for comparing segments.
+
+    ``positions``: joint positions in the body's frame and the pelvis's travel
+    (:func:`pdbv.ingest.body_frame_view`), the default: held out by style on the Bandai Namco
+    takes it groups and classifies better than joint angles (benchmarks/README.md).
+    ``angles``: joint angles (exponential map), the seed's features, with the roots'
+    global position and orientation when ``include_root``.
+    """
+    from pdbv.ingest import body_frame_view, feature_view, preset_joints
+
+    joints = preset_joints(motion.skeleton, dofs, motion.metadata)
+    if features == "positions":
+        return body_frame_view(motion, joints=joints)
+    if features == "angles":
+        return feature_view(motion, joints=joints, include_root=include_root)
+    raise DeriveError(f"unknown segment features {features!r} (one of {', '.join(FEATURE_KINDS)})")
+
+
+def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool, length: int, features: str):
     """Time-normalized segments of every clip, in clip order then time order.
 
     Parameters
@@ -66,6 +89,9 @@ def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool,
     include_root : bool
     length : int
         Samples per segment.
+    features : str
+        ``angles`` (what the vocabulary's trajectories are made of) or ``positions``
+        (:func:`clip_features`).
 
     Returns
     -------
@@ -75,8 +101,6 @@ def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool,
     dof_names : list of str
     views : {clip: FeatureView}
     """
-    from pdbv.ingest import feature_view, preset_joints
-
     from .segmentation import Interval
 
     rows, clip_col, start_col, end_col, views = [], [], [], [], {}
@@ -85,8 +109,7 @@ def segment_matrix(motions: dict, segments: dict, dofs: str, include_root: bool,
         if member not in motions:
             raise DeriveError(f"segments of {member!r} have no motion")
         motion = motions[member]
-        joints = preset_joints(motion.skeleton, dofs, motion.metadata)
-        view = feature_view(motion, joints=joints, include_root=include_root)
+        view = clip_features(motion, dofs, include_root, features)
         if dof_names is not None and view.dof_names != dof_names:
             raise DeriveError(f"clip {member!r} has DOF {view.dof_names[:3]}... unlike the other clips "
                               f"({dof_names[:3]}...): derive needs one skeleton per dataset")

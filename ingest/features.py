@@ -123,6 +123,126 @@ def feature_view(
     return FeatureView(np.concatenate(parts, axis=1), names, positions, ee_names, motion.frame_rate)
 
 
+def _up_axis(motion: Motion) -> int:
+    axis = str(motion.metadata.get("up_axis", "y")).lower()
+    if axis not in ("x", "y", "z"):
+        raise MotionError(f"up_axis must be x, y or z, got {axis!r}")
+    return "xyz".index(axis)
+
+
+def heading_angles(motion: Motion, positions: np.ndarray | None = None) -> np.ndarray:
+    """The body's heading per frame: the angle (radians) about the up axis of the line from
+    the right hip to the left hip (else right to left shoulder; else the pelvis's own x axis
+    for skeletons without known sides), measured in the ground plane.
+
+    Parameters
+    ----------
+    motion : Motion
+        Up axis from ``metadata["up_axis"]`` (``y`` unless recorded, as BVH is).
+    positions : ndarray, shape (F, J, 3), optional
+        ``motion.joint_positions()``, when the caller has it.
+
+    Returns
+    -------
+    ndarray, shape (F,)
+    """
+    up = _up_axis(motion)
+    a, b = [k for k in range(3) if k != up]
+    P = motion.joint_positions() if positions is None else positions
+    canon = _canonical_index(motion)
+    for left, right in (("left_hip", "right_hip"), ("left_shoulder", "right_shoulder")):
+        if left in canon and right in canon:
+            across = P[:, canon[left]] - P[:, canon[right]]
+            break
+    else:
+        rotations, _ = motion.world_transforms()
+        across = rotations[:, _origin_joint(motion, canon), :, 0]
+    return np.arctan2(across[:, a], across[:, b])
+
+
+def _canonical_index(motion: Motion) -> dict[str, int]:
+    names = motion.skeleton.names
+    family = family_of(names, motion.metadata)
+    if motion.metadata.get("canonical_names") or family is None:
+        return {n: k for k, n in enumerate(names)}
+    return {family.canonical[n]: k for k, n in enumerate(names) if n in family.canonical}
+
+
+def _origin_joint(motion: Motion, canon: dict[str, int]) -> int:
+    """The pelvis (by canonical name), else the first root's first child, else the first root."""
+    if "pelvis" in canon:
+        return canon["pelvis"]
+    sk = motion.skeleton
+    root = int(np.flatnonzero(sk.parents == -1)[0])
+    children = sk.children(root)
+    return children[0] if children and not sk.rotation_order(root) else root
+
+
+def body_frame_view(motion: Motion, *, joints: Sequence[str] | None = None, velocity_time: float = 1.0
+                    ) -> FeatureView:
+    """Joint positions in the frame of the body's heading, and how the body travels: features
+    that do not depend on where in the room the performer stands or which way the room's
+    axes point, nor on the skeleton's rotation conventions.
+
+    Each joint's position relative to the pelvis, turned about the up axis by minus the
+    take's heading (the circular mean of :func:`heading_angles` over the take: one turn per
+    take, so turning within the take stays visible, as joint angles keep it in the pelvis's
+    rotation); then the pelvis velocity in that same frame times ``velocity_time``, i.e. the
+    displacement over that time, so that walking forwards, backwards and sideways differ
+    (joint angles below the root cannot tell them apart).
+
+    Parameters
+    ----------
+    motion : Motion
+    joints : sequence of str, optional
+        Joints whose positions to include (default: every joint); roots and the pelvis,
+        the frame's origin, are left out.
+    velocity_time : float
+        Seconds; 0 leaves the travel out. At 1 s a walk's travel weighs about as much as
+        a limb's swing (held out by style, 1 s classified the Bandai Namco locomotion
+        better than 0.3 s: benchmarks/README.md).
+
+    Returns
+    -------
+    FeatureView
+        ``values`` (F, 3 J' + 3) in metres, ``dof_names`` ``"<joint>.px"``, ``.py``, ``.pz``
+        and ``"<pelvis>.vx"``..., and the world end-effector positions as :func:`feature_view`.
+    """
+    if not np.isfinite(velocity_time) or velocity_time < 0:
+        raise MotionError(f"velocity_time must be >= 0 seconds, got {velocity_time}")
+    sk = motion.skeleton
+    P = motion.joint_positions()
+    canon = _canonical_index(motion)
+    origin = _origin_joint(motion, canon)
+    idx = list(range(sk.n_joints)) if joints is None else [sk.index(n) for n in joints]
+    idx = [k for k in idx if sk.parents[k] != -1 and k != origin]
+    if not idx:
+        raise MotionError("body-frame view has no joints besides the root and pelvis")
+    up = _up_axis(motion)
+    turn = -float(np.angle(np.exp(1j * heading_angles(motion, P)).mean()))
+    rel = _turn(P[:, idx] - P[:, origin:origin + 1], turn, up)
+    parts = [rel.reshape(motion.n_frames, -1)]
+    names = [f"{sk.names[k]}.p{a}" for k in idx for a in "xyz"]
+    if velocity_time > 0:
+        velocity = np.gradient(P[:, origin], axis=0) * motion.frame_rate if motion.n_frames > 1 \
+            else np.zeros((motion.n_frames, 3))
+        parts.append(velocity_time * _turn(velocity, turn, up))
+        names += [f"{sk.names[origin]}.v{a}" for a in "xyz"]
+    ee_idx, ee_names = end_effector_indices(motion)
+    positions = P[:, ee_idx] if ee_idx else np.zeros((motion.n_frames, 0, 3))
+    return FeatureView(np.concatenate(parts, axis=1), names, positions, ee_names, motion.frame_rate)
+
+
+def _turn(V: np.ndarray, angle: float, up: int) -> np.ndarray:
+    """Vectors ``(..., 3)`` turned by ``angle`` (radians, counter-clockwise seen from above) about axis ``up``."""
+    a, b = [k for k in range(3) if k != up]
+    c, s = np.cos(angle), np.sin(angle)
+    out = V.copy()
+    out[..., b] = c * V[..., b] - s * V[..., a]
+    out[..., a] = s * V[..., b] + c * V[..., a]
+    return out
+
+
 FEATURES_KEY = b"pdbv.features"
 
 

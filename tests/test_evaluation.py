@@ -70,6 +70,21 @@ def test_choose_sap_scale_reads_the_number_of_blobs_from_the_data():
     assert choose_sap_scale(Y[:3]) == 0.01  # too few points for any grouping: the seed's value
 
 
+def test_choose_sap_scale_passes_over_a_lump_against_a_few_outliers():
+    # Three separate blobs of 60 points and, far off, two outliers: at a coarse scale the
+    # blobs chain into one lump of 180 that scores the best silhouette against the outliers.
+    rng = np.random.default_rng(3)
+    blobs = np.vstack([c + rng.normal(scale=0.3, size=(60, 2)) for c in ([0, 0], [4, 0], [8, 0])])
+    Y = np.vstack([blobs, [[200.0, 200.0], [-200.0, 210.0]]])
+    from sklearn.metrics import silhouette_score
+
+    lump = sweep_and_prune(Y, 5.0)
+    assert np.bincount(lump).max() == 180 and silhouette_score(Y, lump) > 0.9
+    labels = sweep_and_prune(Y, sap_epsilon(Y, choose_sap_scale(Y)))
+    assert np.bincount(labels).max() <= len(Y) / 2
+    assert len({labels[0], labels[60], labels[120]}) == 3
+
+
 def test_decoding_votes_with_the_labels_of_the_primitives_segments_decode_to():
     train = np.array([[0.0, 0.0], [0.1, 0.0], [5.0, 5.0], [5.1, 5.0]])
     prims = np.array([0, 0, 1, 1])

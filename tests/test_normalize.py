@@ -9,16 +9,19 @@ import pytest
 from conftest import SHARED_DATA, needs_shared_data
 
 from pdbv.ingest import (
+    Motion,
     MotionError,
     NormalizeParams,
     SegFileError,
     Segment,
+    body_frame_view,
     canonical_names,
     check_segments,
     deepmimic_clips,
     exponential_map,
     feature_view,
     format_seg,
+    heading_angles,
     load_bvh,
     motion_to_table,
     normalize,
@@ -246,3 +249,43 @@ def test_deepmimic_motion_exports_to_bvh_and_back():
     walk = read_deepmimic(deepmimic_clips()["walk"])
     again = bvh_to_motion(parse_bvh(format_bvh(motion_to_bvh(walk), precision=None)), units="m")
     np.testing.assert_allclose(again.joint_positions(), walk.joint_positions(), atol=1e-9)
+
+
+def _turned_and_moved(motion, angle: float, shift) -> Motion:
+    """The same performance with the room turned by ``angle`` about the up (y) axis and moved."""
+    from scipy.spatial.transform import Rotation
+
+    turn = Rotation.from_euler("y", angle)
+    rotations, translations = motion.rotations.copy(), motion.translations.copy()
+    for k in np.flatnonzero(motion.skeleton.parents == -1):
+        rotations[:, k] = (turn * Rotation.from_quat(rotations[:, k])).as_quat()
+        translations[:, k] = turn.apply(translations[:, k]) + shift
+    return Motion(motion.skeleton, rotations, translations, motion.frame_rate, dict(motion.metadata))
+
+
+def test_body_frame_view_does_not_see_where_the_room_points(cmu):
+    base = body_frame_view(cmu)
+    moved = body_frame_view(_turned_and_moved(cmu, 2.1, [3.0, 0.0, -5.0]))
+    assert base.dof_names == moved.dof_names and base.dof_names[-3:] == ["Hips.vx", "Hips.vy", "Hips.vz"]
+    assert not any(n.startswith("Hips.p") for n in base.dof_names)  # the pelvis is the origin
+    np.testing.assert_allclose(moved.values, base.values, atol=1e-9)
+    # while the joint angles of the root do change with the room
+    assert np.abs(feature_view(_turned_and_moved(cmu, 2.1, [0, 0, 0])).values - feature_view(cmu).values).max() > 0.5
+    theta = heading_angles(cmu)
+    assert theta.shape == (cmu.n_frames,)
+    turned = heading_angles(_turned_and_moved(cmu, 0.5, [0, 0, 0]))
+    np.testing.assert_allclose(np.angle(np.exp(1j * (turned - theta))), 0.5, atol=1e-9)
+
+
+def test_body_frame_view_tells_forwards_from_backwards(cmu):
+    # 131_01 walks: the travel in the body's frame reverses when the clip plays backwards
+    forward = body_frame_view(cmu)
+    backward = body_frame_view(cmu.with_frames(slice(None, None, -1)))
+    v = forward.values[:, -3:]
+    assert np.linalg.norm(v.mean(axis=0)) > 0.3  # about a metre per second over 1 s
+    np.testing.assert_allclose(backward.values[::-1, -3:], -v, atol=1e-9)
+    still = body_frame_view(cmu, velocity_time=0.0)
+    assert still.values.shape[1] == forward.values.shape[1] - 3
+    np.testing.assert_allclose(still.values, forward.values[:, :-3])
+    with pytest.raises(MotionError, match="velocity_time"):
+        body_frame_view(cmu, velocity_time=-1.0)

@@ -3,7 +3,8 @@
 seed:
   # The dissertation's exact configuration (Jenkins 2003, ch. 4-5; ../shared/ALGORITHMS.md):
   # kinematic-centroid segments (right arm, then left arm), time-normalised to l = 100,
-  # sequentially segmented ST-Isomap with K = 5, c_ctn = 10, c_atn = 1 and 15 dimensions,
+  # joint angles compared, sequentially segmented ST-Isomap with K = 5, c_ctn = 10,
+  # c_atn = 1 and 15 dimensions,
   # sweep-and-prune at c_sap = 0.01 of the bounding-box diagonal, meta levels with
   # c_ctn = 30, c_atn = 500 and 5 dimensions. Stated in full so that it stays the seed's
   # when the defaults move.
@@ -14,6 +15,7 @@ seed:
     epsilon: 10
   embed_segments:
     method: st-isomap
+    features: angles
     length: 100
     n_neighbors: 5
     c_ctn: 10.0

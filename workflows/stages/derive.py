@@ -14,7 +14,7 @@ from pdbv.derive.evaluation import EvaluationParams
 from pdbv.derive.grouping import MetaLevels, resolve_c_sap, sap_epsilon
 from pdbv.derive.isomap import ContinuousSTIsomap, SegmentedSTIsomap
 from pdbv.derive.segmentation import KinematicCentroidParams, ZFunctionParams
-from pdbv.derive.timenorm import segment_matrix, take_matrix
+from pdbv.derive.timenorm import clip_features, segment_matrix, take_matrix
 from pdbv.derive.vocabulary import VocabularyParams
 from pdbv.ingest import (
     canonical_joint_positions,
@@ -131,10 +131,14 @@ class EmbedParams:
     ----------
     method : str
         ``st-isomap`` (sequentially segmented), ``isomap`` (spatial) or ``pca``.
+    features : str
+        What segments are compared by: ``positions`` (joint positions in the body's frame
+        and the pelvis's travel) or ``angles`` (joint angles, the seed's). The vocabulary's
+        trajectories are joint angles either way.
     dofs : str
         Joint preset of the segment features (``upper-body``, ``body``, ``full``).
     include_root : bool
-        Include global position and orientation (the seed's 48 vs 42 DOF).
+        With ``angles``: include global position and orientation (the seed's 48 vs 42 DOF).
     length : int
         Time-normalization samples per segment, l (seed: 100).
     n_neighbors : int
@@ -150,6 +154,7 @@ class EmbedParams:
     """
 
     method: str = "st-isomap"
+    features: str = library_default(clip_features, "features")
     dofs: str = "body"
     include_root: bool = False
     length: int = 100
@@ -172,7 +177,7 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
 
     X, clips, start_col, end_col, dof_names, _ = segment_matrix(
         _by_member(ctx, "motions", motions), _by_member(ctx, "segments", segments), params.dofs,
-        params.include_root, params.length)
+        params.include_root, params.length, params.features)
     clip_col = clips.tolist()
     model = embed(params.method, X, clips, **embedding_options(params.method, asdict(params)))
     Y = model.embedding_
@@ -347,9 +352,10 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
     emb_params = emb_meta.get("parameters", {})
     length = int(emb_params.get("length", 100))
     by_motion = _by_member(ctx, "motions", motions)
+    # Joint angles whatever the embedding compared: synthesis and imitation play them back.
     X, clips, starts, ends, dof_names, _ = segment_matrix(
         by_motion, _by_member(ctx, "segments", segments), emb_params.get("dofs", "body"),
-        bool(emb_params.get("include_root", False)), length)
+        bool(emb_params.get("include_root", False)), length, "angles")
     Y = _coordinates(embedding)
     levels = _levels(groups)
     vocab = derive_vocabulary(X, Y, clips, starts, ends, levels, length, params)
@@ -400,10 +406,15 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
     emb = _only(ctx.input_metadata["embedding"], "embedding").get("parameters", {})
     length = int(emb.get("length", 100))
     by_motion = _by_member(ctx, "motions", motions)
-    X, clips, starts, ends, _, views = segment_matrix(by_motion, _by_member(ctx, "segments", segments),
-                                                     emb.get("dofs", "body"), bool(emb.get("include_root", False)),
-                                                     length)
+    # Embeddings from before segments had a choice of features compared joint angles.
+    features, dofs, include_root = emb.get("features", "angles"), emb.get("dofs", "body"), bool(emb.get("include_root"))
+    X, clips, starts, ends, _, views = segment_matrix(by_motion, _by_member(ctx, "segments", segments), dofs,
+                                                     include_root, length, features)
     names = sorted(views)
+    # The 1-NN baseline on the other features too: the best baseline is the bar to pass.
+    other = "angles" if features == "positions" else "positions"
+    other_rows = {other: take_matrix({n: clip_features(by_motion[n], dofs, include_root, other) for n in names},
+                                     length)}
     index = {n: k for k, n in enumerate(names)}
     meta_by = dict(zip(ctx.input_members["motions"], ctx.input_metadata["motions"], strict=True))
     grouping = _only(ctx.input_metadata["groups"], "groups").get("parameters", {})
@@ -413,7 +424,7 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
                       [meta_by[n].get(params.label_column) for n in names],
                       [meta_by[n].get(params.group_column) for n in names], take_matrix(views, length),
                       primitive_deriver(method, grouping.get("c_sap", 0.01),
-                                        **embedding_options(method, emb)), params)
+                                        **embedding_options(method, emb)), params, other_rows)
     folds = pa.Table.from_pylist(result.folds) if result.folds else pa.table({"held_out": pa.array([], pa.string())})
     return {"scores": Output(pa.Table.from_pylist(result.rows), {"table": "evaluation", "summary": result.summary}),
             "folds": Output(folds, {"table": "evaluation_folds"}),
