@@ -45,6 +45,10 @@ class EvaluationParams:
         Samples per take for the 1-NN baseline (takes are time-normalised to it).
     continuous_neighbors : int
         k of the cross-take kNN label agreement of frame embeddings.
+    decode_neighbors : int
+        Training segments a segment decodes to in classification (the r-th nearest weighs
+        1/r): 3 classified unseen styles better than 1 on both Bandai Namco streams
+        (benchmarks/README.md).
     threads : int
         Classification folds computed at a time (each re-derives a vocabulary).
     random_state : int
@@ -56,6 +60,7 @@ class EvaluationParams:
     pca_components: int = 15
     take_length: int = 100
     continuous_neighbors: int = 10
+    decode_neighbors: int = 3
     threads: int = 2
     random_state: int = 0
 
@@ -262,12 +267,12 @@ def primitive_deriver(method: str = "st-isomap", c_sap: float | str = 0.01, **em
 
 
 def decode_by_primitives(train_segments: np.ndarray, train_primitives: np.ndarray, train_labels: Sequence,
-                         segments: np.ndarray, lengths: Sequence) -> tuple[str, dict]:
+                         segments: np.ndarray, lengths: Sequence, neighbors: int = 3) -> tuple[str, dict]:
     """The label of a take from the primitives its segments decode to.
 
-    Each segment (a time-normalised row) decodes to the primitive of its nearest training
-    segment; each primitive votes with its exemplars' label distribution, weighted by the
-    segment's length in frames.
+    Each segment (a time-normalised row) decodes to the primitives of its ``neighbors``
+    nearest training segments, the r-th nearest with weight 1/r; each primitive votes with its
+    exemplars' label distribution, weighted by the segment's length in frames.
 
     Returns
     -------
@@ -275,20 +280,26 @@ def decode_by_primitives(train_segments: np.ndarray, train_primitives: np.ndarra
     votes : dict
         Label -> weight.
     """
+    from .isomap import pairwise_distances
+
     train_segments = np.asarray(train_segments, dtype=np.float64)
     segments = np.asarray(segments, dtype=np.float64)
     train_primitives = np.asarray(train_primitives)
     train_labels = np.asarray(train_labels)
+    if neighbors < 1:
+        raise DeriveError(f"neighbors must be at least 1, got {neighbors}")
     dist: dict[int, Counter] = {}
     for p, lab in zip(train_primitives.tolist(), train_labels.tolist(), strict=True):
         dist.setdefault(p, Counter())[lab] += 1
-    d = ((segments[:, None, :] - train_segments[None, :, :]) ** 2).sum(-1)
+    d = pairwise_distances(segments, train_segments)
+    nearest = np.argsort(d, axis=1, kind="stable")[:, :neighbors]
     votes: Counter = Counter()
-    for j, length in zip(d.argmin(axis=1), lengths, strict=True):
-        counts = dist[int(train_primitives[j])]
-        total = sum(counts.values())
-        for lab, c in counts.items():
-            votes[lab] += float(length) * c / total
+    for row, length in zip(nearest, lengths, strict=True):
+        for rank, j in enumerate(row, start=1):
+            counts = dist[int(train_primitives[j])]
+            total = sum(counts.values())
+            for lab, c in counts.items():
+                votes[lab] += float(length) * c / total / rank
     best = max(sorted(votes), key=lambda k: votes[k])
     return best, dict(votes)
 
@@ -413,7 +424,7 @@ def _classify(segments, segment_takes, segment_lengths, labels_t, groups_t, take
         for t in index[test]:
             mine = segment_takes == t
             out.append(decode_by_primitives(segments[sel], prim, seg_labels, segments[mine],
-                                            np.asarray(segment_lengths)[mine])[0])
+                                            np.asarray(segment_lengths)[mine], params.decode_neighbors)[0])
         return out
 
     others = {k: np.asarray(v)[index] for k, v in (other_take_rows or {}).items()}

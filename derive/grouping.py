@@ -82,8 +82,9 @@ def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES, sample_size: int = 500, r
     return best
 
 
-def resolve_c_sap(Y: np.ndarray, c_sap: float | str) -> float:
-    """``c_sap`` as a number: ``"auto"`` is :func:`choose_sap_scale` on ``Y``."""
+def resolve_c_sap(Y: np.ndarray, c_sap: float | str = "auto") -> float:
+    """``c_sap`` as a number: ``"auto"`` (the default: no group count is assumed) is
+    :func:`choose_sap_scale` on ``Y``; a number is used as given (the seed's 0.01)."""
     if isinstance(c_sap, str):
         if c_sap != "auto":
             raise DeriveError(f"c_sap must be a number or 'auto', got {c_sap!r}")

@@ -89,8 +89,15 @@ def test_decoding_votes_with_the_labels_of_the_primitives_segments_decode_to():
     train = np.array([[0.0, 0.0], [0.1, 0.0], [5.0, 5.0], [5.1, 5.0]])
     prims = np.array([0, 0, 1, 1])
     label, votes = decode_by_primitives(train, prims, ["wave", "wave", "bow", "bow"],
-                                        np.array([[5.05, 4.9], [0.05, 0.1]]), [30, 10])
+                                        np.array([[5.05, 4.9], [0.05, 0.1]]), [30, 10], neighbors=1)
     assert label == "bow" and votes == {"bow": 30.0, "wave": 10.0}
+    # three neighbours: the r-th nearest training segment's primitive votes with weight 1/r
+    label, votes = decode_by_primitives(train, prims, ["wave", "wave", "bow", "bow"],
+                                        np.array([[5.05, 4.9], [0.05, 0.1]]), [30, 10], neighbors=3)
+    assert label == "bow"
+    assert votes["bow"] == pytest.approx(30 * 1.5 + 10 / 3) and votes["wave"] == pytest.approx(30 / 3 + 10 * 1.5)
+    with pytest.raises(Exception, match="neighbors"):
+        decode_by_primitives(train, prims, ["wave"] * 4, train, [1] * 4, neighbors=0)
 
 
 def test_knn_label_agreement_separates_a_good_embedding_from_a_mixed_one():

@@ -27,14 +27,16 @@ stages:
     inputs:
       motions: fsynthesis.motion
       segments: fsegments
-  # The library's fixed c_sap (the seed's 0.01), not the pdbv workflow's data-read scale:
-  # on one long synthesized stream `auto` picks 2 groups (60 Bandai gestures, 2026-12-15: 2
-  # derived primitives, 1 matched), where 0.01 gives 18, 16 of them matching an original.
   fgroups:
     stage: group_segments
     inputs:
       embedding: fembedding.embedding
       distances: fembedding.distances
+    params:
+      # The seed's fixed scale, not the data-read default: on one long synthesized stream
+      # `auto` picked 2 groups (60 Bandai gestures, 2026-12-15: 2 derived primitives, 1
+      # matched), where 0.01 gives 18, 16 of them matching an original.
+      c_sap: 0.01
   fvocabulary:
     stage: build_vocabulary
     inputs:

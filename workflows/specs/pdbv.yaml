@@ -24,13 +24,6 @@ stages:
     inputs:
       embedding: embedding.embedding
       distances: embedding.distances
-    params:
-      # The scale read from the data (the best-separated grouping by silhouette; see
-      # derive.grouping.choose_sap_scale), not a fixed fraction: the seed's 0.01 makes every
-      # bundled 131_0x segment its own primitive, and a fixed 0.05 left 2 primitives for 106
-      # locomotion takes. Held out by style (benchmarks/vocabulary_quality.py) it classifies
-      # and groups better than either; `--preset seed` gives the seed's 0.01.
-      c_sap: auto
   vocabulary:
     stage: build_vocabulary
     inputs:

@@ -210,7 +210,9 @@ class GroupParams:
     ----------
     c_sap : float or "auto"
         Sweep-and-prune separation as a fraction of the embedding's bounding-box diagonal
-        (seed: 0.01); ``auto`` reads it from the data (``derive.grouping.choose_sap_scale``).
+        (seed: 0.01); ``auto``, the default, reads it from the data
+        (``derive.grouping.choose_sap_scale``): the seed's 0.01 makes every bundled 131_0x
+        segment its own primitive and leaves a fixed scale to be tuned per dataset.
     eps : float or None
         An absolute separation instead.
     meta_levels : int
@@ -220,7 +222,7 @@ class GroupParams:
     meta_c_sap : float
     """
 
-    c_sap: float | str = library_default(sap_epsilon, "c_sap")
+    c_sap: float | str = library_default(resolve_c_sap, "c_sap")
     eps: float | None = library_default(sap_epsilon, "eps")
     meta_levels: int = library_default(MetaLevels, "n_levels")
     meta_components: int = library_default(MetaLevels, "n_components")
