@@ -65,8 +65,11 @@ def derivation_report(embedding: np.ndarray, labels: np.ndarray, clips: np.ndarr
     ax = fig.add_subplot(2, 2, 2, projection="3d")
     y = embedding[:, :3] if embedding.shape[1] >= 3 else np.hstack([embedding, np.zeros((len(embedding), 3 - embedding.shape[1]))])
     same = np.flatnonzero(clips[1:] == clips[:-1])
-    for i in same:
-        ax.plot(y[[i, i + 1], 0], y[[i, i + 1], 1], y[[i, i + 1], 2], color="0.75", lw=0.5, zorder=1)
+    # One collection for every transition line: one plot call each took seconds at 1,000s.
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    ax.add_collection3d(Line3DCollection(np.stack([y[same], y[same + 1]], axis=1), colors="0.75", linewidths=0.5,
+                                         zorder=1))
     ax.scatter(y[:, 0], y[:, 1], y[:, 2], c=colors[labels], s=18, depthshade=False, zorder=2)
     ax.set_title(f"embedding (first 3 of {embedding.shape[1]} dims): {n_groups} groups, transitions in grey",
                  fontsize=10)
