@@ -200,6 +200,20 @@ def test_meta_levels_keep_groups_whole_and_report_convergence():
     assert meta.levels_[-1].converged == meta.converged_
 
 
+def test_meta_levels_with_landmarks_find_the_exact_levels_groups():
+    X, clips, truth = abc_segments(2, n_cycles=20, amplitude=(0.5, 2.0), jitter=0.02)
+    Y = SegmentedSTIsomap(n_neighbors=6, c_ctn=100).fit_transform(X, clips)
+    labels = sweep_and_prune(Y, sap_epsilon(Y, 0.02))
+    exact = MetaLevels(n_levels=2, landmarks=None).fit(Y, labels, clips)
+    # 120 segments, above exact_max: Landmark MDS from 30 MaxMin landmarks
+    approx = MetaLevels(n_levels=2, landmarks=30, exact_max=len(Y) - 1).fit(Y, labels, clips)
+    assert not np.allclose(np.abs(approx.levels_[0].embedding), np.abs(exact.levels_[0].embedding))
+    for a, b in zip(exact.levels_, approx.levels_, strict=False):
+        assert adjusted_rand_index(a.labels, b.labels) > 0.8
+        for g in np.unique(labels):  # groups stay whole with landmarks too
+            assert len(np.unique(b.labels[labels == g])) == 1
+
+
 def test_time_normalization_shapes_and_values():
     t = np.linspace(0, 1, 50)
     values = np.stack([np.sin(2 * np.pi * t), t], axis=1)

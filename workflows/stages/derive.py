@@ -220,6 +220,8 @@ class GroupParams:
     meta_components, meta_c_ctn, meta_c_atn :
         Seed: 5, 30, 500.
     meta_c_sap : float
+    meta_landmarks, meta_exact_max :
+        Landmark MDS for meta levels of more than ``meta_exact_max`` segments (None: exact).
     """
 
     c_sap: float | str = library_default(resolve_c_sap, "c_sap")
@@ -229,6 +231,8 @@ class GroupParams:
     meta_c_ctn: float = library_default(MetaLevels, "c_ctn")
     meta_c_atn: float = library_default(MetaLevels, "c_atn")
     meta_c_sap: float | str = library_default(MetaLevels, "c_sap")
+    meta_landmarks: int | str | None = library_default(MetaLevels, "landmarks")
+    meta_exact_max: int = library_default(MetaLevels, "exact_max")
 
 
 @stage("group_segments", inputs={"embedding": "embedding", "distances": "array"},
