@@ -155,6 +155,7 @@ def test_pdbv_evaluate_scores_real_takes_in_unseen_styles(tmp_path):
     c = summary["classification"]
     assert c["group_column"] == "style" and c["majority"] == pytest.approx(0.5)
     assert 0.0 <= c["vocabulary"] <= 1.0 and 0.0 <= c["nn_pca"] <= 1.0
+    assert 0.0 <= c["nn_pca_angles"] <= 1.0  # the 1-NN on the features the segments were not compared by
     p = summary["primitives"]
     assert p["count"] >= 2 and p["chance_purity"] <= p["purity"] <= 1.0
     assert set(p["baselines"]) == {"pca", "isomap"}
@@ -167,6 +168,7 @@ def test_pdbv_evaluate_scores_real_takes_in_unseen_styles(tmp_path):
     text = run_pdbv("evaluate", "g", "--group-column", "label", catalog=catalog)
     # Holding out each label leaves a label the training takes never had: nothing classifies it.
     assert "classification of takes in unseen label values: vocabulary 0.000" in text
+    assert "1-NN on PCA of angles" in text
 
 
 def test_evaluate_without_labels_scores_only_segments(tmp_path):

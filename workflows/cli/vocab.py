@@ -175,8 +175,10 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, as_json, sch
                     _f(m["cross_style_share"]), _f(m["cross_style_precision"])] for m in summary["meta"]["levels"]]])
     c = summary.get("classification")
     if c:
+        others = "".join(f", 1-NN on PCA of {k[len('nn_pca_'):]} {_f(v)}" for k, v in sorted(c.items())
+                         if k.startswith("nn_pca_"))
         out.print(f"classification of takes in unseen {group_column} values: vocabulary {_f(c['vocabulary'])}, "
-                  f"1-NN on PCA {_f(c['nn_pca'])}, majority {_f(c['majority'])}", highlight=False)
+                  f"1-NN on PCA {_f(c['nn_pca'])}{others}, majority {_f(c['majority'])}", highlight=False)
     out.print(f"picture: {ctx.open().location(produced['report'])}", soft_wrap=True)
     return None
 
