@@ -289,3 +289,13 @@ def test_body_frame_view_tells_forwards_from_backwards(cmu):
     np.testing.assert_allclose(still.values, forward.values[:, :-3])
     with pytest.raises(MotionError, match="velocity_time"):
         body_frame_view(cmu, velocity_time=-1.0)
+
+
+def test_body_frame_view_of_an_unknown_skeleton_takes_the_heading_from_the_root(cmu):
+    # no known family: no hips or shoulders by name, so the root's own axis gives the heading
+    names = {n: f"j{k}" for k, n in enumerate(cmu.skeleton.names)}
+    unknown = Motion(cmu.skeleton.renamed(names), cmu.rotations, cmu.translations, cmu.frame_rate, {})
+    base = body_frame_view(unknown)
+    assert base.dof_names[-3:] == ["j0.vx", "j0.vy", "j0.vz"] and "j0.px" not in base.dof_names
+    moved = body_frame_view(_turned_and_moved(unknown, -1.3, [1.0, 0.0, 2.0]))
+    np.testing.assert_allclose(moved.values, base.values, atol=1e-9)
