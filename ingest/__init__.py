@@ -42,6 +42,7 @@ from .errors import (
 from .features import (
     FeatureView,
     body_frame_view,
+    body_size,
     canonical_joint_positions,
     exponential_map,
     feature_view,
@@ -76,7 +77,7 @@ __all__ = [
     "ManifestError", "Motion", "MotionError", "NormalizeParams", "NotTextError", "SegFileError",
     "Segment", "Skeleton", "SkeletonFamily", "UnsupportedError", "bvh_to_motion",
     "canonical_joint_positions", "canonical_names", "check_segments", "continuous_quaternions", "deepmimic_clips",
-    "body_frame_view", "detect_family", "drop_global_motion", "exponential_map", "feature_view", "heading_angles", "features_to_motion", "features_to_table",
+    "body_frame_view", "body_size", "detect_family", "drop_global_motion", "exponential_map", "feature_view", "heading_angles", "features_to_motion", "features_to_table",
     "rotation_vectors_to_quaternions", "table_to_features", "format_bvh",
     "format_seg", "humanoid_skeleton", "labels_for", "load_bvh", "motion_to_bvh",
     "motion_to_table", "normalize", "parse_bvh", "parse_deepmimic", "parse_seg",

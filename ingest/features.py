@@ -178,8 +178,37 @@ def _origin_joint(motion: Motion, canon: dict[str, int]) -> int:
     return children[0] if children and not sk.rotation_order(root) else root
 
 
-def body_frame_view(motion: Motion, *, joints: Sequence[str] | None = None, velocity_time: float = 1.0
-                    ) -> FeatureView:
+# The chains whose bone lengths add up to a body's standing height (pelvis to head, one leg).
+_HEIGHT_CHAINS = (("spine", "chest", "chest2", "neck", "head"), ("left_hip", "left_knee", "left_ankle"))
+
+
+def body_size(motion: Motion) -> float:
+    """A skeleton's size from its bone lengths, pose-independent: the bones from the pelvis
+    to the head plus one leg's (about the standing height), by canonical name; for a
+    skeleton without known names, half the summed length of every bone that does not hang
+    from a root (a root's offset is where the take starts in the room, not a bone).
+
+    Returns
+    -------
+    float
+        Metres.
+    """
+    sk = motion.skeleton
+    lengths = sk.bone_lengths()
+    canon = _canonical_index(motion)
+    chains = [[canon[n] for n in chain if n in canon] for chain in _HEIGHT_CHAINS]
+    if all(chains):
+        size = float(sum(lengths[k] for chain in chains for k in chain))
+    else:
+        roots = set(np.flatnonzero(sk.parents == -1).tolist())
+        size = 0.5 * float(sum(lengths[k] for k in range(sk.n_joints) if sk.parents[k] not in roots | {-1}))
+    if not np.isfinite(size) or size <= 0:
+        raise MotionError("the skeleton has no bone lengths to measure its size by")
+    return size
+
+
+def body_frame_view(motion: Motion, *, joints: Sequence[str] | None = None, velocity_time: float = 1.0,
+                    per_body_size: bool = True) -> FeatureView:
     """Joint positions in the frame of the body's heading, and how the body travels: features
     that do not depend on where in the room the performer stands or which way the room's
     axes point, nor on the skeleton's rotation conventions.
@@ -201,11 +230,15 @@ def body_frame_view(motion: Motion, *, joints: Sequence[str] | None = None, velo
         Seconds; 0 leaves the travel out. At 1 s a walk's travel weighs about as much as
         a limb's swing (held out by style, 1 s classified the Bandai Namco locomotion
         better than 0.3 s: benchmarks/README.md).
+    per_body_size : bool
+        Divide positions and travel by :func:`body_size`, so that a child's wave and an
+        adult's compare as the same movement (False: metres).
 
     Returns
     -------
     FeatureView
-        ``values`` (F, 3 J' + 3) in metres, ``dof_names`` ``"<joint>.px"``, ``.py``, ``.pz``
+        ``values`` (F, 3 J' + 3) in body sizes (metres without ``per_body_size``),
+        ``dof_names`` ``"<joint>.px"``, ``.py``, ``.pz``
         and ``"<pelvis>.vx"``..., and the world end-effector positions as :func:`feature_view`.
     """
     if not np.isfinite(velocity_time) or velocity_time < 0:
@@ -228,9 +261,12 @@ def body_frame_view(motion: Motion, *, joints: Sequence[str] | None = None, velo
             else np.zeros((motion.n_frames, 3))
         parts.append(velocity_time * _turn(velocity, turn, up))
         names += [f"{sk.names[origin]}.v{a}" for a in "xyz"]
+    values = np.concatenate(parts, axis=1)
+    if per_body_size:
+        values /= body_size(motion)
     ee_idx, ee_names = end_effector_indices(motion)
     positions = P[:, ee_idx] if ee_idx else np.zeros((motion.n_frames, 0, 3))
-    return FeatureView(np.concatenate(parts, axis=1), names, positions, ee_names, motion.frame_rate)
+    return FeatureView(values, names, positions, ee_names, motion.frame_rate)
 
 
 def _turn(V: np.ndarray, angle: float, up: int) -> np.ndarray:

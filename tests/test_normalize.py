@@ -15,6 +15,7 @@ from pdbv.ingest import (
     SegFileError,
     Segment,
     body_frame_view,
+    body_size,
     canonical_names,
     check_segments,
     deepmimic_clips,
@@ -279,12 +280,12 @@ def test_body_frame_view_does_not_see_where_the_room_points(cmu):
 
 def test_body_frame_view_tells_forwards_from_backwards(cmu):
     # 131_01 walks: the travel in the body's frame reverses when the clip plays backwards
-    forward = body_frame_view(cmu)
-    backward = body_frame_view(cmu.with_frames(slice(None, None, -1)))
+    forward = body_frame_view(cmu, per_body_size=False)
+    backward = body_frame_view(cmu.with_frames(slice(None, None, -1)), per_body_size=False)
     v = forward.values[:, -3:]
     assert np.linalg.norm(v.mean(axis=0)) > 0.3  # about a metre per second over 1 s
     np.testing.assert_allclose(backward.values[::-1, -3:], -v, atol=1e-9)
-    still = body_frame_view(cmu, velocity_time=0.0)
+    still = body_frame_view(cmu, velocity_time=0.0, per_body_size=False)
     assert still.values.shape[1] == forward.values.shape[1] - 3
     np.testing.assert_allclose(still.values, forward.values[:, :-3])
     with pytest.raises(MotionError, match="velocity_time"):
@@ -299,3 +300,14 @@ def test_body_frame_view_of_an_unknown_skeleton_takes_the_heading_from_the_root(
     assert base.dof_names[-3:] == ["j0.vx", "j0.vy", "j0.vz"] and "j0.px" not in base.dof_names
     moved = body_frame_view(_turned_and_moved(unknown, -1.3, [1.0, 0.0, 2.0]))
     np.testing.assert_allclose(moved.values, base.values, atol=1e-9)
+
+
+def test_body_frame_view_compares_bodies_of_any_size(cmu):
+    # the same performance by a body 0.6 times the size gives the same features
+    small = Motion(cmu.skeleton.scaled(0.6), cmu.rotations, cmu.translations * 0.6, cmu.frame_rate,
+                   dict(cmu.metadata))
+    assert body_size(small) == pytest.approx(0.6 * body_size(cmu))
+    assert 1.2 < body_size(cmu) < 2.0  # pelvis to head plus a leg: about a standing height, metres
+    np.testing.assert_allclose(body_frame_view(small).values, body_frame_view(cmu).values, atol=1e-9)
+    metres = body_frame_view(cmu, per_body_size=False).values
+    np.testing.assert_allclose(metres / body_size(cmu), body_frame_view(cmu).values, atol=1e-12)
