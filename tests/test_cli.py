@@ -161,6 +161,21 @@ def test_demo_runs_and_rerun_changes_nothing(tmp_path):
     plan = pdbv("--catalog", "pdbv-demo", "run", "demo", "-d", "cmu-sample", "--set", "summary.lowpass_hz=2.0",
                 "--dry-run", cwd=tmp_path).stdout
     assert "1 task(s) would run, 8 cached." in plan
+    # the demo's pictures come out as PNG files by the commands it prints
+    get = next(line.strip() for line in first.stdout.splitlines() if "catalog get cmu-131/groups.report" in line)
+    assert get == "pdbv --catalog pdbv-demo catalog get cmu-131/groups.report -o pdbv-demo-reports/cmu-131/"
+    pdbv(*get.split()[1:], cwd=tmp_path)
+    png = tmp_path / "pdbv-demo-reports" / "cmu-131" / "groups.report.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    again = pdbv(*get.split()[1:], cwd=tmp_path, check=False)
+    assert again.returncode == 2 and "exists (--force replaces it)" in again.stderr
+    pdbv("--catalog", "pdbv-demo", "catalog", "get", "cmu-131/131_01.motion", "-o", "t.parquet", cwd=tmp_path)
+    import pyarrow.parquet as pq
+
+    assert pq.read_table(tmp_path / "t.parquet").num_rows == 994
+    # the table names its source file, not where the ingesting machine kept it
+    header = pq.read_schema(tmp_path / "t.parquet").metadata[b"pdbv.motion"]
+    assert b'"source": "131_01.bvh"' in header and str(sample_paths()[0].parent).encode() not in header
 
 
 @needs_shared_data

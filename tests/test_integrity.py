@@ -301,6 +301,9 @@ def test_a_flipped_bit_in_a_motion_stops_export_and_runs_and_caches_nothing(tmp_
                    with_stderr=True)
     assert f"{motion.dataset}/{motion.name}@{motion.version} is corrupt" in out
     assert not (tmp_path / "x.bvh").exists()
+    out = run_pdbv("catalog", "get", motion.ref, "-o", tmp_path / "out/", catalog=root, check=False,
+                   with_stderr=True)
+    assert "is corrupt" in out and not (tmp_path / "out").exists()
     with pytest.raises(RunFailed, match="CorruptObjectError"):
         run_workflow(cat, load_workflow("demo"), "flip", client=dask_client)
     assert cat.ls("flip", kind="features") == []

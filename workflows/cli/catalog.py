@@ -125,6 +125,46 @@ def catalog_show(ctx: Context, ref, as_json):
         out.print("metadata  " + json.dumps(art.metadata, sort_keys=True, default=str), soft_wrap=True)
 
 
+@catalog_group.command("get")
+@click.argument("ref")
+@click.option("-o", "--output", default=".", show_default=True, type=click.Path(),
+              help="A file to write, or a folder to write NAME.EXT into (the extension from the media type).")
+@click.option("--force", is_flag=True, help="Replace an existing file.")
+@pass_ctx
+def catalog_get(ctx: Context, ref, output, force):
+    """Copy an artifact out of the catalog as an ordinary file: a picture as .png, a table as
+    .parquet, arrays as .npz, a session or rollout as .mcap, a source as .bvh. Its bytes are
+    checked against the recorded sha256 first; nothing is written if they do not match.
+
+    \b
+    Examples:
+      pdbv catalog get cmu-131/groups.report -o reports/      # reports/groups.report.png
+      pdbv catalog get cmu-131/131_01.motion@1 -o take.parquet
+    """
+    import os
+    from pathlib import Path
+
+    from pdbv.catalog.media import file_extension
+
+    cat = ctx.open()
+    art = cat.get(ref)
+    target = Path(output)
+    if target.is_dir() or output.endswith(("/", os.sep)):
+        target = target / f"{art.name}{file_extension(art.media_type)}"
+    if target.exists() and not force:
+        raise click.UsageError(f"{target} exists (--force replaces it)")
+    data = cat.get_bytes(art)  # verified: a corrupt object raises before anything is written
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    out.print(f"wrote {target} ({art.ref}, {art.media_type}, {human_size(len(data))})", highlight=False,
+              soft_wrap=True)
+
+
 @catalog_group.command("log")
 @click.argument("ref")
 @click.option("--json", "as_json", is_flag=True)

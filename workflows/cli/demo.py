@@ -110,11 +110,11 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
     out.print(f"\n[bold]capture of {CAPTURE_DATASET}[/bold]: a synthetic 8-camera session of {take} carved and "
               f"reduced to skeleton curves ({leaves.median():.0f} leaves per frame in the median), then a "
               f"{captured.metadata['joints']}-joint model and its motion ({captured.ref}, BVH-exportable)")
-    out.print("pictures:")
+    prefix = "pdbv" if ctx.catalog_location is None else f"pdbv --catalog {ctx.location}"
+    out.print("pictures (copy them out as PNG files to open):")
     for ref in (f"{DEMO_DATASET}/report", f"{VOCAB_DATASET}/groups.report", f"{VOCAB_DATASET}/vocabulary.report",
                 f"{CAPTURE_DATASET}/{take}.volumes.silhouettes_report", curve_report):
-        out.print(f"  {ref}: {cat.location(ref)}", soft_wrap=True, highlight=False)
-    prefix = "pdbv" if ctx.catalog_location is None else f"pdbv --catalog {ctx.location}"
+        out.print(f"  {ctx.get_command(ref, 'pdbv-demo-reports')}", soft_wrap=True, highlight=False)
     out.print("\nqueries to try:")
     for cmd in (f"{prefix} vocab primitives {VOCAB_DATASET} --min-exemplars 2",
                 f"{prefix} catalog query \"SELECT to_primitive, probability FROM transitions WHERE level = 1 "

@@ -34,6 +34,11 @@ class Context:
     def open(self, create: bool = False) -> Catalog:
         return Catalog(self.location, create=create)
 
+    def get_command(self, ref: str, folder: str = "pdbv-reports") -> str:
+        """The command that copies artifact ``ref`` out as a file a person can open."""
+        prefix = "pdbv" if self.catalog_location is None else f"pdbv --catalog {self.location}"
+        return f"{prefix} catalog get {ref} -o {folder}/{ref.split('/')[0]}/"
+
 
 pass_ctx = click.make_pass_decorator(Context)
 

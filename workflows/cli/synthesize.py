@@ -60,7 +60,6 @@ def synthesize_cmd(ctx: Context, dataset, frames, method, seed, validity, max_ju
                              params={"method": method, "frames": frames, "seed": seed, "validity": validity,
                                      "max_jump": max_jump, "restart": restart},
                              title="synthesize", scheduler=scheduler, workers=workers)
-    cat = ctx.open()
     art = produced["motion"]
     m = art.metadata
     out.print(f"{art.ref}: {m['frames']} of {m['requested_frames']} frames ({m['frames'] / m['frame_rate']:.1f} s at "
@@ -73,7 +72,7 @@ def synthesize_cmd(ctx: Context, dataset, frames, method, seed, validity, max_ju
         d = m["dead_end"]
         out.print(f"[yellow]dead end[/yellow] at frame {d['frame']} (primitive {d['primitive']}): {d['reason']}",
                   highlight=False)
-    out.print(f"picture: {cat.location(produced['report'])}", soft_wrap=True)
+    out.print(f"picture: {ctx.get_command(produced['report'].ref)}", soft_wrap=True, highlight=False)
     if m["frames"] < m["requested_frames"]:
         err.print(f"[yellow]pdbv: stopped short:[/yellow] {m['frames']} of the {m['requested_frames']} frames asked for "
                   "(use --restart to begin a new performance at a dead end)", highlight=False)
@@ -116,7 +115,6 @@ def classify_cmd(ctx: Context, dataset, motion, interval, horizon, space, vocab_
                                      "motion": f"dataset:motion?name={motion}"},
                              params={"interval": interval, "horizon": horizon, "space": space},
                              title="classify", scheduler=scheduler, workers=workers)
-    cat = ctx.open()
     art = produced["encoding"]
     m = art.metadata
     error = m["end_effector_error_cm"]
@@ -136,7 +134,7 @@ def classify_cmd(ctx: Context, dataset, motion, interval, horizon, space, vocab_
     elif predicted:
         out.print("activity: n/a (the vocabulary's takes carry no labels: ingest them with a MANIFEST.tsv)",
                   highlight=False)
-    out.print(f"picture: {cat.location(produced['report'])}", soft_wrap=True)
+    out.print(f"picture: {ctx.get_command(produced['report'].ref)}", soft_wrap=True, highlight=False)
 
 
 @main.command("imitate")
@@ -172,7 +170,6 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
                              inputs={"motion": f"dataset:{art.kind}?name={art.name}"},
                              params={"mode": mode, "root_assist": assist, "filmstrip_frames": filmstrip},
                              title="imitate", scheduler=scheduler, workers=workers)
-    cat = ctx.open()
     out_art = produced["rollout"]
     m = out_art.metadata
     out.print(f"{mode}: mean joint error {m['mean_joint_error_rad']:.3f} rad (max {m['max_joint_error_rad']:.2f}), "
@@ -189,7 +186,7 @@ def imitate_cmd(ctx: Context, ref, mode, assist, filmstrip, scheduler, workers):
                   highlight=False)
     for kind in ("mcap", "filmstrip", "tracked"):
         a = produced[kind]
-        out.print(f"  {kind}: {a.ref}  {cat.location(a)}", soft_wrap=True, highlight=False)
+        out.print(f"  {kind}: {ctx.get_command(a.ref)}", soft_wrap=True, highlight=False)
 
 
 def _imitate_stage(art, mode: str, assist: float) -> str:

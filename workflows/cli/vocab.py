@@ -63,7 +63,7 @@ def vocab_show(ctx: Context, dataset, name, as_json):
     for lv, n in info["meta_levels"].items():
         out.print(f"  meta level {lv}: {n} behaviour(s)")
     out.print("  derived with " + ", ".join(f"{k}={val}" for k, val in info["provenance"].items()))
-    out.print(f"  picture: {info['report']}", soft_wrap=True)
+    out.print(f"  picture: {ctx.get_command(f'{dataset}/{name}.report')}", soft_wrap=True, highlight=False)
 
 
 @vocab_group.command("primitives")
@@ -179,7 +179,7 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, as_json, sch
                          if k.startswith("nn_pca_"))
         out.print(f"classification of takes in unseen {group_column} values: vocabulary {_f(c['vocabulary'])}, "
                   f"1-NN on PCA {_f(c['nn_pca'])}{others}, majority {_f(c['majority'])}", highlight=False)
-    out.print(f"picture: {ctx.open().location(produced['report'])}", soft_wrap=True)
+    out.print(f"picture: {ctx.get_command(produced['report'].ref)}", soft_wrap=True, highlight=False)
     return None
 
 

@@ -27,7 +27,7 @@ from ..registry import Output, StageContext, library_default, stage
 
 
 @stage("normalize_source", inputs={"source": "bvh|deepmimic"}, outputs={"motion": "motion"},
-       params=NormalizeParams, version="1")
+       params=NormalizeParams, version="2")
 def normalize_source(*, source: bytes, params: NormalizeParams, ctx: StageContext) -> dict:
     """Parse a BVH file or DeepMimic clip and normalize it into a motion (metres, quaternions)."""
     meta = ctx.input_metadata["source"]
@@ -36,6 +36,9 @@ def normalize_source(*, source: bytes, params: NormalizeParams, ctx: StageContex
         motion = parse_deepmimic(source, source=path)
     else:
         motion = bvh_to_motion(parse_bvh(source, source=path), units=params.units)
+    # The file's name, not the ingesting machine's path: the table travels, and the source
+    # artifact (its digest below) keeps where it came from.
+    motion.metadata["source"] = path.replace("\\", "/").rsplit("/", 1)[-1]
     motion.metadata["source_digest"] = ctx.input_digests["source"]
     motion.metadata["labels"] = meta.get("labels", {})
     motion = normalize(motion, params)
