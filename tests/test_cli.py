@@ -188,3 +188,19 @@ def test_ingest_bandai_with_options(tmp_path):
     assert arts[0]["metadata"]["label"] == "bow" and arts[0]["parameters"]["canonical"] is True
     cols = json.loads(pdbv("catalog", "query", "SELECT * FROM motion LIMIT 1", "--json", cwd=tmp_path).stdout)[0]
     assert "left_shoulder.qw" in cols and "UpperArm_L.qw" not in cols
+
+
+def test_listings_piped_are_tab_separated_and_have_json(tmp_path):
+    # stdout is a pipe here: one header row, then one row per item, no line broken inside a cell
+    listing = pdbv("workflows", "ls", cwd=tmp_path).stdout.splitlines()
+    assert listing[0].split("\t") == ["workflow", "stages", "description"]
+    assert all(len(line.split("\t")) == 3 for line in listing[1:])
+    names = [line.split("\t")[0] for line in listing[1:]]
+    as_json = json.loads(pdbv("workflows", "ls", "--json", cwd=tmp_path).stdout)
+    assert [w["workflow"] for w in as_json] == names and "pdbv" in names
+    assert next(w for w in as_json if w["workflow"] == "pdbv")["stages"][-1] == "evaluation"
+    stages = {s["stage"]: s for s in json.loads(pdbv("workflows", "stages", "--json", cwd=tmp_path).stdout)}
+    assert stages["segment_motion"]["parameters"]["substructures"] == ["right_arm", "left_arm"]
+    assert stages["embed_segments"]["parameters"]["features"] == "positions"
+    rows = pdbv("workflows", "stages", cwd=tmp_path).stdout.splitlines()
+    assert len(rows) == len(stages) + 1 and all(len(r.split("\t")) == 5 for r in rows)

@@ -17,6 +17,15 @@ def print_json(value) -> None:
 
 
 def print_table(title: str | None, columns: list[str], rows: list[list]) -> None:
+    """A table for a person at a terminal; piped into another program, tab-separated rows
+    under a header row (no title, no wrapping inside a cell, tabs and newlines in values
+    as spaces), which cut, awk and pandas read."""
+    if not out.is_terminal:
+        def tsv(values) -> str:
+            return "\t".join("" if v is None else " ".join(str(v).split()) for v in values)
+
+        click.echo("\n".join([tsv(columns), *(tsv(r) for r in rows)]))
+        return
     table = Table(title=title, show_lines=False, header_style="bold")
     for c in columns:
         table.add_column(c, overflow="fold")

@@ -210,29 +210,48 @@ def workflows_group():
 
 
 @workflows_group.command("ls")
-def workflows_ls():
+@click.option("--json", "as_json", is_flag=True, help="One object per workflow.")
+def workflows_ls(as_json):
     """List the bundled workflows."""
     from ..spec import bundled_workflows, load_workflow
 
-    rows = []
+    listed = []
     for name, path in bundled_workflows().items():
         wf = load_workflow(path)
-        rows.append([name, " -> ".join(wf.order), wf.description.strip()])
-    print_table(None, ["workflow", "stages", "description"], rows)
+        listed.append({"workflow": name, "stages": list(wf.order), "description": wf.description.strip()})
+    if as_json:
+        return print_json(listed)
+    print_table(None, ["workflow", "stages", "description"],
+                [[w["workflow"], " -> ".join(w["stages"]), w["description"]] for w in listed])
+
+
+def _field_default(f):
+    """A parameter field's default value (a factory's product; None when it has none)."""
+    import dataclasses
+
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    return f.default_factory() if f.default_factory is not dataclasses.MISSING else None
 
 
 @workflows_group.command("stages")
-def workflows_stages():
+@click.option("--json", "as_json", is_flag=True, help="One object per stage, parameters with their defaults.")
+def workflows_stages(as_json):
     """List the registered stage functions with their inputs, outputs and parameters."""
     import dataclasses
 
     from .. import stages  # noqa: F401  (registers the built-in stages)
     from ..registry import all_stages
 
-    rows = []
+    listed = []
     for name, d in all_stages().items():
-        params = ", ".join(f"{f.name}={f.default!r}" if f.default is not dataclasses.MISSING else f.name
-                           for f in (dataclasses.fields(d.params) if d.params else []))
-        rows.append([name, ", ".join(f"{k}: {v}" for k, v in d.inputs.items()),
-                     ", ".join(f"{k}: {v}" for k, v in d.outputs.items()), params, d.description])
+        fields = dataclasses.fields(d.params) if d.params else []
+        listed.append({"stage": name, "inputs": dict(d.inputs), "outputs": dict(d.outputs),
+                       "parameters": {f.name: _field_default(f) for f in fields},
+                       "description": d.description})
+    if as_json:
+        return print_json(listed)
+    rows = [[s["stage"], ", ".join(f"{k}: {v}" for k, v in s["inputs"].items()),
+             ", ".join(f"{k}: {v}" for k, v in s["outputs"].items()),
+             ", ".join(f"{k}={v!r}" for k, v in s["parameters"].items()), s["description"]] for s in listed]
     print_table(None, ["stage", "inputs", "outputs", "parameters", "what it does"], rows)
