@@ -20,6 +20,7 @@ from scipy.sparse.csgraph import dijkstra
 from .errors import DeriveError
 from .isomap import (
     classical_mds,
+    landmark_count,
     landmark_mds,
     link_components,
     maxmin_landmarks,
@@ -308,8 +309,7 @@ class MetaLevels:
         graph, self.n_graph_components_, _ = link_components(graph, D=D)
         k = min(self.n_components, n - 1)
         if self.landmarks is not None and n > self.exact_max:
-            m = int(min(n, max(100, min(1000, np.sqrt(n) * 5)))) if self.landmarks == "auto" else int(self.landmarks)
-            chosen, distances = maxmin_landmarks(graph, m)
+            chosen, distances = maxmin_landmarks(graph, landmark_count(n, self.landmarks))
             return landmark_mds(distances, chosen, k)
         return classical_mds(dijkstra(graph, directed=False), k)
 

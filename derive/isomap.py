@@ -207,6 +207,13 @@ def classical_mds(D: np.ndarray, n_components: int) -> tuple[np.ndarray, np.ndar
     return Y, w
 
 
+def landmark_count(n: int, landmarks: int | str) -> int:
+    """Landmarks for ``n`` points: ``"auto"`` is 5 sqrt(n), between 100 and 1000 (at most n)."""
+    if landmarks == "auto":
+        return int(min(n, max(100, min(1000, np.sqrt(n) * 5))))
+    return int(landmarks)
+
+
 def maxmin_landmarks(graph: csr_matrix, n_landmarks: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """MaxMin landmark choice (de Silva & Tenenbaum): start from a seeded random point,
     then repeatedly take the point geodesically farthest from the landmarks so far.
@@ -348,9 +355,7 @@ class _EmbeddingMixin(_ParamsMixin):
         return Y
 
     def _n_landmarks(self, n: int) -> int:
-        if self.landmarks == "auto":
-            return int(min(n, max(100, min(1000, np.sqrt(n) * 5))))
-        return int(self.landmarks)
+        return landmark_count(n, self.landmarks)
 
     def _embed_separately(self, graph, labels, n_comp) -> np.ndarray:
         Y = np.zeros((graph.shape[0], self.n_components))

@@ -321,13 +321,7 @@ def canonical_joint_positions(motion: Motion) -> dict[str, np.ndarray]:
     """World positions (F, 3) by canonical joint name, for every joint that has one (joints
     of an unknown skeleton keep their names)."""
     pos = motion.joint_positions()
-    names = motion.skeleton.names
-    family = family_of(names, motion.metadata)
-    if motion.metadata.get("canonical_names") or family is None:
-        mapping = {n: n for n in names}
-    else:
-        mapping = {src: canon for src, canon in family.canonical.items() if src in names}
-    return {canon: pos[:, names.index(src)] for src, canon in mapping.items()}
+    return {canon: pos[:, k] for canon, k in _canonical_index(motion).items()}
 
 
 def rotation_vectors_to_quaternions(v: np.ndarray) -> np.ndarray:
