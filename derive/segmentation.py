@@ -29,6 +29,10 @@ SUBSTRUCTURES = {
     "left_arm": ("left_shoulder", "left_elbow", "left_wrist"),
     "torso_head": ("pelvis", "spine", "chest", "neck", "head"),
     "legs": ("pelvis", "left_hip", "left_knee", "left_ankle", "right_hip", "right_knee", "right_ankle"),
+    # One leg at a time: the centroid of both legs barely moves against the pelvis in a walk
+    # (the legs' swings cancel), one leg's swings forward and back with every step.
+    "right_leg": ("right_hip", "right_knee", "right_ankle"),
+    "left_leg": ("left_hip", "left_knee", "left_ankle"),
 }
 
 
@@ -144,8 +148,11 @@ class KinematicCentroidParams:
     Attributes
     ----------
     substructures : list of str
-        Presets (``right_arm``, ``left_arm``, ``torso_head``, ``legs``) processed in turn
-        (seed: right arm, then left arm).
+        Presets (``right_arm``, ``left_arm``, ``right_leg``, ``left_leg``, ``torso_head``,
+        ``legs``) processed in turn. Default: the four limbs, so that steps cut locomotion as
+        arm swings cut gestures (held out by style on the Bandai Namco takes: locomotion
+        classified 0.867 against 0.829 with the arms alone, gestures 0.817 against 0.800;
+        benchmarks/README.md); the seed: right arm, then left arm.
     tau : float
         Threshold on the centroid distance ``m_d`` before a boundary may be placed, metres.
     epsilon : int
@@ -160,7 +167,7 @@ class KinematicCentroidParams:
     idle_min_frames : int
     """
 
-    substructures: list = field(default_factory=lambda: ["right_arm", "left_arm"])
+    substructures: list = field(default_factory=lambda: ["right_arm", "left_arm", "right_leg", "left_leg"])
     tau: float = 0.1
     epsilon: int = 10
     min_length: int = 5

@@ -200,7 +200,7 @@ def test_listings_piped_are_tab_separated_and_have_json(tmp_path):
     assert [w["workflow"] for w in as_json] == names and "pdbv" in names
     assert next(w for w in as_json if w["workflow"] == "pdbv")["stages"][-1] == "evaluation"
     stages = {s["stage"]: s for s in json.loads(pdbv("workflows", "stages", "--json", cwd=tmp_path).stdout)}
-    assert stages["segment_motion"]["parameters"]["substructures"] == ["right_arm", "left_arm"]
+    assert stages["segment_motion"]["parameters"]["substructures"] == ["right_arm", "left_arm", "right_leg", "left_leg"]
     assert stages["embed_segments"]["parameters"]["features"] == "positions"
     rows = pdbv("workflows", "stages", cwd=tmp_path).stdout.splitlines()
     assert len(rows) == len(stages) + 1 and all(len(r.split("\t")) == 5 for r in rows)

@@ -257,6 +257,30 @@ def test_kinematic_centroid_segmentation_places_boundaries_at_swing_ends():
         segment_kinematic_centroid("c", pos, rate, KinematicCentroidParams(substructures=["left_arm"]))
 
 
+def test_kinematic_centroid_default_cuts_a_real_walk_into_steps():
+    """CMU 131_02 (start, walk, stop): its arms hardly swing, so the seed's two arm passes
+    leave the walk in one 6-second segment; the legs' passes cut it step by step."""
+    from pdbv.ingest import (
+        NormalizeParams,
+        bvh_to_motion,
+        canonical_joint_positions,
+        normalize,
+        parse_bvh,
+    )
+    from pdbv.ingest.samples import sample_paths
+
+    path = next(p for p in sample_paths() if p.name == "131_02.bvh")
+    motion = normalize(bvh_to_motion(parse_bvh(path.read_bytes(), source=str(path))), NormalizeParams())
+    pos, rate = canonical_joint_positions(motion), motion.frame_rate
+    arms = segment_kinematic_centroid("c", pos, rate, KinematicCentroidParams(substructures=["right_arm", "left_arm"]))
+    limbs = segment_kinematic_centroid("c", pos, rate)
+    assert KinematicCentroidParams().substructures == ["right_arm", "left_arm", "right_leg", "left_leg"]
+    assert max(iv.length for iv in arms) / rate > 5.0  # measured 6.2 s
+    assert max(iv.length for iv in limbs) / rate < 1.5  # measured 1.0 s: a step and its pause
+    assert len(limbs) >= 3 * len(arms)  # measured 23 against 6
+    assert limbs[0].start == 0 and limbs[-1].end == motion.n_frames
+
+
 def test_manual_segments_checked_against_clip():
     from pdbv.ingest import Segment
 

@@ -301,12 +301,13 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
     run("run", "pdbv", "-d", "v", "--workers", "2")
     out = run("synthesize", "v", "--frames", "3000", "--restart", "--workers", "1")
     assert "3000 of 3000 frames" in out and "v/synthesis-forward-3000f-seed0-restart.motion@1" in out
-    out = run("synthesize", "v", "--frames", "300", "--method", "concatenation", "--validity", "5", "--name", "concat",
+    # Short enough to end before this vocabulary's first dead end (a primitive that only ends takes).
+    out = run("synthesize", "v", "--frames", "200", "--method", "concatenation", "--validity", "5", "--name", "concat",
               "--workers", "1")
     assert "v/concat.motion@1" in out
-    run("synthesize", "v", "--frames", "200", "--method", "concatenation", "--validity", "5", "--name", "concat",
+    run("synthesize", "v", "--frames", "150", "--method", "concatenation", "--validity", "5", "--name", "concat",
         "--workers", "1")
-    again = run("synthesize", "v", "--frames", "300", "--method", "concatenation", "--validity", "5", "--name", "concat",
+    again = run("synthesize", "v", "--frames", "200", "--method", "concatenation", "--validity", "5", "--name", "concat",
                 "--workers", "1")
     assert "nothing changed" in again and "v/concat.motion@1" in again  # this run's (cached) result, not the latest
     out = run("classify", "v", "131_02.motion", "--workers", "1")
