@@ -69,11 +69,13 @@ def choose_sap_scale(Y: np.ndarray, scales=SAP_SCALES, sample_size: int = 500, r
     """
     from sklearn.metrics import silhouette_score
 
-    Y = np.asarray(Y, dtype=np.float64)
+    Y = _check_embedding(Y)
     best, best_score = 0.01, -np.inf
     seen: set = set()
+    labels = np.zeros(len(Y), dtype=np.int64)
     for c in sorted(scales, reverse=True):
-        labels = sweep_and_prune(Y, sap_epsilon(Y, c))
+        # Coarse to fine, each scale's groups cut from the previous scale's.
+        labels = _refine(Y, _separation(Y, sap_epsilon(Y, c)), labels)
         n = int(labels.max()) + 1 if len(labels) else 0
         if n > len(Y) / 2:
             break  # a finer scale only cuts more
@@ -120,35 +122,55 @@ def sweep_and_prune(Y: np.ndarray, eps: float) -> np.ndarray:
     A degenerate embedding (all points coincident, as for motionless input, where the
     relative ``eps`` is 0) is one group: gaps at round-off level never split.
     """
+    Y = _check_embedding(Y)
+    return _refine(Y, _separation(Y, eps), np.zeros(len(Y), dtype=np.int64))
+
+
+def _check_embedding(Y: np.ndarray) -> np.ndarray:
     Y = np.asarray(Y, dtype=np.float64)
     if Y.ndim != 2:
         raise DeriveError(f"embedding must be 2-D, got shape {Y.shape}")
     if not np.isfinite(Y).all():
         raise DeriveError("embedding contains NaN or infinity")
+    return Y
+
+
+def _separation(Y: np.ndarray, eps: float) -> float:
+    """``eps`` floored at round-off level of the embedding's scale."""
     scale = float(np.abs(Y).max()) if Y.size else 0.0
-    eps = max(float(eps), 1e-9 * max(scale, 1e-300), 1e-12)
-    lists = [np.arange(len(Y))]
-    changed = True
-    while changed:
-        changed = False
-        for axis in range(Y.shape[1]):
-            nxt = []
-            for members in lists:
-                if len(members) < 2:
-                    nxt.append(members)
-                    continue
-                order = members[np.argsort(Y[members, axis], kind="stable")]
-                gaps = np.flatnonzero(np.diff(Y[order, axis]) > eps)
-                if len(gaps):
-                    changed = True
-                    nxt.extend(np.split(order, gaps + 1))
-                else:
-                    nxt.append(members)
-            lists = nxt
-    labels = np.empty(len(Y), dtype=np.int64)
-    for i, members in enumerate(sorted(lists, key=lambda m: m.min())):
-        labels[members] = i
-    return labels
+    return max(float(eps), 1e-9 * max(scale, 1e-300), 1e-12)
+
+
+def _refine(Y: np.ndarray, eps: float, labels: np.ndarray) -> np.ndarray:
+    """Sweep-and-prune starting from the partition ``labels`` (N,): every list is cut along
+    each axis at gaps over ``eps`` until none splits; renumbered by first appearance.
+
+    All lists are swept at once (one sort by list, then value, per axis). A cut at some
+    ``eps`` is a cut at every smaller one (a gap between two points of a list stays a gap in
+    any part of it holding both sides), so the result is a refinement of any partition
+    sweep-and-prune made at a larger ``eps``, and starting from one gives the same groups
+    as starting from all points.
+    """
+    labels = np.asarray(labels, dtype=np.int64).copy()
+    n, d = Y.shape
+    if n < 2:
+        return np.zeros(n, dtype=np.int64)
+    unchanged = 0
+    axis = 0
+    while unchanged < d:
+        order = np.lexsort((Y[:, axis], labels))
+        same = labels[order][1:] == labels[order][:-1]
+        cut = same & (np.diff(Y[order, axis]) > eps)
+        if cut.any():
+            labels[order] = np.concatenate([[0], np.cumsum(~same | cut)])
+            unchanged = 0
+        else:
+            unchanged += 1
+        axis = (axis + 1) % d
+    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    return rank[inverse.ravel()]
 
 
 @dataclass

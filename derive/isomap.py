@@ -222,14 +222,18 @@ def maxmin_landmarks(graph: csr_matrix, n_landmarks: int, seed: int = 0) -> tupl
     """
     n = graph.shape[0]
     m = min(n_landmarks, n)
+    # An undirected search converts the matrix to its transpose on every call (a third of
+    # the time on 1,883 segments); on a graph stored in both directions (symmetric_graph's)
+    # the directed search is the same search.
+    directed = (graph != graph.T).nnz == 0
     rng = np.random.default_rng(seed)
     chosen = [int(rng.integers(n))]
-    rows = [dijkstra(graph, directed=False, indices=chosen[0])]
+    rows = [dijkstra(graph, directed=directed, indices=chosen[0])]
     nearest = rows[0].copy()
     for _ in range(1, m):
         nxt = int(np.argmax(nearest))
         chosen.append(nxt)
-        row = dijkstra(graph, directed=False, indices=nxt)
+        row = dijkstra(graph, directed=directed, indices=nxt)
         rows.append(row)
         np.minimum(nearest, row, out=nearest)
     return np.array(chosen), np.vstack(rows)
