@@ -34,8 +34,8 @@ stages:
       distances: fembedding.distances
     params:
       # The seed's fixed scale, not the data-read default: on one long synthesized stream
-      # `auto` picked 2 groups (60 Bandai gestures, 2026-12-15: 2 derived primitives, 1
-      # matched), where 0.01 gives 18, 16 of them matching an original.
+      # `auto` reads a coarser scale (60 Bandai gestures, 2026-12-17: 7 derived primitives,
+      # 5 matched, 5 originals covered), where 0.01 gives 13, 10 matched, 7 covered.
       c_sap: 0.01
   fvocabulary:
     stage: build_vocabulary
