@@ -18,7 +18,11 @@ track must be on the humanoid's skeleton (a DeepMimic clip, or a motion retarget
 
 from __future__ import annotations
 
+import os
+import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,6 +115,29 @@ class Rollout:
     images: list = field(default_factory=list)   # (frame, RGB array) pairs
 
 
+@contextmanager
+def _c_stdout_discarded() -> Iterator[None]:
+    """Discard what C code writes to file descriptor 1 meanwhile: pybullet's URDF importer
+    prints a two-line warning per spherical joint of the DeepMimic humanoid (``b3Warning ...
+    no axis element``, 16 lines) straight to stdout, where it would mix with a command's
+    output or a pipe's data."""
+    if sys.stdout is not None:
+        sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no stdout at all: nothing to protect
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 class Humanoid:
     """A pybullet DIRECT session with the plane and the DeepMimic humanoid."""
 
@@ -124,10 +151,11 @@ class Humanoid:
         pb.setGravity(0, -9.8, 0, physicsClientId=self.client)
         pb.setTimeStep(time_step, physicsClientId=self.client)
         # The humanoid is Y-up: turn the Z-up plane to face +y.
-        self.plane = pb.loadURDF("plane_implicit.urdf", [0, 0, 0], pb.getQuaternionFromEuler([-np.pi / 2, 0, 0]),
-                                 useMaximalCoordinates=True, physicsClientId=self.client)
-        self.body = pb.loadURDF("humanoid/humanoid.urdf", [0, 0.9, 0], globalScaling=0.25, useFixedBase=False,
-                                flags=pb.URDF_MAINTAIN_LINK_ORDER, physicsClientId=self.client)
+        with _c_stdout_discarded():
+            self.plane = pb.loadURDF("plane_implicit.urdf", [0, 0, 0], pb.getQuaternionFromEuler([-np.pi / 2, 0, 0]),
+                                     useMaximalCoordinates=True, physicsClientId=self.client)
+            self.body = pb.loadURDF("humanoid/humanoid.urdf", [0, 0.9, 0], globalScaling=0.25, useFixedBase=False,
+                                    flags=pb.URDF_MAINTAIN_LINK_ORDER, physicsClientId=self.client)
         self.joints = {}
         for j in range(pb.getNumJoints(self.body, physicsClientId=self.client)):
             info = pb.getJointInfo(self.body, j, physicsClientId=self.client)

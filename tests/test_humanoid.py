@@ -53,6 +53,23 @@ def test_other_skeletons_need_retargeting_first():
         track(read_deepmimic(deepmimic_clips()["walk"]), TrackingParams(mode="fly"))
 
 
+def test_loading_the_humanoid_prints_nothing_on_stdout(capfd):
+    """pybullet's URDF importer writes 16 lines of b3Warning to file descriptor 1 for the
+    humanoid's spherical joints; they must not mix with a command's output."""
+    from pdbv.synthesize.humanoid import Humanoid
+
+    capfd.readouterr()
+    sim = Humanoid()
+    try:
+        assert len(sim.joints) == 15
+    finally:
+        sim.close()
+    out, _ = capfd.readouterr()
+    assert "b3Warning" not in out and "urdfdom" not in out
+    print("still here")  # stdout itself is restored
+    assert capfd.readouterr().out == "still here\n"
+
+
 def test_imitate_cli_stores_rollout_motion_mcap_and_filmstrip(tmp_path):
     import io
     import json
