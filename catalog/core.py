@@ -956,10 +956,12 @@ def table_to_parquet_bytes(table) -> bytes:
     return sink.getvalue()
 
 
-def open_catalog(location: str | os.PathLike | None = None, *, objects: str | None = None, create: bool = True) -> Catalog:
-    """Open (or create) a catalog; ``location`` defaults to ``$PDBV_CATALOG`` or ``./.pdbv``.
+def open_catalog(location: str | os.PathLike | None = None, *, objects: str | None = None, create: bool = False) -> Catalog:
+    """Open a catalog; ``location`` defaults to ``$PDBV_CATALOG`` or ``./.pdbv``.
 
-    This is the entry point for programs and notebooks; stage code never calls it.
+    A location holding no catalog raises :class:`NotFoundError` (a mistyped path must not
+    open as an empty catalog) unless ``create=True``, which makes one there. This is the
+    entry point for programs and notebooks; stage code never calls it.
     """
     location = location or os.environ.get("PDBV_CATALOG") or ".pdbv"
     return Catalog(location, objects=objects, create=create)

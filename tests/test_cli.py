@@ -126,6 +126,24 @@ def test_errors_are_one_clear_line_and_nonzero(tmp_path):
     assert "Traceback" in proc.stderr
 
 
+def test_a_catalog_that_does_not_exist_is_refused_not_created(tmp_path):
+    from pdbv.catalog import NotFoundError, open_catalog
+
+    typo = tmp_path / "pdbv-dmeo"
+    for command in (["catalog", "ls"], ["vocab", "ls"], ["runs", "ls"]):
+        proc = pdbv("--catalog", str(typo), *command, cwd=tmp_path, check=False)
+        assert proc.returncode != 0 and "no catalog at" in proc.stderr and str(typo) in proc.stderr
+    with pytest.raises(NotFoundError, match="no catalog at"):
+        open_catalog(typo)
+    assert not typo.exists()  # nothing was made by asking
+    sample = str(sample_paths()[0])
+    made = pdbv("--catalog", str(typo), "ingest", sample, "-d", "d", "--workers", "1", cwd=tmp_path)
+    assert f"created catalog {typo}" in made.stderr and (typo / "catalog.sqlite").exists()
+    again = pdbv("--catalog", str(typo), "ingest", sample, "-d", "d", "--workers", "1", cwd=tmp_path)
+    assert "created catalog" not in again.stderr
+    assert open_catalog(typo).datasets() and open_catalog(tmp_path / "new", create=True).datasets() == []
+
+
 def test_demo_runs_and_rerun_changes_nothing(tmp_path):
     first = pdbv("demo", "--workers", "2", cwd=tmp_path)
     assert "ingested 7 motions into cmu-sample (7 new)" in first.stdout

@@ -32,7 +32,18 @@ class Context:
         return self.catalog_location or os.environ.get("PDBV_CATALOG") or DEFAULT_CATALOG
 
     def open(self, create: bool = False) -> Catalog:
-        return Catalog(self.location, create=create)
+        """The catalog; reading commands refuse one that does not exist (a typo in --catalog
+        must not answer with an empty catalog), writing commands (``create``) make it and say so."""
+        from pdbv.catalog import NotFoundError
+
+        try:
+            return Catalog(self.location, create=False)
+        except NotFoundError:
+            if not create:
+                raise
+        cat = Catalog(self.location, create=True)
+        err.print(f"created catalog {cat.root}", style="dim", highlight=False)
+        return cat
 
     def get_command(self, ref: str, folder: str = "pdbv-reports") -> str:
         """The command that copies artifact ``ref`` out as a file a person can open."""
