@@ -208,6 +208,34 @@ def test_ingest_bandai_with_options(tmp_path):
     assert "left_shoulder.qw" in cols and "UpperArm_L.qw" not in cols
 
 
+def test_every_command_with_json_has_csv_and_they_hold_the_same_records(tmp_path):
+    import csv
+    import io
+
+    import click
+
+    def command(path):
+        cmd = main
+        for name in path:
+            cmd = cmd.commands[name]
+        return cmd
+
+    with_json = [c for c in _commands(main) if not isinstance(command(c), click.Group)
+                 and any("--json" in p.opts for p in command(c).params)]
+    assert len(with_json) >= 19
+    for c in with_json:
+        assert any("--csv" in p.opts for p in command(c).params), f"pdbv {' '.join(c)} has --json but no --csv"
+    for args in (["workflows", "ls"], ["workflows", "stages"]):
+        records = json.loads(pdbv(*args, "--json", cwd=tmp_path).stdout)
+        rows = list(csv.DictReader(io.StringIO(pdbv(*args, "--csv", cwd=tmp_path).stdout)))
+        assert len(rows) == len(records) and set(rows[0]) == set(records[0])
+        first = records[0]
+        for key, value in first.items():  # lists and objects as JSON text, the rest as text
+            cell = rows[0][key]
+            assert (json.loads(cell) == value) if isinstance(value, (dict, list)) else cell == ("" if value is None
+                                                                                                else str(value))
+
+
 def test_listings_piped_are_tab_separated_and_have_json(tmp_path):
     # stdout is a pipe here: one header row, then one row per item, no line broken inside a cell
     listing = pdbv("workflows", "ls", cwd=tmp_path).stdout.splitlines()

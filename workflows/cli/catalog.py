@@ -14,11 +14,12 @@ from ..errors import WorkflowError
 from .main import EXIT_FAILED, Context, main, pass_ctx
 from .render import (
     cell,
+    data_options,
     err,
     flat_for_csv,
     human_size,
     out,
-    print_json,
+    print_data,
     print_table,
 )
 
@@ -38,13 +39,13 @@ def catalog_init(ctx: Context, objects):
 
 
 @catalog_group.command("datasets")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def catalog_datasets(ctx: Context, as_json):
+def catalog_datasets(ctx: Context, fmt):
     """List datasets with their artifact counts."""
     ds = ctx.open().datasets()
-    if as_json:
-        return print_json(ds)
+    if fmt:
+        return print_data(fmt, ds)
     print_table(None, ["dataset", "artifacts", "created", "description"],
            [[d["name"], d["artifacts"], d["created"][:19], d["description"]] for d in ds])
 
@@ -78,9 +79,9 @@ def _parse_where(items) -> dict:
               help="Metadata filter (label=walk), or param.NAME=VALUE on parameters. Repeatable.")
 @click.option("--all-versions", is_flag=True, help="Every version, not only the latest.")
 @click.option("--limit", type=click.IntRange(1), help="At most this many rows.")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def catalog_ls(ctx: Context, dataset, kind, name, member, where, all_versions, limit, as_json):
+def catalog_ls(ctx: Context, dataset, kind, name, member, where, all_versions, limit, fmt):
     """List artifacts (latest versions), optionally of one DATASET and filtered.
 
     \b
@@ -90,24 +91,24 @@ def catalog_ls(ctx: Context, dataset, kind, name, member, where, all_versions, l
     """
     arts = ctx.open().ls(dataset, kind=kind, name=name, member=member, all_versions=all_versions,
                          where=_parse_where(where), limit=limit)
-    if as_json:
-        return print_json([a.to_dict() for a in arts])
+    if fmt:
+        return print_data(fmt, [a.to_dict() for a in arts])
     print_table(None, ["artifact", "kind", "size", "created", "producer"],
            [[a.ref, a.kind, human_size(a.size), a.created[:19], a.producer or ""] for a in arts])
 
 
 @catalog_group.command("show")
 @click.argument("ref")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def catalog_show(ctx: Context, ref, as_json):
+def catalog_show(ctx: Context, ref, fmt):
     """Show one artifact: metadata, parameters, digest, location, parents and tags."""
     cat = ctx.open()
     art = cat.get(ref)
     parents = cat.parents(art)
     tags = [t["tag"] for t in cat.tags(art.dataset, art.name) if t["version"] == art.version]
-    if as_json:
-        return print_json(dict(**art.to_dict(), location=cat.location(art), tags=tags,
+    if fmt:
+        return print_data(fmt, dict(**art.to_dict(), location=cat.location(art), tags=tags,
                           parents=[dict(ref=p.ref, role=r) for p, r in parents]))
     out.print(f"[bold]{art.ref}[/bold]  ({art.kind}, {art.media_type}, {human_size(art.size)})")
     out.print(f"digest    sha256:{art.digest}")
@@ -167,9 +168,9 @@ def catalog_get(ctx: Context, ref, output, force):
 
 @catalog_group.command("log")
 @click.argument("ref")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def catalog_log(ctx: Context, ref, as_json):
+def catalog_log(ctx: Context, ref, fmt):
     """Every version of artifact REF (dataset/name), oldest first."""
     dataset, name, _ = parse_ref(ref)
     cat = ctx.open()
@@ -177,8 +178,8 @@ def catalog_log(ctx: Context, ref, as_json):
     tags: dict[int, list[str]] = {}
     for t in cat.tags(dataset, name):
         tags.setdefault(t["version"], []).append(t["tag"])
-    if as_json:
-        return print_json([dict(**a.to_dict(), tags=tags.get(a.version, [])) for a in arts])
+    if fmt:
+        return print_data(fmt, [dict(**a.to_dict(), tags=tags.get(a.version, [])) for a in arts])
     print_table(f"{dataset}/{name}", ["version", "created", "digest", "size", "run", "tags"],
            [[a.version, a.created[:19], a.digest[:12], human_size(a.size), a.run_id or "",
              ", ".join(tags.get(a.version, []))] for a in arts])
@@ -188,15 +189,15 @@ def catalog_log(ctx: Context, ref, as_json):
 @click.argument("ref")
 @click.option("--down", is_flag=True, help="Descendants (what was made from REF) instead of ancestors.")
 @click.option("--depth", type=click.IntRange(1), help="At most this many edges away.")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def catalog_lineage(ctx: Context, ref, down, depth, as_json):
+def catalog_lineage(ctx: Context, ref, down, depth, fmt):
     """What REF was made from (or, with --down, what was made from it), as a tree."""
     cat = ctx.open()
     art = cat.get(ref)
     edges = cat.lineage(art, direction="down" if down else "up", depth=depth)
-    if as_json:
-        return print_json([dict(ref=e["artifact"].ref, role=e["role"], depth=e["depth"], via=e["via"]) for e in edges])
+    if fmt:
+        return print_data(fmt, [dict(ref=e["artifact"].ref, role=e["role"], depth=e["depth"], via=e["via"]) for e in edges])
     from rich.tree import Tree
 
     tree = Tree(f"[bold]{art.ref}[/bold] ({art.kind})")
@@ -209,14 +210,14 @@ def catalog_lineage(ctx: Context, ref, down, depth, as_json):
 
 
 @catalog_group.command("verify")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def catalog_verify(ctx: Context, as_json):
+def catalog_verify(ctx: Context, fmt):
     """Rehash every object; report missing or corrupt ones (exit 1 if any)."""
     cat = ctx.open()
     report = cat.verify()
-    if as_json:
-        print_json(dict(ok=report.ok, checked=report.checked, missing=report.missing, corrupt=report.corrupt,
+    if fmt:
+        print_data(fmt, dict(ok=report.ok, checked=report.checked, missing=report.missing, corrupt=report.corrupt,
                    temporaries=report.stale_temporaries))
     else:
         for m in report.missing:
@@ -236,17 +237,17 @@ def catalog_verify(ctx: Context, as_json):
 @click.option("--grace", "grace_s", type=click.FloatRange(0), default=GC_GRACE_S, show_default=True,
               metavar="SECONDS", help="Keep unreferenced objects written or re-used this recently: they may "
               "belong to a commit in flight (an ingest or run still going).")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def catalog_gc(ctx: Context, apply, grace_s, as_json):
+def catalog_gc(ctx: Context, apply, grace_s, fmt):
     """Remove objects no artifact references (dry run unless --apply); deletions are logged.
 
     Safe while ingests and runs are going: an object younger than --grace is never taken,
     and each deletion is re-checked under the catalog's write lock.
     """
     report = ctx.open().gc(dry_run=not apply, grace_s=grace_s)
-    if as_json:
-        return print_json(dict(dry_run=report.dry_run, unreferenced=report.unreferenced, bytes=report.bytes,
+    if fmt:
+        return print_data(fmt, dict(dry_run=report.dry_run, unreferenced=report.unreferenced, bytes=report.bytes,
                           temporaries=report.temporaries))
     verb = "would remove" if report.dry_run else "removed"
     out.print(f"gc {verb} {len(report.unreferenced)} unreferenced object(s) ({human_size(report.bytes)}) and "
@@ -280,11 +281,10 @@ def catalog_tag(ctx: Context, ref, tag, delete):
 @click.argument("sql")
 @click.option("--param", "params", multiple=True, metavar="VALUE", help="A value for a ? placeholder. Repeatable.")
 @click.option("--all-versions", is_flag=True, help="Table views over every version, not only the latest.")
-@click.option("--json", "as_json", is_flag=True, help="Rows as JSON.")
-@click.option("--csv", "as_csv", is_flag=True, help="Rows as CSV.")
+@data_options(json_help="Rows as JSON.")
 @click.option("--limit", type=click.IntRange(1), default=200, show_default=True, help="Rows to print (table output).")
 @pass_ctx
-def catalog_query(ctx: Context, sql, params, all_versions, as_json, as_csv, limit):
+def catalog_query(ctx: Context, sql, params, all_versions, fmt, limit):
     """Run DuckDB SQL over the catalog: `artifacts` and one view per table kind.
 
     Views: `artifacts` (every version: dataset, name, version, kind, digest, member,
@@ -301,9 +301,9 @@ def catalog_query(ctx: Context, sql, params, all_versions, as_json, as_csv, limi
       pdbv catalog query "SELECT name FROM artifacts WHERE metadata->>'label' = ?" --param walk
     """
     table = ctx.open().sql(sql, list(params), all_versions=all_versions)
-    if as_json:
-        return print_json(table.to_pylist())
-    if as_csv:
+    if fmt == "json":
+        return print_data(fmt, table.to_pylist())
+    if fmt == "csv":  # typed by the query's schema, not by the first row's Python values
         import pyarrow.csv as pacsv
 
         buf = __import__("io").BytesIO()

@@ -11,9 +11,10 @@ from pdbv.catalog import CatalogError, StorageError
 
 from .main import EXIT_FAILED, Context, main, pass_ctx
 from .render import (
+    data_options,
     err,
     out,
-    print_json,
+    print_data,
     print_result,
     print_tracebacks,
 )
@@ -40,10 +41,10 @@ from .render import (
 @click.option("--scheduler", metavar="ADDRESS", help="Run on an existing dask cluster.")
 @click.option("--workers", type=click.IntRange(1), help="Worker processes of the local cluster.")
 @click.option("--dry-run", is_flag=True, help="List what would be ingested and what is already there.")
-@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@data_options(json_help="Print the report as JSON.")
 @pass_ctx
 def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no_global_motion, canonical,
-               manifest, no_manifest, follow_links, scheduler, workers, dry_run, as_json):
+               manifest, no_manifest, follow_links, scheduler, workers, dry_run, fmt):
     """Ingest BVH files, DeepMimic clips and capture sessions (files or folders, recursively).
 
     Each file becomes a source artifact (its bytes as given) and a normalized `motion`
@@ -86,8 +87,8 @@ def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no
         err.print(f"labels from {found}", style="dim", highlight=False)
     if ctx.debug and report.result is not None:
         print_tracebacks(report.result.failed)
-    if as_json:
-        print_json(dict(run_id=report.result.run_id if report.result and not report.result.dry_run else None,
+    if fmt:
+        print_data(fmt, dict(run_id=report.result.run_id if report.result and not report.result.dry_run else None,
                    ingested=[dict(path=p, motion=r, cached=c) for p, r, c in report.ingested],
                    failed=[dict(path=p, error=e) for p, e in report.failed]))
     elif dry_run and report.result is not None:

@@ -16,6 +16,37 @@ def print_json(value) -> None:
     click.echo(json.dumps(value, indent=2, sort_keys=True, default=str))
 
 
+def data_options(json_help: str = "Print JSON.", csv_help: str = "Print CSV: one row per record (a single "
+                 "record is one row), lists and objects as JSON text in their cell."):
+    """``--json`` and ``--csv`` on a command, as its ``fmt`` argument (None: a table for a person)."""
+    def wrap(command):
+        command = click.option("--csv", "fmt", flag_value="csv", help=csv_help)(command)
+        return click.option("--json", "fmt", flag_value="json", help=json_help)(command)
+
+    return wrap
+
+
+def print_data(fmt: str, value) -> None:
+    """``value`` (a record, or a list of records: dicts) as JSON or CSV on stdout."""
+    if fmt == "json":
+        return print_json(value)
+    import csv
+    import io
+
+    records = value if isinstance(value, list) else [value]
+    columns: dict = {}
+    for record in records:
+        columns.update(dict.fromkeys(record))
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    for record in records:
+        writer.writerow(["" if (v := record.get(c)) is None else
+                         json.dumps(v, sort_keys=True, default=str) if isinstance(v, (dict, list, tuple)) else v
+                         for c in columns])
+    click.echo(buf.getvalue(), nl=False)
+
+
 def print_table(title: str | None, columns: list[str], rows: list[list]) -> None:
     """A table for a person at a terminal; piped into another program, tab-separated rows
     under a header row (no title, no wrapping inside a cell, tabs and newlines in values

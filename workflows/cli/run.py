@@ -13,9 +13,10 @@ from ..errors import RunFailed
 from ..runner import WORKER_TIMEOUT_S
 from .main import EXIT_FAILED, Context, main, pass_ctx
 from .render import (
+    data_options,
     err,
     out,
-    print_json,
+    print_data,
     print_result,
     print_table,
     print_tracebacks,
@@ -98,10 +99,10 @@ def stage_default(stage: str, param: str):
 @click.option("--workers", type=click.IntRange(1), help="Worker processes of the local cluster (default: one per core).")
 @click.option("--dry-run", is_flag=True, help="Print the plan (what would run, what is cached) and stop.")
 @click.option("--keep-going", is_flag=True, help="Run every task that does not depend on a failed one.")
-@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@data_options(json_help="Print the result as JSON.")
 @pass_ctx
 def run_cmd(ctx: Context, workflow, dataset, overrides, preset, scheduler, worker_timeout, workers, dry_run,
-            keep_going, as_json):
+            keep_going, fmt):
     """Run WORKFLOW (a bundled name such as `demo`, or a .yaml/.toml file) over a dataset.
 
     Tasks whose stage, code, parameters and inputs are unchanged since a finished run are
@@ -125,8 +126,8 @@ def run_cmd(ctx: Context, workflow, dataset, overrides, preset, scheduler, worke
         err.print(f"(what finished is committed; fix the cause and rerun to resume; details: pdbv runs show {exc.run_id})",
                   style="dim")
         sys.exit(EXIT_FAILED)
-    if as_json:
-        print_json(dict(run_id=result.run_id, status=result.status, ran=result.ran, cached=result.cached,
+    if fmt:
+        print_data(fmt, dict(run_id=result.run_id, status=result.status, ran=result.ran, cached=result.cached,
                    tasks=[dict(stage=s.stage, member=s.member, status=s.status, seconds=s.seconds,
                                error=s.error, task_key=s.key,
                                outputs={k: (v.artifact.ref if v.artifact else None) for k, v in s.outputs.items()})
@@ -145,9 +146,9 @@ def runs_group():
 @click.option("--limit", type=click.IntRange(1), default=20, show_default=True)
 @click.option("--workflow", help="Only runs of this workflow.")
 @click.option("--dataset", "-d", help="Only runs over this dataset.")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def runs_ls(ctx: Context, limit, workflow, dataset, as_json):
+def runs_ls(ctx: Context, limit, workflow, dataset, fmt):
     """List recent runs, newest first.
 
     A run recorded as running whose driving process is gone (killed, or its machine lost),
@@ -155,8 +156,8 @@ def runs_ls(ctx: Context, limit, workflow, dataset, as_json):
     it finished is committed, and running the same workflow again resumes from there.
     """
     runs = ctx.open().runs(limit=limit, workflow=workflow, dataset=dataset)
-    if as_json:
-        return print_json(runs)
+    if fmt:
+        return print_data(fmt, runs)
     print_table(None, ["id", "workflow", "dataset", "status", "started", "tasks", "cached", "failed"],
            [[r["id"], r["workflow"], r["dataset"], r["status"], r["started"][:19], r["tasks"], r["cached"],
              r["failed"]] for r in runs])
@@ -164,9 +165,9 @@ def runs_ls(ctx: Context, limit, workflow, dataset, as_json):
 
 @runs_group.command("show")
 @click.argument("run_id", metavar="RUN_ID|last")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def runs_show(ctx: Context, run_id, as_json):
+def runs_show(ctx: Context, run_id, fmt):
     """Show one run with its per-task records (time, cache hit, error) and the parameters
     each stage's tasks ran with (the workflow file's, with any --set applied).
 
@@ -184,8 +185,8 @@ def runs_show(ctx: Context, run_id, as_json):
     elif not run_id.isdigit() or len(run_id) > 18:
         raise click.BadParameter(f"{run_id[:30]!r} is not a run id (a number, or 'last')", param_hint="RUN_ID")
     run = cat.run(int(run_id))
-    if as_json:
-        return print_json(run)
+    if fmt:
+        return print_data(fmt, run)
     out.print(f"run {run['id']}: {run['workflow']} on {run['dataset']} - {run['status']} "
               f"({run['started'][:19]} -> {(run['ended'] or '')[:19]})")
     if run["parameters"]:
@@ -210,8 +211,8 @@ def workflows_group():
 
 
 @workflows_group.command("ls")
-@click.option("--json", "as_json", is_flag=True, help="One object per workflow.")
-def workflows_ls(as_json):
+@data_options(json_help="One object per workflow.")
+def workflows_ls(fmt):
     """List the bundled workflows."""
     from ..spec import bundled_workflows, load_workflow
 
@@ -219,8 +220,8 @@ def workflows_ls(as_json):
     for name, path in bundled_workflows().items():
         wf = load_workflow(path)
         listed.append({"workflow": name, "stages": list(wf.order), "description": wf.description.strip()})
-    if as_json:
-        return print_json(listed)
+    if fmt:
+        return print_data(fmt, listed)
     print_table(None, ["workflow", "stages", "description"],
                 [[w["workflow"], " -> ".join(w["stages"]), w["description"]] for w in listed])
 
@@ -235,8 +236,8 @@ def _field_default(f):
 
 
 @workflows_group.command("stages")
-@click.option("--json", "as_json", is_flag=True, help="One object per stage, parameters with their defaults.")
-def workflows_stages(as_json):
+@data_options(json_help="One object per stage, parameters with their defaults.")
+def workflows_stages(fmt):
     """List the registered stage functions with their inputs, outputs and parameters."""
     import dataclasses
 
@@ -249,8 +250,8 @@ def workflows_stages(as_json):
         listed.append({"stage": name, "inputs": dict(d.inputs), "outputs": dict(d.outputs),
                        "parameters": {f.name: _field_default(f) for f in fields},
                        "description": d.description})
-    if as_json:
-        return print_json(listed)
+    if fmt:
+        return print_data(fmt, listed)
     rows = [[s["stage"], ", ".join(f"{k}: {v}" for k, v in s["inputs"].items()),
              ", ".join(f"{k}: {v}" for k, v in s["outputs"].items()),
              ", ".join(f"{k}={v!r}" for k, v in s["parameters"].items()), s["description"]] for s in listed]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from .main import Context, main, pass_ctx
-from .render import err, out, print_json, print_table
+from .render import data_options, err, out, print_data, print_table
 from .run import run_one_stage, stage_default
 
 
@@ -24,15 +24,15 @@ def vocab_group():
 
 @vocab_group.command("ls")
 @click.option("--dataset", "-d", help="Only this dataset.")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def vocab_ls(ctx: Context, dataset, as_json):
+def vocab_ls(ctx: Context, dataset, fmt):
     """List vocabularies (latest versions)."""
     from ..vocab import list_vocabularies
 
     rows = list_vocabularies(ctx.open(), dataset)
-    if as_json:
-        return print_json(rows)
+    if fmt:
+        return print_data(fmt, rows)
     print_table(None, ["dataset", "vocabulary", "version", "primitives", "segmentation", "embedding", "created"],
            [[r["dataset"], r["name"], r["version"], r["primitives"], r["segmentation"], r["embedding"],
              r["created"][:19]] for r in rows])
@@ -41,9 +41,9 @@ def vocab_ls(ctx: Context, dataset, as_json):
 @vocab_group.command("show")
 @click.argument("dataset")
 @click.option("--name", default="vocabulary", show_default=True, help="The stage that built it.")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def vocab_show(ctx: Context, dataset, name, as_json):
+def vocab_show(ctx: Context, dataset, name, fmt):
     """Summarize a dataset's vocabulary: primitives, meta levels, provenance, picture."""
     from ..vocab import VocabularyRef
 
@@ -57,8 +57,8 @@ def vocab_show(ctx: Context, dataset, name, as_json):
                 provenance={k: v.metadata.get(k) for k in ("segmentation", "embedding_method", "n_neighbors", "c_ctn",
                                                            "c_atn", "c_sap")},
                 report=v.report_location())
-    if as_json:
-        return print_json(info)
+    if fmt:
+        return print_data(fmt, info)
     out.print(f"[bold]{dataset}/{name}[/bold]: {info['primitives']} primitives from {info['exemplars']} exemplars")
     for lv, n in info["meta_levels"].items():
         out.print(f"  meta level {lv}: {n} behaviour(s)")
@@ -70,15 +70,15 @@ def vocab_show(ctx: Context, dataset, name, as_json):
 @click.argument("dataset")
 @click.option("--name", default="vocabulary", show_default=True)
 @click.option("--min-exemplars", type=int, default=0, help="Only primitives with at least this many exemplars.")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def vocab_primitives(ctx: Context, dataset, name, min_exemplars, as_json):
+def vocab_primitives(ctx: Context, dataset, name, min_exemplars, fmt):
     """List a vocabulary's primitives."""
     from ..vocab import VocabularyRef
 
     rows = [r for r in VocabularyRef(ctx.open(), dataset, name).primitives().to_pylist() if r["exemplars"] >= min_exemplars]
-    if as_json:
-        return print_json(rows)
+    if fmt:
+        return print_data(fmt, rows)
     levels = sorted(k for k in (rows[0] if rows else {}) if k.startswith("level"))
     print_table(None, ["primitive", "exemplars", "mean frames", "P(initial)", "support radius", *levels],
            [[r["primitive"], r["exemplars"], f"{r['mean_frames']:.1f}", f"{r['initial_probability']:.3f}",
@@ -90,16 +90,16 @@ def vocab_primitives(ctx: Context, dataset, name, min_exemplars, as_json):
 @click.option("--name", default="vocabulary", show_default=True)
 @click.option("--from", "from_primitive", type=int, help="Only transitions out of this primitive.")
 @click.option("--level", type=int, default=1, show_default=True, help="1: between primitives; 2+: within meta behaviours.")
-@click.option("--json", "as_json", is_flag=True)
+@data_options()
 @pass_ctx
-def vocab_transitions(ctx: Context, dataset, name, from_primitive, level, as_json):
+def vocab_transitions(ctx: Context, dataset, name, from_primitive, level, fmt):
     """Transition counts and probabilities between primitives (which primitives follow which)."""
     from ..vocab import VocabularyRef
 
     rows = [r for r in VocabularyRef(ctx.open(), dataset, name).transitions().to_pylist()
             if r["level"] == level and (from_primitive is None or r["from_primitive"] == from_primitive)]
-    if as_json:
-        return print_json(rows)
+    if fmt:
+        return print_data(fmt, rows)
     print_table(None, ["level", "behaviour", "from", "to", "count", "probability"],
            [[r["level"], r["behavior"], r["from_primitive"], r["to_primitive"], r["count"], f"{r['probability']:.3f}"]
             for r in rows])
@@ -131,11 +131,11 @@ _EVALUATE = "evaluate_vocabulary"
               help="The manifest column with the activity label.")
 @click.option("--group-column", default=stage_default(_EVALUATE, "group_column"), show_default=True,
               help="Classification leaves out one value of this column at a time (unseen styles).")
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@data_options(json_help="Print the summary as JSON.")
 @click.option("--scheduler", metavar="ADDRESS")
 @click.option("--workers", type=click.IntRange(1))
 @pass_ctx
-def evaluate_cmd(ctx: Context, dataset, label_column, group_column, as_json, scheduler, workers):
+def evaluate_cmd(ctx: Context, dataset, label_column, group_column, fmt, scheduler, workers):
     """Score DATASET's vocabulary against its takes' labels (ingested with a MANIFEST.tsv).
 
     Primitives and meta levels: purity, adjusted Rand index and chance purity against the
@@ -154,10 +154,10 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, as_json, sch
     """
     produced = run_one_stage(ctx, "evaluate", dataset, "evaluation", title="evaluate",
                              params={"label_column": label_column, "group_column": group_column},
-                             scheduler=scheduler, workers=workers, show=not as_json)
+                             scheduler=scheduler, workers=workers, show=not fmt)
     summary = produced["scores"].metadata["summary"]
-    if as_json:
-        return print_json(summary)
+    if fmt:
+        return print_data(fmt, summary)
     out.print(f"{summary['takes']} takes, {summary['segments']} segments ({summary['segments_per_take']:.1f} per "
               "take)", highlight=False)
     if "warning" in summary:
