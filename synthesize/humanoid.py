@@ -456,9 +456,18 @@ def rollout_table(rollout: Rollout):
     return pa.table(cols)
 
 
+# The simulation is Y-up (the DeepMimic humanoid's convention); Foxglove's 3D view, like
+# ROS, is Z-up. Links are published in frame SIM_FRAME under a Z-up root WORLD_FRAME, turned
+# +90 degrees about x (sim +y -> world +z), so the body stands upright with "world" as the
+# display frame.
+WORLD_FRAME, SIM_FRAME = "world", "simulation"
+SIM_TO_WORLD = (float(np.sqrt(0.5)), 0.0, 0.0, float(np.sqrt(0.5)))  # x, y, z, w
+
+
 def rollout_mcap(rollout: Rollout) -> bytes:
-    """An MCAP file of foxglove.FrameTransform messages (world -> every link, per frame) on
-    topic ``/tf``; it opens in Foxglove."""
+    """An MCAP file of foxglove.FrameTransform messages on topic ``/tf``: once, the Z-up
+    ``world`` -> Y-up ``simulation`` frame; per frame, ``simulation`` -> every link. It
+    opens upright in Foxglove's 3D panel."""
     import io
 
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -474,10 +483,16 @@ def rollout_mcap(rollout: Rollout) -> bytes:
         for k, t in enumerate(rollout.times):
             ns = int(round(t * 1e9))
             stamp = Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
+            if k == 0:
+                qx, qy, qz, qw = SIM_TO_WORLD
+                writer.write_message("/tf", FrameTransform(
+                    timestamp=stamp, parent_frame_id=WORLD_FRAME, child_frame_id=SIM_FRAME,
+                    translation=Vector3(x=0.0, y=0.0, z=0.0), rotation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
+                    log_time=ns, publish_time=ns)
             for li, name in enumerate(rollout.link_names):
                 p = rollout.link_positions[k, li]
                 q = rollout.link_orientations[k, li]
-                msg = FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id=name,
+                msg = FrameTransform(timestamp=stamp, parent_frame_id=SIM_FRAME, child_frame_id=name,
                                      translation=Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
                                      rotation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
                 writer.write_message("/tf", msg, log_time=ns, publish_time=ns)

@@ -94,7 +94,23 @@ def test_imitate_cli_stores_rollout_motion_mcap_and_filmstrip(tmp_path):
     assert table.num_rows == 39 and "left_wrist.px" in table.column_names
     reader = make_reader(io.BytesIO(cat.get_bytes("clips/humanoid3d_walk.imitate-pinned.mcap")))
     schemas = {s.name for s in reader.get_summary().schemas.values()}
-    assert schemas == {"foxglove.FrameTransform"} and reader.get_summary().statistics.message_count == 39 * 15
+    assert schemas == {"foxglove.FrameTransform"} and reader.get_summary().statistics.message_count == 39 * 15 + 1
+    # Z-up for Foxglove: world -> simulation turns the humanoid's +y (up) into +z.
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from scipy.spatial.transform import Rotation
+
+    reader = make_reader(io.BytesIO(cat.get_bytes("clips/humanoid3d_walk.imitate-pinned.mcap")))
+    transforms = [FrameTransform.FromString(m.data) for _, _, m in reader.iter_messages(topics=["/tf"])]
+    [root] = [t for t in transforms if t.child_frame_id == "simulation"]
+    assert root.parent_frame_id == "world"
+    r = root.rotation
+    assert np.allclose(Rotation.from_quat([r.x, r.y, r.z, r.w]).apply([0, 1, 0]), [0, 0, 1])
+    links = [t for t in transforms if t.child_frame_id != "simulation"]
+    assert len(links) == 39 * 15 and {t.parent_frame_id for t in links} == {"simulation"}
+    up = Rotation.from_quat([r.x, r.y, r.z, r.w])
+    neck, root_link = ([t for t in links if t.child_frame_id == name][0].translation for name in ("neck", "root"))
+    # Upright in world: the neck above the pelvis along +z.
+    assert up.apply([neck.x, neck.y, neck.z])[2] - up.apply([root_link.x, root_link.y, root_link.z])[2] > 0.2
     assert cat.get_bytes("clips/humanoid3d_walk.imitate-pinned.filmstrip")[:4] == b"\x89PNG"
     run("export", "bvh", "clips/humanoid3d_walk.imitate-pinned.tracked", "-o", str(tmp_path / "tracked.bvh"))
     assert read_bvh(tmp_path / "tracked.bvh").n_frames == 39
