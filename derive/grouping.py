@@ -8,6 +8,11 @@
   with neighbourhoods restricted to one feature group (radius: the group's bounding-sphere
   radius), so every group is one CTN component and stays whole; strong transitions merge
   groups through ATN reduction. Iterated for m levels with convergence reported per level.
+- :class:`TransitionCommunities`: meta levels as communities of primitives (Louvain
+  modularity, Blondel et al. 2008) in the graph that counts how often a primitive's segments
+  follow, or are nearest neighbours of, another's; each Louvain pass is one level. The
+  product's default: it weighs how often two primitives meet, where the seed's shortest paths
+  join them after a single transition.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from .errors import DeriveError
@@ -334,6 +340,231 @@ class MetaLevels:
             chosen, distances = maxmin_landmarks(graph, landmark_count(n, self.landmarks))
             return landmark_mds(distances, chosen, k)
         return classical_mds(dijkstra(graph, directed=False), k)
+
+
+def modularity(W, labels: np.ndarray, resolution: float = 1.0) -> float:
+    """Newman's modularity of a partition of a weighted undirected graph.
+
+    Parameters
+    ----------
+    W : ndarray or sparse matrix, shape (n, n)
+        Symmetric non-negative weights; a self-loop's weight sits once on the diagonal, an
+        edge's in both ``W[i, j]`` and ``W[j, i]``.
+    labels : ndarray of int, shape (n,)
+    resolution : float
+        gamma of Reichardt and Bornholdt: above 1 favours smaller communities.
+
+    Returns
+    -------
+    float
+        ``sum_c (w_in(c) / 2m - gamma (d(c) / 2m)^2)``; 0 for a graph without edges.
+    """
+    W = csr_matrix(W)
+    labels = np.asarray(labels)
+    two_m = float(W.sum())
+    if two_m == 0:
+        return 0.0
+    degree = np.asarray(W.sum(axis=1)).ravel()
+    coo = W.tocoo()
+    inside = float(coo.data[labels[coo.row] == labels[coo.col]].sum())
+    d_c = np.bincount(labels, weights=degree)
+    return inside / two_m - resolution * float((d_c / two_m) @ (d_c / two_m))
+
+
+def louvain(W, resolution: float = 1.0, max_passes: int | None = None) -> list[np.ndarray]:
+    """Louvain community detection (Blondel, Guillaume, Lambiotte, Lefebvre 2008): local
+    moves of single nodes while modularity rises, then the communities become the nodes of
+    the next pass.
+
+    Deterministic: nodes are visited in index order and ties keep a node where it is.
+
+    Parameters
+    ----------
+    W : ndarray or sparse matrix, shape (n, n)
+        As :func:`modularity`.
+    resolution : float
+    max_passes : int, optional
+
+    Returns
+    -------
+    list of ndarray of int, shape (n,) each
+        The partition of the original nodes after each pass that merged something, coarsest
+        last (empty if no move raises modularity). Communities are numbered by their
+        smallest node.
+    """
+    A = csr_matrix(W, dtype=np.float64)
+    if A.shape[0] != A.shape[1]:
+        raise DeriveError(f"louvain needs a square weight matrix, got {A.shape}")
+    if A.nnz and (A.data < 0).any():
+        raise DeriveError("louvain needs non-negative weights")
+    if abs(A - A.T).sum() > 1e-9 * max(A.sum(), 1.0):
+        raise DeriveError("louvain needs a symmetric weight matrix")
+    node_of = np.arange(A.shape[0])
+    passes = []
+    while max_passes is None or len(passes) < max_passes:
+        community = _local_moves(A, resolution)
+        n_comm = int(community.max()) + 1 if len(community) else 0
+        if n_comm == A.shape[0]:
+            break
+        node_of = community[node_of]
+        passes.append(node_of.copy())
+        A = _aggregate(A, community)
+    return passes
+
+
+def _local_moves(A: csr_matrix, resolution: float) -> np.ndarray:
+    n = A.shape[0]
+    degree = np.asarray(A.sum(axis=1)).ravel()
+    two_m = float(degree.sum())
+    community = np.arange(n)
+    if two_m == 0:
+        return community
+    total = degree.copy()  # degree sum of each community
+    moved = True
+    while moved:
+        moved = False
+        for i in range(n):
+            lo, hi = A.indptr[i], A.indptr[i + 1]
+            nbrs, w = A.indices[lo:hi], A.data[lo:hi]
+            off = nbrs != i
+            nbrs, w = nbrs[off], w[off]
+            own = community[i]
+            total[own] -= degree[i]
+            candidates, inv = np.unique(np.append(community[nbrs], own), return_inverse=True)
+            w_to = np.bincount(inv, weights=np.append(w, 0.0), minlength=len(candidates))
+            gain = w_to - resolution * total[candidates] * degree[i] / two_m
+            stay = gain[np.searchsorted(candidates, own)]
+            best = int(np.argmax(gain))
+            if gain[best] > stay + 1e-12 and candidates[best] != own:
+                community[i] = candidates[best]
+                moved = True
+            total[community[i]] += degree[i]
+    _, community = np.unique(community, return_inverse=True)
+    return community
+
+
+def nearest_in_other_groups(neighbors: np.ndarray, labels: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each segment's ``k`` nearest segments that belong to another group.
+
+    Parameters
+    ----------
+    neighbors : ndarray of int, shape (N, M)
+        Every segment's nearest segments, nearest first (self excluded), e.g. from
+        :func:`pdbv.derive.isomap.knn`.
+    labels : ndarray of int, shape (N,)
+    k : int
+
+    Returns
+    -------
+    rows, cols : ndarray of int
+        Segment pairs; a segment whose M neighbours hold fewer than ``k`` of other groups
+        gives those it has.
+    """
+    neighbors = np.asarray(neighbors)
+    labels = np.asarray(labels)
+    if neighbors.ndim != 2 or len(neighbors) != len(labels):
+        raise DeriveError(f"neighbors must be (segments, M) for {len(labels)} segments, got {neighbors.shape}")
+    if neighbors.size and (neighbors.min() < 0 or neighbors.max() >= len(labels)):
+        raise DeriveError("neighbors name segments that do not exist")
+    other = labels[neighbors] != labels[:, None]
+    chosen = other & (np.cumsum(other, axis=1) <= k)
+    rows, slots = np.nonzero(chosen)
+    return rows, neighbors[rows, slots]
+
+
+@dataclass
+class CommunityLevel:
+    """One meta level of :class:`TransitionCommunities`."""
+
+    level: int
+    labels: np.ndarray
+    n_groups: int
+    converged: bool
+    modularity: float
+
+
+class TransitionCommunities:
+    """Meta-level behaviours as communities of primitives that meet often.
+
+    The graph's nodes are the primitives; an edge counts how often a segment of one is
+    followed within a clip by a segment of the other (self-transitions included: a
+    primitive that repeats holds together), plus how often a segment of one has a segment
+    of the other among its ``n_neighbors`` nearest segments of other primitives (in the
+    features the segments were compared by). Both counts are in segments, so neither needs
+    a weight. Louvain modularity groups the nodes, no group count given; each Louvain pass
+    is one level, so every level keeps the one below it whole.
+
+    The seed's meta levels (:class:`MetaLevels`) instead re-embed with shortest paths, where
+    one transition between two primitives joins them as closely as a hundred: on takes that
+    chain every primitive to the next (the bundled CMU 131 walks), every scale merges all or
+    nothing. Held out by nothing (meta levels are scored on the whole dataset against its
+    activity labels, which they never see), on ../shared/data's Bandai Namco takes the top
+    level's ARI is 0.56 against the seed's 0.39 on the gestures and 0.37 against 0.26 on the
+    locomotion (benchmarks/README.md).
+
+    Parameters
+    ----------
+    n_levels : int
+        At most this many levels above the primitives.
+    n_neighbors : int
+        Nearest segments of other primitives each segment links to (the embedding's K,
+        seed 5).
+    resolution : float
+        Modularity resolution (1: Newman's modularity; larger favours smaller behaviours).
+
+    Attributes
+    ----------
+    graph_ : scipy.sparse.csr_matrix, shape (G, G)
+        Primitive-to-primitive weights (symmetric; segments).
+    levels_ : list of CommunityLevel
+        Per level, labels of every segment (N,), numbered by first appearance.
+    converged_ : bool
+        Whether the hierarchy stopped by itself (a further pass would merge nothing).
+    """
+
+    def __init__(self, n_levels: int = 3, n_neighbors: int = 5, resolution: float = 1.0):
+        self.n_levels = n_levels
+        self.n_neighbors = n_neighbors
+        self.resolution = resolution
+
+    def fit(self, labels: np.ndarray, clips: np.ndarray, neighbors: np.ndarray) -> TransitionCommunities:
+        """Group the primitives ``labels (N,)`` of segments in time order within ``clips (N,)``,
+        with ``neighbors (N, M)``: every segment's nearest segments, nearest first."""
+        labels = np.asarray(labels)
+        clips = np.asarray(clips)
+        if len(labels) != len(clips):
+            raise DeriveError("labels and clips must have one entry per segment")
+        if self.n_levels < 1 or self.n_neighbors < 0 or not self.resolution > 0:
+            raise DeriveError(f"TransitionCommunities needs n_levels >= 1, n_neighbors >= 0 and resolution > 0, got "
+                              f"{self.n_levels}, {self.n_neighbors}, {self.resolution}")
+        g = int(labels.max()) + 1 if len(labels) else 0
+        counts = transition_model(labels, clips, g).counts.astype(np.float64)
+        rows, cols = nearest_in_other_groups(neighbors, labels, self.n_neighbors)
+        near = csr_matrix((np.ones(len(rows)), (labels[rows], labels[cols])), shape=(g, g))
+        graph = csr_matrix(counts) + near
+        self.graph_ = (graph + graph.T).tocsr()
+        passes = louvain(self.graph_, self.resolution, self.n_levels)
+        self.converged_ = len(passes) < self.n_levels or not louvain(
+            _aggregate(self.graph_, passes[-1]), self.resolution, 1)
+        self.levels_ = []
+        for k, community in enumerate(passes):
+            seg = _first_appearance(community[labels])
+            self.levels_.append(CommunityLevel(k + 2, seg, int(seg.max()) + 1, self.converged_ and k == len(passes) - 1,
+                                               modularity(self.graph_, community, self.resolution)))
+        return self
+
+
+def _aggregate(W: csr_matrix, community: np.ndarray) -> csr_matrix:
+    n = W.shape[0]
+    P = csr_matrix((np.ones(n), (np.arange(n), community)), shape=(n, int(community.max()) + 1))
+    return (P.T @ W @ P).tocsr()
+
+
+def _first_appearance(labels: np.ndarray) -> np.ndarray:
+    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    return rank[inverse]
 
 
 def _same_partition(a: np.ndarray, b: np.ndarray) -> bool:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -149,6 +150,10 @@ def test_demo_runs_and_rerun_changes_nothing(tmp_path):
     assert "ingested 7 motions into cmu-sample (7 new)" in first.stdout
     assert "9 task(s) ran, 0 cached" in first.stdout and "131_01" in first.stdout
     assert "vocabulary of cmu-131: " in first.stdout and "primitives" in first.stdout
+    # not degenerate: at most half the primitives single exemplars, and a meta level that groups
+    n_prims = int(re.search(r"segments -> (\d+) primitives", first.stdout).group(1))
+    behaviours = int(re.search(r"meta level 2: (\d+) behaviour", first.stdout).group(1))
+    assert 1 < behaviours < n_prims
     assert "capture of capture-sample: " in first.stdout and "capture-sample/cmu_006_02.captured" in first.stdout
     assert (tmp_path / "pdbv-demo" / "catalog.sqlite").exists()
     again = pdbv("demo", cwd=tmp_path)
@@ -159,6 +164,7 @@ def test_demo_runs_and_rerun_changes_nothing(tmp_path):
     listing = json.loads(pdbv("--catalog", "pdbv-demo", "vocab", "ls", "--json", cwd=tmp_path).stdout)
     assert [(v["dataset"], v["segmentation"]) for v in listing] == [("cmu-131", "kinematic-centroid")]
     prims = json.loads(pdbv("--catalog", "pdbv-demo", "vocab", "primitives", "cmu-131", "--json", cwd=tmp_path).stdout)
+    assert len(prims) == n_prims and sum(p["exemplars"] == 1 for p in prims) <= n_prims / 2
     assert sum(p["exemplars"] for p in prims) == json.loads(pdbv(
         "--catalog", "pdbv-demo", "catalog", "query", "SELECT count(*) AS n FROM segments WHERE _dataset = 'cmu-131'",
         "--json", cwd=tmp_path).stdout)[0]["n"]

@@ -8,7 +8,11 @@ import pytest
 from pdbv.derive.errors import DeriveError
 from pdbv.derive.grouping import (
     MetaLevels,
+    TransitionCommunities,
     adjusted_rand_index,
+    louvain,
+    modularity,
+    nearest_in_other_groups,
     sap_epsilon,
     sweep_and_prune,
     transition_model,
@@ -358,3 +362,92 @@ def test_estimators_share_an_interface_and_validate_components():
         assert model.get_params()["n_components"] == 3
     with pytest.raises(DeriveError, match="components must be one of link, separate"):
         SegmentedSTIsomap(n_neighbors=3, components="joined").fit(X, clips)
+
+
+def _two_cliques() -> np.ndarray:
+    W = np.zeros((8, 8))
+    for block in (range(4), range(4, 8)):
+        for i in block:
+            for j in block:
+                W[i, j] = i != j
+    W[3, 4] = W[4, 3] = 1.0  # the bridge
+    return W
+
+
+def test_louvain_splits_two_cliques_at_their_bridge_and_modularity_matches_newman():
+    W = _two_cliques()
+    passes = louvain(W)
+    assert [p.tolist() for p in passes] == [[0, 0, 0, 0, 1, 1, 1, 1]]
+    # 13 edges, 6 inside each clique; each clique's degree sum is 13 of 26
+    assert modularity(W, passes[0]) == pytest.approx(12 / 13 - 0.5)
+    assert modularity(W, np.arange(8)) < 0 < modularity(W, passes[0])
+    assert modularity(W, np.array([0, 0, 1, 1, 0, 0, 1, 1])) < modularity(W, passes[0])
+    assert louvain(np.zeros((3, 3))) == []
+    with pytest.raises(DeriveError, match="symmetric"):
+        louvain(np.triu(W))
+
+
+def test_nearest_in_other_groups_skips_own_group_and_stops_at_k():
+    neighbors = np.array([[1, 2, 3], [0, 2, 3], [3, 0, 1], [2, 1, 0]])
+    labels = np.array([0, 0, 1, 1])
+    rows, cols = nearest_in_other_groups(neighbors, labels, 1)
+    assert list(zip(rows.tolist(), cols.tolist(), strict=True)) == [(0, 2), (1, 2), (2, 0), (3, 1)]
+    rows, cols = nearest_in_other_groups(neighbors, labels, 5)  # fewer than k in the list: all there are
+    assert len(rows) == 8 and (labels[rows] != labels[cols]).all()
+    with pytest.raises(DeriveError, match="do not exist"):
+        nearest_in_other_groups(neighbors + 1, labels, 1)
+
+
+def _behaviour_stream(rare_link: bool):
+    """Three behaviours of two alternating primitives each, four clips per behaviour; the
+    primitives' segments are points around their own centres, a behaviour's two centres
+    close together."""
+    rng = np.random.default_rng(3)
+    labels, clips, points = [], [], []
+    for b in range(3):
+        for c in range(4):
+            for k in range(6):
+                p = 2 * b + k % 2
+                labels.append(p)
+                clips.append(f"b{b}c{c}")
+                points.append([10.0 * b, 2.0 * (k % 2)] + rng.normal(0, 0.2, 2))
+    if rare_link:  # one clip where behaviour 0 runs once into behaviour 1
+        for p in (0, 1, 2, 3):
+            labels.append(p)
+            clips.append("rare")
+            points.append([10.0 * (p // 2), 2.0 * (p % 2)] + rng.normal(0, 0.2, 2))
+    return np.array(labels), np.array(clips), np.array(points)
+
+
+@pytest.mark.parametrize("rare_link", [False, True])
+def test_transition_communities_group_primitives_that_meet_often(rare_link):
+    labels, clips, points = _behaviour_stream(rare_link)
+    neighbors, _ = knn(points, 20)
+    model = TransitionCommunities().fit(labels, clips, neighbors)
+    truth = labels // 2
+    assert model.levels_[0].n_groups == 3 and adjusted_rand_index(model.levels_[0].labels, truth) == 1.0
+    assert model.converged_ and model.levels_[-1].converged and model.levels_[0].modularity > 0.5
+    assert model.graph_.shape == (6, 6) and abs(model.graph_ - model.graph_.T).sum() == 0
+    # labels numbered by first appearance, as the primitives are
+    assert model.levels_[0].labels[0] == 0 and set(model.levels_[0].labels.tolist()) == {0, 1, 2}
+    seed = MetaLevels(n_levels=1, c_sap="auto").fit(points, labels, clips).levels_[0].labels
+    if rare_link:
+        # the seed's shortest paths join two primitives after a single transition: at every
+        # scale its meta level merges behaviours 0 and 1 (ARI 0.55), where the communities
+        # weigh one transition against 24 within each behaviour
+        for c_sap in (0.01, 0.1, "auto"):
+            seed = MetaLevels(n_levels=1, c_sap=c_sap).fit(points, labels, clips).levels_[0].labels
+            assert seed[labels == 0][0] == seed[labels == 2][0]
+    else:
+        assert adjusted_rand_index(seed, truth) == 1.0
+
+
+def test_transition_communities_validate_their_input():
+    labels, clips, points = _behaviour_stream(False)
+    neighbors, _ = knn(points, 5)
+    with pytest.raises(DeriveError, match="one entry per segment"):
+        TransitionCommunities().fit(labels, clips[:-1], neighbors)
+    with pytest.raises(DeriveError, match="neighbors must be"):
+        TransitionCommunities().fit(labels, clips, neighbors[:-1])
+    with pytest.raises(DeriveError, match="resolution > 0"):
+        TransitionCommunities(resolution=0).fit(labels, clips, neighbors)

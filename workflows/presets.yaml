@@ -5,9 +5,9 @@ seed:
   # kinematic-centroid segments (right arm, then left arm), time-normalised to l = 100,
   # joint angles compared, sequentially segmented ST-Isomap with K = 5, c_ctn = 10,
   # c_atn = 1 and 15 dimensions,
-  # sweep-and-prune at c_sap = 0.01 of the bounding-box diagonal, meta levels with
-  # c_ctn = 30, c_atn = 500 and 5 dimensions. Stated in full so that it stays the seed's
-  # when the defaults move.
+  # sweep-and-prune at c_sap = 0.01 of the bounding-box diagonal, meta levels by
+  # iterated ST-Isomap with c_ctn = 30, c_atn = 500 and 5 dimensions. Stated in full so
+  # that it stays the seed's when the defaults move.
   segment_motion:
     method: kinematic-centroid
     substructures: [right_arm, left_arm]
@@ -23,6 +23,7 @@ seed:
     n_components: 15
   group_segments:
     c_sap: 0.01
+    meta_method: st-isomap
     meta_components: 5
     meta_c_ctn: 30.0
     meta_c_atn: 500.0

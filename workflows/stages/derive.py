@@ -10,8 +10,9 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from pdbv.derive.errors import DeriveError
 from pdbv.derive.evaluation import EvaluationParams
-from pdbv.derive.grouping import MetaLevels, resolve_c_sap, sap_epsilon
+from pdbv.derive.grouping import MetaLevels, TransitionCommunities, resolve_c_sap, sap_epsilon
 from pdbv.derive.isomap import ContinuousSTIsomap, SegmentedSTIsomap
 from pdbv.derive.segmentation import KinematicCentroidParams, ZFunctionParams
 from pdbv.derive.timenorm import clip_features, segment_matrix, take_matrix
@@ -83,8 +84,6 @@ def segment_motion(*, motion, params: SegmentParams, ctx: StageContext) -> dict:
         ee = feature_view(motion).end_effectors if params.idle_pass else None
         intervals = segment_kinematic_centroid(clip, canonical_joint_positions(motion), motion.frame_rate, kp, ee)
     else:
-        from pdbv.derive.errors import DeriveError
-
         raise DeriveError(f"unknown segmentation method {params.method!r} (zfunction, kinematic-centroid)")
     from dataclasses import asdict
 
@@ -151,6 +150,9 @@ class EmbedParams:
         ``link`` or ``separate`` for disconnected graphs.
     landmarks : int or None
         Landmark MDS with this many MaxMin landmarks (None: exact shortest paths and MDS).
+    stored_neighbors : int
+        Nearest segments kept per segment (in the compared features) in the ``distances``
+        artifact, as ``neighbors``: what the meta levels' communities link segments by.
     """
 
     method: str = "st-isomap"
@@ -164,6 +166,7 @@ class EmbedParams:
     n_components: int = library_default(SegmentedSTIsomap, "n_components")
     components: str = library_default(SegmentedSTIsomap, "components")
     landmarks: int | None = library_default(SegmentedSTIsomap, "landmarks")
+    stored_neighbors: int = 50
 
 
 @stage("embed_segments", inputs={"motions": "list[motion|synthesis]", "segments": "list[segments]"},
@@ -173,7 +176,7 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
     and embed them with segmented ST-Isomap, spatial Isomap or PCA."""
     from dataclasses import asdict
 
-    from pdbv.derive.isomap import embed, embedding_options
+    from pdbv.derive.isomap import embed, embedding_options, knn
 
     X, clips, start_col, end_col, dof_names, _ = segment_matrix(
         _by_member(ctx, "motions", motions), _by_member(ctx, "segments", segments), params.dofs,
@@ -199,6 +202,8 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
         arrays["landmark_distances"] = model.landmark_distances_
     if getattr(model, "ctn_pairs_", None) is not None:
         arrays["ctn_pairs"] = model.ctn_pairs_
+    if params.stored_neighbors > 0 and len(X) > 1:
+        arrays["neighbors"] = knn(X, min(params.stored_neighbors, len(X) - 1))[0].astype(np.int32)
     return {"embedding": Output(pa.table(cols), meta), "distances": Output(arrays, {"method": params.method})}
 
 
@@ -217,16 +222,27 @@ class GroupParams:
         An absolute separation instead.
     meta_levels : int
         Meta levels above the primitives (0 for none).
+    meta_method : str
+        ``communities`` (the default: ``derive.grouping.TransitionCommunities``, primitives
+        grouped by how often their segments follow each other or are nearest neighbours)
+        or ``st-isomap`` (the seed's iterated ST-Isomap, ``derive.grouping.MetaLevels``).
+    meta_neighbors, meta_resolution :
+        ``communities``: nearest segments of other primitives each segment links to, and
+        the modularity resolution.
     meta_components, meta_c_ctn, meta_c_atn :
-        Seed: 5, 30, 500.
+        ``st-isomap``. Seed: 5, 30, 500.
     meta_c_sap : float
     meta_landmarks, meta_exact_max :
-        Landmark MDS for meta levels of more than ``meta_exact_max`` segments (None: exact).
+        ``st-isomap``: Landmark MDS for meta levels of more than ``meta_exact_max`` segments
+        (None: exact).
     """
 
     c_sap: float | str = library_default(resolve_c_sap, "c_sap")
     eps: float | None = library_default(sap_epsilon, "eps")
     meta_levels: int = library_default(MetaLevels, "n_levels")
+    meta_method: str = "communities"
+    meta_neighbors: int = library_default(TransitionCommunities, "n_neighbors")
+    meta_resolution: float = library_default(TransitionCommunities, "resolution")
     meta_components: int = library_default(MetaLevels, "n_components")
     meta_c_ctn: float = library_default(MetaLevels, "c_ctn")
     meta_c_atn: float = library_default(MetaLevels, "c_atn")
@@ -250,8 +266,18 @@ def group_segments(*, embedding, distances, params: GroupParams, ctx: StageConte
     model = transition_model(labels, clips)
     levels = [labels]
     level_info = []
+    if params.meta_method not in ("communities", "st-isomap"):
+        raise DeriveError(f"unknown meta_method {params.meta_method!r} (communities, st-isomap)")
     if params.meta_levels > 0 and labels.max() > 0:
-        meta = MetaLevels(**library_kwargs(params, MetaLevels)).fit(Y, labels, clips)
+        if params.meta_method == "communities":
+            if "neighbors" not in distances:
+                raise DeriveError("meta_method 'communities' needs the embedding's stored neighbours "
+                                 "(embed_segments with stored_neighbors > 0)")
+            meta = TransitionCommunities(n_levels=params.meta_levels,
+                                         **library_kwargs(params, TransitionCommunities)).fit(
+                labels, clips, np.asarray(distances["neighbors"]))
+        else:
+            meta = MetaLevels(**library_kwargs(params, MetaLevels)).fit(Y, labels, clips)
         for lv in meta.levels_:
             levels.append(lv.labels)
             level_info.append({"level": lv.level, "groups": lv.n_groups, "converged": lv.converged})
