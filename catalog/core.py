@@ -475,6 +475,9 @@ class Catalog:
             (dataset_id, spec.name, identity),
         ).fetchone()
         if row is not None:
+            # The same result again (a rerun, a cache hit): it becomes the current version.
+            cur.execute("UPDATE artifacts SET latest = (id = ?) WHERE dataset_id = ? AND name = ?",
+                        (row[0], dataset_id, spec.name))
             return row[0], False
         for pid, _ in parents:
             if cur.execute("SELECT 1 FROM artifacts WHERE id = ?", (pid,)).fetchone() is None:
@@ -525,7 +528,7 @@ class Catalog:
             "WHERE d.name = ? AND a.name = ?"
         )
         if selector is None:
-            rows = self._read(base + " ORDER BY a.version DESC LIMIT 1", (dataset, name))
+            rows = self._read(base + " ORDER BY a.latest DESC, a.version DESC LIMIT 1", (dataset, name))
         elif isinstance(selector, int):
             rows = self._read(base + " AND a.version = ?", (dataset, name, selector))
         else:
@@ -817,10 +820,16 @@ class Catalog:
                 (status, utcnow(), error, run_id),
             )
 
-    def record_task(self, run_id: int, task: Mapping) -> None:
-        """Record a task that produced no artifacts (a cache hit or a failure)."""
+    def record_task(self, run_id: int, task: Mapping, current: Sequence[int] = ()) -> None:
+        """Record a task that produced no artifacts (a cache hit or a failure); the artifact
+        ids in ``current`` (a cache hit's outputs) become their names' current versions, in
+        the same transaction: a rerun that finds an older result in the cache makes it the
+        one ``dataset/name`` and the SQL views mean again."""
         with self._write() as cur:
             self._insert_task(cur, run_id, task)
+            for art_id in current:
+                cur.execute("UPDATE artifacts SET latest = (id = ?) WHERE (dataset_id, name) = "
+                            "(SELECT dataset_id, name FROM artifacts WHERE id = ?)", (int(art_id), int(art_id)))
 
     @staticmethod
     def _insert_task(cur: sqlite3.Cursor, run_id, task: Mapping) -> None:

@@ -54,6 +54,11 @@ def test_same_content_lineage_and_producer_is_idempotent(cat):
     assert a == b and len(cat.log("ds", "out")) == 1
     c = cat.put_bytes("ds", "out", b"result", kind="blob", parents=[(src, "source")], producer="p", code_version="2")
     assert c.version == 2  # a different producer version is a different derivation
+    # the first derivation made again: no new version, and it is the current one again
+    again = cat.put_bytes("ds", "out", b"result", kind="blob", parents=[(src, "source")], producer="p", code_version="1")
+    assert again.version == 1 and cat.get("ds/out").version == 1 and len(cat.log("ds", "out")) == 2
+    assert [a.version for a in cat.ls("ds", name="out")] == [1]
+    assert cat.sql("SELECT version FROM artifacts WHERE name = 'out' AND latest").to_pylist() == [{"version": 1}]
 
 
 def test_lineage_up_and_down(cat):

@@ -67,6 +67,12 @@ def test_three_stage_dag_fan_out_memoization_and_partial_rerun(cat, dask_client)
     ran = {s.stage for s in changed.slots if s.status == "done"}
     assert ran == {"scale", "total"} and changed.ran == 5 and changed.cached == 4
     assert total_of(cat, changed)["total"] == 100.0
+    # Back to factor 3, served from the cache: the first run's results are current again
+    # (what `dataset/name`, ls and the SQL views mean), not the factor-10 ones.
+    back = run_workflow(cat, workflow(), "ds", client=dask_client)
+    assert back.ran == 0 and cat.get(f"ds/{total.name}").id == total.id
+    assert json.loads(cat.get_bytes(f"ds/{total.name}"))["total"] == 30
+    assert [a.id for a in cat.ls("ds", name=total.name)] == [total.id]
 
     # One new member: only its chain and the gather run.
     cat.put_bytes("ds", "m9", b"5", kind="blob", member="m9")

@@ -642,7 +642,8 @@ class Runner:
         now = utcnow()
         self.cat.record_task(run_id, dict(stage=slot.stage, member=slot.member, task_key=slot.key, status="cached",
                                           cache_hit=True, started=now, ended=now, seconds=0.0,
-                                          parameters=self._params(slot)))
+                                          parameters=self._params(slot)),
+                             current=[item.artifact.id for item in slot.outputs.values() if item.artifact is not None])
 
     def _commit_outcome(self, run_id: int, slot: Slot, outcome: dict) -> Exception | None:
         """Commit a finished task's outputs; the error if that failed (the task fails, not the run)."""
