@@ -43,3 +43,20 @@ def t_sum(*, values, params, ctx):
     """Sum all values."""
     return {"total": {"total": sum(v["x"] for v in values), "n": len(values),
                       "members": json.dumps(sorted(v["member"] for v in values))}}
+
+
+@dataclass
+class CountParams:
+    steps: int = 4
+    pause_s: float = 0.6
+
+
+@stage("t_count", inputs={"value": "json"}, outputs={"value": "json"}, params=CountParams, version="1")
+def t_count(*, value, params: CountParams, ctx):
+    """Count to ``steps``, telling the run how far it is after each step."""
+    import time
+
+    for k in range(params.steps):
+        time.sleep(params.pause_s)
+        ctx.progress(k + 1, params.steps, "steps")
+    return {"value": value}

@@ -80,6 +80,32 @@ def test_three_stage_dag_fan_out_memoization_and_partial_rerun(cat, dask_client)
     assert sorted(s.label for s in grown.slots if s.status == "done") == ["parse[m9]", "scale[m9]", "total"]
 
 
+def test_a_running_task_reports_how_far_it_is(cat, dask_client, capsys):
+    from pdbv.workflows.progress import RunProgress
+
+    cat.put_bytes("ds", "m0", b"1", kind="blob", member="m0")
+    wf = parse_workflow({"name": "count", "stages": {
+        "parse": {"stage": "t_parse", "for_each": "source", "inputs": {"source": "dataset:blob"}},
+        "count": {"stage": "t_count", "for_each": "value", "inputs": {"value": "parse"}}}}, "count.yaml")
+    events = []
+    with RunProgress(2, "count", live=False) as bar:
+        def progress(event, slot, result):
+            events.append((event, slot.stage, result if event == "progress" else None))
+            bar(event, slot, result)
+
+        run_workflow(cat, wf, "ds", client=dask_client, progress=progress)
+    reports = [r for e, stage, r in events if e == "progress"]
+    # at most two reports a second: with 0.6 s per step each step is reported (the last one
+    # may race the task's end, after which a report is dropped)
+    done = [r["done"] for r in reports]
+    assert done[:3] == [1, 2, 3] and done in ([1, 2, 3], [1, 2, 3, 4]) and {r["total"] for r in reports} == {4}
+    assert all(stage == "count" for e, stage, _ in events if e == "progress")
+    assert [e for e, stage, _ in events if stage == "count"][-1] == "done"
+    # without a terminal: a log line at most every 10 s, so the first step's and no other before the end
+    err = capsys.readouterr().err
+    assert "count[m0] 1/4 steps" in err and "count[m0] 2/4" not in err and "count[m0] 3/4" not in err
+
+
 def test_dry_run_reports_plan_without_running(cat, dask_client):
     fill(cat, 2)
     plan = run_workflow(cat, workflow(), "ds", dry_run=True)

@@ -16,6 +16,8 @@ class RunProgress:
     latest event; otherwise (CI, pipes) it writes one line per finished task to stderr.
     """
 
+    LOG_EVERY_S = 10.0
+
     def __init__(self, total: int, title: str, *, console: Console | None = None, live: bool | None = None):
         self.console = console or Console(stderr=True)
         self.live = self.console.is_terminal if live is None else live
@@ -25,6 +27,7 @@ class RunProgress:
         self._progress = None
         self._task = None
         self._t0 = time.perf_counter()
+        self._last_log = -float("inf")
 
     def __enter__(self) -> RunProgress:
         if self.live:
@@ -44,6 +47,9 @@ class RunProgress:
             if self._progress is not None:
                 self._progress.update(self._task, last=f"running {slot.label}")
             return
+        if event == "progress":
+            self._task_progress(slot, result)
+            return
         self.done += 1
         detail = {
             "done": f"done {slot.label} ({slot.seconds:.2f} s)" if slot.seconds is not None else f"done {slot.label}",
@@ -58,3 +64,16 @@ class RunProgress:
         else:
             elapsed = time.perf_counter() - self._t0
             print(f"[{self.done}/{self.total} {elapsed:6.1f}s] {detail}", file=sys.stderr, flush=True)
+
+    def _task_progress(self, slot, report: dict) -> None:
+        """How far a running task is: on the bar's line; as a log line at most every
+        ``LOG_EVERY_S`` seconds (and at the end of the task's work) otherwise."""
+        text = f"{slot.label} {report['done']}/{report['total']} {report['unit']}"
+        if self._progress is not None:
+            self._progress.update(self._task, last=text)
+            return
+        now = time.perf_counter()
+        if report["done"] < report["total"] and now - self._last_log < self.LOG_EVERY_S:
+            return
+        self._last_log = now
+        print(f"[{self.done}/{self.total} {now - self._t0:6.1f}s] {text}", file=sys.stderr, flush=True)

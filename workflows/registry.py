@@ -50,6 +50,14 @@ class StageContext:
     input_digests: Mapping[str, Any] = field(default_factory=dict)
     input_members: Mapping[str, Any] = field(default_factory=dict)
     frames: tuple[int, int] | None = None  # a batched task's frame range [start, stop)
+    report_progress: Callable[[int, int, str], None] | None = field(default=None, repr=False, compare=False)
+
+    def progress(self, done: int, total: int, unit: str = "frames") -> None:
+        """Say how far this task is: the run's progress display shows ``done/total unit``
+        beside the task while it runs (on a dask worker the report travels as a dask event,
+        at most two a second; elsewhere it is dropped)."""
+        if self.report_progress is not None:
+            self.report_progress(int(done), int(total), str(unit))
 
 
 @dataclass

@@ -180,7 +180,8 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
                        input_metadata=field_of("metadata"), input_names=field_of("name"),
                        input_kinds=field_of("kind"), input_digests=field_of("digest"),
                        input_members=field_of("member"),
-                       frames=tuple(payload["frames"]) if payload.get("frames") else None)
+                       frames=tuple(payload["frames"]) if payload.get("frames") else None,
+                       report_progress=_progress_reporter(payload.get("task")))
     params = definition.make_params(payload["params"])
     result = definition.func(**decoded, params=params, ctx=ctx)
     if not isinstance(result, Mapping) or set(result) != set(definition.outputs):
@@ -198,6 +199,33 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
         outputs[name] = dict(kind=kind, digest=digest, size=size, media_type=media_type or c.media_type,
                              metadata=metadata)
     return dict(outputs=outputs, started=started, ended=utcnow(), seconds=time.perf_counter() - t0)
+
+
+PROGRESS_TOPIC = "pdbv-task-progress"
+
+
+def _progress_reporter(task: str | None):
+    """``report(done, total, unit)`` for a task on a dask worker: a dask event on
+    :data:`PROGRESS_TOPIC` at most every half second (and always the last), or None off a
+    worker."""
+    if task is None:
+        return None
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return None
+    last = [-1.0]
+
+    def report(done: int, total: int, unit: str) -> None:
+        now = time.monotonic()
+        if done < total and now - last[0] < 0.5:
+            return
+        last[0] = now
+        worker.log_event(PROGRESS_TOPIC, {"task": task, "done": done, "total": total, "unit": unit})
+
+    return report
 
 
 # -- on the driver -------------------------------------------------------------------------
@@ -330,6 +358,7 @@ class Runner:
         self.keep_going = keep_going
         self.progress = progress or (lambda event, slot, result: None)
         self._own_client = False
+        self._subscribed = False
         self.slots: dict[tuple, Slot] = {}
         self.external: dict[str, list[Item]] = {}
         self._plan()
@@ -489,9 +518,25 @@ class Runner:
         if self.client is None:
             self.client = connect(self.scheduler, self.workers, self.worker_timeout)
             self._own_client = True
+        if not self._subscribed:
+            self.client.subscribe_topic(PROGRESS_TOPIC, self._on_task_progress)
+            self._subscribed = True
         return self.client
 
+    def _on_task_progress(self, event) -> None:
+        """A running task's ``ctx.progress`` report (on the client's event-loop thread)."""
+        _, msg = event
+        if not isinstance(msg, dict):
+            return
+        # Keys are known once a slot's inputs are (at submission), so look among the running.
+        slot = next((s for s in self.slots.values() if s.status == "running" and s.key == msg.get("task")), None)
+        if slot is not None:
+            self.progress("progress", slot, msg)
+
     def close(self) -> None:
+        if self._subscribed and self.client is not None:
+            self.client.unsubscribe_topic(PROGRESS_TOPIC)
+            self._subscribed = False
         if self._own_client and self.client is not None:
             disconnect(self.client)
             self.client = None
@@ -501,6 +546,7 @@ class Runner:
         return dict(
             stage=spec.stage, module=spec.definition.func.__module__, workflow_stage=slot.stage,
             member=slot.member, params=self._params(slot), objects=self.cat.objects_url, frames=slot.frames,
+            task=slot.key,
             inputs={n: ([i.payload() for i in v] if isinstance(v, list) else v.payload())
                     for n, v in slot.inputs.items()},
         )
@@ -747,7 +793,9 @@ def run_workflow(cat: Catalog, wf: Workflow, dataset: str, *, files: Sequence[It
         instead of raising :class:`RunFailed`.
     progress : callable, optional
         Called as ``progress(event, slot, result)`` with events ``started``, ``done``,
-        ``cached``, ``failed``, ``skipped``.
+        ``cached``, ``failed``, ``skipped``, and ``progress`` while a task that reports it
+        (``ctx.progress``) runs, with ``result`` ``{"done", "total", "unit"}`` (from the
+        client's event-loop thread).
     worker_timeout : float
         Seconds to wait for a worker on an existing scheduler with none before giving up
         (:class:`WorkflowError`).

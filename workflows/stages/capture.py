@@ -217,7 +217,8 @@ def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: Stage
     stop = motion.n_frames if params.frames <= 0 else min(motion.n_frames, params.start + params.frames * params.step)
     # Decimation by an integer step keeps the source frames themselves.
     clip = resample(motion.with_frames(slice(params.start, stop)), motion.frame_rate / params.step)
-    synthetic = render_session(clip, params, subject=ctx.member or "synthetic")
+    synthetic = render_session(clip, params, subject=ctx.member or "synthetic",
+                               progress=lambda done, total: ctx.progress(done, total, "frames filmed"))
     parsed = read_session(synthetic.mcap, source=f"{ctx.member}.mcap")
     calibration = {"cameras": [c.to_dict() for c in parsed.cameras.values()],
                    "capture_volume": synthetic.capture_volume.tolist(), "frame_times": parsed.frame_times.tolist(),
@@ -225,7 +226,10 @@ def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: Stage
     rows = [{"frame": k, "time": k / clip.frame_rate, "joint": name, "x": float(p[k, 0]), "y": float(p[k, 1]),
              "z": float(p[k, 2])} for name, p in synthetic.joint_positions.items() for k in range(clip.n_frames)]
     grid = VoxelGrid.from_bounds(synthetic.capture_volume, params.truth_resolution)
-    occ = np.stack([occupancy(synthetic.body, grid, k) for k in range(clip.n_frames)])
+    occ = np.empty((clip.n_frames, *grid.shape), dtype=bool)
+    for k in range(clip.n_frames):
+        occ[k] = occupancy(synthetic.body, grid, k)
+        ctx.progress(k + 1, clip.n_frames, "truth volumes")
     truth = VolumeSequence(grid, occ, np.arange(clip.n_frames), parsed.frame_times, 0)
     summary = parsed.summary()
     coverage = {"frames_outside_view": len(synthetic.frames_outside), "covering_distance_m": synthetic.covering_distance,
