@@ -9,7 +9,11 @@ activity (a behaviour maps to the activity most of its training exemplars came f
 the encoding's end-effector error in cm. Then the seed's novel-motion case: a take of an
 activity the vocabulary never saw (punch), encoded the same way, with a picture.
 
-    python benchmarks/classification.py [--held-out happy sad old]
+    python benchmarks/classification.py [--held-out happy sad old] [--data DIR] [--json OUT]
+
+On another folder (``--data``, with a MANIFEST.tsv of ``label`` and ``style``), name its
+``--activities``, ``--held-out`` styles and ``--novel`` label. The product's own
+classification, beside scikit-learn's 1-NN, is ``vocabulary_quality.py``.
 """
 
 from __future__ import annotations
@@ -23,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import print_table  # noqa: E402
-from _data import JOINTS_42, bandai_takes, load_features  # noqa: E402
+from _common import add_data_and_json_arguments, print_table, write_json  # noqa: E402
+from _data import bandai_takes, load_features, use_data  # noqa: E402
 
 from pdbv.derive.grouping import MetaLevels, sap_epsilon, sweep_and_prune  # noqa: E402
 from pdbv.derive.isomap import SegmentedSTIsomap  # noqa: E402
@@ -42,19 +46,24 @@ LENGTH = 100
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--activities", nargs="+", default=ACTIVITIES)
     parser.add_argument("--held-out", nargs="+", default=["happy", "sad", "old"])
     parser.add_argument("--novel", default="punch")
     parser.add_argument("--support-factor", type=float, default=3.0,
                         help="Flowfield support radius in point spacings (a larger support predicts more intervals)")
+    add_data_and_json_arguments(parser, "A folder of BVH files with a MANIFEST.tsv (label, style; default "
+                                        "../shared/data's Bandai Namco takes).")
     args = parser.parse_args()
+    use_data(args.data)
+    activities = list(args.activities)
     t0 = time.perf_counter()
-    takes = bandai_takes(ACTIVITIES)
+    takes = bandai_takes(activities)
     train = [r for r in takes if r["style"] not in args.held_out]
     test = [r for r in takes if r["style"] in args.held_out]
     rows, clips, labels, starts, ends = [], [], [], [], []
     base = None
     for k, row in enumerate(train):
-        motion, view = load_features(row, joints=JOINTS_42)
+        motion, view = load_features(row)
         base = base or motion
         ivs = segment_kinematic_centroid(row["path"], canonical_joint_positions(motion), motion.frame_rate,
                                          KinematicCentroidParams(tau=0.1, epsilon=5, min_length=5))
@@ -73,19 +82,19 @@ def main() -> None:
     t_derive = time.perf_counter() - t0
     behaviour_of = {int(p): int(top[prim == p][0]) for p in np.unique(prim)}
     activity_of = {b: Counter(labels[top == b]).most_common(1)[0][0] for b in np.unique(top)}
-    dof_names = [f"{j}.r{a}" for j in JOINTS_42 for a in "xyz"]
+    dof_names = load_features(train[0])[1].dof_names
     idx, names = end_effector_indices(base)
     hands = [i for i, n in zip(idx, names, strict=True) if n.endswith("wrist")]
 
     def positions(postures):
         return features_to_motion(postures, dof_names, base).joint_positions()[:, hands]
 
-    results = {a: [] for a in ACTIVITIES}
-    errors = {a: [] for a in ACTIVITIES}
+    results = {a: [] for a in activities}
+    errors = {a: [] for a in activities}
     unknown = []
     t1 = time.perf_counter()
     for row in test:
-        motion, view = load_features(row, joints=JOINTS_42)
+        motion, view = load_features(row)
         enc = trajectory_encoding(view.values, vocab.models, 10, 10, positions)
         known = [lab for lab in enc.labels if lab >= 0]
         unknown.append(1 - len(known) / max(len(enc.labels), 1))
@@ -98,8 +107,8 @@ def main() -> None:
         diff = np.linalg.norm(positions(enc.encoded) - positions(view.values), axis=-1)
         errors[row["label"]].append(float(diff[predicted].mean()) * 100 if predicted.any() else float("nan"))
     t_classify = time.perf_counter() - t1
-    table = [[a, len(results[a]), f"{np.mean(results[a]):.2f}", f"{np.nanmean(errors[a]):.2f}"] for a in ACTIVITIES]
-    print(f"vocabulary: {len(train)} takes ({12} styles) -> {len(X)} segments -> {prim.max() + 1} primitives, "
+    table = [[a, len(results[a]), f"{np.mean(results[a]):.2f}", f"{np.nanmean(errors[a]):.2f}"] for a in activities]
+    print(f"vocabulary: {len(train)} takes ({len({r['style'] for r in train})} styles) -> {len(X)} segments -> {prim.max() + 1} primitives, "
           f"{top.max() + 1} top-level behaviours ({t_derive:.1f} s); {len(test)} held-out takes classified in "
           f"{t_classify:.1f} s; intervals no primitive could predict: {np.mean(unknown):.0%}")
     print(f"behaviour -> activity: {dict(sorted(Counter(activity_of.values()).items()))} behaviours per activity")
@@ -107,7 +116,7 @@ def main() -> None:
                 ["activity", "takes", "accuracy", "end-effector error on predicted frames (cm)"], table)
     print(f"chance (always the most frequent activity): {max(Counter(labels).values()) / len(labels):.2f} of segments")
     novel = bandai_takes([args.novel])[0]
-    motion, view = load_features(novel, joints=JOINTS_42)
+    motion, view = load_features(novel)
     enc = trajectory_encoding(view.values, vocab.models, 10, 10, positions)
     err = float(np.mean(np.linalg.norm(positions(enc.encoded) - positions(view.values), axis=-1))) * 100
     per_frame = np.full(len(view.values), -1)
@@ -121,6 +130,13 @@ def main() -> None:
     (out / "novel_motion.png").write_bytes(png)
     print(f"novel motion {novel['path']}: controller {controller_encoding(enc.labels)}; end-effector error {err:.2f} cm; "
           f"{np.mean(enc.labels < 0):.0%} of intervals unpredicted; picture {out / 'novel_motion.png'}")
+    write_json(args.json, {
+        "train_takes": len(train), "test_takes": len(test), "segments": int(len(X)), "primitives": int(prim.max() + 1),
+        "behaviours": int(top.max() + 1), "unpredicted_share": float(np.mean(unknown)),
+        "accuracy": {a: float(np.mean(results[a])) if results[a] else None for a in activities},
+        "end_effector_error_cm": {a: float(np.nanmean(errors[a])) if errors[a] else None for a in activities},
+        "novel": {"take": novel["path"], "end_effector_error_cm": err, "unpredicted_share": float(np.mean(enc.labels < 0))},
+        "seconds": {"derive": t_derive, "classify": t_classify}})
 
 
 if __name__ == "__main__":

@@ -14,7 +14,13 @@ labels, and run times. Groups are compared twice: at the seed's c_sap = 0.01, an
 matched number of groups (the separation that gives each embedding the same count as
 ST-Isomap), since purity rises trivially with the number of groups.
 
-    python benchmarks/grouping_quality.py [--streams gestures locomotion]
+    python benchmarks/grouping_quality.py [--streams gestures locomotion] [--data DIR] [--json OUT]
+    python benchmarks/grouping_quality.py --data DIR --labels walk run jump   # one stream of these labels
+
+The joints are found by canonical name, so any known skeleton works; a ``--labels`` stream
+uses the body's joints and kinematic-centroid passes over the four limbs. The product's
+own evaluation of the same questions, with baselines at matched counts and the defaults
+beside the seed's configuration, is ``vocabulary_quality.py``.
 """
 
 from __future__ import annotations
@@ -27,8 +33,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import print_table  # noqa: E402
-from _data import JOINTS_42, bandai_takes, load_features  # noqa: E402
+from _common import add_data_and_json_arguments, print_table, write_json  # noqa: E402
+from _data import bandai_takes, load_features, use_data  # noqa: E402
 
 from pdbv.derive.grouping import (  # noqa: E402
     MetaLevels,
@@ -45,22 +51,34 @@ from pdbv.derive.segmentation import (  # noqa: E402
     segment_zfunction,
 )
 from pdbv.derive.timenorm import time_normalize  # noqa: E402
-from pdbv.ingest import canonical_joint_positions  # noqa: E402
+from pdbv.ingest import canonical_joint_positions, feature_view  # noqa: E402
 
 STREAMS = {
-    "gestures": (["bow", "bye", "byebye", "guide"], JOINTS_42, ["right_arm", "left_arm"]),
-    "locomotion": (["walk", "walk-back", "walk-left", "walk-right", "run", "dash"], None, ["legs"]),
+    "gestures": (["bow", "bye", "byebye", "guide"], None, ["right_arm", "left_arm"]),
+    "locomotion": (["walk", "walk-back", "walk-left", "walk-right", "run", "dash"], "body", ["legs"]),
 }
-BODY_NO_TOES = ["Spine", "Chest", "Neck", "Head", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L", "Shoulder_R",
-                "UpperArm_R", "LowerArm_R", "Hand_R", "UpperLeg_L", "LowerLeg_L", "Foot_L", "UpperLeg_R",
-                "LowerLeg_R", "Foot_R"]
+# The body without toes or the pelvis's own rotation, by canonical name (Bandai Namco: Spine ...
+# Hand_R, UpperLeg/LowerLeg/Foot _L and _R).
+BODY_NO_TOES = ("spine", "chest", "neck", "head",
+                *(f"{side}_{j}" for side in ("left", "right") for j in ("collar", "shoulder", "elbow", "wrist")),
+                *(f"{side}_{j}" for side in ("left", "right") for j in ("hip", "knee", "ankle")))
+
+
+def body_joints(motion) -> list[str]:
+    from pdbv.ingest.skeletons import family_of
+
+    family = family_of(motion.skeleton.names, motion.metadata)
+    by_canonical = {c: name for name, c in (family.canonical.items() if family else ()) if name in motion.skeleton.names}
+    return [by_canonical[c] for c in BODY_NO_TOES if c in by_canonical]
 
 
 def segment_stream(takes, joints, substructures, method):
     rows, clips, labels, lengths = [], [], [], []
     t0 = time.perf_counter()
     for k, row in enumerate(takes):
-        motion, view = load_features(row, joints=joints)
+        motion, view = load_features(row)  # the 42 DOF
+        if joints == "body":
+            view = feature_view(motion, joints=body_joints(motion), include_root=False)
         name = Path(row["path"]).stem
         if method == "zfunction":
             intervals, _, _ = segment_zfunction(name, view.values, motion.frame_rate, ZFunctionParams(min_length=5))
@@ -95,12 +113,16 @@ def groups_at(Y, n_target):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--streams", nargs="+", default=list(STREAMS), choices=list(STREAMS))
+    parser.add_argument("--labels", nargs="+", help="Instead of --streams: one stream of the takes with these labels.")
+    add_data_and_json_arguments(parser, "A folder of BVH files with a MANIFEST.tsv (label; default ../shared/data's "
+                                        "Bandai Namco takes).")
     args = parser.parse_args()
-    seg_rows, group_rows = [], []
-    for stream in args.streams:
-        activities, joints, substructures = STREAMS[stream]
+    use_data(args.data)
+    streams = {"labels": (args.labels, "body", ["right_arm", "left_arm", "right_leg", "left_leg"])} if args.labels \
+        else {name: STREAMS[name] for name in args.streams}
+    seg_rows, group_rows, records = [], [], []
+    for stream, (activities, joints, substructures) in streams.items():
         takes = bandai_takes(activities)
-        joints = joints or BODY_NO_TOES
         for method in ("zfunction", "kinematic-centroid"):
             X, clips, truth, lengths, t_seg = segment_stream(takes, joints, substructures, method)
             seg_rows.append([stream, method, len(takes), len(X), f"{lengths.mean():.1f}", int(np.median(lengths)),
@@ -116,6 +138,12 @@ def main() -> None:
                 meta = MetaLevels(n_levels=3).fit(Y, labels, clips)
                 top = meta.levels_[-1].labels if meta.levels_ else labels
                 seconds = time.perf_counter() - t0
+                records.append({"stream": stream, "segmentation": method, "embedding": name, "takes": len(takes),
+                                "segments": int(len(X)), "groups_seed_c_sap": int(seed_labels.max() + 1),
+                                "purity_seed_c_sap": weighted_purity(seed_labels, truth),
+                                "groups_matched": int(labels.max() + 1), "purity_matched": weighted_purity(labels, truth),
+                                "meta_groups": int(top.max() + 1), "meta_ari": adjusted_rand_index(top, truth),
+                                "seconds": seconds})
                 group_rows.append([
                     stream, method, name, seed_labels.max() + 1,
                     f"{weighted_purity(seed_labels, truth):.3f}", labels.max() + 1,
@@ -127,6 +155,7 @@ def main() -> None:
     print_table("grouping: primitives (seed c_sap=0.01, then matched count), purity vs activity, meta-level ARI",
                 ["stream", "segmentation", "embedding", "groups@0.01", "purity@0.01", "groups", "purity",
                  "meta groups", "meta ARI", "graph comps", "s"], group_rows)
+    write_json(args.json, {"groups": records})
 
 
 if __name__ == "__main__":
