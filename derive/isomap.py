@@ -358,6 +358,15 @@ class _EmbeddingMixin(_ParamsMixin):
         self.eigenvalues_ = w
         return Y
 
+    def _neighbors(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The K nearest of every point, from one search that also keeps the ``keep_neighbors``
+        nearest in ``kept_neighbors_`` (what the meta levels link segments by: one search
+        instead of two over the same points)."""
+        k = min(max(self.n_neighbors, self.keep_neighbors), len(X) - 1)
+        idx, dist = knn(X, k)
+        self.kept_neighbors_ = idx if self.keep_neighbors > 0 else None
+        return idx[:, :self.n_neighbors], dist[:, :self.n_neighbors]
+
     def _n_landmarks(self, n: int) -> int:
         return landmark_count(n, self.landmarks)
 
@@ -408,6 +417,8 @@ class SpatialIsomap(_EmbeddingMixin):
         (or "auto"): Landmark Isomap with that many MaxMin landmarks, O(M N) instead of N^2.
     random_state : int
         Seeds the residual-variance subsample (and the first landmark).
+    keep_neighbors : int
+        Also keep each point's this many nearest (0: none), from the same search.
 
     Attributes
     ----------
@@ -418,19 +429,22 @@ class SpatialIsomap(_EmbeddingMixin):
     eigenvalues_ : ndarray (n_components,)
     residual_variance_ : float
     n_graph_components_ : int
+    kept_neighbors_ : ndarray (N, max(K, keep_neighbors)) or None
+        Nearest first, self excluded.
     """
 
     def __init__(self, n_neighbors: int = 5, n_components: int = 15, components: str = "link",
-                 landmarks: int | str | None = None, random_state: int = 0):
+                 landmarks: int | str | None = None, random_state: int = 0, keep_neighbors: int = 0):
         self.n_neighbors = n_neighbors
         self.n_components = n_components
         self.components = components
         self.landmarks = landmarks
         self.random_state = random_state
+        self.keep_neighbors = keep_neighbors
 
     def fit(self, X, clips=None) -> SpatialIsomap:
         X = _check_points(X, self.n_neighbors)
-        idx, dist = knn(X, self.n_neighbors)
+        idx, dist = self._neighbors(X)
         n = len(X)
         rows = np.repeat(np.arange(n), self.n_neighbors)
         graph = symmetric_graph(n, rows, idx.ravel(), dist.ravel())
@@ -464,10 +478,12 @@ class SegmentedSTIsomap(_EmbeddingMixin):
         edges that are neither CTN nor ATN by this factor.
     components : {"link", "separate"}
     random_state : int
+    keep_neighbors : int
+        As in :class:`SpatialIsomap`.
 
     Attributes
     ----------
-    embedding_, graph_, dist_matrix_, eigenvalues_, residual_variance_, n_graph_components_
+    embedding_, graph_, dist_matrix_, eigenvalues_, residual_variance_, n_graph_components_, kept_neighbors_
         As in :class:`SpatialIsomap`.
     neighbors_ : ndarray (N, K)
     ctn_pairs_ : ndarray (P, 2)
@@ -477,7 +493,7 @@ class SegmentedSTIsomap(_EmbeddingMixin):
 
     def __init__(self, n_neighbors: int = 5, n_components: int = 15, c_ctn: float = 10.0, c_atn: float = 1.0,
                  accentuate: float | None = None, components: str = "link", landmarks: int | str | None = None,
-                 random_state: int = 0):
+                 random_state: int = 0, keep_neighbors: int = 0):
         self.n_neighbors = n_neighbors
         self.n_components = n_components
         self.c_ctn = c_ctn
@@ -486,6 +502,7 @@ class SegmentedSTIsomap(_EmbeddingMixin):
         self.components = components
         self.landmarks = landmarks
         self.random_state = random_state
+        self.keep_neighbors = keep_neighbors
 
     def fit(self, X, clips=None) -> SegmentedSTIsomap:
         """Fit on segments ``X (N, l*D)`` in temporal order; ``clips (N,)`` labels each
@@ -495,7 +512,7 @@ class SegmentedSTIsomap(_EmbeddingMixin):
             raise DeriveError(f"c_ctn and c_atn must be positive, got {self.c_ctn}, {self.c_atn}")
         n = len(X)
         clips = _check_clips(clips, n)
-        idx, dist = knn(X, self.n_neighbors)
+        idx, dist = self._neighbors(X)
         self.neighbors_ = idx
         atn = _atn_pairs(clips)
         self.atn_pairs_ = atn

@@ -451,3 +451,12 @@ def test_transition_communities_validate_their_input():
         TransitionCommunities().fit(labels, clips, neighbors[:-1])
     with pytest.raises(DeriveError, match="resolution > 0"):
         TransitionCommunities(resolution=0).fit(labels, clips, neighbors)
+
+
+def test_keeping_more_neighbours_changes_nothing_but_returns_them():
+    X, clips, _ = abc_segments(1, n_cycles=6)
+    plain = SegmentedSTIsomap(n_neighbors=5).fit(X, clips)
+    kept = SegmentedSTIsomap(n_neighbors=5, keep_neighbors=12).fit(X, clips)
+    assert np.array_equal(plain.embedding_, kept.embedding_) and plain.kept_neighbors_ is None
+    assert np.array_equal(kept.kept_neighbors_, knn(X, 12)[0]) and np.array_equal(kept.neighbors_, plain.neighbors_)
+    assert SpatialIsomap(keep_neighbors=len(X) + 5).fit(X).kept_neighbors_.shape == (len(X), len(X) - 1)

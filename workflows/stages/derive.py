@@ -182,7 +182,8 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
         _by_member(ctx, "motions", motions), _by_member(ctx, "segments", segments), params.dofs,
         params.include_root, params.length, params.features)
     clip_col = clips.tolist()
-    model = embed(params.method, X, clips, **embedding_options(params.method, asdict(params)))
+    options = {**asdict(params), "keep_neighbors": params.stored_neighbors}
+    model = embed(params.method, X, clips, **embedding_options(params.method, options))
     Y = model.embedding_
     cols = {"segment": np.arange(len(Y)), "clip": clip_col, "start": start_col, "end": end_col}
     cols.update({f"y{k}": Y[:, k] for k in range(Y.shape[1])})
@@ -203,7 +204,9 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
     if getattr(model, "ctn_pairs_", None) is not None:
         arrays["ctn_pairs"] = model.ctn_pairs_
     if params.stored_neighbors > 0 and len(X) > 1:
-        arrays["neighbors"] = knn(X, min(params.stored_neighbors, len(X) - 1))[0].astype(np.int32)
+        kept = getattr(model, "kept_neighbors_", None)  # the Isomaps' own search; PCA has none
+        m = min(params.stored_neighbors, len(X) - 1)
+        arrays["neighbors"] = (kept[:, :m] if kept is not None and kept.shape[1] >= m else knn(X, m)[0]).astype(np.int32)
     return {"embedding": Output(pa.table(cols), meta), "distances": Output(arrays, {"method": params.method})}
 
 
