@@ -21,8 +21,6 @@ BANDAI = SHARED / "bandai-namco-1"
 CANONICAL_42 = ("spine", "chest", "neck", "head",
                 *(f"{side}_{j}" for side in ("left", "right") for j in ("collar", "shoulder", "elbow", "wrist")),
                 "left_hip", "right_hip")
-JOINTS_42 = ["Spine", "Chest", "Neck", "Head", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L",
-             "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R", "UpperLeg_L", "UpperLeg_R"]
 
 _root = SHARED
 
@@ -63,15 +61,20 @@ def bandai_takes(labels: list[str] | None = None) -> list[dict]:
     return rows
 
 
-def joints_42(motion) -> list[str]:
-    """The skeleton's names of :data:`CANONICAL_42` (those it has)."""
+def canonical_joints(motion, names) -> list[str]:
+    """The skeleton's own names of the canonical joints ``names`` (those it has), in that order."""
     from pdbv.ingest.skeletons import family_of
 
     family = family_of(motion.skeleton.names, motion.metadata)
     if family is None:
         raise SystemExit(f"{motion.metadata.get('source', 'a take')}: unknown skeleton, no canonical joint names")
     by_canonical = {c: name for name, c in family.canonical.items() if name in motion.skeleton.names}
-    return [by_canonical[c] for c in CANONICAL_42 if c in by_canonical]
+    return [by_canonical[c] for c in names if c in by_canonical]
+
+
+def joints_42(motion) -> list[str]:
+    """The skeleton's names of :data:`CANONICAL_42`."""
+    return canonical_joints(motion, CANONICAL_42)
 
 
 def load_features(row: dict, joints=None, include_root: bool = False):
@@ -98,7 +101,7 @@ def stream_42dof(n_frames: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
     return np.vstack(parts), np.concatenate(clips), names
 
 
-__all__ = ["BANDAI", "JOINTS_42", "NormalizeParams", "bandai_takes", "load_features", "normalize", "stream_42dof",
+__all__ = ["BANDAI", "CANONICAL_42", "NormalizeParams", "bandai_takes", "canonical_joints", "load_features", "normalize", "stream_42dof",
            "use_data"]
 
 

@@ -34,7 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_data_and_json_arguments, print_table, write_json  # noqa: E402
-from _data import bandai_takes, load_features, use_data  # noqa: E402
+from _data import bandai_takes, canonical_joints, load_features, use_data  # noqa: E402
 
 from pdbv.derive.grouping import (  # noqa: E402
     MetaLevels,
@@ -64,21 +64,13 @@ BODY_NO_TOES = ("spine", "chest", "neck", "head",
                 *(f"{side}_{j}" for side in ("left", "right") for j in ("hip", "knee", "ankle")))
 
 
-def body_joints(motion) -> list[str]:
-    from pdbv.ingest.skeletons import family_of
-
-    family = family_of(motion.skeleton.names, motion.metadata)
-    by_canonical = {c: name for name, c in (family.canonical.items() if family else ()) if name in motion.skeleton.names}
-    return [by_canonical[c] for c in BODY_NO_TOES if c in by_canonical]
-
-
 def segment_stream(takes, joints, substructures, method):
     rows, clips, labels, lengths = [], [], [], []
     t0 = time.perf_counter()
     for k, row in enumerate(takes):
         motion, view = load_features(row)  # the 42 DOF
         if joints == "body":
-            view = feature_view(motion, joints=body_joints(motion), include_root=False)
+            view = feature_view(motion, joints=canonical_joints(motion, BODY_NO_TOES), include_root=False)
         name = Path(row["path"]).stem
         if method == "zfunction":
             intervals, _, _ = segment_zfunction(name, view.values, motion.frame_rate, ZFunctionParams(min_length=5))

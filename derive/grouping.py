@@ -173,10 +173,7 @@ def _refine(Y: np.ndarray, eps: float, labels: np.ndarray) -> np.ndarray:
         else:
             unchanged += 1
         axis = (axis + 1) % d
-    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
-    rank = np.empty(len(first), dtype=np.int64)
-    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-    return rank[inverse.ravel()]
+    return _first_appearance(labels)
 
 
 @dataclass
@@ -229,9 +226,7 @@ def merge_to_lower(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     for g in np.unique(lower):
         members = lower == g
         out[members] = np.bincount(upper[members]).argmax()
-    _, first = np.unique(out, return_index=True)
-    order = {v: i for i, v in enumerate(out[np.sort(first)])}
-    return np.array([order[v] for v in out])
+    return _first_appearance(out)
 
 
 @dataclass
@@ -561,10 +556,11 @@ def _aggregate(W: csr_matrix, community: np.ndarray) -> csr_matrix:
 
 
 def _first_appearance(labels: np.ndarray) -> np.ndarray:
+    """Labels renumbered 0, 1, ... in the order they first appear."""
     _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
     rank = np.empty(len(first), dtype=np.int64)
     rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-    return rank[inverse]
+    return rank[inverse.ravel()]
 
 
 def _same_partition(a: np.ndarray, b: np.ndarray) -> bool:
