@@ -204,9 +204,9 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
     if getattr(model, "ctn_pairs_", None) is not None:
         arrays["ctn_pairs"] = model.ctn_pairs_
     if params.stored_neighbors > 0 and len(X) > 1:
-        kept = getattr(model, "kept_neighbors_", None)  # the Isomaps' own search; PCA has none
         m = min(params.stored_neighbors, len(X) - 1)
-        arrays["neighbors"] = (kept[:, :m] if kept is not None and kept.shape[1] >= m else knn(X, m)[0]).astype(np.int32)
+        kept = getattr(model, "kept_neighbors_", None)  # the Isomaps' own search; PCA has none
+        arrays["neighbors"] = (knn(X, m)[0] if kept is None else kept[:, :m]).astype(np.int32)
     return {"embedding": Output(pa.table(cols), meta), "distances": Output(arrays, {"method": params.method})}
 
 
