@@ -49,6 +49,12 @@ def manifest() -> list[dict]:
     return sorted(rows, key=lambda r: r["path"])
 
 
+def folder_takes() -> list[tuple[str, Path, int]]:
+    """Every take of the data folder (``--data``) as ``(label, path, start frame)``: what the
+    capture benchmarks film when given a folder instead of their named takes."""
+    return [(Path(r["path"]).stem, _root / r["path"], 0) for r in manifest()]
+
+
 def bandai_takes(labels: list[str] | None = None) -> list[dict]:
     """Manifest rows with the given activity labels (all if None), sorted; on ../shared/data
     its Bandai Namco takes, as the figures in benchmarks/README.md were measured."""
@@ -101,7 +107,7 @@ def stream_42dof(n_frames: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
     return np.vstack(parts), np.concatenate(clips), names
 
 
-__all__ = ["BANDAI", "CANONICAL_42", "NormalizeParams", "bandai_takes", "canonical_joints", "load_features", "normalize", "stream_42dof",
+__all__ = ["BANDAI", "CANONICAL_42", "NormalizeParams", "bandai_takes", "canonical_joints", "folder_takes", "load_features", "normalize", "stream_42dof",
            "use_data"]
 
 

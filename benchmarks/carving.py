@@ -9,7 +9,9 @@ open3d's carving has no distortion model. Reported per frame: time and IoU again
 ground-truth occupancy (voxel centres inside the capsules). Then pdbv alone with silhouette
 holes and with small calibration errors, at T = N and T = N - 1.
 
-    python benchmarks/carving.py [--frames 8] [--resolution 128]
+    python benchmarks/carving.py [--frames 8] [--resolution 128] [--data DIR] [--json OUT]
+
+``--data DIR`` films 1 s from the start of every take in DIR instead of the three named ones.
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from _common import print_table  # noqa: E402
-from _data import BANDAI, window  # noqa: E402
+from _common import add_data_and_json_arguments, print_table, write_json  # noqa: E402
+from _data import BANDAI, folder_takes, use_data, window  # noqa: E402
 
 from pdbv.capture import (  # noqa: E402
     SyntheticRig,
@@ -119,10 +121,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument("--resolution", type=int, default=128)
+    add_data_and_json_arguments(parser, "A folder of BVH files (its MANIFEST.tsv, else every *.bvh) to film instead of the named takes.")
     args = parser.parse_args()
+    if args.data:
+        use_data(args.data)
     rng = np.random.default_rng(0)
-    rows, robust = [], []
-    for label, path, start in TAKES:
+    rows, robust, records = [], [], []
+    for label, path, start in folder_takes() if args.data else TAKES:
         if path is None:
             path = next(p for p in sample_paths() if p.stem == "131_01")
         elif not path.exists():
@@ -158,6 +163,8 @@ def main() -> None:
             results[name] = (np.median(times), np.mean(ious), np.min(ious))
         base = results["pdbv T=N"][0]
         for name, (t, iou, lo) in results.items():
+            records.append({"take": label, "carver": name, "seconds_per_frame": float(t), "ratio_to_pdbv": float(t / base),
+                            "iou_mean": float(iou), "iou_min": float(lo)})
             rows.append([label, name, f"{t * 1000:.1f}", f"{t / base:.1f}x", f"{iou:.3f}", f"{lo:.3f}"])
         print(f"{label}: rendered {session.n_frames} frames in {render_s:.1f} s, lookup table {table_s:.2f} s "
               f"({grid.n_voxels} voxels x {n} cameras), open3d / pdbv time {results['open3d carve_silhouette'][0] / base:.0f}x")
@@ -168,10 +175,12 @@ def main() -> None:
             vals = [np.mean([occupancy_iou(carve(m, tab, t), truth[k]) for k, m in enumerate(masks_list)])
                     for t in (n, n - 1)]
             robust.append([label, cond, f"{vals[0]:.3f}", f"{vals[1]:.3f}"])
+            records.append({"take": label, "condition": cond, "iou_t_n": float(vals[0]), "iou_t_n_minus_1": float(vals[1])})
     print_table(f"carving, {args.resolution}^3 grid over 2 m, 8 cameras 640x480, time per frame",
                 ["take", "carver", "ms / frame", "vs pdbv T=N", "IoU mean", "IoU min"], rows)
     print_table("pdbv carving IoU under silhouette holes and calibration errors", ["take", "condition", "T=N", "T=N-1"],
                 robust)
+    write_json(args.json, {"resolution": args.resolution, "frames": args.frames, "results": records})
 
 
 if __name__ == "__main__":

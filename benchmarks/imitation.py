@@ -6,7 +6,9 @@ capped at --assist newtons (0 for none) and fall detection. Then real takes (the
 CMU files, Bandai Namco takes from ../shared/data when present), retargeted to the humanoid
 first, with the retargeting's own metrics.
 
-    python benchmarks/imitation.py [--assist 300] [--repeats 3]
+    python benchmarks/imitation.py [--assist 300] [--repeats 3] [--data DIR] [--json OUT]
+
+``--data DIR`` retargets and tracks every take in DIR instead of the named real takes.
 """
 
 from __future__ import annotations
@@ -17,8 +19,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from _common import print_table  # noqa: E402
-from _data import BANDAI  # noqa: E402
+from _common import add_data_and_json_arguments, print_table, write_json  # noqa: E402
+from _data import BANDAI, folder_takes, use_data  # noqa: E402
 
 from pdbv.ingest import deepmimic_clips, load_bvh, read_deepmimic  # noqa: E402
 from pdbv.ingest.samples import sample_paths  # noqa: E402
@@ -33,15 +35,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--assist", type=float, default=300.0)
     parser.add_argument("--repeats", type=int, default=5, help="runs per clip and mode; the best real-time factor is kept")
+    add_data_and_json_arguments(parser, "A folder of BVH files (its MANIFEST.tsv, else every *.bvh) to retarget "
+                                        "and track instead of the named real takes.")
     args = parser.parse_args()
-    rows = []
+    rows, records = [], []
     motions = [(name, read_deepmimic(path)) for name, path in deepmimic_clips().items()]
     retarget_rows = []
-    real = [(p.stem, load_bvh(p)) for p in sample_paths()[:1] + sample_paths()[3:5]]
-    real += [(Path(n).stem.replace("dataset-1_", ""), load_bvh(BANDAI / n)) for n in REAL if (BANDAI / n).exists()]
+    if args.data:
+        use_data(args.data)
+        real = [(label, load_bvh(path)) for label, path, _ in folder_takes()]
+    else:
+        real = [(p.stem, load_bvh(p)) for p in sample_paths()[:1] + sample_paths()[3:5]]
+        real += [(Path(n).stem.replace("dataset-1_", ""), load_bvh(BANDAI / n)) for n in REAL if (BANDAI / n).exists()]
     for name, source in real:
         humanoid = retarget_to_humanoid(source)
         m = retarget_metrics(source, humanoid)
+        records.append({"take": name, "retargeting": {k: float(v) for k, v in m.items() if isinstance(v, (int, float))}})
         retarget_rows.append([name, source.metadata.get("skeleton_family"), f"{m['leg_joint_error_mean_m'] * 100:.1f}",
                               f"{m['leg_joint_error_max_m'] * 100:.1f}", f"{m['arm_joint_error_mean_m'] * 100:.1f}",
                               f"{m['foot_height_p5_m']:.3f}/{m['foot_height_p50_m']:.3f}/{m['foot_height_p95_m']:.3f}",
@@ -55,6 +64,9 @@ def main() -> None:
             # real-time factor is the best of --repeats (as timeit takes the minimum).
             runs = [track(motion, params).metrics for _ in range(args.repeats)]
             m = dict(runs[0], real_time_factor=max(r["real_time_factor"] for r in runs))
+            records.append({"clip": name, "mode": mode, "frames": motion.n_frames, **{
+                k: m[k] for k in ("mean_joint_error_rad", "max_joint_error_rad", "mean_end_effector_error_m",
+                                  "root_error_m", "time_to_fall_s", "mean_assist_force_n", "real_time_factor")}})
             rows.append([name, mode, motion.n_frames, f"{m['mean_joint_error_rad']:.3f}", f"{m['max_joint_error_rad']:.2f}",
                          f"{m['mean_end_effector_error_m'] * 100:.1f}", f"{m['root_error_m'] * 100:.1f}",
                          "-" if m["time_to_fall_s"] is None else f"{m['time_to_fall_s']:.2f}",
@@ -65,6 +77,7 @@ def main() -> None:
     print_table("retargeting to the humanoid", ["take", "skeleton", "leg err mean (cm)", "leg err max (cm)",
                                                 "arm err mean (cm)", "ankle height p5/p50/p95 (m)", "foot sliding (m/s)"],
                 retarget_rows)
+    write_json(args.json, {"assist_n": args.assist, "results": records})
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ or every other camera at a second one) and azimuths: evenly spaced (cameras face
 pairs along four shared lines) or each camera on its own line (``SyntheticRig.distinct_lines``,
 the default). Same takes and frames as benchmarks/carving.py, 128^3 over 2 m, T = N.
 
-    python benchmarks/visual_hull_rigs.py [--frames 8] [--quick]
+    python benchmarks/visual_hull_rigs.py [--frames 8] [--quick] [--data DIR] [--json OUT]
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from _common import print_table  # noqa: E402
-from _data import window  # noqa: E402
+from _common import add_data_and_json_arguments, print_table, write_json  # noqa: E402
+from _data import folder_takes, use_data, window  # noqa: E402
 from carving import TAKES, benchmark_grid  # noqa: E402
 
 from pdbv.capture import SyntheticRig, build_lookup_table, carve, occupancy_iou, rig_cameras  # noqa: E402
@@ -53,11 +53,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument("--quick", action="store_true", help="only the default and the previous rig")
+    add_data_and_json_arguments(parser, "A folder of BVH files (its MANIFEST.tsv, else every *.bvh) to film instead of the named takes.")
     args = parser.parse_args()
+    if args.data:
+        use_data(args.data)
     candidates = rigs(args.quick)
     ious: dict[str, dict[str, float]] = {name: {} for name in candidates}
     labels = []
-    for label, path, start in TAKES:
+    for label, path, start in folder_takes() if args.data else TAKES:
         if path is None:
             path = next(p for p in sample_paths() if p.stem == "131_01")
         elif not path.exists():
@@ -81,6 +84,7 @@ def main() -> None:
     rows = [[name, *(f"{ious[name][t]:.3f}" for t in labels), f"{min(ious[name].values()):.3f}"] for name in order]
     print_table("visual hull IoU with perfect silhouettes, 8 cameras, T = N (best worst take first)",
                 ["rig (azimuths, distance, heights)", *labels, "worst"], rows)
+    write_json(args.json, {"frames": args.frames, "iou": ious, "order": order})
 
 
 if __name__ == "__main__":
