@@ -1,0 +1,632 @@
+"""Model-based tracking: the derived kinematic model fitted to every frame's volume.
+
+NSS (:mod:`capture.nss`) finds a body's limbs only where the volume shows them apart; where a
+forearm lies on the trunk or the shanks touch, the volume is one piece and the per-frame
+skeleton curve loses the limb. Here a body model built from the frames that do show the
+limbs is instead fitted to each frame's volume, starting from the neighbouring frame's pose,
+so that a touching limb is followed through the contact (the approach of Mikic et al. 2003
+and Kehl and Van Gool 2006, see benchmarks/README.md):
+
+- The model is a tree of capsules over human joints (pelvis, chest, neck, head, hips, knees,
+  ankles, shoulders, elbows, wrists) and the tips of the head, hands and feet, the shoulders
+  and hips braced rigid to the chest (:func:`acquire_model`): it starts from an adult's
+  standing proportions at the height the volume shows, fitted to frames where NSS finds the
+  five limbs (their leaves name the tips); its radii and bone lengths are then measured
+  from those volumes. Where NSS finds five limbs in no frame, the most upright volume
+  starts it, standing.
+- A pose is the joints' positions (J, 3). Its cost, minimised by
+  :func:`scipy.optimize.least_squares` with the Jacobian in closed form, sums four kinds of
+  residual: each (thinned) voxel's distance outside the model's surface (the model must
+  explain the volume, as Kehl and Van Gool's voxel-to-surface term); each of a few points
+  along every bone's axis its distance to the nearest occupied voxel (the model must lie in
+  the volume, as a silhouette-consistency term does); each bone's length against the
+  model's (a soft rigid skeleton); and each joint's displacement from the previous frame's
+  pose (a smoothness prior: a limb that the volume no longer tells apart stays where the
+  volume last showed it, and moves with the body).
+- Tracking runs forwards from the model's first frame and backwards before it. A frame whose
+  fit is poor (residual above ``reinit_residual`` voxels) is fitted again with its tips
+  pulled to that frame's NSS leaves where NSS finds five (matched to the tracked tips, so
+  left stays left), and keeps whichever fit is better; ``initialised`` records which. NSS
+  runs only on the frames that need it.
+
+Pure compute over arrays: occupied voxel centres in, positions and a :class:`~ingest.Motion` out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from pdbv.ingest import Motion, Skeleton, continuous_quaternions
+
+from .errors import CaptureError
+
+# The tracked model: joint -> parent (a tree over canonical joint names, tips as ``*_end``).
+MODEL_PARENTS: dict[str, str | None] = {
+    "pelvis": None, "chest": "pelvis", "neck": "chest", "head": "neck", "head_end": "head",
+    **{f"{s}_{j}": f"{s}_{p}" if p else "pelvis" for s in ("left", "right")
+       for j, p in (("hip", None), ("knee", "hip"), ("ankle", "knee"), ("ankle_end", "ankle"))},
+    **{f"{s}_{j}": f"{s}_{p}" if p else "neck" for s in ("left", "right")
+       for j, p in (("shoulder", None), ("elbow", "shoulder"), ("wrist", "elbow"), ("wrist_end", "wrist"))},
+}
+MODEL_JOINTS = tuple(MODEL_PARENTS)
+# Distances held besides the bones, so that the shoulders with the neck and chest, and the hips
+# with the pelvis and chest, are rigid bodies (every distance among four points): the spine
+# bends at the chest, and nothing lifts a shoulder off the trunk.
+BRACES = (("left_shoulder", "right_shoulder"), ("left_shoulder", "chest"), ("right_shoulder", "chest"),
+          ("left_hip", "right_hip"), ("left_hip", "chest"), ("right_hip", "chest"))
+TIPS = ("head_end", "left_wrist_end", "right_wrist_end", "left_ankle_end", "right_ankle_end")
+
+
+@dataclass
+class TrackingParams:
+    """How the model is fitted to each frame.
+
+    Attributes
+    ----------
+    max_points : int
+        Voxels per frame in the volume term (thinned by averaging in cells).
+    samples_per_bone : int
+        Points along each bone's axis in the inside term.
+    volume_weight, inside_weight : float
+        Weights of the two data terms, per point (metres), each as if it had ``max_points``.
+    length_weight : float
+        Weight of a bone's or brace's length error (per metre).
+    smooth_weight : float
+        Weight of a joint's displacement from the previous frame (per metre).
+    reinit_residual : float
+        A frame whose fit residual exceeds this many voxel sizes is fitted again from NSS.
+    max_evaluations : int
+        Cost evaluations per fit.
+    radius_percentile : float
+        The percentile of voxel-to-axis distances taken as a capsule's radius.
+    tip_weight : float
+        Weight of the pull of the model's tips to NSS's leaves when a pose is initialised.
+    model_frames : int
+        Frames with five limbs found by NSS that the model is built from.
+    stretch : float
+        The length weight, as a share of ``length_weight``, of the fits that measure the bones.
+    """
+
+    max_points: int = 1500
+    samples_per_bone: int = 5
+    volume_weight: float = 1.0
+    inside_weight: float = 1.0
+    length_weight: float = 30.0
+    smooth_weight: float = 3.0
+    reinit_residual: float = 1.5
+    max_evaluations: int = 40
+    radius_percentile: float = 90.0
+    tip_weight: float = 10.0
+    model_frames: int = 6
+    stretch: float = 0.01
+
+
+@dataclass
+class BodyModel:
+    """The tracked model: joints, bones and their capsules.
+
+    Attributes
+    ----------
+    joints : tuple of str
+        Joint names (``MODEL_JOINTS``).
+    parents : ndarray (J,) int
+        Parent joint, -1 for the root (the pelvis).
+    lengths : ndarray (J,)
+        Length of the bone ending at each joint, metres (0 for the root).
+    radii : ndarray (J,)
+        Radius of that bone's capsule, metres (0 for the root).
+    height : float
+        The body's standing height, metres.
+    braces : ndarray (P, 2) int
+        Joint pairs held at a fixed distance besides the bones (``BRACES``: the shoulders and
+        hips rigid with the chest).
+    brace_lengths : ndarray (P,)
+        Their distances, metres.
+    """
+
+    joints: tuple
+    parents: np.ndarray
+    lengths: np.ndarray
+    radii: np.ndarray
+    height: float
+    braces: np.ndarray
+    brace_lengths: np.ndarray
+
+    def pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every pair of joints held at a distance (the bones, then the braces): (P,) each end, (P,) lengths."""
+        bones = self.bones
+        return (np.concatenate([self.parents[bones], self.braces[:, 0]]), np.concatenate([bones, self.braces[:, 1]]),
+                np.concatenate([self.lengths[bones], self.brace_lengths]))
+
+    @property
+    def bones(self) -> np.ndarray:
+        """Child joints of the bones (every joint but the root)."""
+        return np.flatnonzero(self.parents >= 0)
+
+
+@dataclass
+class TrackedMotion:
+    """The result of tracking a take.
+
+    Attributes
+    ----------
+    positions : ndarray (F, J, 3)
+        Joint positions per frame, metres, in ``model.joints`` order.
+    residual : ndarray (F,)
+        Fit residual per frame, metres: the root mean square of the voxels' distances
+        outside the model and of the model's axis points outside the volume.
+    initialised : ndarray (F,) bool
+        True where the frame's pose was (re)initialised from NSS, False where it was tracked.
+    model : BodyModel
+    """
+
+    positions: np.ndarray
+    residual: np.ndarray
+    initialised: np.ndarray
+    model: BodyModel
+
+    def joint_positions(self) -> dict[str, np.ndarray]:
+        """Joint name -> (F, 3)."""
+        return {name: self.positions[:, j] for j, name in enumerate(self.model.joints)}
+
+
+# Where each joint centre sits in a standing adult, as fractions of the body's height: (to
+# the left, up from the floor, forward). Heights from Drillis and Contini's segment
+# proportions (1966, as drawn in Winter, "Biomechanics and Motor Control of Human Movement",
+# fig. 4.1): hip 0.530, knee 0.285, ankle 0.039, shoulder 0.818, chin 0.870, elbow 0.630,
+# wrist 0.485, fingertip 0.377, foot 0.152, chest at the nipples 0.720. Widths are joint
+# centres, not the body's breadth: hip joint centres about 0.1 H apart (their breadth is
+# 0.191 H), shoulder joints about 0.2 H (biacromial 0.259 H). The model's own lengths are
+# measured from the volume (:func:`acquire_model`); these only start it.
+STANDING = {
+    "pelvis": (0.0, 0.530, 0.0), "chest": (0.0, 0.720, 0.0), "neck": (0.0, 0.818, 0.0),
+    "head": (0.0, 0.870, 0.0), "head_end": (0.0, 1.0, 0.0),
+    **{f"{s}_{j}": (sign * w, h, f) for s, sign in (("left", 1.0), ("right", -1.0))
+       for j, w, h, f in (("hip", 0.05, 0.530, 0.0), ("knee", 0.05, 0.285, 0.0), ("ankle", 0.05, 0.039, 0.0),
+                          ("ankle_end", 0.05, 0.0, 0.11), ("shoulder", 0.1, 0.818, 0.0),
+                          ("elbow", 0.1, 0.630, 0.0), ("wrist", 0.1, 0.485, 0.0),
+                          ("wrist_end", 0.1, 0.377, 0.0))},
+}
+
+
+def standing_pose(height: float, floor: np.ndarray, left: np.ndarray, up_axis: int = 1) -> np.ndarray:
+    """The model's joints (J, 3) standing upright on ``floor`` (3,), facing ``up x left``."""
+    up = np.eye(3)[up_axis]
+    left = np.asarray(left, dtype=np.float64) - (np.asarray(left) @ up) * up
+    left /= max(np.linalg.norm(left), 1e-12)
+    forward = np.cross(left, up)
+    return np.array([floor + height * (a * left + b * up + c * forward) for a, b, c in
+                     (STANDING[j] for j in MODEL_JOINTS)])
+
+
+def _thin(points: np.ndarray, max_points: int) -> np.ndarray:
+    from .nss import thin_points
+
+    points = np.asarray(points, dtype=np.float64)
+    return points if len(points) <= max_points else thin_points(points, max_points)[0]
+
+
+def _surface_terms(P: np.ndarray, A: np.ndarray, B: np.ndarray, r0: np.ndarray, r1: np.ndarray):
+    """Per point and bone (N, S): the distance outside the capsule's surface, the axis
+    parameter u of the nearest axis point, and the unit vectors from it to the points (N, S, 3)."""
+    AB = B - A
+    L2 = np.maximum((AB * AB).sum(axis=1), 1e-12)
+    u = np.clip(np.einsum("nsk,sk->ns", P[:, None, :] - A[None], AB) / L2, 0.0, 1.0)
+    diff = P[:, None, :] - (A[None] + u[..., None] * AB[None])
+    d = np.sqrt((diff * diff).sum(axis=-1))
+    unit = diff / np.maximum(d, 1e-12)[..., None]
+    return d - (r0 + u * (r1 - r0)), u, unit
+
+
+class _FrameFit:
+    """The cost of one frame and its Jacobian in closed form (see the module docstring).
+
+    ``previous`` (J, 3) adds the smoothness prior, ``tips`` ((k,) joint indices, (k, 3) targets)
+    pulls those joints to NSS's leaves (initialisation only)."""
+
+    def __init__(self, model: BodyModel, points: np.ndarray, tree, voxel_size: float, params: TrackingParams,
+                 previous: np.ndarray | None = None, tips: tuple | None = None):
+        self.model, self.points, self.tree = model, points, tree
+        self.half_voxel = 0.5 * voxel_size
+        self.params = params
+        self.bones = model.bones
+        self.parent = model.parents[self.bones]
+        self.r = model.radii[self.bones]
+        self.pa, self.pb, self.L = model.pairs()
+        self.u = np.linspace(0.0, 1.0, params.samples_per_bone)
+        self.J = len(model.joints)
+        # Each data term counts as much as ``max_points`` voxels would, however many it has.
+        self.wv = params.volume_weight * np.sqrt(params.max_points / len(points))
+        self.wi = params.inside_weight * np.sqrt(params.max_points / (len(self.bones) * len(self.u)))
+        self.previous = previous
+        self.ws = params.smooth_weight if previous is not None else 0.0
+        self.tips = tips
+        self.wt = params.tip_weight if tips is not None else 0.0
+
+    def _parts(self, x: np.ndarray):
+        X = x.reshape(self.J, 3)
+        A, B = X[self.parent], X[self.bones]
+        out, u, unit = _surface_terms(self.points, A, B, self.r, self.r)
+        k = out.argmin(axis=1)
+        n = np.arange(len(self.points))
+        vol = np.maximum(out[n, k], 0.0)
+        S = (A[:, None, :] + self.u[None, :, None] * (B - A)[:, None, :]).reshape(-1, 3)
+        dist, idx = self.tree.query(S)
+        ins = np.maximum(dist - self.half_voxel, 0.0)
+        grad = (S - self.tree.data[idx]) / np.maximum(dist, 1e-12)[:, None]
+        D = X[self.pb] - X[self.pa]
+        length = np.linalg.norm(D, axis=1)
+        return X, (vol, k, u[n, k], unit[n, k]), (ins, grad), (length, D / np.maximum(length, 1e-12)[:, None])
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        X, (vol, *_), (ins, _), (length, _) = self._parts(x)
+        parts = [self.wv * vol, self.wi * ins, self.params.length_weight * (length - self.L)]
+        if self.previous is not None:
+            parts.append(self.ws * (X - self.previous).ravel())
+        if self.tips is not None:
+            parts.append(self.wt * (X[self.tips[0]] - self.tips[1]).ravel())
+        return np.concatenate(parts)
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        X, (vol, k, u, unit), (ins, grad), (_, e) = self._parts(x)
+        nv, ni, nb, npair = len(vol), len(ins), len(self.bones), len(self.L)
+        n_prior = 3 * self.J if self.previous is not None else 0
+        n_tips = 3 * len(self.tips[0]) if self.tips is not None else 0
+        Jm = np.zeros((nv + ni + npair + n_prior + n_tips, 3 * self.J))
+        rows = np.arange(nv)
+        a_j, b_j = self.parent[k], self.bones[k]
+        active = vol > 0
+        for axis in range(3):
+            g = np.where(active, -self.wv * unit[:, axis], 0.0)
+            # One entry per row and column: a bone's two ends are different joints.
+            Jm[rows, 3 * a_j + axis] = g * (1 - u)
+            Jm[rows, 3 * b_j + axis] = g * u
+        rows = nv + np.arange(ni)
+        bone_of = np.repeat(np.arange(nb), len(self.u))
+        uu = np.tile(self.u, nb)
+        on = ins > 0
+        for axis in range(3):
+            g = np.where(on, self.wi * grad[:, axis], 0.0)
+            Jm[rows, 3 * self.parent[bone_of] + axis] = g * (1 - uu)
+            Jm[rows, 3 * self.bones[bone_of] + axis] = g * uu
+        rows = nv + ni + np.arange(npair)
+        for axis in range(3):
+            Jm[rows, 3 * self.pa + axis] -= self.params.length_weight * e[:, axis]
+            Jm[rows, 3 * self.pb + axis] += self.params.length_weight * e[:, axis]
+        row = nv + ni + npair
+        if self.previous is not None:
+            Jm[row:row + n_prior] = self.ws * np.eye(3 * self.J)
+            row += n_prior
+        if self.tips is not None:
+            for i, j in enumerate(self.tips[0]):
+                Jm[row + 3 * i:row + 3 * i + 3, 3 * j:3 * j + 3] = self.wt * np.eye(3)
+        return Jm
+
+    def residual(self, x: np.ndarray) -> float:
+        """The frame's fit residual in metres (module docstring), without the priors."""
+        _, (vol, *_), (ins, _), _ = self._parts(x)
+        return float(np.sqrt(np.mean(np.concatenate([vol, ins]) ** 2)))
+
+
+def _fit(model: BodyModel, frame: tuple, voxel_size: float, start: np.ndarray, params: TrackingParams,
+         previous: np.ndarray | None = None, tips: tuple | None = None) -> tuple[np.ndarray, float]:
+    from scipy.optimize import least_squares
+
+    points, tree = frame
+    problem = _FrameFit(model, points, tree, voxel_size, params, previous, tips)
+    result = least_squares(problem.residuals, start.ravel(), jac=problem.jacobian, method="trf",
+                           x_scale=0.05, max_nfev=params.max_evaluations)
+    return result.x.reshape(start.shape), problem.residual(result.x)
+
+
+def mirrored(model: BodyModel, pose: np.ndarray) -> np.ndarray:
+    """The pose (J, 3) with every left and right joint exchanged."""
+    order = [model.joints.index(_other_side(j)) for j in model.joints]
+    return pose[order]
+
+
+def _other_side(name: str) -> str:
+    if name.startswith("left_"):
+        return "right_" + name[5:]
+    if name.startswith("right_"):
+        return "left_" + name[6:]
+    return name
+
+
+def identify_tips(leaves: np.ndarray, occupied: np.ndarray, height: float, up_axis: int = 1,
+                  previous: np.ndarray | None = None) -> np.ndarray:
+    """NSS's five leaves (5, 3) as the model's tips (``TIPS`` order: head, left hand, right
+    hand, left foot, right foot).
+
+    With ``previous`` tips (5, 3) the leaves are matched to them (Hungarian, by distance).
+    Without: the two lowest leaves are the feet; of the others the head is the one with the
+    most volume about it (a head is a ball, a hand the end of a thin arm); left is
+    ``up x forward``, forward the way the feet point (each foot's leaf ahead of its shank's
+    voxels).
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    leaves = np.asarray(leaves, dtype=np.float64)
+    if previous is not None:
+        rows, cols = linear_sum_assignment(np.linalg.norm(np.asarray(previous)[:, None] - leaves[None], axis=-1))
+        return leaves[cols[np.argsort(rows)]]
+    up = np.eye(3)[up_axis]
+    heights = leaves @ up
+    feet = list(np.argsort(heights)[:2])
+    upper = [i for i in range(5) if i not in feet]
+    occupied = np.asarray(occupied, dtype=np.float64)
+    near = [int((np.linalg.norm(occupied - leaves[i], axis=1) < 0.06 * height).sum()) for i in upper]
+    head = upper[int(np.argmax(near))]
+    hands = [i for i in upper if i != head]
+    forward = np.zeros(3)
+    for f in feet:
+        h = (occupied - leaves[f]) @ up
+        shank = occupied[(h > 0.06 * height) & (h < 0.2 * height)
+                         & (np.linalg.norm(occupied - leaves[f], axis=1) < 0.25 * height)]
+        if len(shank):
+            forward += leaves[f] - shank.mean(axis=0)
+    forward -= (forward @ up) * up
+    if np.linalg.norm(forward) < 1e-9:
+        forward = np.cross(leaves[hands[0]] - leaves[hands[1]], up)
+    left = np.cross(up, forward)
+    hands.sort(key=lambda i: -float(leaves[i] @ left))
+    feet.sort(key=lambda i: -float(leaves[i] @ left))
+    return leaves[[head, hands[0], hands[1], feet[0], feet[1]]]
+
+
+# A capsule's radius before the volume is measured, as a fraction of the body's height, by the
+# joint its bone ends at (an adult's girths; re-measured from the fitted volume).
+RADIUS_GUESS = {"chest": 0.08, "neck": 0.07, "head": 0.03, "head_end": 0.055, "hip": 0.05, "knee": 0.045,
+                "ankle": 0.032, "ankle_end": 0.022, "shoulder": 0.035, "elbow": 0.03, "wrist": 0.025,
+                "wrist_end": 0.02}
+
+
+def _frame(occupied: np.ndarray, params: TrackingParams) -> tuple:
+    from scipy.spatial import cKDTree
+
+    occupied = np.asarray(occupied, dtype=np.float64)
+    return _thin(occupied, params.max_points), cKDTree(occupied)
+
+
+def _start_pose(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.ndarray, height: float,
+                voxel_size: float, params: TrackingParams, up_axis: int,
+                start: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """A pose fitted from ``start`` (default: standing under the head, facing as the tips
+    say) with the tips (5, 3) pulled to NSS's leaves, then refined on the volume alone.
+    Without tips the standing pose stands under the volume's centre, its shoulders along
+    the volume's widest horizontal axis, and only the volume fits it."""
+    up = np.eye(3)[up_axis]
+    tip_index = np.array([model.joints.index(t) for t in TIPS])
+    if start is None:
+        low = float((occupied @ up).min())
+        if tips is None:
+            centre = occupied.mean(axis=0)
+            flat = occupied - centre
+            flat -= np.outer(flat @ up, up)
+            left = np.linalg.svd(flat, full_matrices=False)[2][0]
+        else:
+            centre, left = tips[0], tips[1] - tips[2]
+        start = standing_pose(height, centre - (centre @ up - low) * up, left, up_axis)
+    if tips is not None:
+        start, _ = _fit(model, frame, voxel_size, start, params, tips=(tip_index, tips))
+    return _fit(model, frame, voxel_size, start, params, previous=start)
+
+
+def _search_order(n: int, first: int) -> list[int]:
+    """Frames 0..n-1, ``first`` of them spread evenly over the take, then the rest coarse to fine."""
+    order: list[int] = []
+    k = max(1, first)
+    while len(order) < n:
+        order += [t for t in np.unique(np.linspace(0, n - 1, min(n, k)).round().astype(int)).tolist() if t not in order]
+        k *= 2
+    return order
+
+
+def _symmetric(model: BodyModel, lengths: np.ndarray) -> np.ndarray:
+    """Per joint, the mean of its own and its mirror joint's value."""
+    return 0.5 * (lengths + lengths[[model.joints.index(_other_side(j)) for j in model.joints]])
+
+
+def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, params: TrackingParams | None = None,
+                  up_axis: int = 1) -> tuple[BodyModel, int, np.ndarray, np.ndarray]:
+    """The model of a take, from ``params.model_frames`` frames in which NSS finds five leaves
+    (looked for spread over the take, then in between).
+
+    The height is the median over those frames of the floor-to-crown height; the model
+    starts from ``STANDING`` at that height, is fitted to each of them (tips pulled to the
+    leaves), then its capsule radii are measured from the volumes (``radius_percentile`` of
+    the distances of each bone's voxels to its axis) and its bone and brace lengths are
+    the medians, over the frames, of a fit that lets them stretch (left and right averaged).
+
+    ``curve_of(t)`` is frame t's NSS skeleton curve. Returns the model, the first frame
+    used, its fitted pose (J, 3) and its tips (5, 3).
+    """
+    from dataclasses import replace
+
+    params = params or TrackingParams()
+    up = np.eye(3)[up_axis]
+    n = len(volumes)
+    found = []
+    for t in _search_order(n, params.model_frames):
+        curve = curve_of(t)
+        if len(curve.leaves) == 5:
+            found.append((t, curve.points[curve.leaves]))
+            if len(found) == params.model_frames:
+                break
+    if not found:
+        # No frame shows five limbs: start from the most upright frame, standing, with no tips.
+        spans = [float(np.ptp(np.asarray(v) @ up)) for v in volumes]
+        found = [(int(np.argmax(spans)), None)]
+    found.sort(key=lambda f: f[0])
+    heights = []
+    for t, leaves in found:
+        occupied = np.asarray(volumes[t], dtype=np.float64)
+        h = occupied @ up
+        span = float(h.max() - h.min())
+        if leaves is None:
+            heights.append(span)
+            continue
+        tips = identify_tips(leaves, occupied, span, up_axis)
+        top = occupied[np.linalg.norm(occupied - tips[0], axis=1) < 0.1 * span] @ up
+        heights.append(float(top.max() - h.min()) if len(top) else span)
+    height = float(np.median(heights))
+    parents = np.array([-1 if p is None else MODEL_JOINTS.index(p) for p in MODEL_PARENTS.values()])
+    braces = np.array([[MODEL_JOINTS.index(a), MODEL_JOINTS.index(b)] for a, b in BRACES])
+    rest = standing_pose(height, np.zeros(3), np.eye(3)[(up_axis + 1) % 3], up_axis)
+    lengths = np.zeros(len(MODEL_JOINTS))
+    bones = np.flatnonzero(parents >= 0)
+    lengths[bones] = np.linalg.norm(rest[bones] - rest[parents[bones]], axis=1)
+    radii = np.array([0.0 if p < 0 else RADIUS_GUESS[j.removeprefix("left_").removeprefix("right_")] * height
+                      for j, p in zip(MODEL_JOINTS, parents, strict=True)])
+    model = BodyModel(MODEL_JOINTS, parents, lengths, radii, height, braces,
+                      np.linalg.norm(rest[braces[:, 1]] - rest[braces[:, 0]], axis=1))
+    fitted = []
+    for t, leaves in found:
+        occupied = np.asarray(volumes[t], dtype=np.float64)
+        frame = _frame(occupied, params)
+        tips = None if leaves is None else identify_tips(leaves, occupied, height, up_axis)
+        pose, _ = _start_pose(model, frame, occupied, tips, height, voxel_size, params, up_axis)
+        fitted.append((frame, pose, tips))
+    distances: list[list[np.ndarray]] = [[] for _ in MODEL_JOINTS]
+    for (points, _), pose, _ in fitted:
+        out, _, _ = _surface_terms(points, pose[parents[bones]], pose[bones], model.radii[bones], model.radii[bones])
+        nearest = out.argmin(axis=1)
+        axis_distance = out + model.radii[bones][None]
+        for k, j in enumerate(bones):
+            distances[j].append(axis_distance[nearest == k, k])
+    measured = model.radii.copy()
+    for j in bones:
+        d = np.concatenate(distances[j])
+        if d.size >= 20:
+            measured[j] = float(np.percentile(d, params.radius_percentile))
+    model = replace(model, radii=_symmetric(model, measured))
+    stretch = replace(params, length_weight=params.length_weight * params.stretch)
+    tip_index = np.array([model.joints.index(t) for t in TIPS])
+    pa, pb, _ = model.pairs()
+    spans = []
+    for frame, pose, tips in fitted:
+        loose, _ = _fit(model, frame, voxel_size, pose, stretch, tips=None if tips is None else (tip_index, tips))
+        spans.append(np.linalg.norm(loose[pb] - loose[pa], axis=1))
+    spans = np.median(spans, axis=0)
+    lengths = np.zeros(len(MODEL_JOINTS))
+    lengths[bones] = spans[:len(bones)]
+    model = replace(model, lengths=_symmetric(model, lengths), brace_lengths=spans[len(bones):])
+    (t0, _), (frame0, pose0, tips0) = found[0], fitted[0]
+    pose, _ = _start_pose(model, frame0, None, tips0, height, voxel_size, params, up_axis, start=pose0)
+    return model, t0, pose, tips0
+
+
+def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, params: TrackingParams | None = None,
+                  up_axis: int = 1, progress=None) -> TrackedMotion:
+    """Track a take: :func:`acquire_model`, then every frame fitted from its neighbour's pose,
+    forwards from the model's first frame and backwards before it.
+
+    Parameters
+    ----------
+    volumes : sequence of ndarray (N_t, 3)
+        Each frame's occupied voxel centres, metres.
+    voxel_size : float
+        Metres.
+    curve_of : callable
+        ``curve_of(t)``: frame t's NSS skeleton curve, asked for only where it is needed
+        (the model's frames and frames whose fit is poor).
+    progress : callable, optional
+        ``progress(done, total)`` after each frame.
+    """
+    params = params or TrackingParams()
+    n = len(volumes)
+    for t, v in enumerate(volumes):
+        if len(v) < 10:
+            raise CaptureError(f"frame {t}: the volume has {len(v)} occupied voxels, too few to track")
+    model, t0, pose0, tips0 = acquire_model(volumes, curve_of, voxel_size, params, up_axis)
+    tip_index = np.array([model.joints.index(t) for t in TIPS])
+    height = model.height
+    positions = np.zeros((n, len(model.joints), 3))
+    residual = np.zeros(n)
+    initialised = np.zeros(n, dtype=bool)
+    positions[t0], initialised[t0] = pose0, True
+    done = 0
+    for order in (range(t0, n), range(t0 - 1, -1, -1)):
+        previous = pose0
+        for t in order:
+            occupied = np.asarray(volumes[t], dtype=np.float64)
+            frame = _frame(occupied, params)
+            pose, res = _fit(model, frame, voxel_size, previous, params, previous=previous)
+            if res > params.reinit_residual * voxel_size and t != t0:
+                curve = curve_of(t)
+                if len(curve.leaves) == 5:
+                    tips = identify_tips(curve.points[curve.leaves], occupied, height, up_axis, previous[tip_index])
+                    again, res_again = _start_pose(model, frame, occupied, tips, height, voxel_size, params, up_axis,
+                                                   start=previous)
+                    if res_again < res:
+                        pose, res, initialised[t] = again, res_again, True
+            positions[t], residual[t] = pose, res
+            previous = pose
+            done += 1
+            if progress is not None:
+                progress(done, n)
+    return TrackedMotion(positions, residual, initialised, model)
+
+
+def tracked_motion(tracked: TrackedMotion, frame_rate: float) -> Motion:
+    """The tracked poses as a :class:`~ingest.Motion` over the model's joints (canonical names).
+
+    Each joint's frame turns Z along its bone to its first child; a joint with several
+    children (the pelvis, the neck) reaches the others through zero-length joints of their
+    own (``pelvis_to_left_hip``), so that every offset is a constant bone length.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from pdbv.ingest.motion import EndSite
+
+    from .model import _link_frames
+
+    model, P = tracked.model, tracked.positions
+    n_frames = len(P)
+    children = {j: [int(c) for c in np.flatnonzero(model.parents == j)] for j in range(len(model.joints))}
+    names, parents, offsets, world, index = [], [], [], [], {}
+    end_sites = []
+    up = np.broadcast_to(np.eye(3), (n_frames, 3, 3))
+
+    def add(name: str, parent: int, offset: np.ndarray, frame: np.ndarray) -> int:
+        names.append(name)
+        parents.append(parent)
+        offsets.append(offset)
+        world.append(frame)
+        return len(names) - 1
+
+    def frame_towards(j: int, child: int, parent_frame: np.ndarray) -> np.ndarray:
+        return _link_frames(P[:, child] - P[:, j], parent_frame)
+
+    def visit(j: int, parent: int, offset: np.ndarray) -> None:
+        kids = [c for c in children[j] if not model.joints[c].endswith("_end")]
+        tips = [c for c in children[j] if model.joints[c].endswith("_end")]
+        parent_frame = up if parent < 0 else world[parent]
+        first = (kids or tips)[0] if (kids or tips) else None
+        frame = parent_frame if first is None else frame_towards(j, first, parent_frame)
+        me = add(model.joints[j], parent, offset, frame)
+        index[j] = me
+        for c in tips:
+            end_sites.append(EndSite(me, np.array([0.0, 0.0, model.lengths[c]])))
+        for c in kids:
+            if c == first:
+                visit(c, me, np.array([0.0, 0.0, model.lengths[c]]))
+            else:
+                via = add(f"{model.joints[j]}_to_{model.joints[c]}", me, np.zeros(3), frame_towards(j, c, frame))
+                visit(c, via, np.array([0.0, 0.0, model.lengths[c]]))
+
+    visit(int(np.flatnonzero(model.parents < 0)[0]), -1, np.zeros(3))
+    rotations = np.zeros((n_frames, len(names), 4))
+    for j in range(len(names)):
+        local = world[j] if parents[j] < 0 else np.einsum("fji,fjk->fik", world[parents[j]], world[j])
+        rotations[:, j] = Rotation.from_matrix(local).as_quat()
+    translations = np.broadcast_to(np.asarray(offsets), (n_frames, len(names), 3)).copy()
+    translations[:, 0] = P[:, 0]
+    channels = [("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")] + \
+               [("Zrotation", "Xrotation", "Yrotation")] * (len(names) - 1)
+    skeleton = Skeleton(tuple(names), np.array(parents), np.array(offsets), tuple(channels), tuple(end_sites))
+    return Motion(skeleton, continuous_quaternions(rotations), translations, frame_rate,
+                  {"units": "m", "source": "capture (tracked)", "skeleton_family": None, "canonical_names": True})

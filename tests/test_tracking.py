@@ -1,0 +1,106 @@
+"""Model-based tracking through contact, on the volumes of a real take's capsule body."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pdbv.capture import VoxelGrid, occupancy, occupied_points
+from pdbv.capture.body import capsule_body, limbs_touching
+from pdbv.capture.errors import CaptureError
+from pdbv.capture.nss import NonlinearSphericalShells
+from pdbv.capture.synthetic import capture_volume_of
+from pdbv.capture.tracking import TIPS, identify_tips, mirrored, track_volumes, tracked_motion
+from pdbv.ingest import canonical_joint_positions, load_bvh, motion_to_bvh, resample, write_bvh
+from pdbv.ingest.samples import sample_paths
+
+VOXEL = 0.025
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """Eight frames (0.8 s) of the bundled CMU walk 131_01 as ground-truth volumes: in every
+    one a forearm or shank touches another limb, and NSS finds five limbs in none."""
+    motion = load_bvh(next(p for p in sample_paths() if p.stem == "131_01"))
+    motion = resample(motion.with_frames(slice(0, 96)), 10.0).with_frames(slice(0, 8))
+    body = capsule_body(motion)
+    grid = VoxelGrid.from_bounds(capture_volume_of(body), voxel_size=VOXEL)
+    volumes = [occupied_points(occupancy(body, grid, t), grid) for t in range(motion.n_frames)]
+    asked: list[int] = []
+
+    def curve_of(t: int):
+        asked.append(t)
+        return NonlinearSphericalShells().fit_transform(volumes[t])
+
+    return motion, volumes, track_volumes(volumes, VOXEL, curve_of), asked
+
+
+def test_every_frame_of_a_touching_walk_is_tracked_with_consistent_sides(walk):
+    motion, volumes, tracked, asked = walk
+    assert limbs_touching(motion, 2 * VOXEL).all()
+    assert tracked.positions.shape == (8, len(tracked.model.joints), 3)
+    assert np.isfinite(tracked.positions).all() and np.isfinite(tracked.residual).all()
+    truth = canonical_joint_positions(motion)
+    names = [j for j in tracked.model.joints if j in truth]
+    source = np.stack([truth[j] for j in names], axis=1)
+    own = np.stack([tracked.positions[:, tracked.model.joints.index(j)] for j in names], axis=1)
+    swapped = np.stack([mirrored(tracked.model, p) for p in tracked.positions])
+    swapped = np.stack([swapped[:, tracked.model.joints.index(j)] for j in names], axis=1)
+    error = np.linalg.norm(own - source, axis=-1).mean(axis=1)
+    error_swapped = np.linalg.norm(swapped - source, axis=-1).mean(axis=1)
+    # Left is left in every frame (the volume has no face; this take's feet say which way
+    # it faces), and the joints follow the source's: measured 63-76 mm per frame (the
+    # model's joint centres are the standing proportions' and the volume's, not CMU's).
+    assert np.all(error < error_swapped - 0.05), (error, error_swapped)
+    assert error.mean() < 0.09, error
+    # The residual is in metres and small against the voxel: the model explains the volume.
+    assert np.median(tracked.residual) < VOXEL
+    # NSS was asked for the frames the model looked at, each once.
+    assert len(asked) == len(set(asked))
+
+
+def test_the_tracked_motion_is_a_bvh_with_canonical_joints(walk, tmp_path):
+    motion, _, tracked, _ = walk
+    out = tracked_motion(tracked, frame_rate=10.0)
+    assert out.n_frames == 8 and out.metadata["canonical_names"]
+    pos = canonical_joint_positions(out)
+    assert {"pelvis", "left_knee", "right_wrist", "neck"} <= set(pos)
+    # Forward kinematics of the fixed bone lengths lands on the tracked joints (lengths are
+    # held softly, so within a few millimetres).
+    for name in ("left_ankle", "right_wrist", "head"):
+        got = pos[name]
+        want = tracked.positions[:, tracked.model.joints.index(name)]
+        assert np.abs(got - want).max() < 0.02, name
+    path = tmp_path / "tracked.bvh"
+    write_bvh(motion_to_bvh(out), path)
+    back = load_bvh(path)
+    np.testing.assert_allclose(back.joint_positions(), out.joint_positions(), atol=1e-4)
+
+
+def test_tips_are_named_by_their_shape_and_the_way_the_feet_point():
+    grid = VoxelGrid.from_bounds(np.array([[-1.0, -0.1, -1.0], [1.0, 1.9, 1.0]]), voxel_size=0.02)
+    # A head ball on a trunk, two thin arms out to the sides, feet pointing to +z.
+    from pdbv.capture import CapsuleBody
+
+    segs = [((0, 0.9, 0), (0, 1.45, 0), 0.13), ((0, 1.5, 0), (0, 1.62, 0), 0.1),
+            ((0.15, 1.4, 0), (0.7, 1.3, 0), 0.035), ((-0.15, 1.4, 0), (-0.7, 1.3, 0), 0.035),
+            ((0.1, 0.9, 0), (0.1, 0.05, 0), 0.06), ((-0.1, 0.9, 0), (-0.1, 0.05, 0), 0.06),
+            ((0.1, 0.03, 0), (0.1, 0.03, 0.2), 0.03), ((-0.1, 0.03, 0), (-0.1, 0.03, 0.2), 0.03)]
+    body = CapsuleBody([str(i) for i in range(len(segs))], np.array([[s[0] for s in segs]], float),
+                       np.array([[s[1] for s in segs]], float), np.array([s[2] for s in segs], float))
+    points = occupied_points(occupancy(body, grid, 0), grid)
+    leaves = np.array([(0.7, 1.3, 0), (0.1, 0.03, 0.2), (0, 1.7, 0), (-0.1, 0.03, 0.2), (-0.7, 1.3, 0)])
+    tips = identify_tips(leaves, points, height=1.72)
+    # Facing +z with y up, the left side is +x.
+    assert dict(zip(TIPS, map(tuple, tips), strict=True)) == {
+        "head_end": (0, 1.7, 0), "left_wrist_end": (0.7, 1.3, 0), "right_wrist_end": (-0.7, 1.3, 0),
+        "left_ankle_end": (0.1, 0.03, 0.2), "right_ankle_end": (-0.1, 0.03, 0.2)}
+    # With the previous frame's tips, leaves are matched to them instead.
+    again = identify_tips(leaves[::-1] + 0.01, points, 1.72, previous=tips)
+    np.testing.assert_allclose(again, tips + 0.01)
+
+
+def test_a_frame_without_a_volume_is_named():
+    volumes = [np.zeros((500, 3)), np.zeros((3, 3))]
+    with pytest.raises(CaptureError, match="frame 1: the volume has 3 occupied voxels"):
+        track_volumes(volumes, VOXEL, lambda t: None)
