@@ -102,3 +102,46 @@ def skeleton_curve_png(points: np.ndarray, intrinsic: np.ndarray, curve, title: 
     fig.suptitle(f"{title} ({n_leaves} leaves, {kinds.count('branch')} branching nodes)", fontsize=10)
     fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.92, wspace=0.0)
     return png_bytes(fig)
+
+
+def tracking_png(points: np.ndarray, pose: np.ndarray, parents: np.ndarray, joints, residual: np.ndarray,
+                 initialised: np.ndarray, voxel_size: float, frame: int, title: str = "", up_axis: int = 1,
+                 max_points: int = 6000, seed: int = 0) -> bytes:
+    """One frame's volume with the tracked model in it (front and side; left limbs red,
+    right blue), and the fit residual of every frame in voxels, the frames initialised from
+    NSS marked."""
+    plt = pyplot()
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(points), min(len(points), max_points), replace=False)
+    order = [a for a in range(3) if a != up_axis] + [up_axis]
+    fig = plt.figure(figsize=(13.5, 5.0))
+    p, q = np.asarray(points)[pick][:, order], np.asarray(pose)[:, order]
+    for i, azim in enumerate((-90, 0)):
+        ax = fig.add_subplot(1, 3, i + 1, projection="3d")
+        ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=0.6, c="lightgray", alpha=0.35, depthshade=False)
+        for j, par in enumerate(parents):
+            if par >= 0:
+                side = "tab:red" if joints[j].startswith("left_") else "tab:blue" if joints[j].startswith("right_") else "black"
+                ax.plot(*zip(q[par], q[j], strict=True), color=side, lw=2)
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3)
+        ax.set_xlim(mid[0] - half, mid[0] + half)
+        ax.set_ylim(mid[1] - half, mid[1] + half)
+        ax.set_zlim(mid[2] - half, mid[2] + half)
+        ax.view_init(elev=10, azim=azim)
+        ax.set_box_aspect((1, 1, 1), zoom=1.3)
+        ax.set_title(f"frame {frame}, {'front' if i == 0 else 'side'}", fontsize=9)
+        ax.set_xticklabels([])
+        ax.set_yticklabels([])
+        ax.set_zticklabels([])
+    ax = fig.add_subplot(1, 3, 3)
+    r = np.asarray(residual) / voxel_size
+    ax.plot(r, color="black", lw=1)
+    init = np.flatnonzero(initialised)
+    ax.scatter(init, r[init], color="tab:orange", zorder=3, label="initialised from NSS")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("fit residual (voxels)")
+    ax.legend(fontsize=8)
+    fig.suptitle(f"{title} ({len(r) - len(init)} frames tracked, {len(init)} initialised)", fontsize=10)
+    fig.subplots_adjust(left=0.0, right=0.97, bottom=0.12, top=0.9, wspace=0.1)
+    return png_bytes(fig)

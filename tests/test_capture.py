@@ -309,7 +309,8 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     settings = ["--set", "table.resolution=64", "--set", "silhouettes.frames_per_task=4", "--set",
                 "carve.min_cameras=6"]
     out = run_pdbv("run", "capture", "-d", "caps", "--workers", "2", *settings, catalog=catalog)
-    assert "9 task(s) ran" in out  # table, 2 batches each of silhouettes, carving, curves; assembly; motion
+    # table, 2 batches each of silhouettes, carving, curves; assembly; motion; tracked motion
+    assert "10 task(s) ran" in out
     with Catalog(catalog) as cat:
         seq = VolumeSequence.from_arrays(codec("volume-sequence").decode(cat.get_bytes("caps/walk.volumes.volumes")))
         assert list(seq.frames) == list(range(6)) and seq.min_cameras == 6
@@ -325,7 +326,7 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     # The lookup table is built once per (grid, calibration): another T reuses it.
     out = run_pdbv("run", "capture", "-d", "caps", "--workers", "2", *settings[:-1], "carve.min_cameras=5",
                    catalog=catalog)
-    assert "6 task(s) ran, 3 cached" in out  # carving on: 2 batches, assembly, 2 curve batches, motion
+    assert "7 task(s) ran, 3 cached" in out  # carving on: 2 batches, assembly, 2 curve batches, motion, tracked
     run_pdbv("export", "ply", "caps/walk.volumes.volumes", "--frame", "2", "-o", tmp_path / "v.ply", catalog=catalog)
     assert (tmp_path / "v.ply").stat().st_size > 100
     # The captured motion leaves as BVH, readable by pdbv and by bvhio.
@@ -337,6 +338,17 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
     captured = read_motion(tmp_path / "captured.bvh", units="m")
     assert captured.n_frames == 6 and captured.skeleton.names[0] == "root"
     assert len(bvhio.readAsBvh(str(tmp_path / "captured.bvh")).Root.layout()) == captured.skeleton.n_joints
+    # The tracked motion: canonical joints in every frame, each frame's residual and flag queryable.
+    run_pdbv("export", "bvh", "caps/walk.tracked.motion", "-o", tmp_path / "tracked.bvh", catalog=catalog)
+    tracked = read_motion(tmp_path / "tracked.bvh", units="m")
+    assert tracked.n_frames == 6 and {"pelvis", "left_knee", "right_wrist"} <= set(tracked.skeleton.names)
+    with Catalog(catalog) as cat:
+        rows = cat.sql("SELECT frame, residual_m, initialised FROM tracking_frames WHERE _dataset = 'caps' "
+                       "ORDER BY frame").to_pandas()
+        assert list(rows["frame"]) == list(range(6)) and rows["initialised"].sum() >= 1
+        meta = cat.get("caps/walk.tracked.motion").metadata
+        assert meta["tracked_frames"] + meta["initialised_frames"] == 6
+        assert cat.get_bytes("caps/walk.tracked.report")[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_bad_session_ingest_stores_nothing(tmp_path, synthetic):

@@ -4,7 +4,8 @@ description: >
   capture session of the dataset, in tasks of 30 frames (the voxel-to-pixel lookup table is
   built once per calibration and grid), then nonlinear spherical shells (a skeleton curve
   per frame, in the same batches) and model and motion capture: a kinematic model and its
-  motion (BVH-exportable; pdbv imitate takes it).
+  motion (BVH-exportable), and model-based tracking of a capsule body through every frame,
+  limbs followed where they touch (SESSION.tracked: canonical joints; pdbv imitate takes it).
 stages:
   table:
     stage: carving_lookup_table
@@ -38,6 +39,12 @@ stages:
       volumes: carve
   captured:
     stage: capture_model_motion
+    for_each: volumes
+    inputs:
+      volumes: volumes.volumes
+      curves: curves.curves
+  tracked:
+    stage: track_model_motion
     for_each: volumes
     inputs:
       volumes: volumes.volumes

@@ -14,6 +14,7 @@ from pdbv.capture.model import capture_motion
 from pdbv.capture.nss import NonlinearSphericalShells
 from pdbv.capture.silhouettes import SilhouetteParams
 from pdbv.capture.synthetic import SyntheticRig
+from pdbv.capture.tracking import TrackingParams
 
 from ..registry import Output, StageContext, library_default, library_kwargs, stage
 
@@ -337,3 +338,71 @@ def capture_model_motion(*, volumes: dict, curves: list, params: ModelMotionPara
             "warnings": [f"the captured motion keeps {motion.n_frames} of the session's {total} frames: the others "
                          "had no skeleton curve (empty volumes)"] if motion.n_frames < total else []}
     return {"motion": Output(motion, meta)}
+
+
+@dataclass
+class TrackingStageParams(TrackingParams):
+    """Options of ``track_model_motion``: the fit (``capture.tracking.TrackingParams``) and its picture.
+
+    Attributes
+    ----------
+    picture_frame : int
+        The frame the picture shows; -1: the middle one.
+    """
+
+    picture_frame: int = -1
+
+
+@stage("track_model_motion", inputs={"volumes": "volume-sequence", "curves": "list[skeleton-curves]"},
+       outputs={"motion": "motion", "frames": "table", "report": "report"}, params=TrackingStageParams, version="1")
+def track_model_motion(*, volumes: dict, curves: list, params: TrackingStageParams, ctx: StageContext) -> dict:
+    """Model-based tracking: a capsule body model fitted to every frame's volume from its
+    neighbour's pose, so that limbs are followed where they touch (``capture.tracking``).
+    Outputs the tracked motion over canonical joints (BVH-exportable, imitable), a table of
+    each frame's fit residual and whether it was tracked or initialised from NSS, and a
+    picture."""
+    from pdbv.capture import VolumeSequence, occupied_points
+    from pdbv.capture.nss import SkeletonCurve
+    from pdbv.capture.report import tracking_png
+    from pdbv.capture.tracking import track_volumes, tracked_motion
+
+    seq = VolumeSequence.from_arrays(volumes)
+    df = pa.concat_tables(curves).to_pandas()
+    by_frame = {int(f): g for f, g in df.groupby("frame")}
+    keep = [k for k, f in enumerate(seq.frames) if int(f) in by_frame]
+    if not keep:
+        raise ValueError("no frame of the volume sequence has a skeleton curve to start tracking from")
+    points = [occupied_points(seq.occupancy[k], seq.grid) for k in keep]
+
+    def curve_of(i: int) -> SkeletonCurve:
+        rows = by_frame[int(seq.frames[keep[i]])].sort_values("node")
+        return SkeletonCurve.from_table(rows.to_dict("list"))
+
+    tracked = track_volumes(points, seq.grid.voxel_size, curve_of, params,
+                            progress=lambda done, total: ctx.progress(done, total, "frames tracked"))
+    times = np.asarray(seq.times)[keep]
+    rate = float(1.0 / np.median(np.diff(times))) if len(times) > 1 and np.all(np.diff(times) > 0) else 30.0
+    motion = tracked_motion(tracked, rate)
+    frames = [int(seq.frames[k]) for k in keep]
+    motion.metadata.update({"source": "pdbv capture (tracked)", "capture_frames": frames})
+    table = pa.table({"frame": pa.array(frames, pa.int64()), "time": pa.array(times, pa.float64()),
+                      "residual_m": pa.array(tracked.residual, pa.float64()),
+                      "initialised": pa.array(tracked.initialised, pa.bool_())})
+    k = len(keep) // 2 if params.picture_frame < 0 else min(params.picture_frame, len(keep) - 1)
+    png = tracking_png(points[k], tracked.positions[k], tracked.model.parents, tracked.model.joints,
+                       tracked.residual, tracked.initialised, seq.grid.voxel_size, frames[k], f"{ctx.member}: tracked")
+    n_init = int(tracked.initialised.sum())
+    total = len(seq.frames)
+    poor = int((tracked.residual > params.reinit_residual * seq.grid.voxel_size).sum())
+    warnings = []
+    if len(keep) < total:
+        warnings.append(f"the tracked motion keeps {len(keep)} of the session's {total} frames: the others had no "
+                        "skeleton curve (empty volumes)")
+    if poor:
+        warnings.append(f"{poor} of {len(keep)} frames fit poorly (residual above {params.reinit_residual} voxels)")
+    meta = {"frames": len(keep), "frame_rate": rate, "joints": motion.skeleton.n_joints, "tracked_frames": len(keep) - n_init,
+            "initialised_frames": n_init, "poor_frames": poor,
+            "residual_voxels_median": float(np.median(tracked.residual) / seq.grid.voxel_size),
+            "height_m": tracked.model.height, "session_frames": total, "warnings": warnings}
+    return {"motion": Output(motion, meta), "frames": Output(table, {"table": "tracking_frames"}),
+            "report": Output(png, {"frame": frames[k]}, media_type="image/png")}
