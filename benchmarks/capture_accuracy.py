@@ -36,8 +36,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from _common import print_table  # noqa: E402
-from _data import BANDAI, SHARED, bandai_takes, window  # noqa: E402
+from _common import add_data_and_json_arguments, print_table, write_json  # noqa: E402
+from _data import BANDAI, SHARED, bandai_takes, folder_takes, use_data, window  # noqa: E402
 
 from pdbv.capture import (  # noqa: E402
     SyntheticRig,
@@ -54,6 +54,7 @@ from pdbv.capture.model import capture_motion, matched_joint_errors  # noqa: E40
 from pdbv.capture.nss import NonlinearSphericalShells  # noqa: E402
 from pdbv.capture.silhouettes import SilhouetteParams  # noqa: E402
 from pdbv.capture.synthetic import capture_volume_of  # noqa: E402
+from pdbv.capture.tracking import TIPS, TrackingParams, mirrored, track_volumes  # noqa: E402
 from pdbv.ingest import canonical_joint_positions, load_bvh, read_session  # noqa: E402
 from pdbv.ingest.samples import sample_paths  # noqa: E402
 from pdbv.ingest.skeletons import BODY_JOINTS  # noqa: E402
@@ -110,13 +111,80 @@ def limbs_apart_survey(styles: tuple, settings: tuple = ({}, THIN_SHELLS), frame
     return out
 
 
+TIP_OF = {"head_end": "head", "left_wrist_end": "left_wrist", "right_wrist_end": "right_wrist",
+          "left_ankle_end": "left_ankle", "right_ankle_end": "right_ankle"}
+
+
+def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth_occupancy: list) -> dict:
+    """Model-based tracking of one take's volumes against its source: the issue's per-take
+    figures. Sides are the take's (the better of the two left/right labellings over the whole
+    take, since a volume shows no face); a label swap is a frame where the other is better."""
+    from pdbv.capture import CapsuleBody
+
+    points = [occupied_points(v, grid) for v in volumes]
+    asked = []
+
+    def curve_of(t: int):
+        asked.append(t)
+        return curves[t]
+
+    params = TrackingParams()
+    t0 = time.perf_counter()
+    tracked = track_volumes(points, grid.voxel_size, curve_of, params)
+    seconds = time.perf_counter() - t0
+    model, P = tracked.model, tracked.positions
+    canon = canonical_joint_positions(motion)
+    names = [j for j in model.joints if j in canon]
+    source = np.stack([canon[j] for j in names], axis=1)
+    swapped_all = np.stack([mirrored(model, p) for p in P])
+
+    def pick(Q, joints):
+        return np.stack([Q[:, model.joints.index(j)] for j in joints], axis=1)
+
+    own = np.linalg.norm(pick(P, names) - source, axis=-1).mean(axis=1)
+    other = np.linalg.norm(pick(swapped_all, names) - source, axis=-1).mean(axis=1)
+    mirror = other.mean() < own.mean()
+    Q = swapped_all if mirror else P
+    error = other if mirror else own
+    tips = limb_tips(motion)
+    tip_error = np.mean([np.linalg.norm(Q[:, model.joints.index(t)] - tips[TIP_OF[t]], axis=1) for t in TIPS], axis=0)
+    bones = model.bones
+    body = CapsuleBody([model.joints[j] for j in bones], P[:, model.parents[bones]], P[:, bones], model.radii[bones])
+    iou = [float((occupancy(body, grid, t) & truth_occupancy[t]).sum() / (occupancy(body, grid, t) | truth_occupancy[t]).sum())
+           for t in range(len(P))]
+    nss_pos = nss_motion.joint_positions()
+
+    def jitter(X):
+        return float(np.linalg.norm(np.diff(X, 2, axis=0), axis=-1).mean() * 1000)
+
+    good = tracked.residual <= params.reinit_residual * grid.voxel_size
+    return {"pose_rate": float(good.mean()), "joint_error_mm": float(error.mean() * 1000),
+            "tip_error_mm": float(tip_error.mean() * 1000), "label_swaps": int(((other < own) != mirror).sum()),
+            "ms_per_frame": seconds / len(P) * 1000, "iou": float(np.mean(iou)),
+            "jitter_mm_per_frame2": jitter(P), "nss_jitter_mm_per_frame2": jitter(nss_pos),
+            "initialised_frames": int(tracked.initialised.sum()), "nss_frames": len(set(asked)),
+            "residual_voxels_median": float(np.median(tracked.residual) / grid.voxel_size), "frames": len(P)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--seconds", type=float, default=2.0)
+    add_data_and_json_arguments(parser, "A folder of BVH files (its MANIFEST.tsv, else every *.bvh) to film "
+                                        "instead of the named takes.")
+    parser.add_argument("--takes", nargs="+", metavar="FILE", help="Only these files of the folder (paths relative to it, or names).")
     args = parser.parse_args()
-    rows, joints_rows, failure_rows, timing = [], [], [], []
-    for label, path, start in TAKES:
+    root = use_data(args.data)
+    takes = folder_takes() if args.data else TAKES
+    if args.takes:
+        wanted = set(args.takes)
+        takes = [t for t in takes if t[0] in wanted or (t[1] is not None and
+                                                         (t[1].name in wanted or str(t[1].relative_to(root)) in wanted))]
+        if not takes:
+            raise SystemExit(f"--takes {args.takes}: none of them in {root}")
+    rows, joints_rows, failure_rows, timing, tracking_rows = [], [], [], [], []
+    result: dict = {"takes": {}}
+    for label, path, start in takes:
         if path is None:
             path = next(p for p in sample_paths() if p.stem == "131_01")
         elif not path.exists():
@@ -138,14 +206,20 @@ def main() -> None:
         apart = ~limbs_touching(motion, gap=2 * grid.voxel_size)
         canon = canonical_joint_positions(motion)
         source = np.stack([canon[j] for j in BODY_JOINTS if j in canon], axis=1)
-        for source_name, occ in (("carved T=N", volumes),
-                                 ("ground truth", [occupancy(synthetic.body, grid, k) for k in range(session.n_frames)])):
+        truth = [occupancy(synthetic.body, grid, k) for k in range(session.n_frames)]
+        for source_name, occ in (("carved T=N", volumes), ("ground truth", truth)):
             t0 = time.perf_counter()
             curves = [NonlinearSphericalShells().fit_transform(occupied_points(o, grid)) for o in occ]
             t_nss = (time.perf_counter() - t0) / len(curves)
             t0 = time.perf_counter()
             captured, model, maps = capture_motion(curves, motion.frame_rate)
             t_mmc = time.perf_counter() - t0
+            scores = tracking_scores(occ, grid, motion, captured, curves, truth)
+            result["takes"].setdefault(label, {})["carved" if source_name.startswith("carved") else "ground_truth"] = scores
+            tracking_rows.append([label, source_name, f"{scores['pose_rate'] * 100:.0f}%", f"{scores['joint_error_mm']:.0f}",
+                                  f"{scores['tip_error_mm']:.0f}", scores["label_swaps"], f"{scores['iou']:.2f}",
+                                  f"{scores['jitter_mm_per_frame2']:.1f} / {scores['nss_jitter_mm_per_frame2']:.1f}",
+                                  f"{scores['initialised_frames']} / {scores['nss_frames']}", f"{scores['ms_per_frame']:.0f}"])
             leaves = np.array([len(c.leaves) for c in curves])
             found = np.array([five_limbs_found(c, np.stack([t[k] for t in tips.values()])) for k, c in enumerate(curves)])
             tip = tip_errors(curves, tips)
@@ -184,9 +258,13 @@ def main() -> None:
     print_table("model and motion capture: derived joints against the source skeleton's",
                 ["take", "volume", "joints", "branches", "one-to-one err (mm)", "nearest err mean (mm)",
                  "nearest err median (mm)"], joints_rows)
+    print_table("model-based tracking (capture.tracking) against the source skeleton",
+                ["take", "volume", "pose rate", "joint err (mm)", "tip err (mm)", "label swaps", "IoU vs truth",
+                 "jitter tracked / NSS motion (mm/frame^2)", "initialised / NSS frames", "tracking ms/frame"],
+                tracking_rows)
     print_table("time per frame on carved volumes (ms)", ["take", "silhouettes", "carving", "NSS", "passes 1-3",
                                                           "end to end"], timing)
-    if BANDAI.exists():
+    if BANDAI.exists() and not args.data:
         survey = [limbs_apart_survey(("normal",)), limbs_apart_survey(("active", "happy"))]
         print_table("the seed's regime: ground-truth volumes of frames whose limbs stand apart, five limbs found",
                     ["styles", "takes", "frames apart", "default: 25 shells, noise < 3", "40 shells, noise < 4"],
@@ -194,6 +272,7 @@ def main() -> None:
     print_table("failure modes (carved volumes)", ["take", "derived joint positions / frame", "source joints",
                                                    "branching joints", "root to nearest source joint (mm)",
                                                    "root jitter raw (mm/frame^2)", "after low-pass"], failure_rows)
+    write_json(args.json, result)
 
 
 if __name__ == "__main__":

@@ -128,8 +128,12 @@ def thin_points(points: np.ndarray, max_points: int, cell: float | None = None
     cell = float(cell) if cell else _spacing(points)
     while True:
         keys = np.floor((points - lo) / cell + 0.5).astype(np.int64)
-        cells, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-        inverse = inverse.ravel()
+        # One integer per cell, ordered as the rows (x, then y, then z): np.unique over rows
+        # sorts them the same way at many times the cost.
+        span = keys.max(axis=0) + 1
+        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+        _, first, inverse, counts = np.unique(flat, return_index=True, return_inverse=True, return_counts=True)
+        cells = keys[first]
         if len(counts) <= max_points:
             sums = np.zeros((len(counts), 3))
             np.add.at(sums, inverse, points)

@@ -9,11 +9,10 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
 
 - The model is a tree of capsules over human joints (pelvis, chest, neck, head, hips, knees,
   ankles, shoulders, elbows, wrists) and the tips of the head, hands and feet, the shoulders
-  and hips braced rigid to the chest (:func:`acquire_model`): it starts from an adult's
-  standing proportions at the height the volume shows, fitted to frames where NSS finds the
-  five limbs (their leaves name the tips); its radii and bone lengths are then measured
-  from those volumes. Where NSS finds five limbs in no frame, the most upright volume
-  starts it, standing.
+  and hips braced rigid to the chest (:func:`acquire_model`): an adult's standing
+  proportions at the height the volume shows, fitted first to a frame where NSS finds the
+  five limbs (their leaves name the tips). Where NSS finds five limbs in no frame, the most
+  upright volume starts it, standing.
 - A pose is the joints' positions (J, 3). Its cost, minimised by
   :func:`scipy.optimize.least_squares` with the Jacobian in closed form, sums four kinds of
   residual: each (thinned) voxel's distance outside the model's surface (the model must
@@ -80,14 +79,10 @@ class TrackingParams:
         A frame whose fit residual exceeds this many voxel sizes is fitted again from NSS.
     max_evaluations : int
         Cost evaluations per fit.
-    radius_percentile : float
-        The percentile of voxel-to-axis distances taken as a capsule's radius.
     tip_weight : float
         Weight of the pull of the model's tips to NSS's leaves when a pose is initialised.
     model_frames : int
-        Frames with five limbs found by NSS that the model is built from.
-    stretch : float
-        The length weight, as a share of ``length_weight``, of the fits that measure the bones.
+        Frames with five limbs found by NSS whose median height the model takes.
     """
 
     max_points: int = 1500
@@ -98,10 +93,8 @@ class TrackingParams:
     smooth_weight: float = 3.0
     reinit_residual: float = 1.5
     max_evaluations: int = 40
-    radius_percentile: float = 90.0
     tip_weight: float = 10.0
     model_frames: int = 6
-    stretch: float = 0.01
 
 
 @dataclass
@@ -317,7 +310,7 @@ def _fit(model: BodyModel, frame: tuple, voxel_size: float, start: np.ndarray, p
 
     points, tree = frame
     problem = _FrameFit(model, points, tree, voxel_size, params, previous, tips)
-    result = least_squares(problem.residuals, start.ravel(), jac=problem.jacobian, method="trf",
+    result = least_squares(problem.residuals, start.ravel(), jac=problem.jacobian, method="lm",
                            x_scale=0.05, max_nfev=params.max_evaluations)
     return result.x.reshape(start.shape), problem.residual(result.x)
 
@@ -377,9 +370,10 @@ def identify_tips(leaves: np.ndarray, occupied: np.ndarray, height: float, up_ax
     return leaves[[head, hands[0], hands[1], feet[0], feet[1]]]
 
 
-# A capsule's radius before the volume is measured, as a fraction of the body's height, by the
-# joint its bone ends at (an adult's girths; re-measured from the fitted volume).
-RADIUS_GUESS = {"chest": 0.08, "neck": 0.07, "head": 0.03, "head_end": 0.055, "hip": 0.05, "knee": 0.045,
+# A capsule's radius as a fraction of the body's height, by the joint its bone ends at: an
+# adult's girths over 2 pi at 1.7 m (trunk 0.14 m, neck 0.12, thigh 0.08, shank 0.055, upper
+# arm 0.05, forearm 0.04, hand 0.034, foot 0.037, head 0.094).
+CAPSULE_RADII = {"chest": 0.08, "neck": 0.07, "head": 0.03, "head_end": 0.055, "hip": 0.05, "knee": 0.045,
                 "ankle": 0.032, "ankle_end": 0.022, "shoulder": 0.035, "elbow": 0.03, "wrist": 0.025,
                 "wrist_end": 0.02}
 
@@ -425,27 +419,22 @@ def _search_order(n: int, first: int) -> list[int]:
     return order
 
 
-def _symmetric(model: BodyModel, lengths: np.ndarray) -> np.ndarray:
-    """Per joint, the mean of its own and its mirror joint's value."""
-    return 0.5 * (lengths + lengths[[model.joints.index(_other_side(j)) for j in model.joints]])
-
-
 def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, params: TrackingParams | None = None,
                   up_axis: int = 1) -> tuple[BodyModel, int, np.ndarray, np.ndarray]:
     """The model of a take, from ``params.model_frames`` frames in which NSS finds five leaves
     (looked for spread over the take, then in between).
 
-    The height is the median over those frames of the floor-to-crown height; the model
-    starts from ``STANDING`` at that height, is fitted to each of them (tips pulled to the
-    leaves), then its capsule radii are measured from the volumes (``radius_percentile`` of
-    the distances of each bone's voxels to its axis) and its bone and brace lengths are
-    the medians, over the frames, of a fit that lets them stretch (left and right averaged).
+    The body's height is the median over those frames of the floor-to-crown height (the
+    crown: the highest voxel about the head's leaf); bones, braces and capsule radii are
+    ``STANDING`` and ``CAPSULE_RADII`` at that height. (Measuring them from the volumes was
+    tried and measured worse, benchmarks/README.md: where a forearm lies on the trunk its
+    voxels and the trunk's cannot be told apart, so a radius grows, and a limb whose length
+    is free folds inside the volume as readily as it shortens.) The first of those frames
+    starts the tracking: the standing model fitted with its tips pulled to the leaves.
 
-    ``curve_of(t)`` is frame t's NSS skeleton curve. Returns the model, the first frame
-    used, its fitted pose (J, 3) and its tips (5, 3).
+    ``curve_of(t)`` is frame t's NSS skeleton curve. Returns the model, that frame, its
+    fitted pose (J, 3) and its tips (5, 3; None where no frame showed five limbs).
     """
-    from dataclasses import replace
-
     params = params or TrackingParams()
     up = np.eye(3)[up_axis]
     n = len(volumes)
@@ -479,44 +468,15 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
     lengths = np.zeros(len(MODEL_JOINTS))
     bones = np.flatnonzero(parents >= 0)
     lengths[bones] = np.linalg.norm(rest[bones] - rest[parents[bones]], axis=1)
-    radii = np.array([0.0 if p < 0 else RADIUS_GUESS[j.removeprefix("left_").removeprefix("right_")] * height
+    radii = np.array([0.0 if p < 0 else CAPSULE_RADII[j.removeprefix("left_").removeprefix("right_")] * height
                       for j, p in zip(MODEL_JOINTS, parents, strict=True)])
     model = BodyModel(MODEL_JOINTS, parents, lengths, radii, height, braces,
                       np.linalg.norm(rest[braces[:, 1]] - rest[braces[:, 0]], axis=1))
-    fitted = []
-    for t, leaves in found:
-        occupied = np.asarray(volumes[t], dtype=np.float64)
-        frame = _frame(occupied, params)
-        tips = None if leaves is None else identify_tips(leaves, occupied, height, up_axis)
-        pose, _ = _start_pose(model, frame, occupied, tips, height, voxel_size, params, up_axis)
-        fitted.append((frame, pose, tips))
-    distances: list[list[np.ndarray]] = [[] for _ in MODEL_JOINTS]
-    for (points, _), pose, _ in fitted:
-        out, _, _ = _surface_terms(points, pose[parents[bones]], pose[bones], model.radii[bones], model.radii[bones])
-        nearest = out.argmin(axis=1)
-        axis_distance = out + model.radii[bones][None]
-        for k, j in enumerate(bones):
-            distances[j].append(axis_distance[nearest == k, k])
-    measured = model.radii.copy()
-    for j in bones:
-        d = np.concatenate(distances[j])
-        if d.size >= 20:
-            measured[j] = float(np.percentile(d, params.radius_percentile))
-    model = replace(model, radii=_symmetric(model, measured))
-    stretch = replace(params, length_weight=params.length_weight * params.stretch)
-    tip_index = np.array([model.joints.index(t) for t in TIPS])
-    pa, pb, _ = model.pairs()
-    spans = []
-    for frame, pose, tips in fitted:
-        loose, _ = _fit(model, frame, voxel_size, pose, stretch, tips=None if tips is None else (tip_index, tips))
-        spans.append(np.linalg.norm(loose[pb] - loose[pa], axis=1))
-    spans = np.median(spans, axis=0)
-    lengths = np.zeros(len(MODEL_JOINTS))
-    lengths[bones] = spans[:len(bones)]
-    model = replace(model, lengths=_symmetric(model, lengths), brace_lengths=spans[len(bones):])
-    (t0, _), (frame0, pose0, tips0) = found[0], fitted[0]
-    pose, _ = _start_pose(model, frame0, None, tips0, height, voxel_size, params, up_axis, start=pose0)
-    return model, t0, pose, tips0
+    t0, leaves = found[0]
+    occupied = np.asarray(volumes[t0], dtype=np.float64)
+    tips0 = None if leaves is None else identify_tips(leaves, occupied, height, up_axis)
+    pose0, _ = _start_pose(model, _frame(occupied, params), occupied, tips0, height, voxel_size, params, up_axis)
+    return model, t0, pose0, tips0
 
 
 def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, params: TrackingParams | None = None,
