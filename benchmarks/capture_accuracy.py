@@ -54,7 +54,7 @@ from pdbv.capture.model import capture_motion, matched_joint_errors  # noqa: E40
 from pdbv.capture.nss import NonlinearSphericalShells  # noqa: E402
 from pdbv.capture.silhouettes import SilhouetteParams  # noqa: E402
 from pdbv.capture.synthetic import capture_volume_of  # noqa: E402
-from pdbv.capture.tracking import TIPS, TrackingParams, mirrored, track_volumes  # noqa: E402
+from pdbv.capture.tracking import TIPS, VolumeTrackingParams, mirrored, track_volumes  # noqa: E402
 from pdbv.ingest import canonical_joint_positions, load_bvh, read_session  # noqa: E402
 from pdbv.ingest.samples import sample_paths  # noqa: E402
 from pdbv.ingest.skeletons import BODY_JOINTS  # noqa: E402
@@ -128,7 +128,7 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
         asked.append(t)
         return curves[t]
 
-    params = TrackingParams()
+    params = VolumeTrackingParams()
     t0 = time.perf_counter()
     tracked = track_volumes(points, grid.voxel_size, curve_of, params)
     seconds = time.perf_counter() - t0

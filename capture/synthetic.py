@@ -43,6 +43,10 @@ class SyntheticRig:
         Horizontal field of view, degrees.
     distance, camera_height, high_camera_height : float
         Metres from the subject's centre, and above the floor (odd and even cameras).
+    cover_path : bool
+        Where the subject's path leaves some camera's view at ``distance`` (a walk across
+        the room), stand the rig back, in 0.5 m steps, to the nearest distance that keeps
+        every frame in every view; False: keep ``distance`` and warn.
     distinct_lines : bool
         Every camera on its own line of sight (see the module docstring); False: evenly
         spaced azimuths.
@@ -61,6 +65,7 @@ class SyntheticRig:
     height: int = 480
     fov: float = 60.0
     distance: float = 3.0
+    cover_path: bool = True
     camera_height: float = 2.5
     high_camera_height: float = 2.5
     distinct_lines: bool = True
@@ -218,6 +223,7 @@ class SyntheticSession:
     frame_rate: float
     frames_outside: list = None  # frames where some of the body leaves some camera's image
     covering_distance: float | None = None  # a rig distance that keeps the whole path in view
+    distance: float | None = None  # the rig's distance as filmed (``cover_path`` may have stood it back)
 
     @property
     def warnings(self) -> list[str]:
@@ -285,6 +291,12 @@ def render_session(motion: Motion, rig: SyntheticRig | None = None, subject: str
     cameras = rig_cameras(rig, centre, look_height=look_height)
     outside = frames_outside_view(body, cameras)
     covering = covering_distance(rig, body, centre, look_height) if outside else None
+    if covering is not None and rig.cover_path:
+        import dataclasses
+
+        rig = dataclasses.replace(rig, distance=covering)
+        cameras = rig_cameras(rig, centre, look_height=look_height)
+        outside = []
     renderer = BodyRenderer(body, cameras, rig)
     rng = np.random.default_rng(rig.seed)
     background = {c.name: [] for c in cameras}
@@ -304,4 +316,4 @@ def render_session(motion: Motion, rig: SyntheticRig | None = None, subject: str
                 "source_motion": str(motion.metadata.get("source", motion.metadata.get("file_name", "")))}
     data = write_session(cameras, frames(), background, metadata, image_format=rig.image_format)
     return SyntheticSession(data, cameras, body, canonical_joint_positions(motion), volume, motion.frame_rate,
-                            outside, covering)
+                            outside, covering, rig.distance)

@@ -60,7 +60,7 @@ TIPS = ("head_end", "left_wrist_end", "right_wrist_end", "left_ankle_end", "righ
 
 
 @dataclass
-class TrackingParams:
+class VolumeTrackingParams:
     """How the model is fitted to each frame.
 
     Attributes
@@ -141,7 +141,7 @@ class BodyModel:
 
 
 @dataclass
-class TrackedMotion:
+class VolumeTrack:
     """The result of tracking a take.
 
     Attributes
@@ -220,7 +220,7 @@ class _FrameFit:
     ``previous`` (J, 3) adds the smoothness prior, ``tips`` ((k,) joint indices, (k, 3) targets)
     pulls those joints to NSS's leaves (initialisation only)."""
 
-    def __init__(self, model: BodyModel, points: np.ndarray, tree, voxel_size: float, params: TrackingParams,
+    def __init__(self, model: BodyModel, points: np.ndarray, tree, voxel_size: float, params: VolumeTrackingParams,
                  previous: np.ndarray | None = None, tips: tuple | None = None):
         self.model, self.points, self.tree = model, points, tree
         self.half_voxel = 0.5 * voxel_size
@@ -304,7 +304,7 @@ class _FrameFit:
         return float(np.sqrt(np.mean(np.concatenate([vol, ins]) ** 2)))
 
 
-def _fit(model: BodyModel, frame: tuple, voxel_size: float, start: np.ndarray, params: TrackingParams,
+def _fit(model: BodyModel, frame: tuple, voxel_size: float, start: np.ndarray, params: VolumeTrackingParams,
          previous: np.ndarray | None = None, tips: tuple | None = None) -> tuple[np.ndarray, float]:
     from scipy.optimize import least_squares
 
@@ -378,7 +378,7 @@ CAPSULE_RADII = {"chest": 0.08, "neck": 0.07, "head": 0.03, "head_end": 0.055, "
                 "wrist_end": 0.02}
 
 
-def _frame(occupied: np.ndarray, params: TrackingParams) -> tuple:
+def _frame(occupied: np.ndarray, params: VolumeTrackingParams) -> tuple:
     from scipy.spatial import cKDTree
 
     occupied = np.asarray(occupied, dtype=np.float64)
@@ -386,7 +386,7 @@ def _frame(occupied: np.ndarray, params: TrackingParams) -> tuple:
 
 
 def _start_pose(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.ndarray, height: float,
-                voxel_size: float, params: TrackingParams, up_axis: int,
+                voxel_size: float, params: VolumeTrackingParams, up_axis: int,
                 start: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """A pose fitted from ``start`` (default: standing under the head, facing as the tips
     say) with the tips (5, 3) pulled to NSS's leaves, then refined on the volume alone.
@@ -419,7 +419,7 @@ def _search_order(n: int, first: int) -> list[int]:
     return order
 
 
-def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, params: TrackingParams | None = None,
+def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, params: VolumeTrackingParams | None = None,
                   up_axis: int = 1) -> tuple[BodyModel, int, np.ndarray, np.ndarray]:
     """The model of a take, from ``params.model_frames`` frames in which NSS finds five leaves
     (looked for spread over the take, then in between).
@@ -435,7 +435,7 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
     ``curve_of(t)`` is frame t's NSS skeleton curve. Returns the model, that frame, its
     fitted pose (J, 3) and its tips (5, 3; None where no frame showed five limbs).
     """
-    params = params or TrackingParams()
+    params = params or VolumeTrackingParams()
     up = np.eye(3)[up_axis]
     n = len(volumes)
     found = []
@@ -479,8 +479,8 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
     return model, t0, pose0, tips0
 
 
-def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, params: TrackingParams | None = None,
-                  up_axis: int = 1, progress=None) -> TrackedMotion:
+def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, params: VolumeTrackingParams | None = None,
+                  up_axis: int = 1, progress=None) -> VolumeTrack:
     """Track a take: :func:`acquire_model`, then every frame fitted from its neighbour's pose,
     forwards from the model's first frame and backwards before it.
 
@@ -496,7 +496,7 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
     progress : callable, optional
         ``progress(done, total)`` after each frame.
     """
-    params = params or TrackingParams()
+    params = params or VolumeTrackingParams()
     n = len(volumes)
     for t, v in enumerate(volumes):
         if len(v) < 10:
@@ -528,10 +528,10 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
             done += 1
             if progress is not None:
                 progress(done, n)
-    return TrackedMotion(positions, residual, initialised, model)
+    return VolumeTrack(positions, residual, initialised, model)
 
 
-def tracked_motion(tracked: TrackedMotion, frame_rate: float) -> Motion:
+def motion_from_track(tracked: VolumeTrack, frame_rate: float) -> Motion:
     """The tracked poses as a :class:`~ingest.Motion` over the model's joints (canonical names).
 
     Each joint's frame turns Z along its bone to its first child; a joint with several

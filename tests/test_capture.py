@@ -600,7 +600,7 @@ def test_capture_synth_help_states_the_rigs_own_defaults():
     from pdbv.workflows.cli.capture import capture_synth
 
     default = {p.name: p.default for p in capture_synth.params}
-    assert default["distance"] == SyntheticRig.distance
+    assert default["distance"] == SyntheticRig.distance and SyntheticRig.cover_path
     assert default["camera_height"] == SyntheticRig.camera_height == SyntheticRig.high_camera_height
     assert default["n_cameras"] == SyntheticRig.n_cameras and default["seed"] == SyntheticRig.seed
     assert default["size"] == f"{SyntheticRig.width}x{SyntheticRig.height}"

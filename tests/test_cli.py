@@ -155,11 +155,15 @@ def test_demo_runs_and_rerun_changes_nothing(tmp_path):
     behaviours = int(re.search(r"meta level 2: (\d+) behaviour", first.stdout).group(1))
     assert 1 < behaviours < n_prims
     assert "capture of capture-sample: " in first.stdout and "capture-sample/cmu_006_02.captured" in first.stdout
+    # the tracked motion, frame by frame: the 12 filmed frames tracked or initialised
+    tracked = re.search(r"tracked\.motion@\d+: (\d+) frames tracked, (\d+) initialised from NSS", first.stdout)
+    assert tracked and int(tracked.group(1)) + int(tracked.group(2)) == 12, first.stdout
     assert (tmp_path / "pdbv-demo" / "catalog.sqlite").exists()
     again = pdbv("demo", cwd=tmp_path)
-    # demo and capture: 9 tasks each, pdbv 10 (with its evaluation), all cached; and the synthetic session's one
-    assert again.stdout.count("nothing changed: 0 tasks ran, 9 cached.") == 2
-    assert again.stdout.count("nothing changed: 0 tasks ran, 10 cached.") == 1
+    # demo 9 tasks, capture 10 (with its tracking), pdbv 10 (with its evaluation), all cached; and the
+    # synthetic session's one
+    assert again.stdout.count("nothing changed: 0 tasks ran, 9 cached.") == 1
+    assert again.stdout.count("nothing changed: 0 tasks ran, 10 cached.") == 2
     assert "nothing changed: 0 tasks ran, 1 cached." in again.stdout
     listing = json.loads(pdbv("--catalog", "pdbv-demo", "vocab", "ls", "--json", cwd=tmp_path).stdout)
     assert [(v["dataset"], v["segmentation"]) for v in listing] == [("cmu-131", "kinematic-centroid")]

@@ -151,8 +151,8 @@ def test_carving_defaults_to_every_camera():
     assert CarveParams().min_cameras == 0  # 0 = every camera, in the stage too
 
 
-# 7. a subject that leaves the synthetic rig is said to
-def test_a_subject_leaving_the_rig_is_warned_about_with_a_rig_that_covers_it():
+# 7. a subject whose path leaves the synthetic rig: the rig stands back, or is said to
+def test_a_subject_leaving_the_rig_is_covered_by_standing_back_or_warned_about():
     import dataclasses
 
     from pdbv.capture.synthetic import SyntheticRig, render_session
@@ -160,8 +160,12 @@ def test_a_subject_leaving_the_rig_is_warned_about_with_a_rig_that_covers_it():
 
     motion = load_bvh(next(p for p in sample_paths() if p.stem == "cmu_006_02"))
     motion = resample(motion, 5.0)  # 6 s of travel, 5.4 m of path
-    rig = SyntheticRig(n_cameras=4, width=80, height=60, background_frames=1)
+    rig = SyntheticRig(n_cameras=4, width=80, height=60, background_frames=1, cover_path=False)
     filmed = render_session(motion, rig)
     assert filmed.frames_outside and filmed.warnings and "--distance" in filmed.warnings[0]
+    assert filmed.distance == rig.distance < filmed.covering_distance
     covered = render_session(motion, dataclasses.replace(rig, distance=filmed.covering_distance))
     assert covered.frames_outside == [] and covered.warnings == []
+    # By default the rig stands back by itself: the whole walk in every view, no warning.
+    auto = render_session(motion, dataclasses.replace(rig, cover_path=True))
+    assert auto.frames_outside == [] and auto.warnings == [] and auto.distance == filmed.covering_distance

@@ -10,7 +10,7 @@ from pdbv.capture.body import capsule_body, limbs_touching
 from pdbv.capture.errors import CaptureError
 from pdbv.capture.nss import NonlinearSphericalShells
 from pdbv.capture.synthetic import capture_volume_of
-from pdbv.capture.tracking import TIPS, identify_tips, mirrored, track_volumes, tracked_motion
+from pdbv.capture.tracking import TIPS, identify_tips, mirrored, motion_from_track, track_volumes
 from pdbv.ingest import canonical_joint_positions, load_bvh, motion_to_bvh, resample, write_bvh
 from pdbv.ingest.samples import sample_paths
 
@@ -61,7 +61,7 @@ def test_every_frame_of_a_touching_walk_is_tracked_with_consistent_sides(walk):
 
 def test_the_tracked_motion_is_a_bvh_with_canonical_joints(walk, tmp_path):
     motion, _, tracked, _ = walk
-    out = tracked_motion(tracked, frame_rate=10.0)
+    out = motion_from_track(tracked, frame_rate=10.0)
     assert out.n_frames == 8 and out.metadata["canonical_names"]
     pos = canonical_joint_positions(out)
     assert {"pelvis", "left_knee", "right_wrist", "neck"} <= set(pos)

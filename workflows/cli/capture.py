@@ -120,7 +120,10 @@ def capture_pack(cameras, backgrounds, frame_rate, subject, rig, image_format, o
               default=stage_default(_RENDER, "image_format"), show_default=True)
 @click.option("--no-distortion", is_flag=True, help="Ideal pinhole lenses (default: mild barrel distortion).")
 @click.option("--distance", type=click.FloatRange(0.5, 20.0), default=stage_default(_RENDER, "distance"),
-              show_default=True, help="Metres from the subject's centre to every camera.")
+              show_default=True, help="Metres from the subject's centre to every camera (the nearest; see --fixed-distance).")
+@click.option("--fixed-distance", is_flag=True,
+              help="Keep --distance even where the subject's path leaves a camera's view (warned); by default "
+                   "the rig stands back until every frame is in every view.")
 @click.option("--height", "camera_height", type=click.FloatRange(0.0, 20.0),
               default=stage_default(_RENDER, "camera_height"), show_default=True,
               help="Metres above the floor of every camera.")
@@ -132,7 +135,7 @@ def capture_pack(cameras, backgrounds, frame_rate, subject, rig, image_format, o
 @click.option("--workers", type=click.IntRange(1))
 @pass_ctx
 def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image_format, no_distortion, distance,
-                  camera_height, even_spacing, seed, output, scheduler, workers):
+                  fixed_distance, camera_height, even_spacing, seed, output, scheduler, workers):
     """Film motion REF (dataset/name) with a synthetic rig into a capture session.
 
     A body of tapered capsules along the bones (adult limb girths) is ray-cast (open3d)
@@ -156,7 +159,7 @@ def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image
         raise CatalogError(f"{art.ref} is a {art.kind}, not a motion")
     params = {"n_cameras": n_cameras, "width": width, "height": height, "start": start, "frames": frames, "step": step,
               "image_format": image_format, "seed": seed, "distinct_lines": not even_spacing, "distance": distance,
-              "camera_height": camera_height, "high_camera_height": camera_height}
+              "cover_path": not fixed_distance, "camera_height": camera_height, "high_camera_height": camera_height}
     if no_distortion:
         params["distortion"] = [0.0] * 5
     produced = run_one_stage(ctx, "capture-synth", dataset, "synth", inputs={"motion": f"dataset:motion?name={art.name}"},
@@ -164,8 +167,10 @@ def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image
     cat = ctx.open()
     session = produced["session"]
     m = session.metadata
+    back = f", the rig stood back to {m['rig_distance_m']:g} m to keep the path in view" \
+        if m.get("rig_distance_m") and m["rig_distance_m"] > distance else ""
     out.print(f"session {session.ref}: {len(m['cameras'])} cameras, {m['frames']} frames at {m['frame_rate']:g} fps, "
-              f"{human_size(session.size)}", highlight=False)
+              f"{human_size(session.size)}{back}", highlight=False)
     for name in ("calibration", "truth_joints", "truth_volumes"):
         out.print(f"  {name}: {produced[name].ref}", highlight=False)
     if output:

@@ -41,7 +41,8 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
     picture, the `demo` workflow), cmu-131 (the three takes of CMU subject 131, which share
     one skeleton: the full `pdbv` workflow, from BVH to vocabulary) and capture-sample (a
     synthetic 8-camera session filmed from cmu_006_02, then the `capture` workflow: silhouettes,
-    carving, skeleton curves, a kinematic model and its motion). Uses the catalog at
+    carving, skeleton curves, a kinematic model and its motion, and that body tracked through
+    every frame). Uses the catalog at
     --catalog / $PDBV_CATALOG if given, else ./pdbv-demo (created fresh). Running it again
     computes nothing and says so: every task is a cache hit.
     """
@@ -107,13 +108,19 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
     captured = cat.get(f"{CAPTURE_DATASET}/{take}.captured")
     curve_report = sorted(a.ref.split("@")[0] for a in cat.ls(CAPTURE_DATASET, kind="report")
                           if a.name.endswith(".curves.report"))[0]
+    tracked = cat.get(f"{CAPTURE_DATASET}/{take}.tracked.motion")
+    tm = tracked.metadata
     out.print(f"\n[bold]capture of {CAPTURE_DATASET}[/bold]: a synthetic 8-camera session of {take} carved and "
               f"reduced to skeleton curves ({leaves.median():.0f} leaves per frame in the median), then a "
-              f"{captured.metadata['joints']}-joint model and its motion ({captured.ref}, BVH-exportable)")
+              f"{captured.metadata['joints']}-joint model and its motion ({captured.ref}, BVH-exportable), and the "
+              f"tracked motion of a capsule body ({tracked.ref}: {tm['tracked_frames']} frames tracked, "
+              f"{tm['initialised_frames']} initialised from NSS, fit residual {tm['residual_voxels_median']:.2f} "
+              f"voxels in the median; `pdbv imitate {tracked.ref}` plays it on the humanoid)", soft_wrap=True)
     prefix = "pdbv" if ctx.catalog_location is None else f"pdbv --catalog {ctx.location}"
     out.print("pictures (copy them out as PNG files to open):")
     for ref in (f"{DEMO_DATASET}/report", f"{VOCAB_DATASET}/groups.report", f"{VOCAB_DATASET}/vocabulary.report",
-                f"{CAPTURE_DATASET}/{take}.volumes.silhouettes_report", curve_report):
+                f"{CAPTURE_DATASET}/{take}.volumes.silhouettes_report", curve_report,
+                f"{CAPTURE_DATASET}/{take}.tracked.report"):
         out.print(f"  {ctx.get_command(ref, 'pdbv-demo-reports')}", soft_wrap=True, highlight=False)
     out.print("\nqueries to try:")
     for cmd in (f"{prefix} vocab primitives {VOCAB_DATASET} --min-exemplars 2",

@@ -14,7 +14,7 @@ from pdbv.capture.model import capture_motion
 from pdbv.capture.nss import NonlinearSphericalShells
 from pdbv.capture.silhouettes import SilhouetteParams
 from pdbv.capture.synthetic import SyntheticRig
-from pdbv.capture.tracking import TrackingParams
+from pdbv.capture.tracking import VolumeTrackingParams
 
 from ..registry import Output, StageContext, library_default, library_kwargs, stage
 
@@ -234,7 +234,7 @@ def render_capture_session(*, motion, params: SyntheticSessionParams, ctx: Stage
     truth = VolumeSequence(grid, occ, np.arange(clip.n_frames), parsed.frame_times, 0)
     summary = parsed.summary()
     coverage = {"frames_outside_view": len(synthetic.frames_outside), "covering_distance_m": synthetic.covering_distance,
-                "warnings": synthetic.warnings}
+                "rig_distance_m": synthetic.distance, "warnings": synthetic.warnings}
     return {"session": Output(synthetic.mcap, {**summary, **coverage, "synthetic": True,
                                                "source_motion": ctx.input_names["motion"]}),
             "calibration": Output(calibration, summary),
@@ -341,8 +341,8 @@ def capture_model_motion(*, volumes: dict, curves: list, params: ModelMotionPara
 
 
 @dataclass
-class TrackingStageParams(TrackingParams):
-    """Options of ``track_model_motion``: the fit (``capture.tracking.TrackingParams``) and its picture.
+class VolumeTrackingStageParams(VolumeTrackingParams):
+    """Options of ``track_model_motion``: the fit (``capture.tracking.VolumeTrackingParams``) and its picture.
 
     Attributes
     ----------
@@ -354,8 +354,8 @@ class TrackingStageParams(TrackingParams):
 
 
 @stage("track_model_motion", inputs={"volumes": "volume-sequence", "curves": "list[skeleton-curves]"},
-       outputs={"motion": "motion", "frames": "table", "report": "report"}, params=TrackingStageParams, version="1")
-def track_model_motion(*, volumes: dict, curves: list, params: TrackingStageParams, ctx: StageContext) -> dict:
+       outputs={"motion": "motion", "frames": "table", "report": "report"}, params=VolumeTrackingStageParams, version="1")
+def track_model_motion(*, volumes: dict, curves: list, params: VolumeTrackingStageParams, ctx: StageContext) -> dict:
     """Model-based tracking: a capsule body model fitted to every frame's volume from its
     neighbour's pose, so that limbs are followed where they touch (``capture.tracking``).
     Outputs the tracked motion over canonical joints (BVH-exportable, imitable), a table of
@@ -364,7 +364,7 @@ def track_model_motion(*, volumes: dict, curves: list, params: TrackingStagePara
     from pdbv.capture import VolumeSequence, occupied_points
     from pdbv.capture.nss import SkeletonCurve
     from pdbv.capture.report import tracking_png
-    from pdbv.capture.tracking import track_volumes, tracked_motion
+    from pdbv.capture.tracking import motion_from_track, track_volumes
 
     seq = VolumeSequence.from_arrays(volumes)
     df = pa.concat_tables(curves).to_pandas()
@@ -382,7 +382,7 @@ def track_model_motion(*, volumes: dict, curves: list, params: TrackingStagePara
                             progress=lambda done, total: ctx.progress(done, total, "frames tracked"))
     times = np.asarray(seq.times)[keep]
     rate = float(1.0 / np.median(np.diff(times))) if len(times) > 1 and np.all(np.diff(times) > 0) else 30.0
-    motion = tracked_motion(tracked, rate)
+    motion = motion_from_track(tracked, rate)
     frames = [int(seq.frames[k]) for k in keep]
     motion.metadata.update({"source": "pdbv capture (tracked)", "capture_frames": frames})
     table = pa.table({"frame": pa.array(frames, pa.int64()), "time": pa.array(times, pa.float64()),
