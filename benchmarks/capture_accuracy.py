@@ -158,7 +158,13 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
         return float(np.linalg.norm(np.diff(X, 2, axis=0), axis=-1).mean() * 1000)
 
     good = tracked.residual <= params.reinit_residual * grid.voxel_size
-    return {"pose_rate": float(good.mean()), "joint_error_mm": float(error.mean() * 1000),
+    # The captured motion on the humanoid, pinned: how closely its PD servos follow it.
+    from pdbv.capture.tracking import motion_from_track
+    from pdbv.synthesize.humanoid import track
+    from pdbv.synthesize.retarget import retarget_to_humanoid
+
+    rollout = track(retarget_to_humanoid(motion_from_track(tracked, motion.frame_rate)))
+    return {"imitation_error_rad": float(rollout.metrics["mean_joint_error_rad"]),"pose_rate": float(good.mean()), "joint_error_mm": float(error.mean() * 1000),
             "tip_error_mm": float(tip_error.mean() * 1000), "label_swaps": int(((other < own) != mirror).sum()),
             "ms_per_frame": seconds / len(P) * 1000, "iou": float(np.mean(iou)),
             "jitter_mm_per_frame2": jitter(P), "nss_jitter_mm_per_frame2": jitter(nss_pos),
@@ -219,7 +225,8 @@ def main() -> None:
             tracking_rows.append([label, source_name, f"{scores['pose_rate'] * 100:.0f}%", f"{scores['joint_error_mm']:.0f}",
                                   f"{scores['tip_error_mm']:.0f}", scores["label_swaps"], f"{scores['iou']:.2f}",
                                   f"{scores['jitter_mm_per_frame2']:.1f} / {scores['nss_jitter_mm_per_frame2']:.1f}",
-                                  f"{scores['initialised_frames']} / {scores['nss_frames']}", f"{scores['ms_per_frame']:.0f}"])
+                                  f"{scores['initialised_frames']} / {scores['nss_frames']}", f"{scores['ms_per_frame']:.0f}",
+                                  f"{scores['imitation_error_rad']:.3f}"])
             leaves = np.array([len(c.leaves) for c in curves])
             found = np.array([five_limbs_found(c, np.stack([t[k] for t in tips.values()])) for k, c in enumerate(curves)])
             tip = tip_errors(curves, tips)
@@ -260,7 +267,8 @@ def main() -> None:
                  "nearest err median (mm)"], joints_rows)
     print_table("model-based tracking (capture.tracking) against the source skeleton",
                 ["take", "volume", "pose rate", "joint err (mm)", "tip err (mm)", "label swaps", "IoU vs truth",
-                 "jitter tracked / NSS motion (mm/frame^2)", "initialised / NSS frames", "tracking ms/frame"],
+                 "jitter tracked / NSS motion (mm/frame^2)", "initialised / NSS frames", "tracking ms/frame",
+                 "imitate pinned (rad)"],
                 tracking_rows)
     print_table("time per frame on carved volumes (ms)", ["take", "silhouettes", "carving", "NSS", "passes 1-3",
                                                           "end to end"], timing)

@@ -247,9 +247,18 @@ def _servo_plan(motion: Motion, substeps: int) -> list:
             for k in range(len(rv))]
 
 
-def _check_skeleton(motion: Motion) -> None:
+def on_humanoid(motion: Motion) -> bool:
+    """Whether ``motion`` is on the DeepMimic humanoid's skeleton (every joint it tracks)."""
+    return not _missing_joints(motion)
+
+
+def _missing_joints(motion: Motion) -> list[str]:
     names = set(motion.skeleton.names)
-    missing = [n for n in ("root", *SPHERICAL, *REVOLUTE) if n not in names]
+    return [n for n in ("root", *SPHERICAL, *REVOLUTE) if n not in names]
+
+
+def _check_skeleton(motion: Motion) -> None:
+    missing = _missing_joints(motion)
     if missing:
         raise SynthesizeError(
             f"the motion is not on the DeepMimic humanoid's skeleton (missing {missing[:4]}...): "

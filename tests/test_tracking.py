@@ -104,3 +104,16 @@ def test_a_frame_without_a_volume_is_named():
     volumes = [np.zeros((500, 3)), np.zeros((3, 3))]
     with pytest.raises(CaptureError, match="frame 1: the volume has 3 occupied voxels"):
         track_volumes(volumes, VOXEL, lambda t: None)
+
+
+def test_the_tracked_motion_retargets_to_the_humanoid_without_labelling(walk):
+    from pdbv.synthesize.humanoid import on_humanoid
+    from pdbv.synthesize.retarget import retarget_metrics, retarget_to_humanoid
+
+    _, _, tracked, _ = walk
+    motion = motion_from_track(tracked, frame_rate=10.0)
+    assert not on_humanoid(motion)  # so `pdbv imitate` retargets it, by its canonical joints
+    humanoid = retarget_to_humanoid(motion)
+    assert on_humanoid(humanoid) and humanoid.n_frames == 8
+    # Measured: the legs 0.4 cm from the scaled source joints on average.
+    assert retarget_metrics(motion, humanoid)["leg_joint_error_mean_m"] < 0.03

@@ -51,6 +51,7 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
     from pdbv.ingest import motion_to_table
     from pdbv.synthesize.humanoid import (
         filmstrip_png,
+        on_humanoid,
         rollout_mcap,
         rollout_table,
         track,
@@ -59,7 +60,7 @@ def imitate_motion(*, motion, params: ImitateParams, ctx: StageContext) -> dict:
     from pdbv.synthesize.retarget import retarget_metrics, retarget_to_humanoid
 
     extra = {}
-    if params.retarget and "right_knee" not in motion.skeleton.names:
+    if params.retarget and not on_humanoid(motion):
         source = motion
         labelled = None
         if source.metadata.get("source") == "pdbv capture":  # a derived model: label its limbs first
