@@ -15,6 +15,16 @@ or the trunk in the source pose, the frames whose volume can show five limbs. A 
 Namco dance joins the three takes the issue names: its limbs stand apart more often.
 NSS also runs on the ground-truth occupancy, to tell carving errors from NSS errors.
 
+Then model-based tracking (capture.tracking) of the same volumes, per take: the share of
+frames with a pose whose fit residual is at most 1.5 voxels (``pose_rate``), the tracked
+joints' mean distance to the source joints of the same canonical name (``joint_error_mm``;
+left and right as the take's better labelling, since a volume shows no face), the head's,
+hands' and feet's tips against the source body's (``tip_error_mm``), frames whose other
+labelling is closer (``label_swaps``), the IoU of the tracked capsules' occupancy with the
+true occupancy, joint jitter against the per-frame NSS motion's, the tracking's time per
+frame, and the mean joint error of the pybullet humanoid imitating the tracked motion pinned
+(``imitation_error_rad``).
+
 Then a survey of the seed's own regime ("limbs very distinct from each other"): every frame
 whose limbs stand apart in the first 2 s of the Bandai Namco takes of three styles, NSS on
 its ground-truth volume with the defaults (the seed's 25 shells, noise branches under 3
@@ -22,7 +32,7 @@ shells) and with 40 shells (under 4): the frames in which it finds the five limb
 leaves, each within 12 cm of a different limb tip). The "normal" takes chose the 40 / 4;
 "active" and "happy" are held out. "Five limbs found" in the first table is the same test.
 
-    python benchmarks/capture_accuracy.py [--frames 30] [--seconds 2]
+    python benchmarks/capture_accuracy.py [--frames 30] [--seconds 2] [--data DIR [--takes FILE...]] [--json OUT]
 """
 
 from __future__ import annotations
