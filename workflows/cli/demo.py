@@ -108,6 +108,7 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
     captured = cat.get(f"{CAPTURE_DATASET}/{take}.captured")
     curve_report = sorted(a.ref.split("@")[0] for a in cat.ls(CAPTURE_DATASET, kind="report")
                           if a.name.endswith(".curves.report"))[0]
+    prefix = "pdbv" if ctx.catalog_location is None else f"pdbv --catalog {ctx.location}"
     tracked = cat.get(f"{CAPTURE_DATASET}/{take}.tracked.motion")
     tm = tracked.metadata
     out.print(f"\n[bold]capture of {CAPTURE_DATASET}[/bold]: a synthetic 8-camera session of {take} carved and "
@@ -115,8 +116,8 @@ def demo_cmd(click_ctx: click.Context, fresh, workers, scheduler):
               f"{captured.metadata['joints']}-joint model and its motion ({captured.ref}, BVH-exportable), and the "
               f"tracked motion of a capsule body ({tracked.ref}: {tm['tracked_frames']} frames tracked, "
               f"{tm['initialised_frames']} initialised from NSS, fit residual {tm['residual_voxels_median']:.2f} "
-              f"voxels in the median; `pdbv imitate {tracked.ref}` plays it on the humanoid)", soft_wrap=True)
-    prefix = "pdbv" if ctx.catalog_location is None else f"pdbv --catalog {ctx.location}"
+              f"voxels in the median; `{prefix} imitate {tracked.ref.split('@')[0]}` plays it on the humanoid)",
+              soft_wrap=True, highlight=False)
     out.print("pictures (copy them out as PNG files to open):")
     for ref in (f"{DEMO_DATASET}/report", f"{VOCAB_DATASET}/groups.report", f"{VOCAB_DATASET}/vocabulary.report",
                 f"{CAPTURE_DATASET}/{take}.volumes.silhouettes_report", curve_report,
