@@ -83,6 +83,8 @@ class VolumeTrackingParams:
         Weight of the pull of the model's tips to NSS's leaves when a pose is initialised.
     model_frames : int
         Frames with five limbs found by NSS whose median height the model takes.
+    search_frames : int
+        Frames, spread over the take, NSS looks at for those (each costs an NSS fit).
     """
 
     max_points: int = 1500
@@ -95,6 +97,7 @@ class VolumeTrackingParams:
     max_evaluations: int = 40
     tip_weight: float = 10.0
     model_frames: int = 6
+    search_frames: int = 30
 
 
 @dataclass
@@ -202,16 +205,17 @@ def _thin(points: np.ndarray, max_points: int) -> np.ndarray:
     return points if len(points) <= max_points else thin_points(points, max_points)[0]
 
 
-def _surface_terms(P: np.ndarray, A: np.ndarray, B: np.ndarray, r0: np.ndarray, r1: np.ndarray):
-    """Per point and bone (N, S): the distance outside the capsule's surface, the axis
-    parameter u of the nearest axis point, and the unit vectors from it to the points (N, S, 3)."""
+def _surface_terms(P: np.ndarray, A: np.ndarray, B: np.ndarray, radii: np.ndarray):
+    """Per point and bone (N, S): the distance outside the capsule's surface (bones A -> B,
+    (S, 3) each, of ``radii`` (S,)), the axis parameter u of the nearest axis point, and the
+    unit vectors from it to the points (N, S, 3)."""
     AB = B - A
     L2 = np.maximum((AB * AB).sum(axis=1), 1e-12)
     u = np.clip(np.einsum("nsk,sk->ns", P[:, None, :] - A[None], AB) / L2, 0.0, 1.0)
     diff = P[:, None, :] - (A[None] + u[..., None] * AB[None])
     d = np.sqrt((diff * diff).sum(axis=-1))
     unit = diff / np.maximum(d, 1e-12)[..., None]
-    return d - (r0 + u * (r1 - r0)), u, unit
+    return d - radii, u, unit
 
 
 class _FrameFit:
@@ -242,7 +246,7 @@ class _FrameFit:
     def _parts(self, x: np.ndarray):
         X = x.reshape(self.J, 3)
         A, B = X[self.parent], X[self.bones]
-        out, u, unit = _surface_terms(self.points, A, B, self.r, self.r)
+        out, u, unit = _surface_terms(self.points, A, B, self.r)
         k = out.argmin(axis=1)
         n = np.arange(len(self.points))
         vol = np.maximum(out[n, k], 0.0)
@@ -422,7 +426,7 @@ def _search_order(n: int, first: int) -> list[int]:
 def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, params: VolumeTrackingParams | None = None,
                   up_axis: int = 1) -> tuple[BodyModel, int, np.ndarray, np.ndarray]:
     """The model of a take, from ``params.model_frames`` frames in which NSS finds five leaves
-    (looked for spread over the take, then in between).
+    (looked for spread over the take, then in between, in at most ``search_frames``).
 
     The body's height is the median over those frames of the floor-to-crown height (the
     crown: the highest voxel about the head's leaf); bones, braces and capsule radii are
@@ -439,14 +443,14 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
     up = np.eye(3)[up_axis]
     n = len(volumes)
     found = []
-    for t in _search_order(n, params.model_frames):
+    for t in _search_order(n, params.model_frames)[:params.search_frames]:
         curve = curve_of(t)
         if len(curve.leaves) == 5:
             found.append((t, curve.points[curve.leaves]))
             if len(found) == params.model_frames:
                 break
     if not found:
-        # No frame shows five limbs: start from the most upright frame, standing, with no tips.
+        # No frame looked at shows five limbs: start from the most upright, standing, with no tips.
         spans = [float(np.ptp(np.asarray(v) @ up)) for v in volumes]
         found = [(int(np.argmax(spans)), None)]
     found.sort(key=lambda f: f[0])
@@ -493,6 +497,8 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
     curve_of : callable
         ``curve_of(t)``: frame t's NSS skeleton curve, asked for only where it is needed
         (the model's frames and frames whose fit is poor).
+    up_axis : int
+        The world's up axis (0, 1, 2 for x, y, z).
     progress : callable, optional
         ``progress(done, total)`` after each frame.
     """
@@ -501,7 +507,15 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
     for t, v in enumerate(volumes):
         if len(v) < 10:
             raise CaptureError(f"frame {t}: the volume has {len(v)} occupied voxels, too few to track")
-    model, t0, pose0, tips0 = acquire_model(volumes, curve_of, voxel_size, params, up_axis)
+    asked: dict = {}
+
+    def curve_once(t: int):
+        if t not in asked:  # NSS is the costly part: each frame at most once
+            asked[t] = curve_of(t)
+        return asked[t]
+
+    curve_of = curve_once
+    model, t0, pose0, _ = acquire_model(volumes, curve_of, voxel_size, params, up_axis)
     tip_index = np.array([model.joints.index(t) for t in TIPS])
     height = model.height
     positions = np.zeros((n, len(model.joints), 3))
