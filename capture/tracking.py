@@ -508,14 +508,14 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
         if len(v) < 10:
             raise CaptureError(f"frame {t}: the volume has {len(v)} occupied voxels, too few to track")
     asked: dict = {}
+    nss = curve_of
 
     def curve_once(t: int):
         if t not in asked:  # NSS is the costly part: each frame at most once
-            asked[t] = curve_of(t)
+            asked[t] = nss(t)
         return asked[t]
 
-    curve_of = curve_once
-    model, t0, pose0, _ = acquire_model(volumes, curve_of, voxel_size, params, up_axis)
+    model, t0, pose0, _ = acquire_model(volumes, curve_once, voxel_size, params, up_axis)
     tip_index = np.array([model.joints.index(t) for t in TIPS])
     height = model.height
     positions = np.zeros((n, len(model.joints), 3))
@@ -530,7 +530,7 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
             frame = _frame(occupied, params)
             pose, res = _fit(model, frame, voxel_size, previous, params, previous=previous)
             if res > params.reinit_residual * voxel_size and t != t0:
-                curve = curve_of(t)
+                curve = curve_once(t)
                 if len(curve.leaves) == 5:
                     tips = identify_tips(curve.points[curve.leaves], occupied, height, up_axis, previous[tip_index])
                     again, res_again = _start_pose(model, frame, occupied, tips, height, voxel_size, params, up_axis,
