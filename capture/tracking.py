@@ -74,7 +74,8 @@ class VolumeTrackingParams:
     length_weight : float
         Weight of a bone's or brace's length error (per metre).
     smooth_weight : float
-        Weight of a joint's displacement from the previous frame (per metre).
+        Weight of a joint's displacement from the previous frame (per metre). Chosen leaving
+        one take out of five (benchmarks/README.md): 1 for four held-out takes, 0.3 for one.
     reinit_residual : float
         A frame whose fit residual exceeds this many voxel sizes is fitted again from NSS.
     max_evaluations : int
@@ -92,7 +93,7 @@ class VolumeTrackingParams:
     volume_weight: float = 1.0
     inside_weight: float = 1.0
     length_weight: float = 30.0
-    smooth_weight: float = 3.0
+    smooth_weight: float = 1.0
     reinit_residual: float = 1.5
     max_evaluations: int = 40
     tip_weight: float = 10.0

@@ -49,10 +49,10 @@ def test_every_frame_of_a_touching_walk_is_tracked_with_consistent_sides(walk):
     error = np.linalg.norm(own - source, axis=-1).mean(axis=1)
     error_swapped = np.linalg.norm(swapped - source, axis=-1).mean(axis=1)
     # Left is left in every frame (the volume has no face; this take's feet say which way
-    # it faces), and the joints follow the source's: measured 47-67 mm per frame (the
+    # it faces), and the joints follow the source's: measured 41-54 mm per frame (the
     # model's joint centres are an adult's standing proportions, not CMU's skeleton).
     assert np.all(error < error_swapped - 0.05), (error, error_swapped)
-    assert error.mean() < 0.075, error
+    assert error.mean() < 0.06, error
     # The residual is in metres and small against the voxel: the model explains the volume.
     assert np.median(tracked.residual) < VOXEL
     # NSS was asked for the frames the model looked at, each once.
