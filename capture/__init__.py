@@ -3,7 +3,8 @@
 Owns: silhouettes by background subtraction (:mod:`capture.silhouettes`), voxel carving
 through a voxel-to-pixel lookup table (:mod:`capture.carving`), synthetic capture sessions
 with ground truth (:mod:`capture.body`, :mod:`capture.synthetic`) and their pictures
-(:mod:`capture.report`); then nonlinear spherical shells, the kinematic model and its motion.
+(:mod:`capture.report`); then nonlinear spherical shells, the kinematic model and its motion,
+and model-based tracking through contact (:mod:`capture.tracking`).
 Pure compute over arrays; sessions are read by :func:`ingest.read_session`.
 """
 
@@ -21,9 +22,11 @@ from .carving import (
 )
 from .silhouettes import BackgroundModel, SilhouetteParams, clean_mask, session_silhouettes
 from .synthetic import SyntheticRig, SyntheticSession, render_session, rig_cameras
+from .tracking import VolumeTrack, VolumeTrackingParams, motion_from_track, track_volumes
 
 __all__ = [
     "BackgroundModel", "CapsuleBody", "LookupTable", "SilhouetteParams", "SyntheticRig", "SyntheticSession",
     "VolumeSequence", "VoxelGrid", "build_lookup_table", "capsule_body", "carve", "clean_mask", "lookup_digest",
     "occupancy", "occupancy_iou", "occupied_points", "point_cloud_ply", "render_session", "rig_cameras", "session_silhouettes",
+    "VolumeTrack", "VolumeTrackingParams", "motion_from_track", "track_volumes",
 ]
