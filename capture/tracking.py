@@ -176,8 +176,8 @@ class VolumeTrack:
 # fig. 4.1): hip 0.530, knee 0.285, ankle 0.039, shoulder 0.818, chin 0.870, elbow 0.630,
 # wrist 0.485, fingertip 0.377, foot 0.152, chest at the nipples 0.720. Widths are joint
 # centres, not the body's breadth: hip joint centres about 0.1 H apart (their breadth is
-# 0.191 H), shoulder joints about 0.2 H (biacromial 0.259 H). The model's own lengths are
-# measured from the volume (:func:`acquire_model`); these only start it.
+# 0.191 H), shoulder joints about 0.2 H (biacromial 0.259 H). The model keeps these
+# proportions at the height the volume shows (:func:`acquire_model` says why).
 STANDING = {
     "pelvis": (0.0, 0.530, 0.0), "chest": (0.0, 0.720, 0.0), "neck": (0.0, 0.818, 0.0),
     "head": (0.0, 0.870, 0.0), "head_end": (0.0, 1.0, 0.0),
@@ -190,7 +190,7 @@ STANDING = {
 
 
 def standing_pose(height: float, floor: np.ndarray, left: np.ndarray, up_axis: int = 1) -> np.ndarray:
-    """The model's joints (J, 3) standing upright on ``floor`` (3,), facing ``up x left``."""
+    """The model's joints (J, 3) standing upright on ``floor`` (3,), facing ``left x up``."""
     up = np.eye(3)[up_axis]
     left = np.asarray(left, dtype=np.float64) - (np.asarray(left) @ up) * up
     left /= max(np.linalg.norm(left), 1e-12)
