@@ -10,6 +10,15 @@ import numpy as np
 from pdbv.ingest.figures import png_bytes, pyplot
 
 
+def _cube_limits(ax, points: np.ndarray) -> None:
+    """Equal limits on a 3-D axis's three axes around ``points`` (N, 3), so bodies keep their shape."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+
+
 def silhouettes_png(images: Mapping[str, np.ndarray], masks: Mapping[str, np.ndarray], title: str = "") -> bytes:
     """Every camera's image with its silhouette outlined and tinted (one frame)."""
     import cv2
@@ -49,11 +58,7 @@ def volume_png(points: np.ndarray, title: str = "", up_axis: int = 1, max_points
         if len(pts):
             p = pts[:, order]
             ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=1, c=p[:, 2], cmap="viridis", depthshade=False)
-            lo, hi = p.min(axis=0), p.max(axis=0)
-            mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3)
-            ax.set_xlim(mid[0] - half, mid[0] + half)
-            ax.set_ylim(mid[1] - half, mid[1] + half)
-            ax.set_zlim(mid[2] - half, mid[2] + half)
+            _cube_limits(ax, p)
         ax.view_init(elev=10, azim=azim)
         ax.set_title("front" if i == 0 else "side", fontsize=9)
         ax.set_xticklabels([])
@@ -87,11 +92,7 @@ def skeleton_curve_png(points: np.ndarray, intrinsic: np.ndarray, curve, title: 
                     ax.plot(*zip(q[par], q[j], strict=True), color="tab:blue", lw=1.5)
             ax.scatter(q[:, 0], q[:, 1], q[:, 2], s=[30 if k != "inner" else 6 for k in kinds],
                        c=[colors[k] for k in kinds], depthshade=False)
-        lo, hi = p.min(axis=0), p.max(axis=0)
-        mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3)
-        ax.set_xlim(mid[0] - half, mid[0] + half)
-        ax.set_ylim(mid[1] - half, mid[1] + half)
-        ax.set_zlim(mid[2] - half, mid[2] + half)
+        _cube_limits(ax, p)
         ax.view_init(elev=10, azim=-90)
         ax.set_box_aspect((1, 1, 1), zoom=1.35)  # the default leaves the body small in its panel
         ax.set_title(name, fontsize=9)
@@ -123,11 +124,7 @@ def tracking_png(points: np.ndarray, pose: np.ndarray, parents: np.ndarray, join
             if par >= 0:
                 side = "tab:red" if joints[j].startswith("left_") else "tab:blue" if joints[j].startswith("right_") else "black"
                 ax.plot(*zip(q[par], q[j], strict=True), color=side, lw=2)
-        lo, hi = p.min(axis=0), p.max(axis=0)
-        mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3)
-        ax.set_xlim(mid[0] - half, mid[0] + half)
-        ax.set_ylim(mid[1] - half, mid[1] + half)
-        ax.set_zlim(mid[2] - half, mid[2] + half)
+        _cube_limits(ax, p)
         ax.view_init(elev=10, azim=azim)
         ax.set_box_aspect((1, 1, 1), zoom=1.3)
         ax.set_title(f"frame {frame}, {'front' if i == 0 else 'side'}", fontsize=9)
