@@ -524,7 +524,7 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
     initialised = np.zeros(n, dtype=bool)
     positions[t0], initialised[t0] = pose0, True
     done = 0
-    for order in (range(t0, n), range(t0 - 1, -1, -1)):
+    for step, order in ((1, range(t0, n)), (-1, range(t0 - 1, -1, -1))):
         previous = pose0
         for t in order:
             occupied = np.asarray(volumes[t], dtype=np.float64)
@@ -539,11 +539,32 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
                     if res_again < res:
                         pose, res, initialised[t] = again, res_again, True
             positions[t], residual[t] = pose, res
+            if initialised[t] and t != t0:
+                _repair_behind(model, volumes, voxel_size, params, positions, residual, initialised, t, -step)
             previous = pose
             done += 1
             if progress is not None:
                 progress(done, n)
     return VolumeTrack(positions, residual, initialised, model)
+
+
+def _repair_behind(model: BodyModel, volumes: Sequence[np.ndarray], voxel_size: float, params: VolumeTrackingParams,
+                   positions: np.ndarray, residual: np.ndarray, initialised: np.ndarray, t: int, step: int) -> None:
+    """Track back from a re-initialised frame ``t`` over the poor frames the tracking drifted
+    through before reaching it (``step`` -1 when the tracking ran forwards), keeping each
+    refit that is better, until a frame is an initialised one or is not improved. Nothing is
+    done unless the frame just behind ``t`` fits poorly."""
+    s = t + step
+    if not (0 <= s < len(volumes)) or residual[s] <= params.reinit_residual * voxel_size:
+        return
+    while 0 <= s < len(volumes) and not initialised[s]:
+        previous = positions[s - step]
+        pose, res = _fit(model, _frame(np.asarray(volumes[s], dtype=np.float64), params), voxel_size, previous, params,
+                         previous=previous)
+        if res >= residual[s]:
+            return
+        positions[s], residual[s] = pose, res
+        s += step
 
 
 def motion_from_track(tracked: VolumeTrack, frame_rate: float) -> Motion:

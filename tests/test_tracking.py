@@ -117,3 +117,30 @@ def test_the_tracked_motion_retargets_to_the_humanoid_without_labelling(walk):
     assert on_humanoid(humanoid) and humanoid.n_frames == 8
     # Measured: the legs 0.4 cm from the scaled source joints on average.
     assert retarget_metrics(motion, humanoid)["leg_joint_error_mean_m"] < 0.03
+
+
+def test_frames_drifted_through_before_a_restart_are_tracked_back_from_it(walk):
+    from pdbv.capture.tracking import VolumeTrackingParams, _frame, _FrameFit, _repair_behind
+
+    _, volumes, tracked, _ = walk
+    params = VolumeTrackingParams()
+    model = tracked.model
+    positions, initialised = tracked.positions.copy(), np.zeros(8, dtype=bool)
+    # Frames 0-2 drifted 12 cm sideways; frame 3 was re-initialised onto the volume.
+    positions[:3] += np.array([0.12, 0.0, 0.0])
+    initialised[3] = True
+
+    def residual_of(t: int) -> float:
+        points, tree = _frame(volumes[t], params)
+        return _FrameFit(model, points, tree, VOXEL, params).residual(positions[t].ravel())
+
+    residual = np.array([residual_of(t) for t in range(8)])
+    assert (residual[:3] > params.reinit_residual * VOXEL).all()
+    _repair_behind(model, volumes, VOXEL, params, positions, residual, initialised, 3, -1)
+    assert (residual[:3] < params.reinit_residual * VOXEL).all(), residual / VOXEL
+    # Back on the forward tracking's poses, not 12 cm off (measured 13-26 mm per frame).
+    assert np.linalg.norm(positions[:3] - tracked.positions[:3], axis=-1).mean() < 0.03
+    # A restart with a well-fitting frame behind it changes nothing.
+    before = positions.copy()
+    _repair_behind(model, volumes, VOXEL, params, positions, residual, initialised, 6, -1)
+    np.testing.assert_array_equal(positions, before)
