@@ -23,7 +23,11 @@ hands' and feet's tips against the source body's (``tip_error_mm``), frames whos
 labelling is closer (``label_swaps``), the IoU of the tracked capsules' occupancy with the
 true occupancy, joint jitter against the per-frame NSS motion's, the tracking's time per
 frame, and the mean joint error of the pybullet humanoid imitating the tracked motion pinned
-(``imitation_error_rad``).
+(``imitation_error_rad``; beside it the source motion's own, ``source_imitation_error_rad``:
+what the servos can follow of the take at all). Last, the same volumes tracked with the
+model's bones and braces set to the source skeleton's (``joint_error_mm_source_lengths``,
+``tip_error_mm_source_lengths``): how much of the error is the model's sizes, not the
+tracking.
 
 Then a survey of the seed's own regime ("limbs very distinct from each other"): every frame
 whose limbs stand apart in the first 2 s of the Bandai Namco takes of three styles, NSS on
@@ -38,6 +42,7 @@ leaves, each within 12 cm of a different limb tip). The "normal" takes chose the
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -64,7 +69,7 @@ from pdbv.capture.model import capture_motion, matched_joint_errors  # noqa: E40
 from pdbv.capture.nss import NonlinearSphericalShells  # noqa: E402
 from pdbv.capture.silhouettes import SilhouetteParams  # noqa: E402
 from pdbv.capture.synthetic import capture_volume_of  # noqa: E402
-from pdbv.capture.tracking import TIPS, VolumeTrackingParams, mirrored, track_volumes  # noqa: E402
+from pdbv.capture.tracking import TIPS, BodyModel, VolumeTrackingParams, mirrored, track_volumes  # noqa: E402
 from pdbv.ingest import canonical_joint_positions, load_bvh, read_session  # noqa: E402
 from pdbv.ingest.samples import sample_paths  # noqa: E402
 from pdbv.ingest.skeletons import BODY_JOINTS  # noqa: E402
@@ -125,10 +130,51 @@ TIP_OF = {"head_end": "head", "left_wrist_end": "left_wrist", "right_wrist_end":
           "left_ankle_end": "left_ankle", "right_ankle_end": "right_ankle"}
 
 
+def side_errors(tracked, motion) -> dict:
+    """A track's joint and tip errors against its source, per frame (metres), with the take's
+    sides: the better of the two left/right labellings over the whole take (a volume shows no
+    face); a label swap is a frame where the other is better."""
+    model, P = tracked.model, tracked.positions
+    canon = canonical_joint_positions(motion)
+    names = [j for j in model.joints if j in canon]
+    source = np.stack([canon[j] for j in names], axis=1)
+    swapped_all = np.stack([mirrored(model, p) for p in P])
+
+    def pick(Q, joints):
+        return np.stack([Q[:, model.joints.index(j)] for j in joints], axis=1)
+
+    own = np.linalg.norm(pick(P, names) - source, axis=-1).mean(axis=1)
+    other = np.linalg.norm(pick(swapped_all, names) - source, axis=-1).mean(axis=1)
+    mirror = other.mean() < own.mean()
+    Q = swapped_all if mirror else P
+    tips = limb_tips(motion)
+    tip = np.mean([np.linalg.norm(Q[:, model.joints.index(t)] - tips[TIP_OF[t]], axis=1) for t in TIPS], axis=0)
+    return {"joint": other if mirror else own, "tip": tip, "swaps": int(((other < own) != mirror).sum())}
+
+
+def source_lengths_model(model: BodyModel, motion) -> BodyModel:
+    """``model`` with its bones and braces the source skeleton's (median over the take; the
+    tips the capsule body's): what the tracking does when the body's sizes are known."""
+    canon, tips = canonical_joint_positions(motion), limb_tips(motion)
+
+    def at(joint: str) -> np.ndarray:
+        return tips[TIP_OF[joint]] if joint in TIP_OF else canon[joint]
+
+    def length(a: int, b: int) -> float:
+        return float(np.median(np.linalg.norm(at(model.joints[a]) - at(model.joints[b]), axis=1)))
+
+    lengths = model.lengths.copy()
+    for j in model.bones:
+        lengths[j] = length(model.parents[j], j)
+    braces = np.array([length(a, b) for a, b in model.braces])
+    return dataclasses.replace(model, lengths=lengths, brace_lengths=braces)
+
+
 def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth_occupancy: list) -> dict:
     """Model-based tracking of one take's volumes against its source: the issue's per-take
-    figures. Sides are the take's (the better of the two left/right labellings over the whole
-    take, since a volume shows no face); a label swap is a frame where the other is better."""
+    figures (sides as :func:`side_errors` takes them), and the same tracking with the
+    source's bone lengths given (``*_source_lengths``: how much of the error is the model's
+    sizes rather than the tracking)."""
     from pdbv.capture import CapsuleBody
 
     points = [occupied_points(v, grid) for v in volumes]
@@ -143,21 +189,9 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
     tracked = track_volumes(points, grid.voxel_size, curve_of, params)
     seconds = time.perf_counter() - t0
     model, P = tracked.model, tracked.positions
-    canon = canonical_joint_positions(motion)
-    names = [j for j in model.joints if j in canon]
-    source = np.stack([canon[j] for j in names], axis=1)
-    swapped_all = np.stack([mirrored(model, p) for p in P])
-
-    def pick(Q, joints):
-        return np.stack([Q[:, model.joints.index(j)] for j in joints], axis=1)
-
-    own = np.linalg.norm(pick(P, names) - source, axis=-1).mean(axis=1)
-    other = np.linalg.norm(pick(swapped_all, names) - source, axis=-1).mean(axis=1)
-    mirror = other.mean() < own.mean()
-    Q = swapped_all if mirror else P
-    error = other if mirror else own
-    tips = limb_tips(motion)
-    tip_error = np.mean([np.linalg.norm(Q[:, model.joints.index(t)] - tips[TIP_OF[t]], axis=1) for t in TIPS], axis=0)
+    errors = side_errors(tracked, motion)
+    known = side_errors(track_volumes(points, grid.voxel_size, lambda t: curves[t], params,
+                                      model=source_lengths_model(model, motion)), motion)
     bones = model.bones
     body = CapsuleBody([model.joints[j] for j in bones], P[:, model.parents[bones]], P[:, bones], model.radii[bones])
     iou = [float((occupancy(body, grid, t) & truth_occupancy[t]).sum() / (occupancy(body, grid, t) | truth_occupancy[t]).sum())
@@ -168,18 +202,24 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
         return float(np.linalg.norm(np.diff(X, 2, axis=0), axis=-1).mean() * 1000)
 
     good = tracked.residual <= params.reinit_residual * grid.voxel_size
-    # The captured motion on the humanoid, pinned: how closely its PD servos follow it.
+    # The captured motion on the humanoid, pinned: how closely its PD servos follow it, and
+    # how closely they follow the source motion itself (the bound a fast take sets).
     from pdbv.capture.tracking import motion_from_track
     from pdbv.synthesize.humanoid import track
     from pdbv.synthesize.retarget import retarget_to_humanoid
 
     rollout = track(retarget_to_humanoid(motion_from_track(tracked, motion.frame_rate)))
-    return {"imitation_error_rad": float(rollout.metrics["mean_joint_error_rad"]),"pose_rate": float(good.mean()), "joint_error_mm": float(error.mean() * 1000),
-            "tip_error_mm": float(tip_error.mean() * 1000), "label_swaps": int(((other < own) != mirror).sum()),
+    source_rollout = track(retarget_to_humanoid(motion))
+    return {"pose_rate": float(good.mean()), "joint_error_mm": float(errors["joint"].mean() * 1000),
+            "tip_error_mm": float(errors["tip"].mean() * 1000), "label_swaps": errors["swaps"],
+            "joint_error_mm_source_lengths": float(known["joint"].mean() * 1000),
+            "tip_error_mm_source_lengths": float(known["tip"].mean() * 1000),
             "ms_per_frame": seconds / len(P) * 1000, "iou": float(np.mean(iou)),
             "jitter_mm_per_frame2": jitter(P), "nss_jitter_mm_per_frame2": jitter(nss_pos),
             "initialised_frames": int(tracked.initialised.sum()), "nss_frames": len(set(asked)),
-            "residual_voxels_median": float(np.median(tracked.residual) / grid.voxel_size), "frames": len(P)}
+            "residual_voxels_median": float(np.median(tracked.residual) / grid.voxel_size), "frames": len(P),
+            "imitation_error_rad": float(rollout.metrics["mean_joint_error_rad"]),
+            "source_imitation_error_rad": float(source_rollout.metrics["mean_joint_error_rad"])}
 
 
 def main() -> None:
@@ -236,7 +276,8 @@ def main() -> None:
                                   f"{scores['tip_error_mm']:.0f}", scores["label_swaps"], f"{scores['iou']:.2f}",
                                   f"{scores['jitter_mm_per_frame2']:.1f} / {scores['nss_jitter_mm_per_frame2']:.1f}",
                                   f"{scores['initialised_frames']} / {scores['nss_frames']}", f"{scores['ms_per_frame']:.0f}",
-                                  f"{scores['imitation_error_rad']:.3f}"])
+                                  f"{scores['imitation_error_rad']:.3f} / {scores['source_imitation_error_rad']:.3f}",
+                                  f"{scores['joint_error_mm_source_lengths']:.0f} / {scores['tip_error_mm_source_lengths']:.0f}"])
             leaves = np.array([len(c.leaves) for c in curves])
             found = np.array([five_limbs_found(c, np.stack([t[k] for t in tips.values()])) for k, c in enumerate(curves)])
             tip = tip_errors(curves, tips)
@@ -278,7 +319,7 @@ def main() -> None:
     print_table("model-based tracking (capture.tracking) against the source skeleton",
                 ["take", "volume", "pose rate", "joint err (mm)", "tip err (mm)", "label swaps", "IoU vs truth",
                  "jitter tracked / NSS motion (mm/frame^2)", "initialised / NSS frames", "tracking ms/frame",
-                 "imitate pinned (rad)"],
+                 "imitate pinned: tracked / source (rad)", "joint / tip err, source's lengths (mm)"],
                 tracking_rows)
     print_table("time per frame on carved volumes (ms)", ["take", "silhouettes", "carving", "NSS", "passes 1-3",
                                                           "end to end"], timing)

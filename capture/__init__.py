@@ -22,11 +22,18 @@ from .carving import (
 )
 from .silhouettes import BackgroundModel, SilhouetteParams, clean_mask, session_silhouettes
 from .synthetic import SyntheticRig, SyntheticSession, render_session, rig_cameras
-from .tracking import VolumeTrack, VolumeTrackingParams, motion_from_track, track_volumes
+from .tracking import (
+    BodyModel,
+    VolumeTrack,
+    VolumeTrackingParams,
+    motion_from_track,
+    proportional_model,
+    track_volumes,
+)
 
 __all__ = [
     "BackgroundModel", "CapsuleBody", "LookupTable", "SilhouetteParams", "SyntheticRig", "SyntheticSession",
     "VolumeSequence", "VoxelGrid", "build_lookup_table", "capsule_body", "carve", "clean_mask", "lookup_digest",
     "occupancy", "occupancy_iou", "occupied_points", "point_cloud_ply", "render_session", "rig_cameras", "session_silhouettes",
-    "VolumeTrack", "VolumeTrackingParams", "motion_from_track", "track_volumes",
+    "BodyModel", "VolumeTrack", "VolumeTrackingParams", "motion_from_track", "proportional_model", "track_volumes",
 ]

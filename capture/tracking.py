@@ -424,8 +424,23 @@ def _search_order(n: int, first: int) -> list[int]:
     return order
 
 
+def proportional_model(height: float, up_axis: int = 1) -> BodyModel:
+    """The model of an adult of ``height`` metres: bones and braces from ``STANDING``, capsule
+    radii from ``CAPSULE_RADII``."""
+    parents = np.array([-1 if p is None else MODEL_JOINTS.index(p) for p in MODEL_PARENTS.values()])
+    braces = np.array([[MODEL_JOINTS.index(a), MODEL_JOINTS.index(b)] for a, b in BRACES])
+    rest = standing_pose(height, np.zeros(3), np.eye(3)[(up_axis + 1) % 3], up_axis)
+    lengths = np.zeros(len(MODEL_JOINTS))
+    bones = np.flatnonzero(parents >= 0)
+    lengths[bones] = np.linalg.norm(rest[bones] - rest[parents[bones]], axis=1)
+    radii = np.array([0.0 if p < 0 else CAPSULE_RADII[j.removeprefix("left_").removeprefix("right_")] * height
+                      for j, p in zip(MODEL_JOINTS, parents, strict=True)])
+    return BodyModel(MODEL_JOINTS, parents, lengths, radii, height, braces,
+                     np.linalg.norm(rest[braces[:, 1]] - rest[braces[:, 0]], axis=1))
+
+
 def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, params: VolumeTrackingParams | None = None,
-                  up_axis: int = 1) -> tuple[BodyModel, int, np.ndarray, np.ndarray]:
+                  up_axis: int = 1, model: BodyModel | None = None) -> tuple[BodyModel, int, np.ndarray, np.ndarray]:
     """The model of a take, from ``params.model_frames`` frames in which NSS finds five leaves
     (looked for spread over the take, then in between, in at most ``search_frames``).
 
@@ -437,8 +452,10 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
     is free folds inside the volume as readily as it shortens.) The first of those frames
     starts the tracking: the standing model fitted with its tips pulled to the leaves.
 
-    ``curve_of(t)`` is frame t's NSS skeleton curve. Returns the model, that frame, its
-    fitted pose (J, 3) and its tips (5, 3; None where no frame showed five limbs).
+    A ``model`` given (a subject whose skeleton is known, for example from a marker session)
+    is used as it is, its sizes unmeasured. ``curve_of(t)`` is frame t's NSS skeleton curve.
+    Returns the model, that frame, its fitted pose (J, 3) and its tips (5, 3; None where no
+    frame showed five limbs).
     """
     params = params or VolumeTrackingParams()
     up = np.eye(3)[up_axis]
@@ -466,17 +483,9 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
         tips = identify_tips(leaves, occupied, span, up_axis)
         top = occupied[np.linalg.norm(occupied - tips[0], axis=1) < 0.1 * span] @ up
         heights.append(float(top.max() - h.min()) if len(top) else span)
-    height = float(np.median(heights))
-    parents = np.array([-1 if p is None else MODEL_JOINTS.index(p) for p in MODEL_PARENTS.values()])
-    braces = np.array([[MODEL_JOINTS.index(a), MODEL_JOINTS.index(b)] for a, b in BRACES])
-    rest = standing_pose(height, np.zeros(3), np.eye(3)[(up_axis + 1) % 3], up_axis)
-    lengths = np.zeros(len(MODEL_JOINTS))
-    bones = np.flatnonzero(parents >= 0)
-    lengths[bones] = np.linalg.norm(rest[bones] - rest[parents[bones]], axis=1)
-    radii = np.array([0.0 if p < 0 else CAPSULE_RADII[j.removeprefix("left_").removeprefix("right_")] * height
-                      for j, p in zip(MODEL_JOINTS, parents, strict=True)])
-    model = BodyModel(MODEL_JOINTS, parents, lengths, radii, height, braces,
-                      np.linalg.norm(rest[braces[:, 1]] - rest[braces[:, 0]], axis=1))
+    if model is None:
+        model = proportional_model(float(np.median(heights)), up_axis)
+    height = model.height
     t0, leaves = found[0]
     occupied = np.asarray(volumes[t0], dtype=np.float64)
     tips0 = None if leaves is None else identify_tips(leaves, occupied, height, up_axis)
@@ -485,7 +494,7 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
 
 
 def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, params: VolumeTrackingParams | None = None,
-                  up_axis: int = 1, progress=None) -> VolumeTrack:
+                  up_axis: int = 1, progress=None, model: BodyModel | None = None) -> VolumeTrack:
     """Track a take: :func:`acquire_model`, then every frame fitted from its neighbour's pose,
     forwards from the model's first frame and backwards before it.
 
@@ -502,6 +511,8 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
         The world's up axis (0, 1, 2 for x, y, z).
     progress : callable, optional
         ``progress(done, total)`` after each frame.
+    model : BodyModel, optional
+        The subject's model, if known; by default :func:`acquire_model` builds one.
     """
     params = params or VolumeTrackingParams()
     n = len(volumes)
@@ -516,7 +527,7 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
             asked[t] = nss(t)
         return asked[t]
 
-    model, t0, pose0, _ = acquire_model(volumes, curve_once, voxel_size, params, up_axis)
+    model, t0, pose0, _ = acquire_model(volumes, curve_once, voxel_size, params, up_axis, model)
     tip_index = np.array([model.joints.index(t) for t in TIPS])
     height = model.height
     positions = np.zeros((n, len(model.joints), 3))
