@@ -10,9 +10,10 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
 - The model is a tree of capsules over human joints (pelvis, chest, neck, head, hips, knees,
   ankles, shoulders, elbows, wrists) and the tips of the head, hands and feet, the shoulders
   and hips braced rigid to the chest (:func:`acquire_model`): an adult's standing
-  proportions at the height the volume shows, fitted first to a frame where NSS finds the
-  five limbs (their leaves name the tips). Where NSS finds five limbs in no frame, the most
-  upright volume starts it, standing.
+  proportions at the height the volume shows, with the arms' length and the shoulders'
+  width those whose capsules stay inside the volumes of a few frames where NSS finds the
+  five limbs (their leaves name the tips), fitted first to one of those. Where NSS finds
+  five limbs in no frame, the most upright volume starts it, standing, in proportion.
 - A pose is the joints' positions (J, 3). Its cost, minimised by
   :func:`scipy.optimize.least_squares` with the Jacobian in closed form, sums four kinds of
   residual: each (thinned) voxel's distance outside the model's surface (the model must
@@ -33,6 +34,7 @@ Pure compute over arrays: occupied voxel centres in, positions and a :class:`~in
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -86,6 +88,16 @@ class VolumeTrackingParams:
         Frames with five limbs found by NSS whose median height the model takes.
     search_frames : int
         Frames, spread over the take, NSS looks at for those (each costs an NSS fit).
+    size_frames : int
+        Of those frames, how many the search for the body's sizes fits (:func:`choose_sizes`);
+        0 keeps the adult proportions.
+    size_points : int
+        Voxels per frame in that search's fits (``max_points`` for it; fewer, for speed).
+    arm_scales, shoulder_scales : tuple of float
+        The arms' lengths and the shoulders' width the search tries, as multiples of the
+        proportions'.
+    size_start_arm : float
+        The arm scale at which the shoulder width is chosen first (then the arms at that width).
     """
 
     max_points: int = 1500
@@ -99,6 +111,11 @@ class VolumeTrackingParams:
     tip_weight: float = 10.0
     model_frames: int = 6
     search_frames: int = 30
+    size_frames: int = 3
+    size_points: int = 600
+    arm_scales: tuple[float, ...] = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2)
+    shoulder_scales: tuple[float, ...] = (0.6, 0.8, 1.0, 1.2)
+    size_start_arm: float = 0.8
 
 
 @dataclass
@@ -424,19 +441,89 @@ def _search_order(n: int, first: int) -> list[int]:
     return order
 
 
-def proportional_model(height: float, up_axis: int = 1) -> BodyModel:
+ARM_BONES = ("elbow", "wrist", "wrist_end")
+
+
+def proportional_model(height: float, up_axis: int = 1, arm_scale: float = 1.0, shoulder_scale: float = 1.0
+                       ) -> BodyModel:
     """The model of an adult of ``height`` metres: bones and braces from ``STANDING``, capsule
-    radii from ``CAPSULE_RADII``."""
+    radii from ``CAPSULE_RADII``; the arms' bones ``arm_scale`` times as long and the shoulder
+    joints ``shoulder_scale`` times as far apart."""
     parents = np.array([-1 if p is None else MODEL_JOINTS.index(p) for p in MODEL_PARENTS.values()])
     braces = np.array([[MODEL_JOINTS.index(a), MODEL_JOINTS.index(b)] for a, b in BRACES])
-    rest = standing_pose(height, np.zeros(3), np.eye(3)[(up_axis + 1) % 3], up_axis)
+    left = np.eye(3)[(up_axis + 1) % 3]
+    rest = standing_pose(height, np.zeros(3), left, up_axis)
+    arm = [j for j, name in enumerate(MODEL_JOINTS) if name.split("_", 1)[-1] in ("shoulder", *ARM_BONES)]
+    # The arms hang from the shoulders, so moving them sideways together keeps their bones.
+    rest[arm] += np.outer((shoulder_scale - 1.0) * (rest[arm] @ left), left)
     lengths = np.zeros(len(MODEL_JOINTS))
     bones = np.flatnonzero(parents >= 0)
     lengths[bones] = np.linalg.norm(rest[bones] - rest[parents[bones]], axis=1)
+    lengths[[j for j in bones if MODEL_JOINTS[j].split("_", 1)[-1] in ARM_BONES]] *= arm_scale
     radii = np.array([0.0 if p < 0 else CAPSULE_RADII[j.removeprefix("left_").removeprefix("right_")] * height
                       for j, p in zip(MODEL_JOINTS, parents, strict=True)])
     return BodyModel(MODEL_JOINTS, parents, lengths, radii, height, braces,
                      np.linalg.norm(rest[braces[:, 1]] - rest[braces[:, 0]], axis=1))
+
+
+def outside_share(model: BodyModel, pose: np.ndarray, tree, voxel_size: float, samples_per_bone: int = 40) -> float:
+    """The share of the posed model's inside that lies outside the volume.
+
+    ``samples_per_bone`` points spread uniformly through each capsule (a fixed seeded draw, so
+    the measure is deterministic) count as outside where no occupied voxel centre is within
+    half a voxel's diagonal. ``tree`` is a cKDTree of the occupied voxel centres. Unlike the
+    fit's residual, which asks only the bones' axes to lie in the volume, this sees a capsule
+    that bulges out of it: a limb too long folds, too wide sticks out.
+    """
+    rng = np.random.default_rng(0)
+    bones = model.bones
+    A, B, r = pose[model.parents[bones]], pose[bones], model.radii[bones]
+    shape = (len(bones), samples_per_bone)
+    u = rng.random(shape)[..., None]
+    direction = rng.normal(size=(*shape, 3))
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    radius = r[:, None, None] * np.cbrt(rng.random(shape))[..., None]
+    points = (A[:, None] + u * (B - A)[:, None] + direction * radius).reshape(-1, 3)
+    dist, _ = tree.query(points)
+    return float(np.mean(dist > 0.5 * np.sqrt(3) * voxel_size))
+
+
+def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]], voxel_size: float,
+                 params: VolumeTrackingParams, up_axis: int = 1) -> tuple[float, float, dict]:
+    """The arms' length and shoulders' width (scales of the proportions') that fit the frames best.
+
+    Each candidate model is fitted to each frame (occupied voxels (N, 3), NSS's tips (5, 3))
+    from the standing start with its tips pulled to the leaves, and scored by the mean
+    :func:`outside_share`: the fit's residual hardly tells a wrong length from a right one
+    (a long arm folds inside the volume as well as a right one lies in it), the model's
+    inside sticking out of the volume does. A coordinate search: the width first, at
+    ``size_start_arm``, then the arms at that width. The arms' length is read surely, the
+    width less (tests/test_tracking.py; alternating the two until neither moves read it
+    worse there), and on the nine take volumes of benchmarks/README.md the search picks what
+    the whole grid of both picks in eight.
+
+    Returns the arm scale, the shoulder scale and every candidate's score.
+    """
+    from scipy.spatial import cKDTree
+
+    quick = dataclasses.replace(params, max_points=params.size_points)
+    prepared = [(_frame(np.asarray(occ, dtype=np.float64), quick), np.asarray(occ, dtype=np.float64), tips,
+                 cKDTree(np.asarray(occ, dtype=np.float64))) for occ, tips in frames]
+    scores: dict = {}
+
+    def score(arm: float, shoulders: float) -> float:
+        if (arm, shoulders) not in scores:
+            model = proportional_model(height, up_axis, arm, shoulders)
+            shares = []
+            for frame, occupied, tips, tree in prepared:
+                pose, _ = _start_pose(model, frame, occupied, tips, height, voxel_size, quick, up_axis)
+                shares.append(outside_share(model, pose, tree, voxel_size))
+            scores[(arm, shoulders)] = float(np.mean(shares))
+        return scores[(arm, shoulders)]
+
+    shoulders = min(params.shoulder_scales, key=lambda w: score(params.size_start_arm, w))
+    arm = min((*params.arm_scales, params.size_start_arm), key=lambda a: score(a, shoulders))
+    return float(arm), float(shoulders), scores
 
 
 def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, params: VolumeTrackingParams | None = None,
@@ -446,11 +533,14 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
 
     The body's height is the median over those frames of the floor-to-crown height (the
     crown: the highest voxel about the head's leaf); bones, braces and capsule radii are
-    ``STANDING`` and ``CAPSULE_RADII`` at that height. (Measuring them from the volumes was
-    tried and measured worse, benchmarks/README.md: where a forearm lies on the trunk its
-    voxels and the trunk's cannot be told apart, so a radius grows, and a limb whose length
-    is free folds inside the volume as readily as it shortens.) The first of those frames
-    starts the tracking: the standing model fitted with its tips pulled to the leaves.
+    ``STANDING`` and ``CAPSULE_RADII`` at that height, but for the arms' length and the
+    shoulders' width, which :func:`choose_sizes` picks on the first ``size_frames`` of those
+    frames (bodies, and skeletons' conventions, differ most there). (Measuring each bone and
+    radius from the volumes was tried and measured worse, benchmarks/README.md: where a
+    forearm lies on the trunk its voxels and the trunk's cannot be told apart, so a radius
+    grows, and a limb whose length is free folds inside the volume as readily as it
+    shortens.) The first of those frames, in time, starts the tracking: the model fitted with
+    its tips pulled to the leaves.
 
     A ``model`` given (a subject whose skeleton is known, for example from a marker session)
     is used as it is, its sizes unmeasured. ``curve_of(t)`` is frame t's NSS skeleton curve.
@@ -471,6 +561,7 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
         # No frame looked at shows five limbs: start from the most upright, standing, with no tips.
         spans = [float(np.ptp(np.asarray(v) @ up)) for v in volumes]
         found = [(int(np.argmax(spans)), None)]
+    searched = list(found)
     found.sort(key=lambda f: f[0])
     heights = []
     for t, leaves in found:
@@ -484,7 +575,11 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
         top = occupied[np.linalg.norm(occupied - tips[0], axis=1) < 0.1 * span] @ up
         heights.append(float(top.max() - h.min()) if len(top) else span)
     if model is None:
-        model = proportional_model(float(np.median(heights)), up_axis)
+        height = float(np.median(heights))
+        sized = [(volumes[t], identify_tips(leaves, np.asarray(volumes[t], dtype=np.float64), height, up_axis))
+                 for t, leaves in searched[:params.size_frames] if leaves is not None]
+        arm, shoulders = choose_sizes(height, sized, voxel_size, params, up_axis)[:2] if sized else (1.0, 1.0)
+        model = proportional_model(height, up_axis, arm, shoulders)
     height = model.height
     t0, leaves = found[0]
     occupied = np.asarray(volumes[t0], dtype=np.float64)

@@ -144,3 +144,49 @@ def test_frames_drifted_through_before_a_restart_are_tracked_back_from_it(walk):
     before = positions.copy()
     _repair_behind(model, volumes, VOXEL, params, positions, residual, initialised, 6, -1)
     np.testing.assert_array_equal(positions, before)
+
+
+def _posed_body_volume(model, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """A body of ``model``'s capsules, arms held out and down, legs apart: its occupied voxel
+    centres and its tips (``TIPS`` order)."""
+    from pdbv.capture import CapsuleBody
+    from pdbv.capture.tracking import standing_pose
+
+    pose = standing_pose(model.height, np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    j = {name: i for i, name in enumerate(model.joints)}
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        out = np.array([0.0, -0.6, 0.8 * sign])  # down and out to the side
+        out /= np.linalg.norm(out)
+        for name in ("elbow", "wrist", "wrist_end"):
+            k = j[f"{side}_{name}"]
+            pose[k] = pose[model.parents[k]] + model.lengths[k] * out
+        spread = np.array([0.0, -1.0, 0.25 * sign])
+        spread /= np.linalg.norm(spread)
+        for name in ("knee", "ankle"):
+            k = j[f"{side}_{name}"]
+            pose[k] = pose[model.parents[k]] + model.lengths[k] * spread
+        k = j[f"{side}_ankle_end"]
+        pose[k] = pose[model.parents[k]] + model.lengths[k] * np.array([1.0, 0.0, 0.0])
+    bones = model.bones
+    body = CapsuleBody([model.joints[b] for b in bones], pose[None, model.parents[bones]], pose[None, bones],
+                       model.radii[bones])
+    grid = VoxelGrid.from_bounds(capture_volume_of(body), voxel_size=voxel)
+    return occupied_points(occupancy(body, grid, 0), grid), pose[[j[t] for t in TIPS]]
+
+
+def test_the_arms_length_and_shoulders_width_are_chosen_from_the_volume():
+    from pdbv.capture.tracking import VolumeTrackingParams, choose_sizes, proportional_model
+
+    params = VolumeTrackingParams()
+    # A body with short arms and narrow shoulders (as the Bandai Namco skeletons are against
+    # the adult proportions): both read exactly.
+    subject = proportional_model(1.7, arm_scale=0.7, shoulder_scale=0.6)
+    occupied, tips = _posed_body_volume(subject, VOXEL)
+    arm, shoulders, scores = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
+    assert (arm, shoulders) == (0.7, 0.6), scores
+    assert min(scores, key=scores.get) == (0.7, 0.6)
+    # The adult: the arms within a step; the width, read at arms 0.8, comes out wide (1.2),
+    # the whole grid's best being 1.0 and 1.0 (measured).
+    occupied, tips = _posed_body_volume(proportional_model(1.7), VOXEL)
+    arm, shoulders, scores = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
+    assert abs(arm - 1.0) <= 0.1 and shoulders == 1.2, scores
