@@ -500,7 +500,7 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
     ``size_start_arm``, then the arms at that width. The arms' length is read surely, the
     width less (tests/test_tracking.py; alternating the two until neither moves read it
     worse there), and on the nine take volumes of benchmarks/README.md the search picks what
-    the whole grid of both picks in eight.
+    the whole grid of both picks.
 
     Returns the arm scale, the shoulder scale and every candidate's score.
     """
