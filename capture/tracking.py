@@ -59,6 +59,8 @@ MODEL_JOINTS = tuple(MODEL_PARENTS)
 BRACES = (("left_shoulder", "right_shoulder"), ("left_shoulder", "chest"), ("right_shoulder", "chest"),
           ("left_hip", "right_hip"), ("left_hip", "chest"), ("right_hip", "chest"))
 TIPS = ("head_end", "left_wrist_end", "right_wrist_end", "left_ankle_end", "right_ankle_end")
+# The arm's bones, by the joint each ends at: the ones the size search scales.
+ARM_BONES = ("elbow", "wrist", "wrist_end")
 
 
 @dataclass
@@ -159,6 +161,18 @@ class BodyModel:
     def bones(self) -> np.ndarray:
         """Child joints of the bones (every joint but the root)."""
         return np.flatnonzero(self.parents >= 0)
+
+    @property
+    def arm_length(self) -> float:
+        """Shoulder joint to fingertip along the left arm's bones, metres."""
+        return float(sum(self.lengths[self.joints.index(f"left_{b}")] for b in ARM_BONES))
+
+    @property
+    def shoulder_width(self) -> float:
+        """Distance between the shoulder joints, metres."""
+        a, b = self.joints.index("left_shoulder"), self.joints.index("right_shoulder")
+        return float(next(L for (i, j), L in zip(self.braces.tolist(), self.brace_lengths, strict=True)
+                          if {i, j} == {a, b}))
 
 
 @dataclass
@@ -440,8 +454,6 @@ def _search_order(n: int, first: int) -> list[int]:
         k *= 2
     return order
 
-
-ARM_BONES = ("elbow", "wrist", "wrist_end")
 
 
 def proportional_model(height: float, up_axis: int = 1, arm_scale: float = 1.0, shoulder_scale: float = 1.0

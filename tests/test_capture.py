@@ -348,6 +348,14 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
         assert list(rows["frame"]) == list(range(6)) and rows["initialised"].sum() >= 1
         meta = cat.get("caps/walk.tracked.motion").metadata
         assert meta["tracked_frames"] + meta["initialised_frames"] == 6
+        # The model's sizes as the tracking chose them, within the search's range.
+        from pdbv.capture.tracking import VolumeTrackingParams, proportional_model
+
+        params, height = VolumeTrackingParams(), meta["height_m"]
+        arms = [proportional_model(height, arm_scale=a).arm_length for a in params.arm_scales]
+        widths = [proportional_model(height, shoulder_scale=w).shoulder_width for w in params.shoulder_scales]
+        assert min(arms) - 1e-9 <= meta["arm_length_m"] <= max(arms) + 1e-9
+        assert min(widths) - 1e-9 <= meta["shoulder_width_m"] <= max(widths) + 1e-9
         assert cat.get_bytes("caps/walk.tracked.report")[:8] == b"\x89PNG\r\n\x1a\n"
 
 
