@@ -455,7 +455,6 @@ def _search_order(n: int, first: int) -> list[int]:
     return order
 
 
-
 def proportional_model(height: float, up_axis: int = 1, arm_scale: float = 1.0, shoulder_scale: float = 1.0
                        ) -> BodyModel:
     """The model of an adult of ``height`` metres: bones and braces from ``STANDING``, capsule
@@ -519,8 +518,8 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
     from scipy.spatial import cKDTree
 
     quick = dataclasses.replace(params, max_points=params.size_points)
-    prepared = [(_frame(np.asarray(occ, dtype=np.float64), quick), np.asarray(occ, dtype=np.float64), tips,
-                 cKDTree(np.asarray(occ, dtype=np.float64))) for occ, tips in frames]
+    arrays = [(np.asarray(occ, dtype=np.float64), tips) for occ, tips in frames]
+    prepared = [(_frame(occ, quick), occ, tips, cKDTree(occ)) for occ, tips in arrays]
     scores: dict = {}
 
     def score(arm: float, shoulders: float) -> float:
