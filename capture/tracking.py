@@ -95,9 +95,11 @@ class VolumeTrackingParams:
         0 keeps the adult proportions.
     size_points : int
         Voxels per frame in that search's fits (``max_points`` for it; fewer, for speed).
-    arm_scales, shoulder_scales : tuple of float
-        The arms' lengths and the shoulders' width the search tries, as multiples of the
-        proportions'.
+    size_evaluations : int
+        Cost evaluations per fit in that search (15 and 20 chose worse sizes than 40).
+    arm_scales, shoulder_scales, trunk_scales : tuple of float
+        The arms' lengths, the shoulders' width and the spine's length from the pelvis to the
+        chest the search tries, as multiples of the proportions'.
     size_start_arm : float
         The arm scale at which the shoulder width is chosen first (then the arms at that width).
     """
@@ -115,9 +117,11 @@ class VolumeTrackingParams:
     search_frames: int = 30
     size_frames: int = 3
     size_points: int = 600
+    size_evaluations: int = 40
     arm_scales: tuple[float, ...] = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2)
     shoulder_scales: tuple[float, ...] = (0.6, 0.8, 1.0, 1.2)
     size_start_arm: float = 0.8
+    trunk_scales: tuple[float, ...] = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1)
 
 
 @dataclass
@@ -166,6 +170,11 @@ class BodyModel:
     def arm_length(self) -> float:
         """Shoulder joint to fingertip along the left arm's bones, metres."""
         return float(sum(self.lengths[self.joints.index(f"left_{b}")] for b in ARM_BONES))
+
+    @property
+    def trunk_length(self) -> float:
+        """The spine from the pelvis to the chest, metres."""
+        return float(self.lengths[self.joints.index("chest")])
 
     @property
     def shoulder_width(self) -> float:
@@ -455,11 +464,12 @@ def _search_order(n: int, first: int) -> list[int]:
     return order
 
 
-def proportional_model(height: float, up_axis: int = 1, arm_scale: float = 1.0, shoulder_scale: float = 1.0
-                       ) -> BodyModel:
+def proportional_model(height: float, up_axis: int = 1, arm_scale: float = 1.0, shoulder_scale: float = 1.0,
+                       trunk_scale: float = 1.0) -> BodyModel:
     """The model of an adult of ``height`` metres: bones and braces from ``STANDING``, capsule
-    radii from ``CAPSULE_RADII``; the arms' bones ``arm_scale`` times as long and the shoulder
-    joints ``shoulder_scale`` times as far apart."""
+    radii from ``CAPSULE_RADII``; the arms' bones ``arm_scale`` times as long, the shoulder
+    joints ``shoulder_scale`` times as far apart and the spine from the pelvis to the chest
+    ``trunk_scale`` times as long (all above it lowered with it, the legs kept)."""
     parents = np.array([-1 if p is None else MODEL_JOINTS.index(p) for p in MODEL_PARENTS.values()])
     braces = np.array([[MODEL_JOINTS.index(a), MODEL_JOINTS.index(b)] for a, b in BRACES])
     left = np.eye(3)[(up_axis + 1) % 3]
@@ -467,6 +477,11 @@ def proportional_model(height: float, up_axis: int = 1, arm_scale: float = 1.0, 
     arm = [j for j, name in enumerate(MODEL_JOINTS) if name.split("_", 1)[-1] in ("shoulder", *ARM_BONES)]
     # The arms hang from the shoulders, so moving them sideways together keeps their bones.
     rest[arm] += np.outer((shoulder_scale - 1.0) * (rest[arm] @ left), left)
+    up = np.eye(3)[up_axis]
+    upper = [j for j, name in enumerate(MODEL_JOINTS)
+             if name in ("chest", "neck", "head", "head_end") or name.split("_", 1)[-1] in ("shoulder", *ARM_BONES)]
+    spine = rest[MODEL_JOINTS.index("chest")] - rest[MODEL_JOINTS.index("pelvis")]
+    rest[upper] -= (1.0 - trunk_scale) * (spine @ up) * up
     lengths = np.zeros(len(MODEL_JOINTS))
     bones = np.flatnonzero(parents >= 0)
     lengths[bones] = np.linalg.norm(rest[bones] - rest[parents[bones]], axis=1)
@@ -499,42 +514,62 @@ def outside_share(model: BodyModel, pose: np.ndarray, tree, voxel_size: float, s
     return float(np.mean(dist > 0.5 * np.sqrt(3) * voxel_size))
 
 
+def uncovered_share(model: BodyModel, pose: np.ndarray, points: np.ndarray, voxel_size: float) -> float:
+    """The share of the volume's ``points`` (N, 3) that the posed model does not cover: farther
+    than half a voxel's diagonal outside every capsule. The counterpart of
+    :func:`outside_share`: a limb or trunk too short leaves voxels bare."""
+    bones = model.bones
+    out, _, _ = _surface_terms(np.asarray(points, dtype=np.float64), pose[model.parents[bones]], pose[bones],
+                               model.radii[bones])
+    return float(np.mean(out.min(axis=1) > 0.5 * np.sqrt(3) * voxel_size))
+
+
 def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]], voxel_size: float,
-                 params: VolumeTrackingParams, up_axis: int = 1) -> tuple[float, float, dict]:
-    """The arms' length and shoulders' width (scales of the proportions') that fit the frames best.
+                 params: VolumeTrackingParams, up_axis: int = 1) -> tuple[dict, dict]:
+    """The arms' length, the shoulders' width and the trunk's length (scales of the
+    proportions') that fit the frames best.
 
     Each candidate model is fitted to each frame (occupied voxels (N, 3), NSS's tips (5, 3))
-    from the standing start with its tips pulled to the leaves, and scored by the mean
-    :func:`outside_share`: the fit's residual hardly tells a wrong length from a right one
-    (a long arm folds inside the volume as well as a right one lies in it), the model's
-    inside sticking out of the volume does. A coordinate search: the width first, at
-    ``size_start_arm``, then the arms at that width. The arms' length is read surely, the
-    width less (tests/test_tracking.py; alternating the two until neither moves read it
-    worse there), and on the nine take volumes of benchmarks/README.md the search picks what
-    the whole grid of both picks.
+    from the standing start with its tips pulled to the leaves, and scored by the mean over
+    the frames of the model's inside that lies outside the volume (:func:`outside_share`)
+    and, for the trunk, plus the volume the model leaves bare (:func:`uncovered_share`): the
+    fit's residual hardly tells a wrong length from a right one (a long arm folds inside the
+    volume as well as a right one lies in it). A coordinate search: the width first, at
+    ``size_start_arm``, then the arms at that width, then the trunk at both. On the take
+    volumes of benchmarks/README.md the width-then-arms order picks what the whole grid of
+    both picks.
 
-    Returns the arm scale, the shoulder scale and every candidate's score.
+    Returns the chosen scales (``{"arm", "shoulder", "trunk"}``) and, by (arm, shoulder,
+    trunk) scale, every candidate's mean outside and uncovered shares.
     """
     from scipy.spatial import cKDTree
 
-    quick = dataclasses.replace(params, max_points=params.size_points)
+    quick = dataclasses.replace(params, max_points=params.size_points, max_evaluations=params.size_evaluations)
     arrays = [(np.asarray(occ, dtype=np.float64), tips) for occ, tips in frames]
     prepared = [(_frame(occ, quick), occ, tips, cKDTree(occ)) for occ, tips in arrays]
-    scores: dict = {}
+    shares: dict = {}
 
-    def score(arm: float, shoulders: float) -> float:
-        if (arm, shoulders) not in scores:
-            model = proportional_model(height, up_axis, arm, shoulders)
-            shares = []
+    def share(arm: float, shoulders: float, trunk: float, bare: bool) -> float:
+        key = (arm, shoulders, trunk)
+        if key not in shares:
+            model = proportional_model(height, up_axis, arm, shoulders, trunk)
+            both = []
             for frame, occupied, tips, tree in prepared:
                 pose, _ = _start_pose(model, frame, occupied, tips, height, voxel_size, quick, up_axis)
-                shares.append(outside_share(model, pose, tree, voxel_size))
-            scores[(arm, shoulders)] = float(np.mean(shares))
-        return scores[(arm, shoulders)]
+                both.append((outside_share(model, pose, tree, voxel_size),
+                             uncovered_share(model, pose, frame[0], voxel_size)))
+            shares[key] = tuple(np.mean(both, axis=0).tolist())
+        outside, uncovered = shares[key]
+        return outside + uncovered if bare else outside
 
-    shoulders = min(params.shoulder_scales, key=lambda w: score(params.size_start_arm, w))
-    arm = min((*params.arm_scales, params.size_start_arm), key=lambda a: score(a, shoulders))
-    return float(arm), float(shoulders), scores
+    # An arm too long folds and sticks out; one too short leaves a hand's few voxels bare,
+    # fewer than a long arm laid across the trunk covers (judged by both, the dance's arms
+    # read 1.2 times too long), so the arms and the width are judged by what sticks out. A
+    # trunk too short sticks nothing out and leaves the crown bare: it is judged by both.
+    shoulders = min(params.shoulder_scales, key=lambda w: share(params.size_start_arm, w, 1.0, False))
+    arm = min((*params.arm_scales, params.size_start_arm), key=lambda a: share(a, shoulders, 1.0, False))
+    trunk = min((*params.trunk_scales, 1.0), key=lambda t: share(arm, shoulders, t, True))
+    return {"arm": float(arm), "shoulder": float(shoulders), "trunk": float(trunk)}, shares
 
 
 def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, params: VolumeTrackingParams | None = None,
@@ -544,8 +579,8 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
 
     The body's height is the median over those frames of the floor-to-crown height (the
     crown: the highest voxel about the head's leaf); bones, braces and capsule radii are
-    ``STANDING`` and ``CAPSULE_RADII`` at that height, but for the arms' length and the
-    shoulders' width, which :func:`choose_sizes` picks on the first ``size_frames`` of those
+    ``STANDING`` and ``CAPSULE_RADII`` at that height, but for the arms' length, the
+    shoulders' width and the trunk's length, which :func:`choose_sizes` picks on the first ``size_frames`` of those
     frames (bodies, and skeletons' conventions, differ most there). (Measuring each bone and
     radius from the volumes was tried and measured worse, benchmarks/README.md: where a
     forearm lies on the trunk its voxels and the trunk's cannot be told apart, so a radius
@@ -589,8 +624,9 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
         height = float(np.median(heights))
         sized = [(volumes[t], identify_tips(leaves, np.asarray(volumes[t], dtype=np.float64), height, up_axis))
                  for t, leaves in searched[:params.size_frames] if leaves is not None]
-        arm, shoulders = choose_sizes(height, sized, voxel_size, params, up_axis)[:2] if sized else (1.0, 1.0)
-        model = proportional_model(height, up_axis, arm, shoulders)
+        scales = choose_sizes(height, sized, voxel_size, params, up_axis)[0] if sized else {}
+        model = proportional_model(height, up_axis, scales.get("arm", 1.0), scales.get("shoulder", 1.0),
+                                   scales.get("trunk", 1.0))
     height = model.height
     t0, leaves = found[0]
     occupied = np.asarray(volumes[t0], dtype=np.float64)

@@ -356,6 +356,8 @@ def test_session_ingest_capture_workflow_and_lookup_cache(tmp_path, synthetic):
         widths = [proportional_model(height, shoulder_scale=w).shoulder_width for w in params.shoulder_scales]
         assert min(arms) - 1e-9 <= meta["arm_length_m"] <= max(arms) + 1e-9
         assert min(widths) - 1e-9 <= meta["shoulder_width_m"] <= max(widths) + 1e-9
+        trunks = [proportional_model(height, trunk_scale=t).trunk_length for t in (*params.trunk_scales, 1.0)]
+        assert min(trunks) - 1e-9 <= meta["trunk_length_m"] <= max(trunks) + 1e-9
         assert cat.get_bytes("caps/walk.tracked.report")[:8] == b"\x89PNG\r\n\x1a\n"
 
 

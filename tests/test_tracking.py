@@ -150,10 +150,14 @@ def _posed_body_volume(model, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """A body of ``model``'s capsules, arms held out and down, legs apart: its occupied voxel
     centres and its tips (``TIPS`` order)."""
     from pdbv.capture import CapsuleBody
-    from pdbv.capture.tracking import standing_pose
+    from pdbv.capture.tracking import proportional_model, standing_pose
 
     pose = standing_pose(model.height, np.zeros(3), np.array([0.0, 0.0, 1.0]))
     j = {name: i for i, name in enumerate(model.joints)}
+    # The trunk as long as the model's: all above the chest lowered by what its spine lacks.
+    chest = j["chest"]
+    drop = proportional_model(model.height).lengths[chest] - model.lengths[chest]
+    pose[[j[n] for n in ("chest", "neck", "head", "head_end", "left_shoulder", "right_shoulder")], 1] -= drop
     for side, sign in (("left", 1.0), ("right", -1.0)):
         out = np.array([0.0, -0.6, 0.8 * sign])  # down and out to the side
         out /= np.linalg.norm(out)
@@ -174,19 +178,19 @@ def _posed_body_volume(model, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     return occupied_points(occupancy(body, grid, 0), grid), pose[[j[t] for t in TIPS]]
 
 
-def test_the_arms_length_and_shoulders_width_are_chosen_from_the_volume():
+def test_the_arms_length_shoulders_width_and_trunk_are_chosen_from_the_volume():
     from pdbv.capture.tracking import VolumeTrackingParams, choose_sizes, proportional_model
 
     params = VolumeTrackingParams()
     # A body with short arms and narrow shoulders (as the Bandai Namco skeletons are against
-    # the adult proportions): both read exactly.
-    subject = proportional_model(1.7, arm_scale=0.7, shoulder_scale=0.6)
-    occupied, tips = _posed_body_volume(subject, VOXEL)
-    arm, shoulders, scores = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
-    assert (arm, shoulders) == (0.7, 0.6), scores
-    assert min(scores, key=scores.get) == (0.7, 0.6)
-    # The adult: the arms within a step; the width, read at arms 0.8, comes out wide (1.2),
-    # the whole grid's best being 1.0 and 1.0 (measured).
-    occupied, tips = _posed_body_volume(proportional_model(1.7), VOXEL)
-    arm, shoulders, scores = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
-    assert abs(arm - 1.0) <= 0.1 and shoulders == 1.2, scores
+    # the adult proportions): all three sizes read exactly.
+    occupied, tips = _posed_body_volume(proportional_model(1.7, arm_scale=0.7, shoulder_scale=0.6), VOXEL)
+    scales, shares = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
+    assert scales == {"arm": 0.7, "shoulder": 0.6, "trunk": 1.0}, shares
+    # The adult with a short trunk: arms and trunk read exactly; the width, read first (at
+    # arms 0.8 and the trunk 1.0), comes out wide (1.2; measured), the search's known weakness.
+    occupied, tips = _posed_body_volume(proportional_model(1.7, trunk_scale=0.8), VOXEL)
+    scales, shares = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
+    assert scales == {"arm": 1.0, "shoulder": 1.2, "trunk": 0.8}, shares
+    outside, uncovered = shares[(1.0, 1.2, 0.8)]
+    assert 0.0 <= uncovered <= outside < 0.1, shares

@@ -354,14 +354,15 @@ class VolumeTrackingStageParams(VolumeTrackingParams):
 
 
 @stage("track_model_motion", inputs={"volumes": "volume-sequence", "curves": "list[skeleton-curves]"},
-       outputs={"motion": "motion", "frames": "table", "report": "report"}, params=VolumeTrackingStageParams, version="2")
+       outputs={"motion": "motion", "frames": "table", "report": "report"}, params=VolumeTrackingStageParams, version="3")
 def track_model_motion(*, volumes: dict, curves: list, params: VolumeTrackingStageParams, ctx: StageContext) -> dict:
     """Model-based tracking: a capsule body model fitted to every frame's volume from its
     neighbour's pose, so that limbs are followed where they touch (``capture.tracking``).
     Outputs the tracked motion over canonical joints (BVH-exportable, imitable), a table of
     each frame's fit residual and whether it was tracked or initialised from NSS, and a
     picture. The motion's metadata has the model's height, arm length and shoulder width
-    as the tracking chose them (``height_m``, ``arm_length_m``, ``shoulder_width_m``)."""
+    as the tracking chose them (``height_m``, ``arm_length_m``, ``shoulder_width_m``,
+    ``trunk_length_m``)."""
     from pdbv.capture import VolumeSequence, occupied_points
     from pdbv.capture.nss import SkeletonCurve
     from pdbv.capture.report import tracking_png
@@ -405,6 +406,7 @@ def track_model_motion(*, volumes: dict, curves: list, params: VolumeTrackingSta
             "initialised_frames": n_init, "poor_frames": poor,
             "residual_voxels_median": float(np.median(tracked.residual) / seq.grid.voxel_size),
             "height_m": tracked.model.height, "arm_length_m": tracked.model.arm_length,
-            "shoulder_width_m": tracked.model.shoulder_width, "session_frames": total, "warnings": warnings}
+            "shoulder_width_m": tracked.model.shoulder_width, "trunk_length_m": tracked.model.trunk_length,
+            "session_frames": total, "warnings": warnings}
     return {"motion": Output(motion, meta), "frames": Output(table, {"table": "tracking_frames"}),
             "report": Output(png, {"frame": frames[k]}, media_type="image/png")}
