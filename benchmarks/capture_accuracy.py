@@ -190,8 +190,9 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
     seconds = time.perf_counter() - t0
     model, P = tracked.model, tracked.positions
     errors = side_errors(tracked, motion)
-    known = side_errors(track_volumes(points, grid.voxel_size, lambda t: curves[t], params,
-                                      model=source_lengths_model(model, motion)), motion)
+    source_model = source_lengths_model(model, motion)
+    known = side_errors(track_volumes(points, grid.voxel_size, lambda t: curves[t], params, model=source_model),
+                        motion)
     bones = model.bones
     body = CapsuleBody([model.joints[j] for j in bones], P[:, model.parents[bones]], P[:, bones], model.radii[bones])
     iou = [float((occupancy(body, grid, t) & truth_occupancy[t]).sum() / (occupancy(body, grid, t) | truth_occupancy[t]).sum())
@@ -219,7 +220,14 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
             "initialised_frames": int(tracked.initialised.sum()), "nss_frames": len(set(asked)),
             "residual_voxels_median": float(np.median(tracked.residual) / grid.voxel_size), "frames": len(P),
             "imitation_error_rad": float(rollout.metrics["mean_joint_error_rad"]),
-            "source_imitation_error_rad": float(source_rollout.metrics["mean_joint_error_rad"])}
+            "source_imitation_error_rad": float(source_rollout.metrics["mean_joint_error_rad"]),
+            # The sizes the tracking chose and the source skeleton's, metres.
+            "model_sizes_m": sizes(model), "source_sizes_m": sizes(source_model)}
+
+
+def sizes(model: BodyModel) -> dict:
+    """The sizes :func:`pdbv.capture.tracking.choose_sizes` reads, metres."""
+    return {"arm": model.arm_length, "shoulder_width": model.shoulder_width, "trunk": model.trunk_length}
 
 
 def main() -> None:
