@@ -246,17 +246,17 @@ def _thin(points: np.ndarray, max_points: int) -> np.ndarray:
     return points if len(points) <= max_points else thin_points(points, max_points)[0]
 
 
-def _surface_terms(P: np.ndarray, A: np.ndarray, B: np.ndarray, radii: np.ndarray):
+def _surface_terms(P: np.ndarray, A: np.ndarray, B: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per point and bone (N, S): the distance outside the capsule's surface (bones A -> B,
-    (S, 3) each, of ``radii`` (S,)), the axis parameter u of the nearest axis point, and the
-    unit vectors from it to the points (N, S, 3)."""
+    (S, 3) each, of ``radii`` (S,)) and the axis parameter u of the nearest axis point."""
     AB = B - A
     L2 = np.maximum((AB * AB).sum(axis=1), 1e-12)
-    u = np.clip(np.einsum("nsk,sk->ns", P[:, None, :] - A[None], AB) / L2, 0.0, 1.0)
-    diff = P[:, None, :] - (A[None] + u[..., None] * AB[None])
-    d = np.sqrt((diff * diff).sum(axis=-1))
-    unit = diff / np.maximum(d, 1e-12)[..., None]
-    return d - radii, u, unit
+    PA = P[:, None, :] - A[None]
+    along = np.einsum("nsk,sk->ns", PA, AB)
+    u = np.clip(along / L2, 0.0, 1.0)
+    # |PA - u AB|^2 expanded, so that no second (N, S, 3) array is made.
+    d2 = np.einsum("nsk,nsk->ns", PA, PA) - 2.0 * u * along + u * u * L2
+    return np.sqrt(np.maximum(d2, 0.0)) - radii, u
 
 
 class _FrameFit:
@@ -283,21 +283,34 @@ class _FrameFit:
         self.ws = params.smooth_weight if previous is not None else 0.0
         self.tips = tips
         self.wt = params.tip_weight if tips is not None else 0.0
+        self._last = None
 
     def _parts(self, x: np.ndarray):
+        # The optimiser asks for the Jacobian at the point whose residuals it just had.
+        key = x.tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        parts = self._compute_parts(x)
+        self._last = (key, parts)
+        return parts
+
+    def _compute_parts(self, x: np.ndarray):
         X = x.reshape(self.J, 3)
         A, B = X[self.parent], X[self.bones]
-        out, u, unit = _surface_terms(self.points, A, B, self.r)
+        out, u = _surface_terms(self.points, A, B, self.r)
         k = out.argmin(axis=1)
         n = np.arange(len(self.points))
         vol = np.maximum(out[n, k], 0.0)
+        # The unit vector from each point's nearest bone axis to it, for that bone only.
+        diff = self.points - (A[k] + u[n, k][:, None] * (B - A)[k])
+        unit = diff / np.maximum(np.linalg.norm(diff, axis=1), 1e-12)[:, None]
         S = (A[:, None, :] + self.u[None, :, None] * (B - A)[:, None, :]).reshape(-1, 3)
         dist, idx = self.tree.query(S)
         ins = np.maximum(dist - self.half_voxel, 0.0)
         grad = (S - self.tree.data[idx]) / np.maximum(dist, 1e-12)[:, None]
         D = X[self.pb] - X[self.pa]
         length = np.linalg.norm(D, axis=1)
-        return X, (vol, k, u[n, k], unit[n, k]), (ins, grad), (length, D / np.maximum(length, 1e-12)[:, None])
+        return X, (vol, k, u[n, k], unit), (ins, grad), (length, D / np.maximum(length, 1e-12)[:, None])
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         X, (vol, *_), (ins, _), (length, _) = self._parts(x)
@@ -519,7 +532,7 @@ def uncovered_share(model: BodyModel, pose: np.ndarray, points: np.ndarray, voxe
     than half a voxel's diagonal outside every capsule. The counterpart of
     :func:`outside_share`: a limb or trunk too short leaves voxels bare."""
     bones = model.bones
-    out, _, _ = _surface_terms(np.asarray(points, dtype=np.float64), pose[model.parents[bones]], pose[bones],
+    out, _ = _surface_terms(np.asarray(points, dtype=np.float64), pose[model.parents[bones]], pose[bones],
                                model.radii[bones])
     return float(np.mean(out.min(axis=1) > 0.5 * np.sqrt(3) * voxel_size))
 
