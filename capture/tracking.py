@@ -26,8 +26,10 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
 - Tracking runs forwards from the model's first frame and backwards before it. A frame whose
   fit is poor (residual above ``reinit_residual`` voxels) is fitted again with its tips
   pulled to that frame's NSS leaves where NSS finds five (matched to the tracked tips, so
-  left stays left), and keeps whichever fit is better; ``initialised`` records which. NSS
-  runs only on the frames that need it.
+  left stays left), and keeps whichever fit is better; ``initialised`` records which. The
+  frames the tracking drifted through to reach a restart are tracked back from it; a frame
+  still poor after both passes is fitted once more with the tips NSS does show (three or
+  four) pulled to their leaves. NSS runs only on the frames that need it.
 
 Pure compute over arrays: occupied voxel centres in, positions and a :class:`~ingest.Motion` out.
 """
@@ -102,6 +104,9 @@ class VolumeTrackingParams:
         chest the search tries, as multiples of the proportions'.
     size_start_arm : float
         The arm scale at which the shoulder width is chosen first (then the arms at that width).
+    partial_leaves : int
+        A frame still poorly fitted after tracking is fitted again with its tips pulled to
+        NSS's leaves if its curve has at least this many (and fewer than five).
     """
 
     max_points: int = 1500
@@ -122,6 +127,7 @@ class VolumeTrackingParams:
     shoulder_scales: tuple[float, ...] = (0.6, 0.8, 1.0, 1.2)
     size_start_arm: float = 0.8
     trunk_scales: tuple[float, ...] = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1)
+    partial_leaves: int = 3
 
 
 @dataclass
@@ -387,6 +393,17 @@ def _other_side(name: str) -> str:
     return name
 
 
+def _match_tips(leaves: np.ndarray, tips: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """NSS's leaves (k, 3) matched one to one to the nearest of the tracked tips (5, 3,
+    ``TIPS`` order; Hungarian, by distance): the matched tips' rows and their leaves (k, 3)."""
+    from scipy.optimize import linear_sum_assignment
+
+    leaves = np.asarray(leaves, dtype=np.float64)
+    rows, cols = linear_sum_assignment(np.linalg.norm(np.asarray(tips)[:, None] - leaves[None], axis=-1))
+    order = np.argsort(rows)
+    return rows[order], leaves[cols[order]]
+
+
 def identify_tips(leaves: np.ndarray, occupied: np.ndarray, height: float, up_axis: int = 1,
                   previous: np.ndarray | None = None) -> np.ndarray:
     """NSS's five leaves (5, 3) as the model's tips (``TIPS`` order: head, left hand, right
@@ -398,12 +415,9 @@ def identify_tips(leaves: np.ndarray, occupied: np.ndarray, height: float, up_ax
     ``up x forward``, forward the way the feet point (each foot's leaf ahead of its shank's
     voxels).
     """
-    from scipy.optimize import linear_sum_assignment
-
     leaves = np.asarray(leaves, dtype=np.float64)
     if previous is not None:
-        rows, cols = linear_sum_assignment(np.linalg.norm(np.asarray(previous)[:, None] - leaves[None], axis=-1))
-        return leaves[cols[np.argsort(rows)]]
+        return _match_tips(leaves, previous)[1]
     up = np.eye(3)[up_axis]
     heights = leaves @ up
     feet = list(np.argsort(heights)[:2])
@@ -711,7 +725,29 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
             done += 1
             if progress is not None:
                 progress(done, n)
+    _refit_poor(model, volumes, voxel_size, params, positions, residual, initialised, curve_once)
     return VolumeTrack(positions, residual, initialised, model)
+
+
+def _refit_poor(model: BodyModel, volumes: Sequence[np.ndarray], voxel_size: float, params: VolumeTrackingParams,
+                positions: np.ndarray, residual: np.ndarray, initialised: np.ndarray, curve_of) -> None:
+    """Fit each frame still poorly fitted (no five-limb restart reached it, forwards or back)
+    once more from where it is, with the tips NSS's curve does show (at least
+    ``params.partial_leaves`` of them) pulled to its leaves, each leaf to the nearest tip;
+    kept where the residual falls (in place, the frame marked initialised). Only after the
+    passes: restarting from fewer limbs within a pass can set the tracking on a wrong branch
+    that the next five-limb restart would have avoided (benchmarks/README.md)."""
+    tip_index = np.array([model.joints.index(t) for t in TIPS])
+    for t in np.flatnonzero(residual > params.reinit_residual * voxel_size).tolist():
+        curve = curve_of(t)
+        if not params.partial_leaves <= len(curve.leaves) < 5:
+            continue
+        rows, leaves = _match_tips(curve.points[curve.leaves], positions[t][tip_index])
+        frame = _frame(np.asarray(volumes[t], dtype=np.float64), params)
+        pulled, _ = _fit(model, frame, voxel_size, positions[t], params, tips=(tip_index[rows], leaves))
+        again, res_again = _fit(model, frame, voxel_size, pulled, params, previous=pulled)
+        if res_again < residual[t]:
+            positions[t], residual[t], initialised[t] = again, res_again, True
 
 
 def _repair_behind(model: BodyModel, volumes: Sequence[np.ndarray], voxel_size: float, params: VolumeTrackingParams,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -194,3 +196,40 @@ def test_the_arms_length_shoulders_width_and_trunk_are_chosen_from_the_volume():
     assert scales == {"arm": 1.0, "shoulder": 1.2, "trunk": 0.8}, shares
     outside, uncovered = shares[(1.0, 1.2, 0.8)]
     assert 0.0 <= uncovered <= outside < 0.1, shares
+
+
+def test_a_frame_left_poorly_fitted_is_fitted_again_to_the_limbs_nss_shows(walk):
+    from pdbv.capture.tracking import VolumeTrackingParams, _frame, _FrameFit, _refit_poor
+
+    _, volumes, tracked, _ = walk
+    # A threshold the walk's well-fitted frames (0.15-0.26 voxels) pass and a lost arm does not.
+    params = VolumeTrackingParams(reinit_residual=1.0)
+    model = tracked.model
+    positions, residual, initialised = tracked.positions.copy(), tracked.residual.copy(), tracked.initialised.copy()
+    arm = [model.joints.index(f"left_{b}") for b in ("elbow", "wrist", "wrist_end")]
+    positions[7, arm] += np.array([0.4, 0.0, 0.0])  # the last frame's left arm 40 cm out of the body
+    points, tree = _frame(volumes[7], params)
+    residual[7] = _FrameFit(model, points, tree, VOXEL, params).residual(positions[7].ravel())
+    assert residual[7] > params.reinit_residual * VOXEL
+    curves = {}
+
+    def curve_of(t: int):
+        curves[t] = NonlinearSphericalShells().fit_transform(volumes[t])
+        return curves[t]
+
+    before = positions.copy()
+    _refit_poor(model, volumes, VOXEL, params, positions, residual, initialised, curve_of)
+    # NSS sees three limbs in this frame: their tips pull the arm back (measured: 0.17
+    # voxels, the tracked frame's own 0.16; joints 2.2 cm from the tracked pose on average).
+    assert list(curves) == [7] and len(curves[7].leaves) == 3
+    assert initialised[7] and residual[7] < 0.5 * VOXEL
+    assert np.linalg.norm(positions[7] - tracked.positions[7], axis=1).mean() < 0.04
+    np.testing.assert_array_equal(positions[:7], before[:7])
+    # With fewer leaves than ``partial_leaves`` the frame is left as it is.
+    positions[7, arm] += np.array([0.4, 0.0, 0.0])
+    residual[7], initialised[7] = 2 * VOXEL, False
+    stuck = positions.copy()
+    _refit_poor(model, volumes, VOXEL, dataclasses.replace(params, partial_leaves=4), positions, residual,
+                initialised, curve_of)
+    np.testing.assert_array_equal(positions, stuck)
+    assert not initialised[7]
