@@ -547,7 +547,7 @@ def uncovered_share(model: BodyModel, pose: np.ndarray, points: np.ndarray, voxe
     :func:`outside_share`: a limb or trunk too short leaves voxels bare."""
     bones = model.bones
     out, _ = _surface_terms(np.asarray(points, dtype=np.float64), pose[model.parents[bones]], pose[bones],
-                               model.radii[bones])
+                            model.radii[bones])
     return float(np.mean(out.min(axis=1) > 0.5 * np.sqrt(3) * voxel_size))
 
 
