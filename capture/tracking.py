@@ -569,11 +569,9 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
     Returns the chosen scales (``{"arm", "shoulder", "trunk"}``) and, by (arm, shoulder,
     trunk) scale, every candidate's mean outside and uncovered shares.
     """
-    from scipy.spatial import cKDTree
-
     quick = dataclasses.replace(params, max_points=params.size_points, max_evaluations=params.size_evaluations)
     arrays = [(np.asarray(occ, dtype=np.float64), tips) for occ, tips in frames]
-    prepared = [(_frame(occ, quick), occ, tips, cKDTree(occ)) for occ, tips in arrays]
+    prepared = [(_frame(occ, quick), occ, tips) for occ, tips in arrays]
     shares: dict = {}
 
     def share(arm: float, shoulders: float, trunk: float, bare: bool) -> float:
@@ -581,9 +579,10 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
         if key not in shares:
             model = proportional_model(height, up_axis, arm, shoulders, trunk)
             both = []
-            for frame, occupied, tips, tree in prepared:
+            for frame, occupied, tips in prepared:
                 pose, _ = _start_pose(model, frame, occupied, tips, height, voxel_size, quick, up_axis)
-                both.append((outside_share(model, pose, tree, voxel_size),
+                # frame: the thinned voxels and a tree of them all (_frame).
+                both.append((outside_share(model, pose, frame[1], voxel_size),
                              uncovered_share(model, pose, frame[0], voxel_size)))
             shares[key] = tuple(np.mean(both, axis=0).tolist())
         outside, uncovered = shares[key]
@@ -607,8 +606,8 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
     The body's height is the median over those frames of the floor-to-crown height (the
     crown: the highest voxel about the head's leaf); bones, braces and capsule radii are
     ``STANDING`` and ``CAPSULE_RADII`` at that height, but for the arms' length, the
-    shoulders' width and the trunk's length, which :func:`choose_sizes` picks on the first ``size_frames`` of those
-    frames (bodies, and skeletons' conventions, differ most there). (Measuring each bone and
+    shoulders' width and the trunk's length, which :func:`choose_sizes` picks on the first
+    ``size_frames`` of those frames (bodies, and skeletons' conventions, differ most there). (Measuring each bone and
     radius from the volumes was tried and measured worse, benchmarks/README.md: where a
     forearm lies on the trunk its voxels and the trunk's cannot be told apart, so a radius
     grows, and a limb whose length is free folds inside the volume as readily as it
