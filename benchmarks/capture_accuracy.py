@@ -17,12 +17,14 @@ NSS also runs on the ground-truth occupancy, to tell carving errors from NSS err
 
 Then model-based tracking (capture.tracking) of the same volumes, per take: the share of
 frames with a pose whose fit residual is at most 1.5 voxels (``pose_rate``), the tracked
-joints' mean distance to the source joints of the same canonical name (``joint_error_mm``;
-left and right as the take's better labelling, since a volume shows no face), the head's,
+joints' mean distance to the source joints of the same canonical name (``joint_error_mm``,
+per joint ``joint_error_mm_by_joint``; left and right as the take's better labelling, since
+a volume shows no face), the head's,
 hands' and feet's tips against the source body's (``tip_error_mm``), frames whose other
 labelling is closer (``label_swaps``), the IoU of the tracked capsules' occupancy with the
 true occupancy, joint jitter against the per-frame NSS motion's, the tracking's time per
-frame, and the mean joint error of the pybullet humanoid imitating the tracked motion pinned
+frame (``ms_per_frame``: all of it over the take's frames; of it ``acquisition_s``, the
+model's sizes and first pose, a cost per take, and ``ms_per_frame_after_acquisition``), and the mean joint error of the pybullet humanoid imitating the tracked motion pinned
 (``imitation_error_rad``; beside it the source motion's own, ``source_imitation_error_rad``:
 what the servos can follow of the take at all). Last, the same volumes tracked with the
 model's bones and braces set to the source skeleton's (``joint_error_mm_source_lengths``,
@@ -143,13 +145,16 @@ def side_errors(tracked, motion) -> dict:
     def pick(Q, joints):
         return np.stack([Q[:, model.joints.index(j)] for j in joints], axis=1)
 
-    own = np.linalg.norm(pick(P, names) - source, axis=-1).mean(axis=1)
-    other = np.linalg.norm(pick(swapped_all, names) - source, axis=-1).mean(axis=1)
+    own_joints = np.linalg.norm(pick(P, names) - source, axis=-1)
+    other_joints = np.linalg.norm(pick(swapped_all, names) - source, axis=-1)
+    own, other = own_joints.mean(axis=1), other_joints.mean(axis=1)
     mirror = other.mean() < own.mean()
     Q = swapped_all if mirror else P
     tips = limb_tips(motion)
     tip = np.mean([np.linalg.norm(Q[:, model.joints.index(t)] - tips[TIP_OF[t]], axis=1) for t in TIPS], axis=0)
-    return {"joint": other if mirror else own, "tip": tip, "swaps": int(((other < own) != mirror).sum())}
+    per_joint = (other_joints if mirror else own_joints).mean(axis=0)
+    return {"joint": other if mirror else own, "tip": tip, "swaps": int(((other < own) != mirror).sum()),
+            "per_joint": dict(zip(names, per_joint.tolist(), strict=True))}
 
 
 def source_lengths_model(model: BodyModel, motion) -> BodyModel:
@@ -185,9 +190,18 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
         return curves[t]
 
     params = VolumeTrackingParams()
+    first = []
+
+    def progress(done: int, total: int) -> None:
+        if done == 1:
+            first.append(time.perf_counter())
+
     t0 = time.perf_counter()
-    tracked = track_volumes(points, grid.voxel_size, curve_of, params)
+    tracked = track_volumes(points, grid.voxel_size, curve_of, params, progress=progress)
     seconds = time.perf_counter() - t0
+    # Until the first frame is tracked: the model's acquisition (its sizes, its first pose),
+    # a cost per take however long the take is.
+    acquisition = first[0] - t0
     model, P = tracked.model, tracked.positions
     errors = side_errors(tracked, motion)
     source_model = source_lengths_model(model, motion)
@@ -216,6 +230,9 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
             "joint_error_mm_source_lengths": float(known["joint"].mean() * 1000),
             "tip_error_mm_source_lengths": float(known["tip"].mean() * 1000),
             "ms_per_frame": seconds / len(P) * 1000, "iou": float(np.mean(iou)),
+            "acquisition_s": acquisition,
+            "ms_per_frame_after_acquisition": (seconds - acquisition) / max(len(P) - 1, 1) * 1000,
+            "joint_error_mm_by_joint": {j: e * 1000 for j, e in errors["per_joint"].items()},
             "jitter_mm_per_frame2": jitter(P), "nss_jitter_mm_per_frame2": jitter(nss_pos),
             "initialised_frames": int(tracked.initialised.sum()), "nss_frames": len(set(asked)),
             "residual_voxels_median": float(np.median(tracked.residual) / grid.voxel_size), "frames": len(P),
@@ -283,7 +300,8 @@ def main() -> None:
             tracking_rows.append([label, source_name, f"{scores['pose_rate'] * 100:.0f}%", f"{scores['joint_error_mm']:.0f}",
                                   f"{scores['tip_error_mm']:.0f}", scores["label_swaps"], f"{scores['iou']:.2f}",
                                   f"{scores['jitter_mm_per_frame2']:.1f} / {scores['nss_jitter_mm_per_frame2']:.1f}",
-                                  f"{scores['initialised_frames']} / {scores['nss_frames']}", f"{scores['ms_per_frame']:.0f}",
+                                  f"{scores['initialised_frames']} / {scores['nss_frames']}", f"{scores['ms_per_frame']:.0f} ({scores['acquisition_s']:.1f} s + "
+                                  f"{scores['ms_per_frame_after_acquisition']:.0f})",
                                   f"{scores['imitation_error_rad']:.3f} / {scores['source_imitation_error_rad']:.3f}",
                                   f"{scores['joint_error_mm_source_lengths']:.0f} / {scores['tip_error_mm_source_lengths']:.0f}"])
             leaves = np.array([len(c.leaves) for c in curves])
@@ -326,7 +344,7 @@ def main() -> None:
                  "nearest err median (mm)"], joints_rows)
     print_table("model-based tracking (capture.tracking) against the source skeleton",
                 ["take", "volume", "pose rate", "joint err (mm)", "tip err (mm)", "label swaps", "IoU vs truth",
-                 "jitter tracked / NSS motion (mm/frame^2)", "initialised / NSS frames", "tracking ms/frame",
+                 "jitter tracked / NSS motion (mm/frame^2)", "initialised / NSS frames", "tracking ms/frame (acquisition + ms/frame after)",
                  "imitate pinned: tracked / source (rad)", "joint / tip err, source's lengths (mm)"],
                 tracking_rows)
     print_table("time per frame on carved volumes (ms)", ["take", "silhouettes", "carving", "NSS", "passes 1-3",
