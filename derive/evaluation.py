@@ -49,6 +49,14 @@ class EvaluationParams:
         Training segments a segment decodes to in classification (the r-th nearest weighs
         1/r): 3 classified unseen styles better than 1 on both Bandai Namco streams
         (benchmarks/README.md).
+    decoding : str
+        What held-out segments are compared by when they decode: ``"select"`` picks, in each
+        fold, among the vocabulary's own segment features, each other kind of feature given
+        and the two together (each scaled by its RMS), the one that classifies the training
+        groups best when each is held out in turn (the training takes' labels alone; ties go
+        to the vocabulary's own); or one of those names (``"positions"``, ``"angles"``,
+        ``"positions+angles"``, ...). Held out by style, joint angles classified the Bandai
+        Namco gestures better and body-frame positions the locomotion (benchmarks/README.md).
     threads : int
         Classification folds computed at a time (each re-derives a vocabulary).
     random_state : int
@@ -61,6 +69,7 @@ class EvaluationParams:
     take_length: int = 100
     continuous_neighbors: int = 10
     decode_neighbors: int = 3
+    decoding: str = "select"
     threads: int = 2
     random_state: int = 0
 
@@ -205,7 +214,9 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
                             n_components: int = 15, threads: int = 1,
                             other_rows: dict[str, np.ndarray] | None = None) -> dict:
     """Leave-one-group-out accuracy of the vocabulary (``vocabulary(train_mask, test_mask)``
-    returns the test takes' predicted labels, deriving from the training takes alone) and
+    returns the test takes' predicted labels, deriving from the training takes alone, or
+    ``(labels, extra)``: ``extra["alternatives"]`` ({name: labels}) scores each as
+    ``vocabulary_<name>``, its other entries go into the fold's record as they are) and
     of the majority and 1-NN-PCA baselines on ``take_rows`` (T, D), ``threads`` folds at a time
     (the results do not depend on it).
 
@@ -229,7 +240,15 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
         for key, rows in nn_rows.items():
             fold[key] = accuracy(nearest_neighbor_pca(rows[train], labels[train], rows[test], n_components), truth)
         if vocabulary is not None:
-            fold["vocabulary"] = accuracy(list(vocabulary(train, test)), truth)
+            predicted = vocabulary(train, test)
+            extra: dict = {}
+            if isinstance(predicted, tuple):
+                predicted, extra = predicted
+                extra = dict(extra)
+            fold["vocabulary"] = accuracy(list(predicted), truth)
+            for name, alternative in extra.pop("alternatives", {}).items():
+                fold[f"vocabulary_{name}"] = accuracy(list(alternative), truth)
+            fold.update(extra)
         return fold
 
     splits = leave_one_group_out(take_groups)
@@ -245,7 +264,8 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
         raise DeriveError("classification needs at least two values of the group column")
     weights = np.array([f["takes"] for f in folds], dtype=np.float64)
     out = {"folds": folds}
-    for key in ("vocabulary", "majority", *nn_rows):
+    alternatives = sorted({k for f in folds for k in f if k.startswith("vocabulary_")})
+    for key in ("vocabulary", *alternatives, "majority", *nn_rows):
         values = [f.get(key) for f in folds]
         out[key] = float(np.average(values, weights=weights)) if all(v is not None for v in values) else None
     return out
@@ -282,8 +302,14 @@ def decode_by_primitives(train_segments: np.ndarray, train_primitives: np.ndarra
     """
     from .isomap import pairwise_distances
 
-    train_segments = np.asarray(train_segments, dtype=np.float64)
-    segments = np.asarray(segments, dtype=np.float64)
+    d = pairwise_distances(np.asarray(segments, dtype=np.float64), np.asarray(train_segments, dtype=np.float64))
+    return decode_by_distances(d, train_primitives, train_labels, lengths, neighbors)
+
+
+def decode_by_distances(distances: np.ndarray, train_primitives: np.ndarray, train_labels: Sequence,
+                        lengths: Sequence, neighbors: int = 3) -> tuple[str, dict]:
+    """:func:`decode_by_primitives` from the distances (n, N_train) of a take's n segments
+    to the N_train training segments, however they were compared."""
     train_primitives = np.asarray(train_primitives)
     train_labels = np.asarray(train_labels)
     if neighbors < 1:
@@ -291,8 +317,7 @@ def decode_by_primitives(train_segments: np.ndarray, train_primitives: np.ndarra
     dist: dict[int, Counter] = {}
     for p, lab in zip(train_primitives.tolist(), train_labels.tolist(), strict=True):
         dist.setdefault(p, Counter())[lab] += 1
-    d = pairwise_distances(segments, train_segments)
-    nearest = np.argsort(d, axis=1, kind="stable")[:, :neighbors]
+    nearest = np.argsort(np.asarray(distances), axis=1, kind="stable")[:, :neighbors]
     votes: Counter = Counter()
     for row, length in zip(nearest, lengths, strict=True):
         for rank, j in enumerate(row, start=1):
@@ -319,7 +344,9 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
                         take_labels: Sequence, take_groups: Sequence, take_rows: np.ndarray,
                         derive: Callable[[np.ndarray, np.ndarray], np.ndarray],
                         params: EvaluationParams | None = None,
-                        other_take_rows: dict[str, np.ndarray] | None = None) -> Evaluation:
+                        other_take_rows: dict[str, np.ndarray] | None = None,
+                        other_segments: dict[str, np.ndarray] | None = None,
+                        segment_features: str = "segments") -> Evaluation:
     """Score a vocabulary against take labels (see the module docstring).
 
     Parameters
@@ -343,6 +370,11 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         (:func:`primitive_deriver`).
     other_take_rows : {name: ndarray, shape (T, L*D')}, optional
         The same takes in other features, one more 1-NN baseline each (``nn_pca_<name>``).
+    other_segments : {name: ndarray, shape (N, l*D')}, optional
+        The same segments in other features: what classification may decode by
+        (``params.decoding``), each scored beside as ``vocabulary_<name>``.
+    segment_features : str
+        The name of the features ``segments`` are in (``"positions"``, ``"angles"``).
     """
     params = params or EvaluationParams()
     segment_takes = np.asarray(segment_takes)
@@ -383,9 +415,12 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         rows += _rows("meta", f"level{m['level']}", m)
     takes_ok = (labels_t != "") & (groups_t != "")
     if len(set(groups_t[takes_ok])) >= 2:
-        classification = _classify(segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok,
+        decodings = decoding_distances(segments, segment_features, other_segments)
+        classification = _classify(decodings, segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok,
                                    np.asarray(take_rows), derive, params, other_take_rows)
         summary["classification"] = {k: v for k, v in classification.items() if k != "folds"}
+        summary["classification"]["decoding"] = dict(Counter(f.get("decoding", segment_features)
+                                                             for f in classification["folds"]))
         summary["classification"]["group_column"] = params.group_column
         rows += [{"scope": "classification", "method": k, "metric": "accuracy", "value": v}
                  for k, v in summary["classification"].items() if isinstance(v, float)]
@@ -411,21 +446,77 @@ def _baseline_embeddings(segments: np.ndarray, clips: np.ndarray, params: Evalua
             "isomap": SpatialIsomap(n_components=k).fit(segments, clips).embedding_}
 
 
-def _classify(segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok, take_rows, derive,
-              params: EvaluationParams, other_take_rows: dict | None) -> dict:
-    index = np.flatnonzero(takes_ok)
+def decoding_distances(segments: np.ndarray, name: str, others: dict[str, np.ndarray] | None = None
+                       ) -> dict[str, np.ndarray]:
+    """Distances (N, N) between the segments in each of the ways classification may compare
+    them: ``segments`` (N, D) as ``name``, each of ``others`` ({name: (N, D')}), and each of
+    those together with ``segments`` as ``"<name>+<other>"`` (each kind divided by its RMS
+    so that neither outweighs the other by its units)."""
+    from .isomap import pairwise_distances
 
-    def vocabulary(train: np.ndarray, test: np.ndarray) -> list:
+    segments = np.asarray(segments, dtype=np.float64)
+    out = {name: pairwise_distances(segments, segments)}
+    for other, X in (others or {}).items():
+        X = np.asarray(X, dtype=np.float64)
+        if len(X) != len(segments):
+            raise DeriveError(f"{other}: {len(X)} segments, expected {len(segments)}")
+        out[other] = pairwise_distances(X, X)
+        scale = [max(float(np.sqrt(np.mean(A ** 2))), 1e-12) for A in (segments, X)]
+        out[f"{name}+{other}"] = np.sqrt((out[name] / scale[0]) ** 2 + (out[other] / scale[1]) ** 2)
+    # Single precision halves the memory of these N x N tables; only their order is used.
+    return {k: v.astype(np.float32) for k, v in out.items()}
+
+
+def _decode_takes(D: np.ndarray, train_rows: np.ndarray, primitives: np.ndarray, seg_labels: np.ndarray,
+                  segment_takes: np.ndarray, lengths: np.ndarray, takes: Sequence[int], neighbors: int) -> list:
+    """Each take's label decoded against the segments ``train_rows`` (their primitives and labels)."""
+    out = []
+    for t in takes:
+        rows = np.flatnonzero(segment_takes == t)
+        out.append(decode_by_distances(D[np.ix_(rows, train_rows)], primitives, seg_labels, lengths[rows],
+                                       neighbors)[0])
+    return out
+
+
+def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok, take_rows,
+              derive, params: EvaluationParams, other_take_rows: dict | None) -> dict:
+    index = np.flatnonzero(takes_ok)
+    own = next(iter(decodings))
+    if params.decoding != "select" and params.decoding not in decodings:
+        raise DeriveError(f"decoding {params.decoding!r}: one of select, {', '.join(decodings)}")
+    lengths = np.asarray(segment_lengths)
+    seg_labels_all = labels_t[segment_takes]
+
+    def vocabulary(train: np.ndarray, test: np.ndarray) -> tuple:
         train_takes = index[train]
         sel = np.isin(segment_takes, train_takes)
+        rows = np.flatnonzero(sel)
         prim = derive(segments[sel], segment_takes[sel])
-        seg_labels = labels_t[segment_takes[sel]]
-        out = []
-        for t in index[test]:
-            mine = segment_takes == t
-            out.append(decode_by_primitives(segments[sel], prim, seg_labels, segments[mine],
-                                            np.asarray(segment_lengths)[mine], params.decode_neighbors)[0])
-        return out
+
+        def decode(kind: str, takes) -> list:
+            return _decode_takes(decodings[kind], rows, prim, seg_labels_all[rows], segment_takes, lengths, takes,
+                                 params.decode_neighbors)
+
+        kind = params.decoding
+        if kind == "select" and len(np.unique(groups_t[train_takes])) < 2:
+            kind = own  # nothing to hold out within the training takes
+        if kind == "select":
+            # Each training group held out in turn, decoded by the others' segments alone.
+            inner: dict = {}
+            for name, D in decodings.items():
+                right = 0
+                for g in np.unique(groups_t[train_takes]):
+                    held = train_takes[groups_t[train_takes] == g]
+                    keep = ~np.isin(segment_takes[rows], held)
+                    labels = _decode_takes(D, rows[keep], prim[keep], seg_labels_all[rows[keep]], segment_takes,
+                                           lengths, held, params.decode_neighbors)
+                    right += int(np.sum(np.asarray(labels) == labels_t[held]))
+                inner[name] = right
+            kind = max(decodings, key=lambda k: (inner[k], k == own))
+        test_takes = index[test]
+        alternatives = {name: decode(name, test_takes) for name in decodings} if len(decodings) > 1 else {}
+        return (alternatives[kind] if alternatives else decode(kind, test_takes)), \
+            {"decoding": kind, "alternatives": alternatives}
 
     others = {k: np.asarray(v)[index] for k, v in (other_take_rows or {}).items()}
     return evaluate_classification(take_rows[index], labels_t[index], groups_t[index], vocabulary,

@@ -229,7 +229,9 @@ def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
         axes[2].set_ylim(0, 1)
         axes[2].legend(fontsize=7)
         nn_text = ", ".join(f"{k.replace('nn_pca', '1-NN PCA').replace('_', ' ')} {c[k]:.2f}" for k in nn_keys)
-        axes[2].set_title(f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}, "
+        decoded = ", ".join(f"{k} x{n}" for k, n in sorted((c.get("decoding") or {}).items()))
+        axes[2].set_title(f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}"
+                          f"{f' (decoded by {decoded})' if decoded else ''}, "
                           f"{nn_text}, majority {c['majority']:.2f}", fontsize=8)
     else:
         axes[2].axis("off")

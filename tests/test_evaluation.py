@@ -10,9 +10,13 @@ import pytest
 from conftest import SHARED_DATA, needs_shared_data, run_pdbv
 
 from pdbv.derive.evaluation import (
+    EvaluationParams,
     chance_purity,
+    decode_by_distances,
     decode_by_primitives,
+    decoding_distances,
     evaluate_classification,
+    evaluate_vocabulary,
     group_scores,
     groups_at_count,
     knn_label_agreement,
@@ -99,6 +103,50 @@ def test_decoding_votes_with_the_labels_of_the_primitives_segments_decode_to():
     with pytest.raises(Exception, match="neighbors"):
         decode_by_primitives(train, prims, ["wave"] * 4, train, [1] * 4, neighbors=0)
 
+
+
+def test_decoding_from_distances_is_decoding_from_segments():
+    rng = np.random.default_rng(5)
+    train, test = rng.normal(size=(12, 4)), rng.normal(size=(3, 4))
+    prims, labels = rng.integers(0, 4, 12), rng.choice(["a", "b", "c"], 12)
+    distances = np.linalg.norm(test[:, None] - train[None], axis=-1)
+    assert decode_by_distances(distances, prims, labels, [5, 9, 2]) == \
+        decode_by_primitives(train, prims, labels, test, [5, 9, 2])
+    together = decoding_distances(train, "positions", {"angles": 3 * train})
+    assert set(together) == {"positions", "angles", "positions+angles"}
+    # each kind divided by its RMS: three times the same features weigh as much as they do
+    assert np.allclose(together["positions+angles"] * np.sqrt(np.mean(train ** 2)),
+                       np.sqrt(2) * together["positions"], atol=1e-4)
+
+
+def test_classification_decodes_by_the_features_the_training_styles_say_read_the_labels():
+    # Two labels, four styles, three takes each of two segments. The vocabulary's own
+    # features are noise; the other kind tells the labels apart.
+    rng = np.random.default_rng(6)
+    take_labels = np.array(["wave", "bow", "wave"] * 4)
+    take_groups = np.repeat(["s1", "s2", "s3", "s4"], 3)
+    segment_takes = np.repeat(np.arange(12), 2)
+    own = rng.normal(size=(24, 5))
+    other = np.where(take_labels[segment_takes][:, None] == "wave", 0.0, 4.0) + rng.normal(scale=0.3, size=(24, 5))
+
+    def each_its_own(X, clips):
+        return np.arange(len(X))
+
+    def scores(decoding):
+        return evaluate_vocabulary(own, segment_takes, np.full(24, 30), own[:, :3], [np.arange(24)],
+                                   [f"t{k}" for k in range(12)], take_labels, take_groups, own[::2],
+                                   each_its_own, EvaluationParams(decoding=decoding, threads=1),
+                                   other_segments={"angles": other}, segment_features="positions")
+
+    chosen = scores("select")
+    c = chosen.summary["classification"]
+    assert c["decoding"] == {"angles": 4} and [f["decoding"] for f in chosen.folds] == ["angles"] * 4
+    assert c["vocabulary"] == c["vocabulary_angles"] == 1.0
+    assert c["vocabulary_positions"] < 0.9  # what the vocabulary's own features would have scored
+    fixed = scores("positions").summary["classification"]
+    assert fixed["decoding"] == {"positions": 4} and fixed["vocabulary"] == c["vocabulary_positions"]
+    with pytest.raises(Exception, match="decoding 'velocity'"):
+        scores("velocity")
 
 def test_knn_label_agreement_separates_a_good_embedding_from_a_mixed_one():
     rng = np.random.default_rng(2)

@@ -425,7 +425,7 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
 @stage("evaluate_vocabulary",
        inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "list[embedding]",
                "groups": "list[groups]"},
-       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="1")
+       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="2")
 def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, params: EvaluationParams,
                         ctx: StageContext) -> dict:
     """Score the vocabulary against the takes' manifest labels: primitive and meta-level
@@ -450,6 +450,9 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
     other = "angles" if features == "positions" else "positions"
     other_rows = {other: take_matrix({n: clip_features(by_motion[n], dofs, include_root, other) for n in names},
                                      length)}
+    # The same segments in the other features: what classification may decode held-out takes by.
+    other_segments = {other: segment_matrix(by_motion, _by_member(ctx, "segments", segments), dofs, include_root,
+                                            length, other)[0]}
     index = {n: k for k, n in enumerate(names)}
     meta_by = dict(zip(ctx.input_members["motions"], ctx.input_metadata["motions"], strict=True))
     grouping = _only(ctx.input_metadata["groups"], "groups").get("parameters", {})
@@ -459,7 +462,8 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
                       [meta_by[n].get(params.label_column) for n in names],
                       [meta_by[n].get(params.group_column) for n in names], take_matrix(views, length),
                       primitive_deriver(method, grouping.get("c_sap", 0.01),
-                                        **embedding_options(method, emb)), params, other_rows)
+                                        **embedding_options(method, emb)), params, other_rows,
+                      other_segments, features)
     folds = pa.Table.from_pylist(result.folds) if result.folds else pa.table({"held_out": pa.array([], pa.string())})
     return {"scores": Output(pa.Table.from_pylist(result.rows), {"table": "evaluation", "summary": result.summary}),
             "folds": Output(folds, {"table": "evaluation_folds"}),
