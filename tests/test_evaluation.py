@@ -204,6 +204,9 @@ def test_pdbv_evaluate_scores_real_takes_in_unseen_styles(tmp_path):
     assert c["group_column"] == "style" and c["majority"] == pytest.approx(0.5)
     assert 0.0 <= c["vocabulary"] <= 1.0 and 0.0 <= c["nn_pca"] <= 1.0
     assert 0.0 <= c["nn_pca_angles"] <= 1.0  # the 1-NN on the features the segments were not compared by
+    # each fold chose what held-out segments are compared by; every choice is scored beside
+    assert sum(c["decoding"].values()) == 3 and set(c["decoding"]) <= {"positions", "angles", "positions+angles"}
+    assert all(0.0 <= c[f"vocabulary_{k}"] <= 1.0 for k in ("positions", "angles", "positions+angles"))
     p = summary["primitives"]
     assert p["count"] >= 2 and p["chance_purity"] <= p["purity"] <= 1.0
     assert set(p["baselines"]) == {"pca", "isomap"}

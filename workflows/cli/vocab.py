@@ -177,7 +177,11 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, fmt, schedul
     if c:
         others = "".join(f", 1-NN on PCA of {k[len('nn_pca_'):]} {_f(v)}" for k, v in sorted(c.items())
                          if k.startswith("nn_pca_"))
-        out.print(f"classification of takes in unseen {group_column} values: vocabulary {_f(c['vocabulary'])}, "
+        decoded = ", ".join(f"{k} in {n}" for k, n in sorted((c.get("decoding") or {}).items(), key=lambda kv: -kv[1]))
+        fixed = ", ".join(f"{k[len('vocabulary_'):]} {_f(v)}" for k, v in sorted(c.items())
+                          if k.startswith("vocabulary_"))
+        how = f" (segments compared by {decoded} folds{'; each alone: ' + fixed if fixed else ''})" if decoded else ""
+        out.print(f"classification of takes in unseen {group_column} values: vocabulary {_f(c['vocabulary'])}{how}, "
                   f"1-NN on PCA {_f(c['nn_pca'])}{others}, majority {_f(c['majority'])}", highlight=False)
     out.print(f"picture: {ctx.get_command(produced['report'].ref)}", soft_wrap=True, highlight=False)
     return None
