@@ -9,8 +9,9 @@ data it has not seen:
 - the same at a matched group count for baselines (PCA, spatial Isomap) embedding the same
   segments, since purity rises trivially with the number of groups;
 - classification of whole takes with leave-one-group-out over a column such as ``style``:
-  the vocabulary (re-derived on the training groups each time), the majority label, and a
-  1-nearest-neighbour on PCA of time-normalised takes.
+  the vocabulary (re-derived on the training groups each time, its held-out segments
+  compared in the features those groups choose by holding each of them out in turn), the
+  majority label, and a 1-nearest-neighbour on PCA of time-normalised takes.
 
 Everything here is pure compute on arrays; labels are strings per segment or per take.
 """
