@@ -229,9 +229,10 @@ def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
         axes[2].set_ylim(0, 1)
         axes[2].legend(fontsize=7)
         nn_text = ", ".join(f"{k.replace('nn_pca', '1-NN PCA').replace('_', ' ')} {c[k]:.2f}" for k in nn_keys)
-        decoded = ", ".join(f"{k} x{n}" for k, n in sorted((c.get("decoding") or {}).items()))
+        decoded = ", ".join(f"{k} in {n}" for k, n in sorted((c.get("decoding") or {}).items(), key=lambda kv: -kv[1]))
+        # Three lines, so that the title stays over its own panel.
         axes[2].set_title(f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}"
-                          f"{f' (decoded by {decoded})' if decoded else ''}, "
+                          f"{f'{chr(10)}(segments compared by {decoded} folds)' if decoded else ''}\n"
                           f"{nn_text}, majority {c['majority']:.2f}", fontsize=8)
     else:
         axes[2].axis("off")
