@@ -378,6 +378,10 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         The name of the features ``segments`` are in (``"positions"``, ``"angles"``).
     """
     params = params or EvaluationParams()
+    others = list(other_segments or {})
+    ways = [segment_features, *others, *(f"{segment_features}+{o}" for o in others)]
+    if params.decoding != "select" and params.decoding not in ways:
+        raise DeriveError(f"decoding {params.decoding!r}: one of select, {', '.join(ways)}")
     segment_takes = np.asarray(segment_takes)
     n_takes = len(take_names)
     labels_t = np.array(["" if v is None else str(v) for v in take_labels])
@@ -483,8 +487,6 @@ def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_
               derive, params: EvaluationParams, other_take_rows: dict | None) -> dict:
     index = np.flatnonzero(takes_ok)
     own = next(iter(decodings))
-    if params.decoding != "select" and params.decoding not in decodings:
-        raise DeriveError(f"decoding {params.decoding!r}: one of select, {', '.join(decodings)}")
     lengths = np.asarray(segment_lengths)
     seg_labels_all = labels_t[segment_takes]
 

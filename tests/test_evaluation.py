@@ -220,6 +220,9 @@ def test_pdbv_evaluate_scores_real_takes_in_unseen_styles(tmp_path):
     # Holding out each label leaves a label the training takes never had: nothing classifies it.
     assert "classification of takes in unseen label values: vocabulary 0.000" in text
     assert "1-NN on PCA of angles" in text
+    fixed = json.loads(run_pdbv("evaluate", "g", "--decoding", "angles", "--json", catalog=catalog))
+    assert fixed["classification"]["decoding"] == {"angles": 3}
+    assert fixed["classification"]["vocabulary"] == pytest.approx(c["vocabulary_angles"])
 
 
 def test_evaluate_without_labels_scores_only_segments(tmp_path):

@@ -131,11 +131,16 @@ _EVALUATE = "evaluate_vocabulary"
               help="The manifest column with the activity label.")
 @click.option("--group-column", default=stage_default(_EVALUATE, "group_column"), show_default=True,
               help="Classification leaves out one value of this column at a time (unseen styles).")
+@click.option("--decoding", default=stage_default(_EVALUATE, "decoding"), show_default=True, metavar="HOW",
+              help="What held-out segments are compared with the training segments by: 'select' (whichever "
+                   "of the vocabulary's features, the other kind or both classifies the training styles best, "
+                   "each held out in turn), or one of them: positions, angles, positions+angles "
+                   "(angles+positions for a vocabulary of joint angles).")
 @data_options(json_help="Print the summary as JSON.")
 @click.option("--scheduler", metavar="ADDRESS")
 @click.option("--workers", type=click.IntRange(1))
 @pass_ctx
-def evaluate_cmd(ctx: Context, dataset, label_column, group_column, fmt, scheduler, workers):
+def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, fmt, scheduler, workers):
     """Score DATASET's vocabulary against its takes' labels (ingested with a MANIFEST.tsv).
 
     Primitives and meta levels: purity, adjusted Rand index and chance purity against the
@@ -150,10 +155,12 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, fmt, schedul
     \b
     Examples:
       pdbv run pdbv -d gestures && pdbv evaluate gestures
+      pdbv evaluate gestures --decoding angles      # one way of comparing, not chosen
       pdbv catalog query "SELECT method, value FROM evaluation WHERE scope = 'classification'"
     """
     produced = run_one_stage(ctx, "evaluate", dataset, "evaluation", title="evaluate",
-                             params={"label_column": label_column, "group_column": group_column},
+                             params={"label_column": label_column, "group_column": group_column,
+                                     "decoding": decoding},
                              scheduler=scheduler, workers=workers, show=not fmt)
     summary = produced["scores"].metadata["summary"]
     if fmt:
