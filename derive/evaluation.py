@@ -378,8 +378,7 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         The name of the features ``segments`` are in (``"positions"``, ``"angles"``).
     """
     params = params or EvaluationParams()
-    others = list(other_segments or {})
-    ways = [segment_features, *others, *(f"{segment_features}+{o}" for o in others)]
+    ways = decoding_names(segment_features, other_segments)
     if params.decoding != "select" and params.decoding not in ways:
         raise DeriveError(f"decoding {params.decoding!r}: one of select, {', '.join(ways)}")
     segment_takes = np.asarray(segment_takes)
@@ -424,8 +423,7 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         classification = _classify(decodings, segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok,
                                    np.asarray(take_rows), derive, params, other_take_rows)
         summary["classification"] = {k: v for k, v in classification.items() if k != "folds"}
-        summary["classification"]["decoding"] = dict(Counter(f.get("decoding", segment_features)
-                                                             for f in classification["folds"]))
+        summary["classification"]["decoding"] = dict(Counter(f["decoding"] for f in classification["folds"]))
         summary["classification"]["group_column"] = params.group_column
         rows += [{"scope": "classification", "method": k, "metric": "accuracy", "value": v}
                  for k, v in summary["classification"].items() if isinstance(v, float)]
@@ -451,6 +449,13 @@ def _baseline_embeddings(segments: np.ndarray, clips: np.ndarray, params: Evalua
             "isomap": SpatialIsomap(n_components=k).fit(segments, clips).embedding_}
 
 
+def decoding_names(name: str, others: dict | None = None) -> list[str]:
+    """The ways classification may compare segments in ``name``'s features and ``others``':
+    each alone, then each other kind together with ``name``'s (``"<name>+<other>"``)."""
+    others = list(others or {})
+    return [name, *others, *(f"{name}+{o}" for o in others)]
+
+
 def decoding_distances(segments: np.ndarray, name: str, others: dict[str, np.ndarray] | None = None
                        ) -> dict[str, np.ndarray]:
     """Distances (N, N) between the segments in each of the ways classification may compare
@@ -469,7 +474,7 @@ def decoding_distances(segments: np.ndarray, name: str, others: dict[str, np.nda
         scale = [max(float(np.sqrt(np.mean(A ** 2))), 1e-12) for A in (segments, X)]
         out[f"{name}+{other}"] = np.sqrt((out[name] / scale[0]) ** 2 + (out[other] / scale[1]) ** 2)
     # Single precision halves the memory of these N x N tables; only their order is used.
-    return {k: v.astype(np.float32) for k, v in out.items()}
+    return {k: out[k].astype(np.float32) for k in decoding_names(name, others)}
 
 
 def _decode_takes(D: np.ndarray, train_rows: np.ndarray, primitives: np.ndarray, seg_labels: np.ndarray,
@@ -516,10 +521,8 @@ def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_
                     right += int(np.sum(np.asarray(labels) == labels_t[held]))
                 inner[name] = right
             kind = max(decodings, key=lambda k: (inner[k], k == own))
-        test_takes = index[test]
-        alternatives = {name: decode(name, test_takes) for name in decodings} if len(decodings) > 1 else {}
-        return (alternatives[kind] if alternatives else decode(kind, test_takes)), \
-            {"decoding": kind, "alternatives": alternatives}
+        predicted = {name: decode(name, index[test]) for name in decodings}
+        return predicted[kind], {"decoding": kind, "alternatives": predicted if len(predicted) > 1 else {}}
 
     others = {k: np.asarray(v)[index] for k, v in (other_take_rows or {}).items()}
     return evaluate_classification(take_rows[index], labels_t[index], groups_t[index], vocabulary,
