@@ -58,6 +58,13 @@ class EvaluationParams:
         to the vocabulary's own); or one of those names (``"positions"``, ``"angles"``,
         ``"positions+angles"``, ...). Held out by style, joint angles classified the Bandai
         Namco gestures better and body-frame positions the locomotion (benchmarks/README.md).
+    votes : str
+        What the training segments a held-out segment decodes to vote with: ``"primitives"``,
+        the label distribution of each one's primitive; ``"exemplars"``, each one's own take's
+        label (the vocabulary's exemplars as they are, without their grouping); or
+        ``"select"``, chosen together with ``decoding`` by the same held-out training groups
+        (ties go to the primitives). Held out by style on both Bandai Namco streams, the
+        choice classified one take better than primitives alone (benchmarks/README.md).
     threads : int
         Classification folds computed at a time (each re-derives a vocabulary).
     random_state : int
@@ -71,8 +78,12 @@ class EvaluationParams:
     continuous_neighbors: int = 10
     decode_neighbors: int = 3
     decoding: str = "select"
+    votes: str = "select"
     threads: int = 2
     random_state: int = 0
+
+
+VOTES = ("primitives", "exemplars")
 
 
 def _pairs(n: np.ndarray) -> float:
@@ -308,26 +319,32 @@ def decode_by_primitives(train_segments: np.ndarray, train_primitives: np.ndarra
 
 
 def decode_by_distances(distances: np.ndarray, train_primitives: np.ndarray, train_labels: Sequence,
-                        lengths: Sequence, neighbors: int = 3) -> tuple[str, dict]:
+                        lengths: Sequence, neighbors: int = 3, votes: str = "primitives") -> tuple[str, dict]:
     """:func:`decode_by_primitives` from the distances (n, N_train) of a take's n segments
-    to the N_train training segments, however they were compared."""
-    train_primitives = np.asarray(train_primitives)
+    to the N_train training segments, however they were compared.
+
+    With ``votes="exemplars"`` each of the nearest training segments votes its own label
+    instead of its primitive's label distribution."""
     train_labels = np.asarray(train_labels)
+    if votes not in VOTES:
+        raise DeriveError(f"votes {votes!r}: one of {', '.join(VOTES)}")
+    # An exemplar voting its own label is a primitive of one.
+    train_primitives = np.asarray(train_primitives) if votes == "primitives" else np.arange(len(train_labels))
     if neighbors < 1:
         raise DeriveError(f"neighbors must be at least 1, got {neighbors}")
     dist: dict[int, Counter] = {}
     for p, lab in zip(train_primitives.tolist(), train_labels.tolist(), strict=True):
         dist.setdefault(p, Counter())[lab] += 1
     nearest = np.argsort(np.asarray(distances), axis=1, kind="stable")[:, :neighbors]
-    votes: Counter = Counter()
+    tally: Counter = Counter()
     for row, length in zip(nearest, lengths, strict=True):
         for rank, j in enumerate(row, start=1):
             counts = dist[int(train_primitives[j])]
             total = sum(counts.values())
             for lab, c in counts.items():
-                votes[lab] += float(length) * c / total / rank
-    best = max(sorted(votes), key=lambda k: votes[k])
-    return best, dict(votes)
+                tally[lab] += float(length) * c / total / rank
+    best = max(sorted(tally), key=lambda k: tally[k])
+    return best, dict(tally)
 
 
 @dataclass
@@ -381,6 +398,8 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
     ways = decoding_names(segment_features, other_segments)
     if params.decoding != "select" and params.decoding not in ways:
         raise DeriveError(f"decoding {params.decoding!r}: one of select, {', '.join(ways)}")
+    if params.votes != "select" and params.votes not in VOTES:
+        raise DeriveError(f"votes {params.votes!r}: one of select, {', '.join(VOTES)}")
     segment_takes = np.asarray(segment_takes)
     n_takes = len(take_names)
     labels_t = np.array(["" if v is None else str(v) for v in take_labels])
@@ -424,6 +443,9 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
                                    np.asarray(take_rows), derive, params, other_take_rows)
         summary["classification"] = {k: v for k, v in classification.items() if k != "folds"}
         summary["classification"]["decoding"] = dict(Counter(f["decoding"] for f in classification["folds"]))
+        summary["classification"]["votes"] = dict(Counter(f["votes"] for f in classification["folds"]))
+        summary["classification"]["chosen"] = dict(Counter(way_name(f["decoding"], f["votes"])
+                                                           for f in classification["folds"]))
         summary["classification"]["group_column"] = params.group_column
         rows += [{"scope": "classification", "method": k, "metric": "accuracy", "value": v}
                  for k, v in summary["classification"].items() if isinstance(v, float)]
@@ -478,14 +500,34 @@ def decoding_distances(segments: np.ndarray, name: str, others: dict[str, np.nda
 
 
 def _decode_takes(D: np.ndarray, train_rows: np.ndarray, primitives: np.ndarray, seg_labels: np.ndarray,
-                  segment_takes: np.ndarray, lengths: np.ndarray, takes: Sequence[int], neighbors: int) -> list:
+                  segment_takes: np.ndarray, lengths: np.ndarray, takes: Sequence[int], neighbors: int,
+                  votes: str) -> list:
     """Each take's label decoded against the segments ``train_rows`` (their primitives and labels)."""
     out = []
     for t in takes:
         rows = np.flatnonzero(segment_takes == t)
         out.append(decode_by_distances(D[np.ix_(rows, train_rows)], primitives, seg_labels, lengths[rows],
-                                       neighbors)[0])
+                                       neighbors, votes)[0])
     return out
+
+
+def way_name(decoding: str, votes: str) -> str:
+    """The name classification scores one way of decoding under (``vocabulary_<name>``):
+    the features, with ``_exemplars`` where the exemplars vote their own labels."""
+    return decoding if votes == "primitives" else f"{decoding}_{votes}"
+
+
+def way_text(name: str) -> str:
+    """A way's name (:func:`way_name`) as a reader sees it: ``"angles (exemplars vote)"``."""
+    features, _, votes = name.partition("_")
+    return f"{features} ({votes} vote)" if votes else features
+
+
+def describe_choices(classification: dict) -> str:
+    """What the folds of a classification summary chose, most often first, e.g.
+    ``"angles (exemplars vote) in 13, angles in 2"``; empty without choices."""
+    chosen = classification.get("chosen") or {}
+    return ", ".join(f"{way_text(k)} in {n}" for k, n in sorted(chosen.items(), key=lambda kv: (-kv[1], kv[0])))
 
 
 def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok, take_rows,
@@ -494,6 +536,9 @@ def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_
     own = next(iter(decodings))
     lengths = np.asarray(segment_lengths)
     seg_labels_all = labels_t[segment_takes]
+    kinds = list(decodings) if params.decoding == "select" else [params.decoding]
+    voters = list(VOTES) if params.votes == "select" else [params.votes]
+    ways = [(k, v) for k in decodings for v in VOTES]
 
     def vocabulary(train: np.ndarray, test: np.ndarray) -> tuple:
         train_takes = index[train]
@@ -501,28 +546,30 @@ def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_
         rows = np.flatnonzero(sel)
         prim = derive(segments[sel], segment_takes[sel])
 
-        def decode(kind: str, takes) -> list:
-            return _decode_takes(decodings[kind], rows, prim, seg_labels_all[rows], segment_takes, lengths, takes,
-                                 params.decode_neighbors)
+        def decode(way: tuple, takes) -> list:
+            return _decode_takes(decodings[way[0]], rows, prim, seg_labels_all[rows], segment_takes, lengths, takes,
+                                 params.decode_neighbors, way[1])
 
-        kind = params.decoding
-        if kind == "select" and len(np.unique(groups_t[train_takes])) < 2:
-            kind = own  # nothing to hold out within the training takes
-        if kind == "select":
+        candidates = [(k, v) for k in kinds for v in voters]
+        if len(candidates) > 1 and len(np.unique(groups_t[train_takes])) < 2:
+            # Nothing to hold out within the training takes: the vocabulary's own way.
+            candidates = [min(candidates, key=lambda w: (w[0] != own, w[1] != "primitives"))]
+        if len(candidates) > 1:
             # Each training group held out in turn, decoded by the others' segments alone.
             inner: dict = {}
-            for name, D in decodings.items():
+            for way in candidates:
                 right = 0
                 for g in np.unique(groups_t[train_takes]):
                     held = train_takes[groups_t[train_takes] == g]
                     keep = ~np.isin(segment_takes[rows], held)
-                    labels = _decode_takes(D, rows[keep], prim[keep], seg_labels_all[rows[keep]], segment_takes,
-                                           lengths, held, params.decode_neighbors)
+                    labels = _decode_takes(decodings[way[0]], rows[keep], prim[keep], seg_labels_all[rows[keep]],
+                                           segment_takes, lengths, held, params.decode_neighbors, way[1])
                     right += int(np.sum(np.asarray(labels) == labels_t[held]))
-                inner[name] = right
-            kind = max(decodings, key=lambda k: (inner[k], k == own))
-        predicted = {name: decode(name, index[test]) for name in decodings}
-        return predicted[kind], {"decoding": kind, "alternatives": predicted if len(predicted) > 1 else {}}
+                inner[way] = right
+            candidates = [max(candidates, key=lambda w: (inner[w], w[0] == own, w[1] == "primitives"))]
+        chosen = candidates[0]
+        predicted = {way_name(*way): decode(way, index[test]) for way in ways}
+        return predicted[way_name(*chosen)], {"decoding": chosen[0], "votes": chosen[1], "alternatives": predicted}
 
     others = {k: np.asarray(v)[index] for k, v in (other_take_rows or {}).items()}
     return evaluate_classification(take_rows[index], labels_t[index], groups_t[index], vocabulary,

@@ -190,6 +190,8 @@ def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
     """A PNG of a vocabulary's scores: primitive purity beside the baselines at the same group
     count and chance, cross-style sharing, meta-level ARI, and classification accuracy per
     held-out group for the vocabulary and the baselines."""
+    from .evaluation import describe_choices
+
     plt, fig = _figure(figsize=(13, 4.2))
     axes = fig.subplots(1, 3)
     prim = summary.get("primitives")
@@ -229,7 +231,7 @@ def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
         axes[2].set_ylim(0, 1)
         axes[2].legend(fontsize=7)
         nn_text = ", ".join(f"{k.replace('nn_pca', '1-NN PCA').replace('_', ' ')} {c[k]:.2f}" for k in nn_keys)
-        decoded = ", ".join(f"{k} in {n}" for k, n in sorted((c.get("decoding") or {}).items(), key=lambda kv: -kv[1]))
+        decoded = describe_choices(c)
         # Three lines, so that the title stays over its own panel.
         axes[2].set_title(f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}"
                           f"{f'{chr(10)}(segments compared by {decoded} folds)' if decoded else ''}\n"

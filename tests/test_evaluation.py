@@ -15,6 +15,7 @@ from pdbv.derive.evaluation import (
     decode_by_distances,
     decode_by_primitives,
     decoding_distances,
+    describe_choices,
     evaluate_classification,
     evaluate_vocabulary,
     group_scores,
@@ -104,6 +105,18 @@ def test_decoding_votes_with_the_labels_of_the_primitives_segments_decode_to():
         decode_by_primitives(train, prims, ["wave"] * 4, train, [1] * 4, neighbors=0)
 
 
+def test_exemplars_vote_their_own_labels_where_a_primitive_mixes_them():
+    # One primitive holds both labels; only the exemplars' own labels tell the take apart.
+    distances = np.array([[0.1, 3.0, 2.0, 4.0]])
+    labels = ["wave", "bow", "wave", "bow"]
+    mixed = np.zeros(4, dtype=int)
+    assert decode_by_distances(distances, mixed, labels, [10], neighbors=1)[1] == {"wave": 5.0, "bow": 5.0}
+    assert decode_by_distances(distances, mixed, labels, [10], neighbors=1, votes="exemplars") == \
+        ("wave", {"wave": 10.0})
+    with pytest.raises(Exception, match="votes 'ballot'"):
+        decode_by_distances(distances, mixed, labels, [10], votes="ballot")
+
+
 
 def test_decoding_from_distances_is_decoding_from_segments():
     rng = np.random.default_rng(5)
@@ -145,8 +158,35 @@ def test_classification_decodes_by_the_features_the_training_styles_say_read_the
     assert c["vocabulary_positions"] < 0.9  # what the vocabulary's own features would have scored
     fixed = scores("positions").summary["classification"]
     assert fixed["decoding"] == {"positions": 4} and fixed["vocabulary"] == c["vocabulary_positions"]
+    assert c["votes"] == {"primitives": 4}  # a primitive of one votes as its exemplar does: ties go to primitives
     with pytest.raises(Exception, match="decoding 'velocity'"):
         scores("velocity")
+
+
+def test_classification_lets_the_exemplars_vote_where_the_training_styles_say_primitives_mix_labels():
+    rng = np.random.default_rng(7)
+    take_labels = np.array(["wave", "bow", "wave"] * 4)
+    take_groups = np.repeat(["s1", "s2", "s3", "s4"], 3)
+    segment_takes = np.repeat(np.arange(12), 2)
+    X = np.where(take_labels[segment_takes][:, None] == "wave", 0.0, 4.0) + rng.normal(scale=0.3, size=(24, 5))
+
+    def one_lump(X, clips):
+        return np.zeros(len(X), dtype=int)
+
+    def scores(votes):
+        return evaluate_vocabulary(X, segment_takes, np.full(24, 30), X[:, :3], [np.arange(24)],
+                                   [f"t{k}" for k in range(12)], take_labels, take_groups, X[::2], one_lump,
+                                   EvaluationParams(votes=votes, threads=1), segment_features="positions")
+
+    chosen = scores("select")
+    c = chosen.summary["classification"]
+    assert c["votes"] == {"exemplars": 4} and c["chosen"] == {"positions_exemplars": 4}
+    assert c["vocabulary"] == c["vocabulary_positions_exemplars"] == 1.0
+    assert c["vocabulary_positions"] < 0.9  # one primitive of both labels votes the training prior
+    assert describe_choices(c) == "positions (exemplars vote) in 4"
+    assert scores("primitives").summary["classification"]["vocabulary"] == c["vocabulary_positions"]
+    with pytest.raises(Exception, match="votes 'ballot'"):
+        scores("ballot")
 
 def test_knn_label_agreement_separates_a_good_embedding_from_a_mixed_one():
     rng = np.random.default_rng(2)
@@ -220,8 +260,10 @@ def test_pdbv_evaluate_scores_real_takes_in_unseen_styles(tmp_path):
     # Holding out each label leaves a label the training takes never had: nothing classifies it.
     assert "classification of takes in unseen label values: vocabulary 0.000" in text
     assert "1-NN on PCA of angles" in text
-    fixed = json.loads(run_pdbv("evaluate", "g", "--decoding", "angles", "--json", catalog=catalog))
-    assert fixed["classification"]["decoding"] == {"angles": 3}
+    assert sum(c["votes"].values()) == 3 and set(c["votes"]) <= {"primitives", "exemplars"}
+    fixed = json.loads(run_pdbv("evaluate", "g", "--decoding", "angles", "--votes", "primitives", "--json",
+                                catalog=catalog))
+    assert fixed["classification"]["decoding"] == {"angles": 3} and fixed["classification"]["votes"] == {"primitives": 3}
     assert fixed["classification"]["vocabulary"] == pytest.approx(c["vocabulary_angles"])
 
 

@@ -136,19 +136,25 @@ _EVALUATE = "evaluate_vocabulary"
                    "of the vocabulary's features, the other kind or both classifies the training styles best, "
                    "each held out in turn), or one of them: positions, angles, positions+angles "
                    "(angles+positions for a vocabulary of joint angles).")
+@click.option("--votes", type=click.Choice(["select", "primitives", "exemplars"]),
+              default=stage_default(_EVALUATE, "votes"), show_default=True,
+              help="What the training segments a held-out segment decodes to vote with: their primitives' "
+                   "label distributions, their own labels (exemplars), or 'select' (chosen with --decoding "
+                   "on the training styles).")
 @data_options(json_help="Print the summary as JSON.")
 @click.option("--scheduler", metavar="ADDRESS")
 @click.option("--workers", type=click.IntRange(1))
 @pass_ctx
-def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, fmt, scheduler, workers):
+def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, votes, fmt, scheduler, workers):
     """Score DATASET's vocabulary against its takes' labels (ingested with a MANIFEST.tsv).
 
     Primitives and meta levels: purity, adjusted Rand index and chance purity against the
     labels, the share of same-primitive pairs that cross takes and styles and how often
     those agree on the label, beside PCA and spatial Isomap grouped to the same count.
     Classification: each value of --group-column held out in turn, the vocabulary derived
-    again from the rest, its takes classified by the primitives their segments decode to,
-    beside the majority label and 1-NN on PCA of whole takes. Stored (versioned, with
+    again from the rest, its takes classified by the training segments their segments decode
+    to (voting with their primitives or their own labels, in the features the training
+    styles choose), beside the majority label and 1-NN on PCA of whole takes. Stored (versioned, with
     lineage) as the tables `evaluation` and `evaluation_folds` and a picture; the `pdbv`
     workflow runs the same stage.
 
@@ -156,11 +162,14 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, fm
     Examples:
       pdbv run pdbv -d gestures && pdbv evaluate gestures
       pdbv evaluate gestures --decoding angles      # one way of comparing, not chosen
+      pdbv evaluate gestures --votes primitives     # only the primitives vote
       pdbv catalog query "SELECT method, value FROM evaluation WHERE scope = 'classification'"
     """
+    from pdbv.derive.evaluation import describe_choices, way_text
+
     produced = run_one_stage(ctx, "evaluate", dataset, "evaluation", title="evaluate",
                              params={"label_column": label_column, "group_column": group_column,
-                                     "decoding": decoding},
+                                     "decoding": decoding, "votes": votes},
                              scheduler=scheduler, workers=workers, show=not fmt)
     summary = produced["scores"].metadata["summary"]
     if fmt:
@@ -184,8 +193,8 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, fm
     if c:
         others = "".join(f", 1-NN on PCA of {k[len('nn_pca_'):]} {_f(v)}" for k, v in sorted(c.items())
                          if k.startswith("nn_pca_"))
-        decoded = ", ".join(f"{k} in {n}" for k, n in sorted((c.get("decoding") or {}).items(), key=lambda kv: -kv[1]))
-        fixed = ", ".join(f"{k[len('vocabulary_'):]} {_f(v)}" for k, v in sorted(c.items())
+        decoded = describe_choices(c)
+        fixed = ", ".join(f"{way_text(k[len('vocabulary_'):])} {_f(v)}" for k, v in sorted(c.items())
                           if k.startswith("vocabulary_"))
         how = f" (segments compared by {decoded} folds{'; each alone: ' + fixed if fixed else ''})" if decoded else ""
         out.print(f"classification of takes in unseen {group_column} values: vocabulary {_f(c['vocabulary'])}{how}, "

@@ -425,7 +425,7 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
 @stage("evaluate_vocabulary",
        inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "list[embedding]",
                "groups": "list[groups]"},
-       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="2")
+       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="3")
 def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, params: EvaluationParams,
                         ctx: StageContext) -> dict:
     """Score the vocabulary against the takes' manifest labels: primitive and meta-level
