@@ -10,7 +10,11 @@ baselines at matched group counts, and leave-one-group-out classification of who
 Beside it, in the same run: the peer, scikit-learn's 1-nearest-neighbour classifier on
 scikit-learn PCA of the same time-normalised takes under the same folds (the ratio
 vocabulary / peer is printed), and sequentially continuous ST-Isomap of every frame against
-PCA of the same temporal windows (cross-take kNN label agreement).
+PCA of the same temporal windows (cross-take kNN label agreement). And a bound: scipy's
+Ward linkage on PCA of the same segments, told the group count and cut at counts from the
+number of labels to half the segments, gives the purity and ARI a grouping of these
+segments reaches at each count (``grouping_bound``: the best ARI, and the best ARI at
+purity >= 0.90), beside the primitives and meta levels at their own counts.
 
     python benchmarks/vocabulary_quality.py --data ../shared/data --only bow bye byebye guide
     python benchmarks/vocabulary_quality.py --data DIR --label-column label --group-column style --json q.json
@@ -100,6 +104,51 @@ def continuous_scores(cat: Catalog, label_column: str, k: int) -> dict:
             "pca_knn_agreement": knn_label_agreement(P, labels, clips, k), "seconds": seconds}
 
 
+def vocabulary_segments(cat: Catalog, run, label_column: str) -> tuple[np.ndarray, np.ndarray]:
+    """The time-normalised segments a run's vocabulary was derived from, in the features it
+    compared them by, and each segment's take label."""
+    from pdbv.derive.timenorm import segment_matrix
+
+    emb = next(s for s in run.slots if s.stage == "embedding").outputs["embedding"].artifact.metadata
+    emb = emb.get("parameters", {})
+    motions, labels = {}, {}
+    for art in cat.ls(DATASET, kind="motion"):
+        name = art.name.removesuffix(".motion")
+        motions[name] = table_to_motion(cat.read_table(art))
+        labels[name] = str(art.metadata.get(label_column))
+    segments = {}
+    for slot in run.slots:
+        if slot.stage == "segments":
+            art = slot.outputs["segments"].artifact
+            segments[art.name.removesuffix(".segments")] = cat.read_table(art)
+    X, clips, *_ = segment_matrix(motions, segments, emb.get("dofs", "body"), bool(emb.get("include_root")),
+                                  int(emb.get("length", 100)), emb.get("features", "angles"))
+    return X, np.array([labels[c] for c in clips])
+
+
+def grouping_bound(X: np.ndarray, labels: np.ndarray, counts: list[int], n_components: int = 15) -> dict:
+    """How purity and ARI trade against each other for a grouping of these segments that
+    is told the group count: scipy's Ward linkage on scikit-learn PCA of the segments, cut
+    at every count in ``counts``. The vocabulary's primitives and meta levels sit on the
+    same segments, so no goal this curve cannot reach at once is a goal of the grouping."""
+    from scipy.cluster.hierarchy import fcluster, ward
+    from sklearn.decomposition import PCA
+
+    from pdbv.derive.grouping import adjusted_rand_index, weighted_purity
+
+    Z = PCA(n_components=min(n_components, len(X) - 1), random_state=0).fit_transform(X)
+    tree = ward(Z)
+    curve = []
+    for k in sorted(set(counts)):
+        groups = fcluster(tree, k, criterion="maxclust")
+        curve.append({"groups": int(groups.max()), "purity": weighted_purity(groups, labels),
+                      "ari": adjusted_rand_index(groups, labels)})
+    pure = [c for c in curve if c["purity"] >= 0.90]
+    return {"method": f"scipy Ward linkage on PCA({n_components}) of the segments, cut at each count",
+            "curve": curve, "best_ari": max(curve, key=lambda c: c["ari"]),
+            "best_ari_at_purity_0.90": max(pure, key=lambda c: c["ari"]) if pure else None}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_data_and_json_arguments(parser, "A folder of BVH files with a MANIFEST.tsv (default: ../shared/data).")
@@ -138,6 +187,14 @@ def main() -> None:
                 seconds = time.perf_counter() - t0
                 art = next(s for s in run.slots if s.stage == "evaluation").outputs["scores"].artifact
                 runs[preset] = {**art.metadata["summary"], "seconds": seconds}
+                if preset == args.presets[0]:
+                    X, seg_labels = vocabulary_segments(cat, run, args.label_column)
+                    n_labels = len(set(seg_labels))
+                    grid = np.unique(np.geomspace(n_labels, max(n_labels, len(X) // 2), 24).astype(int))
+                    prim = runs[preset].get("primitives") or {}
+                    counts = [*grid.tolist(), *([prim["count"]] if prim.get("count") else []),
+                              *[m["count"] for m in (runs[preset].get("meta") or {}).get("levels", [])]]
+                    result["grouping_bound"] = grouping_bound(X, seg_labels, counts)
             if not args.no_continuous:
                 result["continuous"] = continuous_scores(cat, args.label_column, 10)
         finally:
@@ -181,6 +238,20 @@ def main() -> None:
         print(f"continuous ST-Isomap, {cs['frames']} frames: cross-take 10-NN label agreement "
               f"{cs['knn_agreement']:.3f} vs PCA of the same windows {cs['pca_knn_agreement']:.3f} "
               f"({cs['seconds']:.1f} s)")
+    if "grouping_bound" in result:
+        gb = result["grouping_bound"]
+        best, pure = gb["best_ari"], gb["best_ari_at_purity_0.90"]
+        p, meta = main_run.get("primitives") or {}, (main_run.get("meta") or {}).get("levels") or []
+        print(f"grouping told the count ({gb['method']}): best ARI {best['ari']:.3f} at {best['groups']} groups "
+              f"(purity {best['purity']:.3f}); at purity >= 0.90, "
+              + (f"best ARI {pure['ari']:.3f} at {pure['groups']} groups" if pure else "no count reached it"))
+        for name, count, purity, ari in [("primitives", p.get("count"), p.get("purity"), p.get("ari")),
+                                         *[(f"meta level {m['level']}", m["count"], m["purity"], m["ari"])
+                                           for m in meta]]:
+            same = next((c for c in gb["curve"] if c["groups"] == count), None)
+            if count and same:
+                print(f"  {name}: {count} groups, purity {purity:.3f}, ARI {ari:.3f}; Ward at {count}: purity "
+                      f"{same['purity']:.3f}, ARI {same['ari']:.3f}")
     print(f"total {result['seconds']:.1f} s")
     write_json(args.json, result)
 
