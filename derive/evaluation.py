@@ -59,12 +59,20 @@ class EvaluationParams:
         ``"positions+angles"``, ...). Held out by style, joint angles classified the Bandai
         Namco gestures better and body-frame positions the locomotion (benchmarks/README.md).
     votes : str
-        What the training segments a held-out segment decodes to vote with: ``"primitives"``,
-        the label distribution of each one's primitive; ``"exemplars"``, each one's own take's
-        label (the vocabulary's exemplars as they are, without their grouping); or
+        What the training segments a held-out segment decodes to vote with: ``"exemplars"``,
+        each one's own take's label (the vocabulary's exemplars as they are, without their
+        grouping); ``"primitives"``, the label distribution of each one's primitive; or
         ``"select"``, chosen together with ``decoding`` by the same held-out training groups
         (ties go to the primitives). Held out by style on both Bandai Namco streams, the
-        choice classified one take better than primitives alone (benchmarks/README.md).
+        exemplars classified at least as well as the primitives in every feature that reads
+        a stream, and choosing between them per fold cost takes (benchmarks/README.md).
+    balance_posture : str
+        The kinds of feature (comma-separated; ``""`` for none) whose segments are compared
+        as their motion plus their mean pose, each weighed by its spread
+        (:func:`~pdbv.derive.timenorm.balance_posture`): joint angles, whose mean is a
+        posture a style bends. Not positions: their mean carries the pelvis's travel, what
+        tells locomotion apart. Held out by style, angles so compared classified the Bandai
+        Namco gestures 0.917 against 0.883 (benchmarks/README.md).
     threads : int
         Classification folds computed at a time (each re-derives a vocabulary).
     random_state : int
@@ -78,7 +86,8 @@ class EvaluationParams:
     continuous_neighbors: int = 10
     decode_neighbors: int = 3
     decoding: str = "select"
-    votes: str = "select"
+    votes: str = "exemplars"
+    balance_posture: str = "angles"
     threads: int = 2
     random_state: int = 0
 
@@ -364,7 +373,7 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
                         params: EvaluationParams | None = None,
                         other_take_rows: dict[str, np.ndarray] | None = None,
                         other_segments: dict[str, np.ndarray] | None = None,
-                        segment_features: str = "segments") -> Evaluation:
+                        segment_features: str = "segments", segment_length: int | None = None) -> Evaluation:
     """Score a vocabulary against take labels (see the module docstring).
 
     Parameters
@@ -393,6 +402,9 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         (``params.decoding``), each scored beside as ``vocabulary_<name>``.
     segment_features : str
         The name of the features ``segments`` are in (``"positions"``, ``"angles"``).
+    segment_length : int, optional
+        Samples per segment (the rows' layout): needed where ``params.balance_posture`` names
+        a kind of feature given.
     """
     params = params or EvaluationParams()
     ways = decoding_names(segment_features, other_segments)
@@ -400,6 +412,9 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         raise DeriveError(f"decoding {params.decoding!r}: one of select, {', '.join(ways)}")
     if params.votes != "select" and params.votes not in VOTES:
         raise DeriveError(f"votes {params.votes!r}: one of select, {', '.join(VOTES)}")
+    balanced = [k.strip() for k in params.balance_posture.split(",") if k.strip()]
+    if segment_length is None and set(balanced) & {segment_features, *(other_segments or {})}:
+        raise DeriveError(f"balance_posture {params.balance_posture!r} needs segment_length (samples per segment)")
     segment_takes = np.asarray(segment_takes)
     n_takes = len(take_names)
     labels_t = np.array(["" if v is None else str(v) for v in take_labels])
@@ -438,7 +453,7 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         rows += _rows("meta", f"level{m['level']}", m)
     takes_ok = (labels_t != "") & (groups_t != "")
     if len(set(groups_t[takes_ok])) >= 2:
-        decodings = decoding_distances(segments, segment_features, other_segments)
+        decodings = decoding_distances(segments, segment_features, other_segments, balanced, segment_length)
         classification = _classify(decodings, segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok,
                                    np.asarray(take_rows), derive, params, other_take_rows)
         summary["classification"] = {k: v for k, v in classification.items() if k != "folds"}
@@ -478,22 +493,34 @@ def decoding_names(name: str, others: dict | None = None) -> list[str]:
     return [name, *others, *(f"{name}+{o}" for o in others)]
 
 
-def decoding_distances(segments: np.ndarray, name: str, others: dict[str, np.ndarray] | None = None
-                       ) -> dict[str, np.ndarray]:
+def decoding_distances(segments: np.ndarray, name: str, others: dict[str, np.ndarray] | None = None,
+                       balanced: Sequence[str] = (), length: int | None = None) -> dict[str, np.ndarray]:
     """Distances (N, N) between the segments in each of the ways classification may compare
     them: ``segments`` (N, D) as ``name``, each of ``others`` ({name: (N, D')}), and each of
     those together with ``segments`` as ``"<name>+<other>"`` (each kind divided by its RMS
-    so that neither outweighs the other by its units)."""
+    so that neither outweighs the other by its units). The kinds named in ``balanced`` are
+    compared as motion plus mean pose (:func:`~pdbv.derive.timenorm.balance_posture`, rows of
+    ``length`` samples)."""
     from .isomap import pairwise_distances
+    from .timenorm import balance_posture
 
-    segments = np.asarray(segments, dtype=np.float64)
-    out = {name: pairwise_distances(segments, segments)}
-    for other, X in (others or {}).items():
+    kinds = {name: segments, **(others or {})}
+    arrays = {}
+    for kind, X in kinds.items():
         X = np.asarray(X, dtype=np.float64)
         if len(X) != len(segments):
-            raise DeriveError(f"{other}: {len(X)} segments, expected {len(segments)}")
+            raise DeriveError(f"{kind}: {len(X)} segments, expected {len(segments)}")
+        if kind in balanced:
+            if length is None:
+                raise DeriveError(f"{kind}: comparing motion and posture needs the samples per segment")
+            X = balance_posture(X, length)
+        arrays[kind] = X
+    own = arrays[name]
+    out = {name: pairwise_distances(own, own)}
+    for other in others or {}:
+        X = arrays[other]
         out[other] = pairwise_distances(X, X)
-        scale = [max(float(np.sqrt(np.mean(A ** 2))), 1e-12) for A in (segments, X)]
+        scale = [max(float(np.sqrt(np.mean(A ** 2))), 1e-12) for A in (own, X)]
         out[f"{name}+{other}"] = np.sqrt((out[name] / scale[0]) ** 2 + (out[other] / scale[1]) ** 2)
     # Single precision halves the memory of these N x N tables; only their order is used.
     return {k: out[k].astype(np.float32) for k in decoding_names(name, others)}

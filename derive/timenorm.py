@@ -148,3 +148,37 @@ def take_matrix(views: dict, length: int) -> np.ndarray:
     if not rows:
         raise DeriveError("no takes")
     return np.vstack(rows)
+
+
+def balance_posture(X: np.ndarray, length: int) -> np.ndarray:
+    """Time-normalised segments as their motion about their mean pose plus that mean pose,
+    scaled so that the two parts spread equally over the segments.
+
+    A segment of ``length`` samples, compared sample by sample, counts a difference of mean
+    pose ``length`` times and its motion once per sample; a performer's style bends the
+    posture (a stoop, a lean) more than the movement a skill is made of. Here the mean pose
+    is scaled by the RMS of the motion (every sample's deviation from its segment's mean)
+    over the RMS of the mean poses about their own mean, so that each part weighs what its
+    spread does (as positions and angles together are each divided by their RMS). Distances
+    are unchanged by a pose common to every segment.
+
+    Parameters
+    ----------
+    X : ndarray, shape (N, length * D)
+        Rows as :func:`segment_matrix` lays them out (samples, then DOF).
+    length : int
+        Samples per segment.
+
+    Returns
+    -------
+    ndarray, shape (N, length * D)
+    """
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or length < 1 or X.shape[1] % length:
+        raise DeriveError(f"segments of shape {X.shape} are not rows of {length} samples")
+    Z = X.reshape(len(X), length, -1)
+    mean = Z.mean(axis=1, keepdims=True)
+    motion = Z - mean
+    spread = float(np.sqrt(np.mean((mean - mean.mean(axis=0, keepdims=True)) ** 2)))
+    scale = float(np.sqrt(np.mean(motion ** 2))) / spread if spread > 0 else 1.0
+    return (motion + scale * mean).reshape(X.shape)

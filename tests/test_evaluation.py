@@ -26,6 +26,7 @@ from pdbv.derive.evaluation import (
     pair_shares,
 )
 from pdbv.derive.grouping import choose_sap_scale, resolve_c_sap, sap_epsilon, sweep_and_prune
+from pdbv.derive.timenorm import balance_posture
 
 
 def test_pair_shares_count_same_group_pairs_across_takes_and_styles():
@@ -148,7 +149,8 @@ def test_classification_decodes_by_the_features_the_training_styles_say_read_the
     def scores(decoding):
         return evaluate_vocabulary(own, segment_takes, np.full(24, 30), own[:, :3], [np.arange(24)],
                                    [f"t{k}" for k in range(12)], take_labels, take_groups, own[::2],
-                                   each_its_own, EvaluationParams(decoding=decoding, threads=1),
+                                   each_its_own, EvaluationParams(decoding=decoding, votes="select", threads=1,
+                                                                  balance_posture=""),
                                    other_segments={"angles": other}, segment_features="positions")
 
     chosen = scores("select")
@@ -187,6 +189,27 @@ def test_classification_lets_the_exemplars_vote_where_the_training_styles_say_pr
     assert scores("primitives").summary["classification"]["vocabulary"] == c["vocabulary_positions"]
     with pytest.raises(Exception, match="votes 'ballot'"):
         scores("ballot")
+
+def test_balancing_posture_weighs_a_stoop_no_more_than_the_movement():
+    t = np.linspace(0, 2 * np.pi, 20)
+    wave = np.stack([np.sin(t), np.zeros_like(t)], axis=1)  # the arm moves, the trunk holds
+    bow = np.stack([np.zeros_like(t), np.sin(t)], axis=1)  # the trunk moves
+    # three styles, each bending the trunk more than the last, perform both
+    X = np.stack([m + np.array([0.0, stoop]) for m in (wave, bow) for stoop in (0.0, 1.5, 3.0)]).reshape(6, -1)
+    raw = np.linalg.norm(X[:, None] - X[None], axis=-1) + np.diag([np.inf] * 6)
+    assert raw[0].argmin() == 3  # sample by sample, the upright wave is nearest the upright bow
+    B = balance_posture(X, 20)
+    balanced = np.linalg.norm(B[:, None] - B[None], axis=-1) + np.diag([np.inf] * 6)
+    assert balanced[0].argmin() == 1 and balanced[3].argmin() == 4  # each nearest its own movement
+    # the two parts spread alike, and a pose common to every segment changes nothing
+    Z = B.reshape(6, 20, 2)
+    mean = Z.mean(axis=1, keepdims=True)
+    assert np.sqrt(np.mean((Z - mean) ** 2)) == pytest.approx(np.sqrt(np.mean((mean - mean.mean(axis=0)) ** 2)))
+    shifted = balance_posture(X + np.tile([5.0, -2.0], 20), 20)
+    assert np.allclose(np.linalg.norm(shifted[:, None] - shifted[None], axis=-1) + np.diag([np.inf] * 6), balanced)
+    with pytest.raises(Exception, match="not rows of 7 samples"):
+        balance_posture(X, 7)
+
 
 def test_knn_label_agreement_separates_a_good_embedding_from_a_mixed_one():
     rng = np.random.default_rng(2)

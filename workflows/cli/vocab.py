@@ -138,14 +138,19 @@ _EVALUATE = "evaluate_vocabulary"
                    "(angles+positions for a vocabulary of joint angles).")
 @click.option("--votes", type=click.Choice(["select", "primitives", "exemplars"]),
               default=stage_default(_EVALUATE, "votes"), show_default=True,
-              help="What the training segments a held-out segment decodes to vote with: their primitives' "
-                   "label distributions, their own labels (exemplars), or 'select' (chosen with --decoding "
+              help="What the training segments a held-out segment decodes to vote with: their own labels "
+                   "(exemplars), their primitives' label distributions, or 'select' (chosen with --decoding "
                    "on the training styles).")
+@click.option("--balance-posture", default=stage_default(_EVALUATE, "balance_posture"), show_default=True,
+              metavar="KINDS", help="Kinds of feature (comma-separated; '' for none) compared as motion plus mean "
+                                    "pose, each weighed by its spread, so that a style's stoop counts no more than "
+                                    "its movement.")
 @data_options(json_help="Print the summary as JSON.")
 @click.option("--scheduler", metavar="ADDRESS")
 @click.option("--workers", type=click.IntRange(1))
 @pass_ctx
-def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, votes, fmt, scheduler, workers):
+def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, votes, balance_posture, fmt, scheduler,
+                 workers):
     """Score DATASET's vocabulary against its takes' labels (ingested with a MANIFEST.tsv).
 
     Primitives and meta levels: purity, adjusted Rand index and chance purity against the
@@ -162,14 +167,15 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, vo
     Examples:
       pdbv run pdbv -d gestures && pdbv evaluate gestures
       pdbv evaluate gestures --decoding angles      # one way of comparing, not chosen
-      pdbv evaluate gestures --votes primitives     # only the primitives vote
+      pdbv evaluate gestures --votes primitives     # the primitives vote, not the exemplars
+      pdbv evaluate gestures --balance-posture ''   # joint angles compared sample by sample
       pdbv catalog query "SELECT method, value FROM evaluation WHERE scope = 'classification'"
     """
     from pdbv.derive.evaluation import describe_choices, way_text
 
     produced = run_one_stage(ctx, "evaluate", dataset, "evaluation", title="evaluate",
                              params={"label_column": label_column, "group_column": group_column,
-                                     "decoding": decoding, "votes": votes},
+                                     "decoding": decoding, "votes": votes, "balance_posture": balance_posture},
                              scheduler=scheduler, workers=workers, show=not fmt)
     summary = produced["scores"].metadata["summary"]
     if fmt:

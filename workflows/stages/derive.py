@@ -425,7 +425,7 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
 @stage("evaluate_vocabulary",
        inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "list[embedding]",
                "groups": "list[groups]"},
-       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="3")
+       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="4")
 def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, params: EvaluationParams,
                         ctx: StageContext) -> dict:
     """Score the vocabulary against the takes' manifest labels: primitive and meta-level
@@ -463,7 +463,7 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
                       [meta_by[n].get(params.group_column) for n in names], take_matrix(views, length),
                       primitive_deriver(method, grouping.get("c_sap", 0.01),
                                         **embedding_options(method, emb)), params, other_rows,
-                      other_segments, features)
+                      other_segments, features, length)
     folds = pa.Table.from_pylist(result.folds) if result.folds else pa.table({"held_out": pa.array([], pa.string())})
     return {"scores": Output(pa.Table.from_pylist(result.rows), {"table": "evaluation", "summary": result.summary}),
             "folds": Output(folds, {"table": "evaluation_folds"}),
