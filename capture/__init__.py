@@ -4,7 +4,8 @@ Owns: silhouettes by background subtraction (:mod:`capture.silhouettes`), voxel 
 through a voxel-to-pixel lookup table (:mod:`capture.carving`), synthetic capture sessions
 with ground truth (:mod:`capture.body`, :mod:`capture.synthetic`) and their pictures
 (:mod:`capture.report`); then nonlinear spherical shells, the kinematic model and its motion,
-and model-based tracking through contact (:mod:`capture.tracking`).
+and model-based tracking through contact (:mod:`capture.tracking`); relative localization of
+body-worn sensors from their pairwise readings (:mod:`capture.sensors`, seed A.2).
 Pure compute over arrays; sessions are read by :func:`ingest.read_session`.
 """
 
@@ -19,6 +20,14 @@ from .carving import (
     occupancy_iou,
     occupied_points,
     point_cloud_ply,
+)
+from .sensors import (
+    SensorLocalizationParams,
+    SensorReadingParams,
+    localize,
+    localize_sequence,
+    procrustes,
+    simulate_readings,
 )
 from .silhouettes import BackgroundModel, SilhouetteParams, clean_mask, session_silhouettes
 from .synthetic import SyntheticRig, SyntheticSession, render_session, rig_cameras
@@ -36,4 +45,6 @@ __all__ = [
     "VolumeSequence", "VoxelGrid", "build_lookup_table", "capsule_body", "carve", "clean_mask", "lookup_digest",
     "occupancy", "occupancy_iou", "occupied_points", "point_cloud_ply", "render_session", "rig_cameras", "session_silhouettes",
     "BodyModel", "VolumeTrack", "VolumeTrackingParams", "motion_from_track", "proportional_model", "track_volumes",
+    "SensorLocalizationParams", "SensorReadingParams", "localize", "localize_sequence", "procrustes",
+    "simulate_readings",
 ]

@@ -1,0 +1,368 @@
+"""Relative localization of body-worn sensors from their pairwise proximity readings (seed A.2).
+
+Motes on a body read each other's signal strength, which falls with distance; turned into
+distances the readings are asymmetric (each mote transmits and receives with its own gain),
+noisy, missing where a pair did not hear each other, and blind beyond a range. From one
+frame's N x N readings the sensors are placed in a common frame, up to a rigid motion and a
+reflection, as the seed's appendix A.2 does:
+
+- pairs are arbitrated into symmetry by the smaller reading, ``D_s = min(D, D^T)``
+  (a bad radio reads farther, not nearer);
+- a pair is *symmetric* where its two readings agree within ``d_eps``; a mote symmetric with
+  at least ``n_symmetric`` others (the seed: half of the others) is *significantly
+  symmetric*, and those motes are the landmarks of Isomap: the embedding leans on the pairs
+  whose readings are trustworthy;
+- Isomap: the ``n_neighbors`` nearest of each mote by ``D_s`` form a graph (``N - 1``: every
+  pair read, Euclidean distances as they are), shortest paths from the landmarks, and
+  Landmark MDS (:func:`pdbv.derive.isomap.landmark_mds`; the same code the vocabulary's
+  embeddings use) in ``n_components`` dimensions.
+
+A sequence of frames is localized frame by frame, each aligned to the one before by an
+orthogonal Procrustes fit (rotation or reflection, and translation; no scale, the readings
+are metric), so that every sensor comes out as one consistent track.
+
+Pure compute over arrays: readings (T, N, N) in metres with NaN where missing, positions
+(T, N, d) out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import CaptureError
+
+
+@dataclass
+class SensorLocalizationParams:
+    """How one frame of pairwise readings is localized (seed A.2).
+
+    Attributes
+    ----------
+    n_neighbors : int or None
+        Nearest motes each links to in the Isomap graph; None: every other mote (``N - 1``,
+        the seed's Euclidean case). Seed: 3 or N - 1.
+    n_components : int
+        Dimensions of the localization (2 for the seed's planar hexagon, 3 on a body).
+    d_eps : float
+        Two readings of a pair within this many metres of each other make it symmetric. The
+        seed: 15 signal-strength units, on readings of 69-196 (about a tenth of their
+        range); here 0.15 m, a tenth of a body's span.
+    n_symmetric : int or None
+        Symmetric pairs a mote needs to be a landmark; None: ``ceil((N - 1) / 2)`` (seed).
+    average_symmetric : bool
+        A symmetric pair's two readings averaged instead of the smaller kept (the seed keeps
+        the smaller for every pair).
+    impute_iterations : int
+        Times a pair never read is given the distance the localization puts between its
+        motes and the landmarks are placed again (0: its shortest path through the others).
+    """
+
+    n_neighbors: int | None = None
+    n_components: int = 3
+    d_eps: float = 0.15
+    n_symmetric: int | None = None
+    average_symmetric: bool = False
+    impute_iterations: int = 10
+
+
+def _check_readings(D: np.ndarray, what: str = "readings") -> np.ndarray:
+    D = np.asarray(D, dtype=np.float64)
+    if D.ndim != 2 or D.shape[0] != D.shape[1]:
+        raise CaptureError(f"{what}: expected a square N x N matrix, got shape {D.shape}")
+    if D.shape[0] < 3:
+        raise CaptureError(f"{what}: {D.shape[0]} sensors; localization needs at least 3")
+    off = D[~np.eye(len(D), dtype=bool)]
+    if np.isinf(off).any():
+        raise CaptureError(f"{what}: infinite reading (use NaN for a pair that was not heard)")
+    if (off[~np.isnan(off)] < 0).any():
+        raise CaptureError(f"{what}: negative distance reading")
+    return D
+
+
+def symmetrize(D: np.ndarray, d_eps: float, average_symmetric: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """``D_s = min(D, D^T)`` (NaN only where neither direction was heard) and which pairs are
+    symmetric (both heard, ``|D_ij - D_ji| < d_eps``).
+
+    Returns
+    -------
+    D_s : ndarray, shape (N, N)
+        Zero diagonal.
+    symmetric : ndarray of bool, shape (N, N)
+        False on the diagonal.
+    """
+    D = _check_readings(D)
+    Ds = np.fmin(D, D.T)
+    with np.errstate(invalid="ignore"):
+        symmetric = np.abs(D - D.T) < d_eps
+    symmetric &= ~np.isnan(D) & ~np.isnan(D.T)
+    np.fill_diagonal(symmetric, False)
+    if average_symmetric:
+        Ds = np.where(symmetric, 0.5 * (D + D.T), Ds)
+    np.fill_diagonal(Ds, 0.0)
+    return Ds, symmetric
+
+
+def significant_motes(symmetric: np.ndarray, n_symmetric: int | None = None) -> np.ndarray:
+    """Indices of the motes symmetric with at least ``n_symmetric`` others (default
+    ``ceil((N - 1) / 2)``, the seed's)."""
+    n = len(symmetric)
+    need = math.ceil((n - 1) / 2) if n_symmetric is None else int(n_symmetric)
+    return np.flatnonzero(np.asarray(symmetric).sum(axis=1) >= need)
+
+
+def localize(D: np.ndarray, params: SensorLocalizationParams | None = None) -> tuple[np.ndarray, dict]:
+    """Place the N sensors of one frame of readings in ``params.n_components`` dimensions.
+
+    Parameters
+    ----------
+    D : ndarray, shape (N, N)
+        ``D[i, j]``: the distance, in metres, that mote j's reception of mote i reads as;
+        NaN where j did not hear i. The diagonal is ignored.
+    params : SensorLocalizationParams
+
+    Returns
+    -------
+    Y : ndarray, shape (N, n_components)
+        Positions, metres, up to a rigid motion and a reflection.
+    info : dict
+        ``landmarks`` (indices used as Isomap landmarks: the significantly symmetric motes,
+        or every mote where fewer than ``n_components + 1`` are), ``symmetric_pairs``,
+        ``linked_edges`` (pairs added to join a graph in pieces).
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    from pdbv.derive.isomap import (
+        knn_from_distances,
+        landmark_mds,
+        link_components,
+        symmetric_graph,
+    )
+
+    params = params or SensorLocalizationParams()
+    Ds, symmetric = symmetrize(D, params.d_eps, params.average_symmetric)
+    n = len(Ds)
+    if params.n_components < 1 or params.n_components >= n:
+        raise CaptureError(f"n_components={params.n_components}: between 1 and {n - 1} for {n} sensors")
+    landmarks = significant_motes(symmetric, params.n_symmetric)
+    if len(landmarks) < params.n_components + 1:
+        # Too few trustworthy motes to span the space: every mote is a landmark.
+        landmarks = np.arange(n)
+    missing = np.isnan(Ds)
+    work = np.where(missing, np.inf, Ds)
+    k = n - 1 if params.n_neighbors is None else min(int(params.n_neighbors), n - 1)
+    if k < 1:
+        raise CaptureError(f"n_neighbors={params.n_neighbors}: at least 1")
+    idx, dist = knn_from_distances(work, k)
+    heard = np.isfinite(dist)
+    rows = np.repeat(np.arange(n), k)[heard.ravel()]
+    graph = symmetric_graph(n, rows, idx.ravel()[heard.ravel()], dist.ravel()[heard.ravel()])
+    # Pieces the readings do not join are linked by their nearest pair that was read; a pair
+    # never read in either direction cannot link anything, so it is given the largest reading.
+    fill = np.where(missing, np.nanmax(Ds) * 2 if np.isfinite(np.nanmax(Ds)) else 1.0, Ds)
+    graph, _, linked = link_components(graph, D=fill)
+    geodesic = dijkstra(graph, directed=False, indices=landmarks)
+    if params.n_neighbors is None:
+        # Every pair is a neighbour (the seed's K = N - 1): a pair read keeps its reading, for a
+        # shortest path over noisy readings cuts corners (two readings a little short sum to
+        # less than one). A pair never read starts from the triangle inequality's lower bound,
+        # max_k |D_ik - D_kj|, which a body's many sensors make tight, where its path through
+        # the others is its upper bound, loose wherever no sensor lies between the two (on 20
+        # scattered sensors, 0.72 m for a pair 0.35 m apart); its shortest path only where no
+        # sensor was read by both.
+        spread = np.abs(Ds[landmarks][:, None, :] - Ds[None, :, :])  # (M, N, N): |D_ik - D_jk|
+        lower = np.max(np.where(np.isnan(spread), -np.inf, spread), axis=2)
+        start = np.where(np.isfinite(lower), lower, geodesic)
+        geodesic = np.where(missing[landmarks], start, Ds[landmarks])
+    Y, _ = landmark_mds(geodesic, landmarks, params.n_components)
+    read = ~missing[landmarks]
+
+    def stress(Z: np.ndarray) -> float:
+        placed = np.linalg.norm(Z[landmarks][:, None] - Z[None], axis=-1)
+        return float(np.mean((placed - geodesic)[read] ** 2))
+
+    best = stress(Y)
+    for _ in range(params.impute_iterations if missing.any() else 0):
+        # A pair never read is given the distance the localization puts between its two
+        # motes, and the landmarks are placed again (MDS with missing data by imputation),
+        # for as long as that fits the pairs read better.
+        placed = np.linalg.norm(Y[landmarks][:, None] - Y[None], axis=-1)
+        again, _ = landmark_mds(np.where(read, geodesic, placed), landmarks, params.n_components)
+        score = stress(again) if np.isfinite(again).all() else np.inf
+        if not score < best:
+            break
+        Y, best = again, score
+    return Y, {"landmarks": landmarks, "symmetric_pairs": int(symmetric.sum() // 2), "linked_edges": linked}
+
+
+def procrustes(Y: np.ndarray, reference: np.ndarray, scale: bool = False) -> tuple[np.ndarray, float]:
+    """``Y`` (N, d) moved onto ``reference`` (N, d) by the least-squares rotation or
+    reflection and translation (and with ``scale``, a uniform scale: a similarity).
+
+    Returns the moved points and their mean distance to the reference.
+    """
+    Y = np.asarray(Y, dtype=np.float64)
+    reference = np.asarray(reference, dtype=np.float64)
+    if Y.shape != reference.shape:
+        raise CaptureError(f"procrustes: shapes {Y.shape} and {reference.shape} differ")
+    mu_y, mu_r = Y.mean(axis=0), reference.mean(axis=0)
+    A, B = Y - mu_y, reference - mu_r
+    U, S, Vt = np.linalg.svd(A.T @ B)
+    # Reflection allowed: MDS gives positions only up to one.
+    R = U @ Vt
+    s = float(S.sum() / max((A ** 2).sum(), 1e-300)) if scale else 1.0
+    moved = s * A @ R + mu_r
+    return moved, float(np.linalg.norm(moved - reference, axis=1).mean())
+
+
+def localize_sequence(readings: np.ndarray, params: SensorLocalizationParams | None = None,
+                      progress=None) -> np.ndarray:
+    """Every frame of ``readings`` (T, N, N) localized and aligned to the frame before
+    (:func:`procrustes`), so that each sensor is one track.
+
+    Returns
+    -------
+    ndarray, shape (T, N, n_components)
+    """
+    readings = np.asarray(readings, dtype=np.float64)
+    if readings.ndim != 3:
+        raise CaptureError(f"readings: expected (frames, N, N), got shape {readings.shape}")
+    params = params or SensorLocalizationParams()
+    out = np.zeros((len(readings), readings.shape[1], params.n_components))
+    previous = None
+    for t, D in enumerate(readings):
+        try:
+            Y, _ = localize(D, params)
+        except CaptureError as exc:
+            raise CaptureError(f"frame {t}: {exc}") from exc
+        if previous is not None:
+            Y, _ = procrustes(Y, previous)
+        out[t] = previous = Y
+        if progress is not None:
+            progress(t + 1, len(readings))
+    return out
+
+
+@dataclass
+class SensorReadingParams:
+    """A simulated radio between body-worn motes.
+
+    A mote i's signal heard by mote j falls off with distance (log-distance path loss,
+    ``RSS = tx_i + rx_j - 10 eta log10(d_ij)``); turned back into a distance with the nominal
+    gains, the reading is ``d_ij * 10**(-(tx_i + rx_j) / (10 eta))`` plus the reading's
+    noise: each mote's gains scale every reading it takes part in, so ``D_ij != D_ji``.
+
+    Attributes
+    ----------
+    noise_m : float
+        Standard deviation of a reading's error, metres.
+    asymmetry : float
+        Typical relative difference of the two readings of a pair from the motes' gains,
+        ``|D_ij - D_ji| / d_ij`` (its standard deviation, noise aside).
+    dropout : float
+        Share of readings lost (NaN).
+    max_range : float or None
+        Metres beyond which nothing is heard.
+    path_loss_exponent : float
+        ``eta``: how the gains, in dB, become factors on distance.
+    """
+
+    noise_m: float = 0.02
+    asymmetry: float = 0.10
+    dropout: float = 0.0
+    max_range: float | None = None
+    path_loss_exponent: float = 2.0
+
+
+def simulate_readings(positions: np.ndarray, params: SensorReadingParams | None = None,
+                      random_state: int = 0) -> np.ndarray:
+    """Pairwise readings of sensors at ``positions`` (T, N, d) or (N, d), metres.
+
+    Each mote keeps its transmit and receive gain over the take (drawn once); noise and
+    dropout are drawn per reading.
+
+    Returns
+    -------
+    ndarray, shape (T, N, N) (or (N, N) for one frame): NaN on the diagonal and where lost.
+    """
+    params = params or SensorReadingParams()
+    P = np.asarray(positions, dtype=np.float64)
+    single = P.ndim == 2
+    if single:
+        P = P[None]
+    if P.ndim != 3 or P.shape[1] < 2:
+        raise CaptureError(f"positions: expected (frames, N, d) or (N, d), got shape {np.shape(positions)}")
+    for name, value in (("noise_m", params.noise_m), ("asymmetry", params.asymmetry)):
+        if not value >= 0:
+            raise CaptureError(f"{name} must be at least 0, got {value}")
+    if not 0 <= params.dropout < 1:
+        raise CaptureError(f"dropout must be in [0, 1), got {params.dropout}")
+    rng = np.random.default_rng(random_state)
+    n = P.shape[1]
+    eta10 = 10.0 * params.path_loss_exponent
+    # A gain of g dB scales a reading by 10**(-g / (10 eta)), about 1 - g ln10 / (10 eta).
+    # A pair's two readings differ by (tx_i - tx_j) + (rx_j - rx_i) dB: four draws of std
+    # sigma differ with std 2 sigma, so this sigma gives the asymmetry asked.
+    sigma_gain = params.asymmetry / 2.0 * eta10 / math.log(10.0)
+    tx, rx = rng.normal(0.0, sigma_gain, n), rng.normal(0.0, sigma_gain, n)
+    d = np.linalg.norm(P[:, :, None, :] - P[:, None, :, :], axis=-1)
+    D = d * 10.0 ** (-(tx[:, None] + rx[None, :]) / eta10)[None]
+    D = np.maximum(D + rng.normal(0.0, params.noise_m, d.shape), 0.0)
+    lost = rng.random(d.shape) < params.dropout
+    if params.max_range is not None:
+        lost |= d > params.max_range
+    D[lost] = np.nan
+    D[:, np.arange(n), np.arange(n)] = np.nan
+    return D[0] if single else D
+
+
+# The body's bones as pairs of canonical joints, the limbs' first: where surface sensors go.
+BODY_BONES = (("left_shoulder", "left_elbow"), ("right_shoulder", "right_elbow"), ("left_elbow", "left_wrist"),
+              ("right_elbow", "right_wrist"), ("left_hip", "left_knee"), ("right_hip", "right_knee"),
+              ("left_knee", "left_ankle"), ("right_knee", "right_ankle"), ("pelvis", "chest"), ("chest", "neck"),
+              ("neck", "head"), ("left_collar", "left_shoulder"), ("right_collar", "right_shoulder"))
+
+
+def body_sensor_positions(joints: dict[str, np.ndarray], n_sensors: int, surface: float = 0.05,
+                          random_state: int = 0) -> tuple[np.ndarray, list[str]]:
+    """Where ``n_sensors`` motes sit on a moving body: on its joints first (in name order),
+    then on the bones' surface (round the :data:`BODY_BONES` in turn, each at a drawn place
+    along the bone and ``surface`` metres off its axis in a drawn direction fixed to the bone).
+
+    Parameters
+    ----------
+    joints : {canonical name: ndarray (T, 3)}
+        World positions, metres (:func:`pdbv.ingest.canonical_joint_positions`).
+    n_sensors : int
+
+    Returns
+    -------
+    positions : ndarray, shape (T, n_sensors, 3)
+    names : list of str
+        The joint, or ``"<parent>-<child>@<fraction>"`` for a surface mote.
+    """
+    if n_sensors < 3:
+        raise CaptureError(f"n_sensors={n_sensors}: at least 3")
+    names = sorted(joints)
+    out, labels = [np.asarray(joints[n], dtype=np.float64) for n in names[:n_sensors]], names[:n_sensors]
+    bones = [b for b in BODY_BONES if b[0] in joints and b[1] in joints]
+    if len(out) < n_sensors and not bones:
+        raise CaptureError(f"{n_sensors} sensors asked for, {len(out)} joints and no known bone to put the rest on")
+    rng = np.random.default_rng(random_state)
+    k = 0
+    while len(out) < n_sensors:
+        a, b = bones[k % len(bones)]
+        A, B = np.asarray(joints[a], dtype=np.float64), np.asarray(joints[b], dtype=np.float64)
+        u = float(rng.uniform(0.2, 0.8))
+        axis = B - A
+        axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
+        # A direction off the axis, carried by the bone: the drawn vector made perpendicular
+        # to the axis in every frame (a mote strapped to the limb turns with it, roughly).
+        side = np.cross(axis, rng.normal(size=3))
+        side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-12)
+        out.append(A + u * (B - A) + surface * side)
+        labels.append(f"{a}-{b}@{u:.2f}")
+        k += 1
+    return np.stack(out, axis=1), labels

@@ -1,0 +1,121 @@
+"""Relative localization of body-worn sensors from pairwise readings (seed appendix A.2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pdbv.capture.errors import CaptureError
+from pdbv.capture.sensors import (
+    SensorLocalizationParams,
+    SensorReadingParams,
+    localize,
+    localize_sequence,
+    procrustes,
+    significant_motes,
+    simulate_readings,
+    symmetrize,
+)
+from pdbv.derive.isomap import classical_mds
+
+
+def hexagon() -> np.ndarray:
+    angles = np.arange(6) * np.pi / 3
+    return np.vstack([[0.0, 0.0], np.c_[np.cos(angles), np.sin(angles)]])
+
+
+def true_distances(P: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(P[:, None] - P[None], axis=-1)
+
+
+def test_the_seeds_hexagon_read_asymmetrically_is_recovered_in_2d_where_naive_mds_is_distorted():
+    P = hexagon()
+    D = true_distances(P)
+    # Two bad radios: what they transmit reads 60% farther than it is (seed A.2: inaccurate
+    # readings produce larger distances); what they receive is right.
+    D[[2, 5], :] *= 1.6
+    np.fill_diagonal(D, np.nan)
+    naive = np.nan_to_num(0.5 * (D + D.T))
+    Y_naive = classical_mds(naive, 3)[0]
+    assert procrustes(Y_naive[:, :2], P, scale=True)[1] > 0.05  # the bad pairs bend it
+    Y, info = localize(D, SensorLocalizationParams(n_components=2, d_eps=0.05))
+    assert procrustes(Y, P, scale=True)[1] < 1e-6
+    # the bad radios agree with nobody, so they are not landmarks
+    assert set(info["landmarks"].tolist()) == {0, 1, 3, 4, 6}
+    # with shortest paths over each mote's 5 nearest, too
+    Y5, _ = localize(D, SensorLocalizationParams(n_components=2, n_neighbors=5, d_eps=0.05))
+    assert procrustes(Y5, P, scale=True)[1] < 1e-6
+
+
+def test_symmetry_takes_the_smaller_reading_and_counts_agreeing_pairs():
+    D = np.array([[np.nan, 1.0, 2.0], [1.02, np.nan, np.nan], [2.5, 1.5, np.nan]])
+    Ds, symmetric = symmetrize(D, 0.05)
+    assert Ds[0, 2] == Ds[2, 0] == 2.0 and Ds[1, 2] == 1.5  # one direction heard is enough
+    assert symmetric[0, 1] and not symmetric[0, 2] and not symmetric[1, 2]
+    assert significant_motes(symmetric).tolist() == [0, 1]  # ceil(2 / 2) = 1 symmetric partner
+    averaged, _ = symmetrize(D, 0.05, average_symmetric=True)
+    assert averaged[0, 1] == pytest.approx(1.01)
+
+
+def test_noise_and_dropout_degrade_gracefully():
+    rng = np.random.default_rng(3)
+    P = rng.uniform(-0.5, 0.5, (20, 3)) * np.array([0.6, 1.8, 0.4])
+    errors = []
+    for noise, dropout in ((0.0, 0.0), (0.01, 0.0), (0.03, 0.0), (0.01, 0.3)):
+        R = simulate_readings(P, SensorReadingParams(noise_m=noise, asymmetry=0.0, dropout=dropout), 1)
+        errors.append(procrustes(localize(R)[0], P, scale=True)[1])
+    assert errors[0] < 1e-9
+    assert errors[1] < 0.02 < errors[2] < 0.08
+    assert errors[3] < 0.03  # 30% of readings lost: 9% of pairs never read, placed by the others
+    # a range too short for the far pairs leaves the graph in pieces, which are linked
+    R = simulate_readings(P, SensorReadingParams(noise_m=0.0, asymmetry=0.0, max_range=0.6), 1)
+    Y, info = localize(R, SensorLocalizationParams(n_neighbors=3))
+    assert np.isfinite(Y).all()
+
+
+def test_a_collinear_layout_localizes_on_a_line():
+    P = np.c_[np.linspace(0, 1.5, 8), np.zeros(8)]
+    D = true_distances(P)
+    np.fill_diagonal(D, np.nan)
+    Y, _ = localize(D, SensorLocalizationParams(n_components=2))
+    assert procrustes(Y, P, scale=True)[1] < 1e-6
+    assert np.ptp(Y[:, 1]) < 1e-6  # nothing to put off the line
+
+
+def test_a_sequence_comes_out_as_consistent_tracks():
+    t = np.linspace(0, 1, 12)[:, None, None]
+    base = np.random.default_rng(4).uniform(-0.5, 0.5, (10, 3))
+    # the body turns and a limb swings: each frame is localized alone, then aligned
+    angle = 0.6 * t[..., 0]
+    rot = np.stack([np.cos(angle), -np.sin(angle), np.sin(angle), np.cos(angle)], -1).reshape(12, 1, 2, 2)
+    P = np.repeat(base[None], 12, axis=0)
+    P[:, :, :2] = (rot @ P[:, :, :2, None])[..., 0]
+    P[:, 0] += np.c_[0.3 * t[:, 0], np.zeros((12, 2))]
+    R = simulate_readings(P, SensorReadingParams(noise_m=0.0, asymmetry=0.0))
+    tracks = localize_sequence(R)
+    assert tracks.shape == (12, 10, 3)
+    # consecutive frames agree without realigning (no flips between them), and each frame is the truth's shape
+    step = np.linalg.norm(np.diff(tracks, axis=0), axis=-1).max()
+    assert step < 0.1
+    assert max(procrustes(tracks[k], P[k])[1] for k in range(12)) < 1e-6
+
+
+def test_procrustes_undoes_a_reflection():
+    P = np.random.default_rng(5).normal(size=(9, 3))
+    mirrored = P * np.array([-1.0, 1.0, 1.0]) + 2.0
+    assert procrustes(mirrored, P)[1] < 1e-9
+
+
+def test_malformed_readings_raise_typed_errors():
+    with pytest.raises(CaptureError, match="square"):
+        localize(np.zeros((3, 4)))
+    with pytest.raises(CaptureError, match="at least 3"):
+        localize(np.zeros((2, 2)))
+    with pytest.raises(CaptureError, match="negative"):
+        localize(np.array([[0, -1.0, 1], [1, 0, 1], [1, 1, 0]]))
+    with pytest.raises(CaptureError, match="infinite"):
+        localize(np.array([[0, np.inf, 1], [1, 0, 1], [1, 1, 0]]))
+    with pytest.raises(CaptureError, match="frame 1"):
+        localize_sequence(np.stack([np.ones((4, 4)), -np.ones((4, 4))]))
+    with pytest.raises(CaptureError, match="dropout"):
+        simulate_readings(np.zeros((4, 3)), SensorReadingParams(dropout=1.0))
