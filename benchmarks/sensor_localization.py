@@ -4,7 +4,10 @@ Sensors are put on real takes' bodies (joints first, then limb surfaces), their 
 readings simulated (per-mote transmit and receive gains, hence asymmetric; reading noise;
 dropout), and each frame localized from its readings alone by pdbv (``capture.sensors``:
 the seed's symmetrization and significant-symmetry landmarks, Isomap through derive's
-Landmark MDS), by classical MDS of the readings averaged with their transposes, and by
+Landmark MDS; then each mote's transmit-minus-receive gain calibrated over the take, and a
+weighted stress refinement over the pairs read), beside the seed's exact configuration
+(each frame alone, no calibration, no refinement), by classical MDS of the readings
+averaged with their transposes, and by
 scikit-learn's SMACOF (``sklearn.manifold.MDS``, metric, precomputed, from the classical
 solution) on the same matrix. Error: mean distance of each sensor to the truth after the
 best similarity transform, per frame.
@@ -29,15 +32,18 @@ from _common import add_data_and_json_arguments, print_table, write_json  # noqa
 from _data import SHARED  # noqa: E402
 
 from pdbv.capture.sensors import (  # noqa: E402
+    SensorLocalizationParams,
     SensorReadingParams,
     body_sensor_positions,
     localize,
+    localize_sequence,
     procrustes,
     simulate_readings,
 )
 from pdbv.derive.isomap import classical_mds  # noqa: E402
 from pdbv.ingest import canonical_joint_positions, load_bvh  # noqa: E402
 
+SEED = SensorLocalizationParams(impute_iterations=0, refine_iterations=0, calibrate_gains=False)
 GOAL = {"sensors": 20, "noise_m": 0.02, "asymmetry": 0.10, "dropout": 0.0}
 DEFAULT_TAKES = ("bandai-namco-1/dataset-1_byebye_happy_001.bvh", "bandai-namco-1/dataset-1_walk_normal_001.bvh",
                  "bandai-namco-1/dataset-1_dash_active_001.bvh")
@@ -59,13 +65,14 @@ def errors_for(X: np.ndarray, setting: dict, random_state: int) -> dict:
 
     R = simulate_readings(X, SensorReadingParams(noise_m=setting["noise_m"], asymmetry=setting["asymmetry"],
                                                  dropout=setting["dropout"]), random_state)
-    out = {"pdbv": [], "mds": [], "smacof": []}
-    t_pdbv = 0.0
+    out = {"pdbv": [], "seed": [], "mds": [], "smacof": []}
+    t0 = time.perf_counter()
+    tracks = localize_sequence(R)
+    t_pdbv = time.perf_counter() - t0
     for t in range(len(X)):
-        t0 = time.perf_counter()
-        Y, _ = localize(R[t])
-        t_pdbv += time.perf_counter() - t0
-        out["pdbv"].append(procrustes(Y, X[t], scale=True)[1])
+        out["pdbv"].append(procrustes(tracks[t], X[t], scale=True)[1])
+        # The seed's exact configuration: each frame alone, min(D, D^T), landmark Isomap, as it is.
+        out["seed"].append(procrustes(localize(R[t], SEED)[0], X[t], scale=True)[1])
         D = baseline_matrix(R[t])
         Y0 = classical_mds(D, 3)[0]
         out["mds"].append(procrustes(Y0, X[t], scale=True)[1])
@@ -115,13 +122,15 @@ def main() -> None:
         for value in values:
             r = run({**GOAL, key: value})
             result["degradation"][key].append({key: value, **r})
-            rows.append([f"{key}={value}", f"{100 * r['pdbv_error_m']:.2f}", f"{100 * r['mds_error_m']:.2f}",
-                         f"{100 * r['smacof_error_m']:.2f}", f"{r['ms_per_frame']:.1f}"])
+            rows.append([f"{key}={value}", f"{100 * r['pdbv_error_m']:.2f}", f"{100 * r['seed_error_m']:.2f}",
+                         f"{100 * r['mds_error_m']:.2f}", f"{100 * r['smacof_error_m']:.2f}",
+                         f"{r['ms_per_frame']:.1f}"])
     g = result["goal_setting"]
     print_table("localization error after similarity alignment (cm), goal setting: 20 sensors, 2 cm noise, "
-                "10% asymmetry", ["setting", "pdbv", "classical MDS", "SMACOF", "pdbv ms/frame"],
-                [["goal", f"{100 * g['pdbv_error_m']:.2f}", f"{100 * g['mds_error_m']:.2f}",
-                  f"{100 * g['smacof_error_m']:.2f}", f"{g['ms_per_frame']:.1f}"], *rows])
+                "10% asymmetry", ["setting", "pdbv", "seed's configuration", "classical MDS", "SMACOF", "pdbv ms/frame"],
+                [["goal", f"{100 * g['pdbv_error_m']:.2f}", f"{100 * g['seed_error_m']:.2f}",
+                  f"{100 * g['mds_error_m']:.2f}", f"{100 * g['smacof_error_m']:.2f}", f"{g['ms_per_frame']:.1f}"],
+                 *rows])
     print(f"\npdbv / SMACOF error ratio at the goal setting: {g['pdbv_error_m'] / g['smacof_error_m']:.2f}")
     result["seconds"] = time.perf_counter() - t_start
     if args.picture:
@@ -131,7 +140,7 @@ def main() -> None:
         fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
         for ax, (key, entries) in zip(axes, result["degradation"].items(), strict=True):
             x = [e[key] for e in entries]
-            for method, style in (("pdbv", "o-"), ("mds", "s--"), ("smacof", "^:")):
+            for method, style in (("pdbv", "o-"), ("seed", "o:"), ("mds", "s--"), ("smacof", "^:")):
                 ax.plot(x, [100 * e[f"{method}_error_m"] for e in entries], style, label=method)
             ax.set_xlabel(key)
             ax.set_ylabel("error (cm)")

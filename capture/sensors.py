@@ -58,6 +58,13 @@ class SensorLocalizationParams:
     impute_iterations : int
         Times a pair never read is given the distance the localization puts between its
         motes and the landmarks are placed again (0: its shortest path through the others).
+    refine_iterations : int
+        Iterations of weighted stress majorization over the pairs read, from the Landmark-MDS
+        solution (0: the seed's MDS as it is).
+    calibrate_gains : bool
+        In a sequence (:func:`localize_sequence`), first correct every reading for its two
+        motes' transmit-minus-receive gains, estimated over the whole take
+        (:func:`calibrate_gains`); not in the seed, which arbitrates each pair alone.
     """
 
     n_neighbors: int | None = None
@@ -66,6 +73,8 @@ class SensorLocalizationParams:
     n_symmetric: int | None = None
     average_symmetric: bool = False
     impute_iterations: int = 10
+    refine_iterations: int = 30
+    calibrate_gains: bool = True
 
 
 def _check_readings(D: np.ndarray, what: str = "readings") -> np.ndarray:
@@ -194,7 +203,35 @@ def localize(D: np.ndarray, params: SensorLocalizationParams | None = None) -> t
         if not score < best:
             break
         Y, best = again, score
+    if params.refine_iterations > 0:
+        # The pairs Landmark MDS trusted: read, with a landmark at one end at least (two bad
+        # radios' readings of each other are both long, and their minimum too).
+        is_landmark = np.zeros(n, dtype=bool)
+        is_landmark[landmarks] = True
+        trusted = ~missing & (is_landmark[:, None] | is_landmark[None, :])
+        Y = _refine_stress(Y, Ds, trusted, params.refine_iterations)
     return Y, {"landmarks": landmarks, "symmetric_pairs": int(symmetric.sum() // 2), "linked_edges": linked}
+
+
+def _refine_stress(Y: np.ndarray, D: np.ndarray, read: np.ndarray, iterations: int) -> np.ndarray:
+    """Weighted stress majorization (SMACOF's Guttman transform, de Leeuw 1977) of ``Y`` (N, d)
+    towards the distances ``D`` of the pairs ``read`` (N, N bool; the others weigh 0): the
+    MDS solution fits the doubled-centred squares, which noise on short pairs bends; stress
+    fits each reading as a distance."""
+    W = (read & ~np.eye(len(D), dtype=bool)).astype(np.float64)
+    Dw = np.where(read, D, 0.0)
+    V = -W
+    V[np.diag_indices_from(V)] = W.sum(axis=1)
+    # V is singular (translation); its pseudo-inverse gives the centred solution.
+    Vp = np.linalg.pinv(V)
+    X = Y - Y.mean(axis=0)
+    for _ in range(iterations):
+        dist = np.linalg.norm(X[:, None] - X[None], axis=-1)
+        ratio = np.where(dist > 1e-12, W * Dw / np.maximum(dist, 1e-12), 0.0)
+        B = -ratio
+        B[np.diag_indices_from(B)] = ratio.sum(axis=1)
+        X = Vp @ B @ X
+    return X
 
 
 def procrustes(Y: np.ndarray, reference: np.ndarray, scale: bool = False) -> tuple[np.ndarray, float]:
@@ -217,6 +254,47 @@ def procrustes(Y: np.ndarray, reference: np.ndarray, scale: bool = False) -> tup
     return moved, float(np.linalg.norm(moved - reference, axis=1).mean())
 
 
+def calibrate_gains(readings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Readings (T, N, N) corrected for each mote's transmit-minus-receive gain.
+
+    A mote that transmits strongly and receives weakly reads near in one direction and far
+    in the other: ``log D_ij - log D_ji = a_j - a_i`` for every pair, whatever the distance.
+    The ``a`` (one per mote, up to a constant) are the least-squares fit to those log ratios,
+    pooled over the take (a mote keeps its radio), and each reading is moved by half the
+    difference: ``log D'_ij = log D_ij - (a_j - a_i) / 2``, after which the two readings of a
+    pair agree but for noise. The gains' symmetric part (transmit plus receive) scales both
+    readings of a pair alike and no ratio shows it.
+
+    Returns
+    -------
+    corrected : ndarray, shape (T, N, N)
+    a : ndarray, shape (N,)
+        Natural-log units, mean zero.
+    """
+    R = np.asarray(readings, dtype=np.float64)
+    if R.ndim != 3 or R.shape[1] != R.shape[2]:
+        raise CaptureError(f"readings: expected (frames, N, N), got shape {R.shape}")
+    n = R.shape[1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        L = np.where(R > 0, np.log(R), np.nan)
+        ratio = L - np.transpose(L, (0, 2, 1))
+        heard = np.isfinite(ratio).sum(axis=0)
+        M = np.where(heard > 0, np.nansum(np.where(np.isfinite(ratio), ratio, 0.0), axis=0) / np.maximum(heard, 1),
+                     np.nan)
+    i, j = np.nonzero(np.triu(np.isfinite(M), 1))
+    if len(i) == 0:
+        return R.copy(), np.zeros(n)
+    A = np.zeros((len(i), n))
+    A[np.arange(len(i)), j] = 1.0
+    A[np.arange(len(i)), i] = -1.0
+    # Each pair weighs by the frames that read it both ways; the minimum-norm solution has
+    # mean zero (the constant is what no ratio fixes).
+    w = np.sqrt(heard[i, j].astype(np.float64))
+    a = np.linalg.lstsq(A * w[:, None], M[i, j] * w, rcond=None)[0]
+    a -= a.mean()
+    return R * np.exp(-(a[None, :] - a[:, None]) / 2.0)[None], a
+
+
 def localize_sequence(readings: np.ndarray, params: SensorLocalizationParams | None = None,
                       progress=None) -> np.ndarray:
     """Every frame of ``readings`` (T, N, N) localized and aligned to the frame before
@@ -230,6 +308,8 @@ def localize_sequence(readings: np.ndarray, params: SensorLocalizationParams | N
     if readings.ndim != 3:
         raise CaptureError(f"readings: expected (frames, N, N), got shape {readings.shape}")
     params = params or SensorLocalizationParams()
+    if params.calibrate_gains and len(readings):
+        readings = calibrate_gains(readings)[0]
     out = np.zeros((len(readings), readings.shape[1], params.n_components))
     previous = None
     for t, D in enumerate(readings):

@@ -9,6 +9,7 @@ from pdbv.capture.errors import CaptureError
 from pdbv.capture.sensors import (
     SensorLocalizationParams,
     SensorReadingParams,
+    calibrate_gains,
     localize,
     localize_sequence,
     procrustes,
@@ -98,6 +99,30 @@ def test_a_sequence_comes_out_as_consistent_tracks():
     step = np.linalg.norm(np.diff(tracks, axis=0), axis=-1).max()
     assert step < 0.1
     assert max(procrustes(tracks[k], P[k])[1] for k in range(12)) < 1e-6
+
+
+def test_gains_calibrated_over_a_take_make_each_pair_agree():
+    rng = np.random.default_rng(6)
+    P = rng.uniform(-0.5, 0.5, (6, 15, 3))
+    R = simulate_readings(P, SensorReadingParams(noise_m=0.0, asymmetry=0.2))
+    corrected, a = calibrate_gains(R)
+    assert np.nanmax(np.abs(R - np.transpose(R, (0, 2, 1)))) > 0.05
+    # without noise, what is left after the transmit-minus-receive gains is symmetric
+    assert np.nanmax(np.abs(corrected - np.transpose(corrected, (0, 2, 1)))) < 1e-9
+    assert a.mean() == pytest.approx(0.0, abs=1e-12) and np.ptp(a) > 0.05
+
+
+def test_the_defaults_localize_better_than_the_seeds_configuration_where_gains_err_both_ways():
+    rng = np.random.default_rng(7)
+    P = rng.uniform(-0.5, 0.5, (8, 20, 3)) * np.array([0.6, 1.8, 0.4])
+    R = simulate_readings(P, SensorReadingParams(noise_m=0.02, asymmetry=0.1, dropout=0.1), 2)
+    seed = SensorLocalizationParams(impute_iterations=0, refine_iterations=0, calibrate_gains=False)
+
+    def error(tracks):
+        return np.mean([procrustes(tracks[t], P[t], scale=True)[1] for t in range(len(P))])
+
+    ours, theirs = error(localize_sequence(R)), error(localize_sequence(R, seed))
+    assert ours < 0.5 * theirs and ours < 0.05
 
 
 def test_procrustes_undoes_a_reflection():
