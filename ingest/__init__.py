@@ -66,6 +66,12 @@ from .normalize import (
 )
 from .parquet import motion_to_table, table_to_motion
 from .seg import Segment, check_segments, format_seg, parse_seg, read_seg, write_seg
+from .sensor_session import (
+    SensorSession,
+    SensorSessionError,
+    read_sensor_session,
+    write_sensor_session,
+)
 from .session import CaptureSession
 from .session_reader import read_session
 from .session_writer import write_session
@@ -86,4 +92,5 @@ __all__ = [
     "Camera", "CaptureSession", "MissingCalibrationError", "SessionCorruptError", "SessionError",
     "SessionMismatchError", "SessionTruncatedError", "UnknownEncodingError", "calibration_from_opencv",
     "read_session", "write_session",
+    "SensorSession", "SensorSessionError", "read_sensor_session", "write_sensor_session",
 ]

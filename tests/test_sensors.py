@@ -144,3 +144,58 @@ def test_malformed_readings_raise_typed_errors():
         localize_sequence(np.stack([np.ones((4, 4)), -np.ones((4, 4))]))
     with pytest.raises(CaptureError, match="dropout"):
         simulate_readings(np.zeros((4, 3)), SensorReadingParams(dropout=1.0))
+
+
+def test_a_sensor_session_round_trips_through_parquet_and_is_queryable(tmp_path):
+    import duckdb
+
+    from pdbv.ingest import SensorSession, read_sensor_session, write_sensor_session
+
+    P = np.random.default_rng(8).uniform(-0.5, 0.5, (4, 5, 3))
+    R = simulate_readings(P, SensorReadingParams(dropout=0.2))
+    path = tmp_path / "s.sensors.parquet"
+    write_sensor_session(SensorSession(R, [f"m{k}" for k in range(5)], 30.0, P), path)
+    back = read_sensor_session(path)
+    assert back.sensors == [f"m{k}" for k in range(5)] and back.frame_rate == 30.0
+    assert np.allclose(back.readings, R.astype(np.float32), equal_nan=True, atol=1e-6)
+    assert np.allclose(back.truth, P, atol=1e-6)
+    lost = duckdb.sql(f"SELECT count(*) FROM '{path}' WHERE distance IS NULL").fetchall()[0][0]
+    assert lost == int(np.isnan(R).sum() - 4 * 5)  # the diagonal is not stored
+
+
+def test_malformed_sensor_sessions_name_the_file_and_row(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from pdbv.ingest import SensorSession, SensorSessionError, read_sensor_session
+    from pdbv.ingest.sensor_session import sensor_session_table
+
+    good = sensor_session_table(SensorSession(np.ones((2, 3, 3)), ["a", "b", "c"], 10.0))
+
+    def write(table, name):
+        path = tmp_path / name
+        pq.write_table(table, path)
+        return path
+
+    def with_column(name, values, kind):
+        return good.set_column(good.column_names.index(name), name, pa.array(values, kind))
+
+    cases = [
+        (good.replace_schema_metadata({}), "not a pdbv sensor session"),
+        (good.replace_schema_metadata({b"pdbv.sensor_session": b'{"format": 9}'}), "format 9"),
+        (with_column("sender", [0, 0, 1, 1, 2, 7] * 2, pa.int16()), "row 6: sender 7"),
+        (with_column("receiver", [0, 2, 0, 2, 0, 1] * 2, pa.int16()), "row 1: a mote reading itself"),
+        (with_column("distance", [1.0, 1, 1, -2, 1, 1] * 2, pa.float32()), "row 4: distance -2"),
+        (with_column("frame", [0] * 6 + [2] * 6, pa.int32()), "frame 1 has no readings"),
+        (with_column("frame", [0] * 12, pa.int32()), "row 7: frame 0, 0 -> 1 read twice"),
+        (good.drop(["distance"]), "no column 'distance'"),
+    ]
+    for k, (table, message) in enumerate(cases):
+        path = write(table, f"bad{k}.parquet")
+        with pytest.raises(SensorSessionError, match=message) as info:
+            read_sensor_session(path)
+        assert str(path) in str(info.value)
+    truncated = tmp_path / "cut.parquet"
+    truncated.write_bytes(write(good, "whole.parquet").read_bytes()[:100])
+    with pytest.raises(SensorSessionError, match="not a readable Parquet file"):
+        read_sensor_session(truncated)
