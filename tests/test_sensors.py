@@ -199,3 +199,27 @@ def test_malformed_sensor_sessions_name_the_file_and_row(tmp_path):
     truncated.write_bytes(write(good, "whole.parquet").read_bytes()[:100])
     with pytest.raises(SensorSessionError, match="not a readable Parquet file"):
         read_sensor_session(truncated)
+
+
+def test_pdbv_capture_sensors_synth_stores_a_session_that_localizes(tmp_path):
+    import json
+
+    from conftest import run_pdbv
+
+    from pdbv.ingest import read_sensor_session
+    from pdbv.ingest.samples import sample_paths
+
+    catalog = tmp_path / "cat"
+    run_pdbv("ingest", sorted(sample_paths())[0], "-d", "s", catalog=catalog)
+    name = sorted(sample_paths())[0].stem
+    out = tmp_path / "walk.sensors.parquet"
+    text = run_pdbv("capture", "sensors", "synth", f"s/{name}.motion", "--frames", "8", "--dropout", "0.1",
+                    "-o", out, catalog=catalog)
+    assert f"session s/{name}.sensors@1: 20 motes, 8 frames" in text
+    session = read_sensor_session(out)
+    assert session.readings.shape == (8, 20, 20) and session.truth.shape == (8, 20, 3)
+    tracks = localize_sequence(session.readings)
+    assert np.mean([procrustes(tracks[t], session.truth[t], scale=True)[1] for t in range(8)]) < 0.1
+    lost = json.loads(run_pdbv("catalog", "query", "SELECT count(*) AS n FROM sensor_session WHERE distance IS NULL",
+                               "--json", catalog=catalog))
+    assert lost[0]["n"] == int(np.isnan(session.readings).sum() - 8 * 20) > 0

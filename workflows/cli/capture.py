@@ -177,3 +177,66 @@ def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image
         with open(output, "wb") as f:
             f.write(cat.get_bytes(session))
         out.print(f"wrote {output}")
+
+
+_SENSORS = "simulate_sensor_session"
+
+
+@capture_group.group("sensors")
+def sensors_group():
+    """Body-worn sensors (seed appendix A.2): motes that read each other's distance.
+
+    \b
+    A session is one Parquet file of pairwise readings (format in the README);
+    `pdbv.capture.sensors.localize_sequence` turns one into tracks of the motes.
+    """
+
+
+@sensors_group.command("synth")
+@click.argument("ref")
+@click.option("--sensors", "n_sensors", type=click.IntRange(3, 1024), default=stage_default(_SENSORS, "n_sensors"),
+              show_default=True, help="Motes: on the joints first, then on the limbs' surface.")
+@click.option("--noise", "noise_m", type=click.FloatRange(0.0), default=stage_default(_SENSORS, "noise_m"),
+              show_default=True, help="Standard deviation of a reading's error, metres.")
+@click.option("--asymmetry", type=click.FloatRange(0.0), default=stage_default(_SENSORS, "asymmetry"),
+              show_default=True, help="Typical relative difference of a pair's two readings (the motes' gains).")
+@click.option("--dropout", type=click.FloatRange(0.0, 1.0, max_open=True), default=stage_default(_SENSORS, "dropout"),
+              show_default=True, help="Share of readings lost.")
+@click.option("--range", "max_range", type=click.FloatRange(0.0, min_open=True), default=None,
+              help="Metres beyond which nothing is heard (default: no limit).")
+@click.option("--frames", type=click.IntRange(0), default=stage_default(_SENSORS, "frames"), show_default=True,
+              help="Frames to simulate (0: all).")
+@click.option("--seed", type=int, default=stage_default(_SENSORS, "seed"), show_default=True)
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Also write the session Parquet here.")
+@click.option("--scheduler", metavar="ADDRESS")
+@click.option("--workers", type=click.IntRange(1))
+@pass_ctx
+def sensors_synth(ctx: Context, ref, n_sensors, noise_m, asymmetry, dropout, max_range, frames, seed, output,
+                  scheduler, workers):
+    """Put simulated motes on motion REF (dataset/name) and record their readings.
+
+    Each mote transmits and receives with its own gain, so a pair's two readings differ;
+    readings are noisy and some are lost. Stored in REF's dataset with lineage, as a sensor
+    session whose metadata also holds the motes' true positions.
+
+    \b
+    Examples:
+      pdbv capture sensors synth cmu-sample/131_01.motion --sensors 20 -o walk.sensors.parquet
+      pdbv catalog query "SELECT count(*) FROM sensor_session WHERE distance IS NULL"
+    """
+    dataset, _, _ = parse_ref(ref)
+    art = ctx.open().get(ref)
+    if art.kind != "motion":
+        raise CatalogError(f"{art.ref} is a {art.kind}, not a motion")
+    params = {"n_sensors": n_sensors, "noise_m": noise_m, "asymmetry": asymmetry, "dropout": dropout,
+              "max_range": max_range, "frames": frames, "seed": seed}
+    produced = run_one_stage(ctx, "sensors-synth", dataset, "synth", name="sensors",
+                             inputs={"motion": f"dataset:motion?name={art.name}"}, params=params,
+                             title="capture sensors synth", scheduler=scheduler, workers=workers)
+    session = produced["session"]
+    m = session.metadata
+    out.print(f"session {session.ref}: {m['sensors']} motes, {m['frames']} frames at {m['frame_rate']:g} fps, "
+              f"{100 * m['lost_share']:.0f}% of readings lost, {human_size(session.size)}", highlight=False)
+    if output:
+        Path(output).write_bytes(ctx.open().get_bytes(session))
+        out.print(f"wrote {output}")

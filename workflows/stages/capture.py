@@ -12,6 +12,7 @@ import pyarrow as pa
 
 from pdbv.capture.model import capture_motion
 from pdbv.capture.nss import NonlinearSphericalShells
+from pdbv.capture.sensors import SensorReadingParams
 from pdbv.capture.silhouettes import SilhouetteParams
 from pdbv.capture.synthetic import SyntheticRig
 from pdbv.capture.tracking import VolumeTrackingParams
@@ -410,3 +411,56 @@ def track_model_motion(*, volumes: dict, curves: list, params: VolumeTrackingSta
             "session_frames": total, "warnings": warnings}
     return {"motion": Output(motion, meta), "frames": Output(table, {"table": "tracking_frames"}),
             "report": Output(png, {"frame": frames[k]}, media_type="image/png")}
+
+
+@dataclass
+class SensorSynthParams:
+    """Options of ``simulate_sensor_session``: motes on a motion's body and their readings
+    (``capture.sensors.body_sensor_positions``, ``SensorReadingParams``).
+
+    Attributes
+    ----------
+    n_sensors : int
+        Motes: the joints first, then limb surfaces.
+    surface : float
+        Metres a surface mote sits off its bone's axis.
+    frames, step : int
+        Frames to simulate (0: all) and every step-th frame of the motion.
+    seed : int
+        The motes' gains, the noise and the dropout.
+    """
+
+    n_sensors: int = 20
+    surface: float = 0.05
+    noise_m: float = library_default(SensorReadingParams, "noise_m")
+    asymmetry: float = library_default(SensorReadingParams, "asymmetry")
+    dropout: float = library_default(SensorReadingParams, "dropout")
+    max_range: float | None = library_default(SensorReadingParams, "max_range")
+    frames: int = 0
+    step: int = 1
+    seed: int = 0
+
+
+@stage("simulate_sensor_session", inputs={"motion": "motion"}, outputs={"session": "table"},
+       params=SensorSynthParams, version="1")
+def simulate_sensor_session(*, motion, params: SensorSynthParams, ctx: StageContext) -> dict:
+    """Motes on a motion's body and their pairwise readings over the take: a sensor session
+    (the Parquet table of ``ingest.sensor_session``, the motes' true positions in it)."""
+    from pdbv.capture.sensors import body_sensor_positions, simulate_readings
+    from pdbv.ingest import canonical_joint_positions, resample
+    from pdbv.ingest.sensor_session import SensorSession, sensor_session_table
+
+    if params.step < 1:
+        raise ValueError(f"step={params.step}: at least 1")
+    stop = motion.n_frames if params.frames <= 0 else min(motion.n_frames, params.frames * params.step)
+    clip = resample(motion.with_frames(slice(0, stop)), motion.frame_rate / params.step)
+    positions, names = body_sensor_positions(canonical_joint_positions(clip), params.n_sensors, params.surface,
+                                             params.seed)
+    reading = SensorReadingParams(**library_kwargs(params, SensorReadingParams))
+    readings = simulate_readings(positions, reading, params.seed)
+    table = sensor_session_table(SensorSession(readings, names, clip.frame_rate, positions))
+    pairs = readings.shape[0] * readings.shape[1] * (readings.shape[1] - 1)
+    lost = float(np.isnan(readings).sum() - readings.shape[0] * readings.shape[1]) / max(1, pairs)
+    return {"session": Output(table, {"table": "sensor_session", "sensors": len(names), "frames": clip.n_frames,
+                                      "frame_rate": clip.frame_rate, "lost_share": lost, "synthetic": True,
+                                      "source_motion": ctx.input_names["motion"]})}
