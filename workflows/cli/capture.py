@@ -19,6 +19,20 @@ from .run import run_one_stage, stage_default
 _RENDER = "render_capture_session"
 
 
+def _output_and_run_options(output_help: str):
+    """``-o/--output``, ``--scheduler`` and ``--workers``, then the context: what every
+    command that films or simulates a session takes."""
+
+    def decorate(fn):
+        for option in (pass_ctx, click.option("--workers", type=click.IntRange(1)),
+                       click.option("--scheduler", metavar="ADDRESS"),
+                       click.option("-o", "--output", type=click.Path(dir_okay=False), help=output_help)):
+            fn = option(fn)
+        return fn
+
+    return decorate
+
+
 @main.group("capture")
 def capture_group():
     """Multi-camera capture sessions: build them, or film synthetic ones with ground truth.
@@ -130,10 +144,7 @@ def capture_pack(cameras, backgrounds, frame_rate, subject, rig, image_format, o
 @click.option("--even-spacing", is_flag=True,
               help="Cameras every 360/N degrees (facing each other in pairs) instead of on N distinct lines of sight.")
 @click.option("--seed", type=int, default=stage_default(_RENDER, "seed"), show_default=True)
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Also write the session MCAP here.")
-@click.option("--scheduler", metavar="ADDRESS")
-@click.option("--workers", type=click.IntRange(1))
-@pass_ctx
+@_output_and_run_options("Also write the session MCAP here.")
 def capture_synth(ctx: Context, ref, n_cameras, size, start, frames, step, image_format, no_distortion, distance,
                   fixed_distance, camera_height, even_spacing, seed, output, scheduler, workers):
     """Film motion REF (dataset/name) with a synthetic rig into a capture session.
@@ -207,10 +218,7 @@ def sensors_group():
 @click.option("--frames", type=click.IntRange(0), default=stage_default(_SENSORS, "frames"), show_default=True,
               help="Frames to simulate (0: all).")
 @click.option("--seed", type=int, default=stage_default(_SENSORS, "seed"), show_default=True)
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Also write the session Parquet here.")
-@click.option("--scheduler", metavar="ADDRESS")
-@click.option("--workers", type=click.IntRange(1))
-@pass_ctx
+@_output_and_run_options("Also write the session Parquet here.")
 def sensors_synth(ctx: Context, ref, n_sensors, noise_m, asymmetry, dropout, max_range, frames, seed, output,
                   scheduler, workers):
     """Put simulated motes on motion REF (dataset/name) and record their readings.
