@@ -223,3 +223,32 @@ def test_pdbv_capture_sensors_synth_stores_a_session_that_localizes(tmp_path):
     lost = json.loads(run_pdbv("catalog", "query", "SELECT count(*) AS n FROM sensor_session WHERE distance IS NULL",
                                "--json", catalog=catalog))
     assert lost[0]["n"] == int(np.isnan(session.readings).sum() - 8 * 20) > 0
+
+
+def test_pdbv_ingest_takes_a_sensor_session_and_refuses_a_bad_one_without_a_trace(tmp_path):
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from conftest import run_pdbv
+
+    from pdbv.ingest import SensorSession, write_sensor_session
+    from pdbv.ingest.sensor_session import sensor_session_table
+
+    P = np.random.default_rng(9).uniform(-0.5, 0.5, (3, 6, 3))
+    good = tmp_path / "mote-walk.sensors.parquet"
+    write_sensor_session(SensorSession(simulate_readings(P), [f"m{k}" for k in range(6)], 20.0), good)
+    catalog = tmp_path / "cat"
+    text = run_pdbv("ingest", good, "-d", "motes", catalog=catalog)
+    assert "1 new" in text
+    frames = json.loads(run_pdbv("catalog", "query", "SELECT count(DISTINCT frame) AS n FROM sensor_session",
+                                 "--json", catalog=catalog))
+    assert frames == [{"n": 3}]
+    table = sensor_session_table(SensorSession(simulate_readings(P), [f"m{k}" for k in range(6)], 20.0))
+    table = table.set_column(1, "sender", pa.array(np.full(table.num_rows, 9, np.int16), pa.int16()))
+    bad = tmp_path / "broken.sensors.parquet"
+    pq.write_table(table, bad)
+    before = run_pdbv("catalog", "ls", "motes", catalog=catalog)
+    failed = run_pdbv("ingest", bad, "-d", "motes", catalog=catalog, check=False, with_stderr=True)
+    assert "broken.sensors.parquet" in failed and "row 1: sender 9 is not one of the 6 sensors" in failed
+    assert run_pdbv("catalog", "ls", "motes", catalog=catalog) == before

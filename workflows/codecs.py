@@ -89,6 +89,8 @@ CODECS: dict[str, Codec] = {
     "blob": Codec(OCTET, _identity, _identity),
     "mcap": Codec("application/x-mcap", _identity, _identity),
     "capture-session": Codec("application/x-mcap; profile=pdbv.session", _identity, _identity),
+    # The file as ingested (ingest.sensor_session); its validated table is the `readings` output.
+    "sensor-session": Codec("application/vnd.apache.parquet; profile=pdbv.sensor_session", _identity, _identity),
     # Occupancy per frame, bit-packed, with its grid (capture.carving.VolumeSequence).
     "volume-sequence": Codec("application/x-npz", _npz_encode, _npz_decode),
     "rollout": _TABLE,

@@ -24,12 +24,15 @@ from .spec import load_workflow
 
 SOURCE_SUFFIXES = {".bvh": "bvh", ".txt": "deepmimic", ".json": "deepmimic", ".seg": "seg",
                    ".mcap": "capture-session"}
+# Body-worn sensor sessions are Parquet files named *.sensors.parquet (ingest.sensor_session).
+SENSOR_SUFFIX = ".sensors.parquet"
 MEDIA_TYPES = {"bvh": "text/plain; format=bvh", "deepmimic": "application/json; format=deepmimic",
-               "seg": "text/plain; format=seg", "capture-session": "application/x-mcap; profile=pdbv.session"}
+               "seg": "text/plain; format=seg", "capture-session": "application/x-mcap; profile=pdbv.session",
+               "sensor-session": "application/vnd.apache.parquet; profile=pdbv.sensor_session"}
 # Which bundled workflow ingests a source kind, and its output to report.
 WORKFLOWS = {"bvh": ("ingest", "motion"), "deepmimic": ("ingest", "motion"),
-             "capture-session": ("ingest-session", "calibration")}
-NAME_SUFFIX = {"capture-session": "mcap"}
+             "capture-session": ("ingest-session", "calibration"), "sensor-session": ("ingest-sensors", "readings")}
+NAME_SUFFIX = {"capture-session": "mcap", "sensor-session": "parquet"}
 
 
 @dataclass
@@ -46,7 +49,8 @@ def collect_sources(paths: Sequence[str | os.PathLike], *, follow_links: bool = 
                     skipped: list | None = None) -> list[tuple[Path, str]]:
     """Files to ingest with their kinds: given files, and folders searched recursively.
 
-    In folders, ``*.bvh``, ``*.seg`` and ``*.mcap`` (capture sessions) files are taken, and
+    In folders, ``*.bvh``, ``*.seg``, ``*.mcap`` (capture sessions) and ``*.sensors.parquet``
+    (body-worn sensor sessions) files are taken, and
     ``humanoid3d_*.txt`` (DeepMimic clips); a file named explicitly is taken by its suffix.
     A symbolic link in a folder that leads out of that folder is not followed unless
     ``follow_links``; such links are appended to ``skipped`` as ``(path, reason)``.
@@ -57,7 +61,9 @@ def collect_sources(paths: Sequence[str | os.PathLike], *, follow_links: bool = 
         if path.is_dir():
             root = path.resolve()
             for p in sorted(path.rglob("*")):
-                if p.suffix.lower() in (".bvh", ".seg", ".mcap"):
+                if p.name.lower().endswith(SENSOR_SUFFIX):
+                    kind = "sensor-session"
+                elif p.suffix.lower() in (".bvh", ".seg", ".mcap"):
                     kind = SOURCE_SUFFIXES[p.suffix.lower()]
                 elif p.suffix.lower() == ".txt" and p.name.startswith("humanoid3d_"):
                     kind = "deepmimic"
@@ -71,10 +77,11 @@ def collect_sources(paths: Sequence[str | os.PathLike], *, follow_links: bool = 
                 if p.is_file():
                     out.append((p, kind))
         elif path.is_file():
-            kind = SOURCE_SUFFIXES.get(path.suffix.lower())
+            kind = "sensor-session" if path.name.lower().endswith(SENSOR_SUFFIX) else \
+                SOURCE_SUFFIXES.get(path.suffix.lower())
             if kind is None:
                 raise WorkflowError(f"{path}: not a source file pdbv ingests (.bvh, .seg, .mcap capture sessions, "
-                                    "DeepMimic .txt/.json)")
+                                    "*.sensors.parquet sensor sessions, DeepMimic .txt/.json)")
             out.append((path, kind))
         else:
             raise WorkflowError(f"{path}: no such file or folder")

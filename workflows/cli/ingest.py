@@ -45,10 +45,12 @@ from .render import (
 @pass_ctx
 def ingest_cmd(ctx: Context, paths, dataset, units, frame_rate, dofs, joints, no_global_motion, canonical,
                manifest, no_manifest, follow_links, scheduler, workers, dry_run, fmt):
-    """Ingest BVH files, DeepMimic clips and capture sessions (files or folders, recursively).
+    """Ingest BVH files, DeepMimic clips and capture and sensor sessions (files or folders).
 
     Each file becomes a source artifact (its bytes as given) and a normalized `motion`
-    (Parquet: metres, unit quaternions) with lineage to it, one dask task per file. A file
+    (Parquet: metres, unit quaternions) with lineage to it, one dask task per file; a
+    capture session (.mcap) its calibration instead, a sensor session (.sensors.parquet)
+    its validated readings (the table `sensor_session`). A file
     that fails (does not parse, cannot be read or stored) is reported with file, line and
     reason, and leaves nothing in the catalog; the others are still ingested. Re-ingesting
     unchanged files does nothing. Symbolic links in a folder that lead out of it are

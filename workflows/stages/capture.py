@@ -38,6 +38,33 @@ def validate_capture_session(*, session: bytes, params: None, ctx: StageContext)
     return {"calibration": Output(calibration, {**parsed.summary(), "images_decoded": decoded})}
 
 
+@stage("validate_sensor_session", inputs={"session": "sensor-session"}, outputs={"readings": "table"}, version="1")
+def validate_sensor_session(*, session: bytes, params: None, ctx: StageContext) -> dict:
+    """Validate a body-worn sensor session (``ingest.sensor_session``: column types, motes in
+    range, no self-readings or pairs read twice, distances at least 0, every frame read) and
+    store its readings as the table ``sensor_session``."""
+    import pyarrow.parquet as pq
+
+    from pdbv.ingest.sensor_session import (
+        SensorSessionError,
+        sensor_session_from_table,
+        sensor_session_table,
+    )
+
+    source = ctx.input_metadata["session"].get("source_path", ctx.input_names["session"])
+    try:
+        table = pq.read_table(pa.BufferReader(session))
+    except (OSError, pa.ArrowException) as exc:
+        raise SensorSessionError(f"not a readable Parquet file ({exc})", source=source) from None
+    parsed = sensor_session_from_table(table, source)
+    n_frames, n = parsed.readings.shape[:2]
+    lost = float(np.isnan(parsed.readings).sum() - n_frames * n) / max(1, n_frames * n * (n - 1))
+    return {"readings": Output(sensor_session_table(parsed),
+                               {"table": "sensor_session", "sensors": n, "frames": n_frames,
+                                "frame_rate": parsed.frame_rate, "lost_share": lost,
+                                "truth": parsed.truth is not None})}
+
+
 @dataclass
 class GridParams:
     """Options of ``carving_lookup_table``.
