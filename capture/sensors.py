@@ -13,9 +13,14 @@ reflection, as the seed's appendix A.2 does:
   symmetric*, and those motes are the landmarks of Isomap: the embedding leans on the pairs
   whose readings are trustworthy;
 - Isomap: the ``n_neighbors`` nearest of each mote by ``D_s`` form a graph (``N - 1``: every
-  pair read, Euclidean distances as they are), shortest paths from the landmarks, and
-  Landmark MDS (:func:`pdbv.derive.isomap.landmark_mds`; the same code the vocabulary's
-  embeddings use) in ``n_components`` dimensions.
+  pair read, its reading kept as it is), shortest paths from the landmarks, and Landmark
+  MDS (:func:`pdbv.derive.isomap.landmark_mds`; the same code the vocabulary's embeddings
+  use) in ``n_components`` dimensions.
+
+Beyond the seed (each can be turned off in :class:`SensorLocalizationParams`): a pair never
+read is imputed from the placement; the solution is refined by weighted stress over the
+pairs Landmark MDS trusted; and in a sequence each mote's transmit-minus-receive gain is
+first calibrated over the take (:func:`calibrate_gains`).
 
 A sequence of frames is localized frame by frame, each aligned to the one before by an
 orthogonal Procrustes fit (rotation or reflection, and translation; no scale, the readings

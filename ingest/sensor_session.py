@@ -51,6 +51,13 @@ class SensorSession:
     frame_rate: float
     truth: np.ndarray | None = None
 
+    @property
+    def lost_share(self) -> float:
+        """The share of the readings (ordered pairs of distinct motes, every frame) lost."""
+        t, n = self.readings.shape[:2]
+        off = ~np.eye(n, dtype=bool)
+        return float(np.isnan(self.readings[:, off]).mean()) if t and n > 1 else 0.0
+
 
 def sensor_session_table(session: SensorSession) -> pa.Table:
     """The session as its on-disk table (see the module docstring)."""

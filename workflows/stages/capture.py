@@ -12,7 +12,7 @@ import pyarrow as pa
 
 from pdbv.capture.model import capture_motion
 from pdbv.capture.nss import NonlinearSphericalShells
-from pdbv.capture.sensors import SensorReadingParams
+from pdbv.capture.sensors import SensorReadingParams, body_sensor_positions
 from pdbv.capture.silhouettes import SilhouetteParams
 from pdbv.capture.synthetic import SyntheticRig
 from pdbv.capture.tracking import VolumeTrackingParams
@@ -58,10 +58,9 @@ def validate_sensor_session(*, session: bytes, params: None, ctx: StageContext) 
         raise SensorSessionError(f"not a readable Parquet file ({exc})", source=source) from None
     parsed = sensor_session_from_table(table, source)
     n_frames, n = parsed.readings.shape[:2]
-    lost = float(np.isnan(parsed.readings).sum() - n_frames * n) / max(1, n_frames * n * (n - 1))
     return {"readings": Output(sensor_session_table(parsed),
                                {"table": "sensor_session", "sensors": n, "frames": n_frames,
-                                "frame_rate": parsed.frame_rate, "lost_share": lost,
+                                "frame_rate": parsed.frame_rate, "lost_share": parsed.lost_share,
                                 "truth": parsed.truth is not None})}
 
 
@@ -458,7 +457,7 @@ class SensorSynthParams:
     """
 
     n_sensors: int = 20
-    surface: float = 0.05
+    surface: float = library_default(body_sensor_positions, "surface")
     noise_m: float = library_default(SensorReadingParams, "noise_m")
     asymmetry: float = library_default(SensorReadingParams, "asymmetry")
     dropout: float = library_default(SensorReadingParams, "dropout")
@@ -473,7 +472,7 @@ class SensorSynthParams:
 def simulate_sensor_session(*, motion, params: SensorSynthParams, ctx: StageContext) -> dict:
     """Motes on a motion's body and their pairwise readings over the take: a sensor session
     (the Parquet table of ``ingest.sensor_session``, the motes' true positions in it)."""
-    from pdbv.capture.sensors import body_sensor_positions, simulate_readings
+    from pdbv.capture.sensors import simulate_readings
     from pdbv.ingest import canonical_joint_positions, resample
     from pdbv.ingest.sensor_session import SensorSession, sensor_session_table
 
@@ -485,9 +484,9 @@ def simulate_sensor_session(*, motion, params: SensorSynthParams, ctx: StageCont
                                              params.seed)
     reading = SensorReadingParams(**library_kwargs(params, SensorReadingParams))
     readings = simulate_readings(positions, reading, params.seed)
-    table = sensor_session_table(SensorSession(readings, names, clip.frame_rate, positions))
-    pairs = readings.shape[0] * readings.shape[1] * (readings.shape[1] - 1)
-    lost = float(np.isnan(readings).sum() - readings.shape[0] * readings.shape[1]) / max(1, pairs)
+    simulated = SensorSession(readings, names, clip.frame_rate, positions)
+    table = sensor_session_table(simulated)
     return {"session": Output(table, {"table": "sensor_session", "sensors": len(names), "frames": clip.n_frames,
-                                      "frame_rate": clip.frame_rate, "lost_share": lost, "synthetic": True,
+                                      "frame_rate": clip.frame_rate, "lost_share": simulated.lost_share,
+                                      "synthetic": True,
                                       "source_motion": ctx.input_names["motion"]})}
