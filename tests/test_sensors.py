@@ -10,6 +10,7 @@ from pdbv.capture.sensors import (
     SensorLocalizationParams,
     SensorReadingParams,
     calibrate_gains,
+    calibrate_sensors,
     localize,
     localize_sequence,
     procrustes,
@@ -110,6 +111,31 @@ def test_gains_calibrated_over_a_take_make_each_pair_agree():
     # without noise, what is left after the transmit-minus-receive gains is symmetric
     assert np.nanmax(np.abs(corrected - np.transpose(corrected, (0, 2, 1)))) < 1e-9
     assert a.mean() == pytest.approx(0.0, abs=1e-12) and np.ptp(a) > 0.05
+
+
+def test_gain_sums_fitted_with_the_geometry_leave_noise_free_readings_exact():
+    rng = np.random.default_rng(11)
+    P = rng.uniform(-0.5, 0.5, (10, 16, 3))
+    R = simulate_readings(P, SensorReadingParams(noise_m=0.0, asymmetry=0.2), 3)
+    d = np.linalg.norm(P[:, :, None] - P[:, None], axis=-1)
+    # the truth: a pair's two readings multiply to d^2 exp(2 (b_i + b_j))
+    i, j = np.triu_indices(16, 1)
+    both = 0.5 * (np.log(R[0, i, j]) + np.log(R[0, j, i])) - np.log(d[0, i, j])
+    A = np.zeros((len(i), 16))
+    A[np.arange(len(i)), i] = A[np.arange(len(i)), j] = 1.0
+    truth = np.linalg.lstsq(A, both, rcond=None)[0]
+    calibration = calibrate_sensors(R)
+    assert np.ptp(truth) > 0.05
+    assert np.allclose(calibration.gain_sum, truth - truth.mean(), atol=1e-4)
+
+    def error(tracks):
+        return max(procrustes(tracks[t], P[t], scale=True)[1] for t in range(len(P)))
+
+    assert error(localize_sequence(R)) < 1e-4
+    # the ratios alone leave the sums in: a few per cent of every distance
+    assert error(localize_sequence(R, SensorLocalizationParams(calibrate_scales=False))) > 0.005
+    # too few motes for the sums to show (16 is plenty; 6 in 3-D is not): left at zero
+    assert not calibrate_sensors(R[:, :6, :6]).gain_sum.any()
 
 
 def test_the_defaults_localize_better_than_the_seeds_configuration_where_gains_err_both_ways():
