@@ -142,3 +142,44 @@ def tracking_png(points: np.ndarray, pose: np.ndarray, parents: np.ndarray, join
     fig.suptitle(f"{title} ({len(r) - len(init)} frames tracked, {len(init)} initialised)", fontsize=10)
     fig.subplots_adjust(left=0.0, right=0.97, bottom=0.12, top=0.9, wspace=0.1)
     return png_bytes(fig)
+
+
+def sensor_tracks_png(tracks: np.ndarray, names, residual: np.ndarray, frame: int, error: np.ndarray | None = None,
+                      title: str = "") -> bytes:
+    """One frame of localized motes (front and side; motes on joints joined along the body
+    model's bones, left red, right blue), and every frame's fit residual and, for a
+    simulated session, its error to the truth (cm)."""
+    from .sensors import model_joint_motes
+    from .tracking import MODEL_PARENTS
+
+    plt = pyplot()
+    P = np.asarray(tracks)[frame]
+    where = model_joint_motes(list(names))
+    fig = plt.figure(figsize=(13.5, 5.0))
+    order = [0, 2, 1]  # matplotlib's Z up: the tracks' Y
+    q = P[:, order]
+    for k, azim in enumerate((-90, 0)):
+        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        ax.scatter(q[:, 0], q[:, 1], q[:, 2], s=14, c="dimgray", depthshade=False)
+        for joint, parent in MODEL_PARENTS.items():
+            if parent is not None and joint in where and parent in where:
+                side = "tab:red" if joint.startswith("left_") else "tab:blue" if joint.startswith("right_") else "black"
+                ax.plot(*zip(q[where[parent]], q[where[joint]], strict=True), color=side, lw=2)
+        _cube_limits(ax, q)
+        ax.view_init(elev=10, azim=azim)
+        ax.set_box_aspect((1, 1, 1), zoom=1.3)
+        ax.set_title(f"frame {frame}, {'front' if k == 0 else 'side'}", fontsize=9)
+        ax.set_xticklabels([])
+        ax.set_yticklabels([])
+        ax.set_zticklabels([])
+    ax = fig.add_subplot(1, 3, 3)
+    ax.plot(100 * np.asarray(residual), color="black", lw=1, label="fit residual of the readings")
+    if error is not None:
+        ax.plot(100 * np.asarray(error), color="tab:green", lw=1, label="error to the truth (similarity-aligned)")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("cm")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.subplots_adjust(left=0.0, right=0.97, bottom=0.12, top=0.9, wspace=0.1)
+    return png_bytes(fig)

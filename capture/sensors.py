@@ -182,19 +182,23 @@ def localize(D: np.ndarray, params: SensorLocalizationParams | None = None,
         # Too few trustworthy motes to span the space: every mote is a landmark.
         landmarks = np.arange(n)
     missing = np.isnan(Ds)
-    work = np.where(missing, np.inf, Ds)
     k = n - 1 if params.n_neighbors is None else min(int(params.n_neighbors), n - 1)
     if k < 1:
         raise CaptureError(f"n_neighbors={params.n_neighbors}: at least 1")
-    idx, dist = knn_from_distances(work, k)
-    heard = np.isfinite(dist)
-    rows = np.repeat(np.arange(n), k)[heard.ravel()]
-    graph = symmetric_graph(n, rows, idx.ravel()[heard.ravel()], dist.ravel()[heard.ravel()])
-    # Pieces the readings do not join are linked by their nearest pair that was read; a pair
-    # never read in either direction cannot link anything, so it is given the largest reading.
-    fill = np.where(missing, np.nanmax(Ds) * 2 if np.isfinite(np.nanmax(Ds)) else 1.0, Ds)
-    graph, _, linked = link_components(graph, D=fill)
-    geodesic = dijkstra(graph, directed=False, indices=landmarks)
+
+    def shortest_paths() -> tuple[np.ndarray, int]:
+        idx, dist = knn_from_distances(np.where(missing, np.inf, Ds), k)
+        heard = np.isfinite(dist)
+        rows = np.repeat(np.arange(n), k)[heard.ravel()]
+        graph = symmetric_graph(n, rows, idx.ravel()[heard.ravel()], dist.ravel()[heard.ravel()])
+        # Pieces the readings do not join are linked by their nearest pair that was read; a
+        # pair never read in either direction cannot link anything, so it is given the
+        # largest reading.
+        fill = np.where(missing, np.nanmax(Ds) * 2 if np.isfinite(np.nanmax(Ds)) else 1.0, Ds)
+        graph, _, linked = link_components(graph, D=fill)
+        return dijkstra(graph, directed=False, indices=landmarks), linked
+
+    linked = 0
     if params.n_neighbors is None:
         # Every pair is a neighbour (the seed's K = N - 1): a pair read keeps its reading, for a
         # shortest path over noisy readings cuts corners (two readings a little short sum to
@@ -202,11 +206,16 @@ def localize(D: np.ndarray, params: SensorLocalizationParams | None = None,
         # max_k |D_ik - D_kj|, which a body's many sensors make tight, where its path through
         # the others is its upper bound, loose wherever no sensor lies between the two (on 20
         # scattered sensors, 0.72 m for a pair 0.35 m apart); its shortest path only where no
-        # sensor was read by both.
+        # sensor was read by both (so the graph is built only then).
         spread = np.abs(Ds[landmarks][:, None, :] - Ds[None, :, :])  # (M, N, N): |D_ik - D_jk|
         lower = np.max(np.where(np.isnan(spread), -np.inf, spread), axis=2)
-        start = np.where(np.isfinite(lower), lower, geodesic)
+        start = lower
+        if not np.isfinite(lower[missing[landmarks]]).all():
+            paths, linked = shortest_paths()
+            start = np.where(np.isfinite(lower), lower, paths)
         geodesic = np.where(missing[landmarks], start, Ds[landmarks])
+    else:
+        geodesic, linked = shortest_paths()
     Y, _ = landmark_mds(geodesic, landmarks, params.n_components)
     read = ~missing[landmarks]
 
@@ -292,12 +301,10 @@ def refine_distances(Y: np.ndarray, D: np.ndarray, pairs: np.ndarray, iterations
     return X
 
 
-def procrustes(Y: np.ndarray, reference: np.ndarray, scale: bool = False) -> tuple[np.ndarray, float]:
-    """``Y`` (N, d) moved onto ``reference`` (N, d) by the least-squares rotation or
-    reflection and translation (and with ``scale``, a uniform scale: a similarity).
-
-    Returns the moved points and their mean distance to the reference.
-    """
+def _similarity_fit(Y: np.ndarray, reference: np.ndarray, scale: bool) -> tuple[np.ndarray, float, np.ndarray,
+                                                                                  np.ndarray]:
+    """``(R, s, mu_y, mu_r)`` of the least-squares ``s (Y - mu_y) R + mu_r`` onto ``reference``;
+    ``R`` orthogonal (a rotation or a reflection: MDS gives positions only up to one)."""
     Y = np.asarray(Y, dtype=np.float64)
     reference = np.asarray(reference, dtype=np.float64)
     if Y.shape != reference.shape:
@@ -305,11 +312,85 @@ def procrustes(Y: np.ndarray, reference: np.ndarray, scale: bool = False) -> tup
     mu_y, mu_r = Y.mean(axis=0), reference.mean(axis=0)
     A, B = Y - mu_y, reference - mu_r
     U, S, Vt = np.linalg.svd(A.T @ B)
-    # Reflection allowed: MDS gives positions only up to one.
-    R = U @ Vt
     s = float(S.sum() / max((A ** 2).sum(), 1e-300)) if scale else 1.0
-    moved = s * A @ R + mu_r
+    return U @ Vt, s, mu_y, mu_r
+
+
+def procrustes(Y: np.ndarray, reference: np.ndarray, scale: bool = False) -> tuple[np.ndarray, float]:
+    """``Y`` (N, d) moved onto ``reference`` (N, d) by the least-squares rotation or
+    reflection and translation (and with ``scale``, a uniform scale: a similarity).
+
+    Returns the moved points and their mean distance to the reference.
+    """
+    R, s, mu_y, mu_r = _similarity_fit(Y, reference, scale)
+    moved = s * (np.asarray(Y, dtype=np.float64) - mu_y) @ R + mu_r
     return moved, float(np.linalg.norm(moved - reference, axis=1).mean())
+
+
+def alignment_errors(tracks: np.ndarray, reference: np.ndarray, scale: bool = True) -> np.ndarray:
+    """Per frame, the mean distance of ``tracks`` (T, N, d) to ``reference`` (T, N, d) after
+    each frame's best similarity (``scale``) or rigid motion, reflections allowed: what
+    :func:`procrustes` reports, for every frame at once.
+
+    Returns
+    -------
+    ndarray, shape (T,), in the units of ``reference``.
+    """
+    Y = np.asarray(tracks, dtype=np.float64)
+    ref = np.asarray(reference, dtype=np.float64)
+    if Y.shape != ref.shape or Y.ndim != 3:
+        raise CaptureError(f"alignment_errors: shapes {Y.shape} and {ref.shape}; expected two equal (T, N, d)")
+    A = Y - Y.mean(axis=1, keepdims=True)
+    B = ref - ref.mean(axis=1, keepdims=True)
+    U, S, Vt = np.linalg.svd(np.einsum("tni,tnj->tij", A, B))
+    s = S.sum(axis=1) / np.maximum((A ** 2).sum(axis=(1, 2)), 1e-300) if scale else np.ones(len(Y))
+    moved = s[:, None, None] * A @ (U @ Vt)
+    return np.linalg.norm(moved - B, axis=-1).mean(axis=1)
+
+
+def join_pieces(pieces: list[np.ndarray]) -> np.ndarray:
+    """Tracks localized in consecutive pieces (each (T_k, N, d), consistent within itself)
+    joined into one: each piece moved whole by the rigid motion (or reflection) that puts
+    its first frame on the previous piece's last, as :func:`localize_sequence` aligns each
+    frame to the one before.
+
+    Returns
+    -------
+    ndarray, shape (sum T_k, N, d)
+    """
+    out = []
+    for piece in pieces:
+        piece = np.asarray(piece, dtype=np.float64)
+        if out and len(piece):
+            R, _, mu_y, mu_r = _similarity_fit(piece[0], out[-1][-1], scale=False)
+            piece = (piece - mu_y) @ R + mu_r
+        if len(piece):
+            out.append(piece)
+    if not out:
+        raise CaptureError("no frames to join")
+    return np.concatenate(out)
+
+
+def fit_residuals(readings: np.ndarray, tracks: np.ndarray) -> np.ndarray:
+    """Per frame, the root mean square, metres, of each pair's reading (averaged over its two
+    directions; calibrated readings) less the distance the tracks put between its motes.
+
+    Parameters
+    ----------
+    readings : ndarray, shape (T, N, N)
+    tracks : ndarray, shape (T, N, d)
+
+    Returns
+    -------
+    ndarray, shape (T,); NaN for a frame with no pair read.
+    """
+    A = pair_average(readings)
+    placed = np.linalg.norm(tracks[:, :, None] - tracks[:, None], axis=-1)
+    i, j = np.triu_indices(A.shape[1], 1)
+    err = (placed - A)[:, i, j]
+    read = np.isfinite(err).sum(axis=1)
+    total = np.where(np.isfinite(err), err ** 2, 0.0).sum(axis=1)
+    return np.where(read > 0, np.sqrt(total / np.maximum(read, 1)), np.nan)
 
 
 def calibrate_gains(readings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -523,6 +604,130 @@ def localize_sequence(readings: np.ndarray, params: SensorLocalizationParams | N
         if progress is not None:
             progress(t + 1, len(readings))
     return out
+
+
+def _named(tracks: np.ndarray, names: list[str], *wanted: str) -> np.ndarray | None:
+    """The mean track (T, d) of the motes named, or None where one is missing."""
+    if not all(w in names for w in wanted):
+        return None
+    return np.mean([tracks[:, names.index(w)] for w in wanted], axis=0)
+
+
+def upright_tracks(tracks: np.ndarray, names: list[str]) -> tuple[np.ndarray, dict]:
+    """Tracks of motes on a body turned to stand in a Y-up world, facing +Z, feet on Y = 0.
+
+    Localization leaves the body in some frame of its own, possibly mirrored. The motes named
+    for canonical joints set the axes: up from the pelvis to the neck (or the chest, or the
+    head), the body's right from the left to the right hip (or shoulder), and forward from
+    the way the limbs bend (toes, knees, elbows), which also says whether the localization
+    mirrored the body: on a real body, facing +Z with Y up, the right is -X (so the motes'
+    names stay true to their sides). The lowest mote over the take is put on the floor and the first frame's pelvis
+    over the origin.
+
+    Parameters
+    ----------
+    tracks : ndarray, shape (T, N, 3)
+    names : list of str, length N
+        Canonical joint names for motes on joints (``pelvis``, ``left_hip``, ...).
+
+    Returns
+    -------
+    tracks : ndarray, shape (T, N, 3)
+    info : dict
+        ``mirrored`` (the localization's mirror image was undone), ``facing_known`` (False:
+        no limb named to say which way is forward, so a mirror image could not be told).
+
+    Raises
+    ------
+    CaptureError
+        Where the motes name no trunk (pelvis and neck, chest or head) and no pair of hips
+        or shoulders.
+    """
+    T = np.asarray(tracks, dtype=np.float64)
+    names = list(names)
+    if T.ndim != 3 or T.shape[2] != 3 or T.shape[1] != len(names):
+        raise CaptureError(f"tracks: expected (frames, {len(names)}, 3), got shape {T.shape}")
+    pelvis = _named(T, names, "pelvis")
+    top = next((x for x in (_named(T, names, k) for k in ("neck", "chest", "head")) if x is not None), None)
+    left = next((x for x in (_named(T, names, k) for k in ("left_hip", "left_shoulder")) if x is not None), None)
+    right = next((x for x in (_named(T, names, k) for k in ("right_hip", "right_shoulder")) if x is not None), None)
+    if pelvis is None or top is None or left is None or right is None:
+        raise CaptureError("the motes name no pelvis with a neck, chest or head and no pair of hips or shoulders: "
+                           "nothing says which way the body stands")
+    up = (top - pelvis).mean(axis=0)
+    up /= max(np.linalg.norm(up), 1e-12)
+    body_right = (right - left).mean(axis=0)
+    body_right -= body_right @ up * up
+    body_right /= max(np.linalg.norm(body_right), 1e-12)
+    x_axis = -body_right
+    z_axis = np.cross(x_axis, up)
+    # Forward, as a body bends: toes ahead of the ankles, knees ahead of the hip-ankle line,
+    # elbows behind the shoulder-wrist line. Over a take their sum was ahead by at least
+    # 0.11 m in every one of ../shared/data's 181 takes; each alone came within 1 mm of zero.
+    cues = []
+    for side in ("left", "right"):
+        for a, b, c, sign in (("ankle", "toe", None, 1.0), ("hip", "knee", "ankle", 1.0),
+                              ("shoulder", "elbow", "wrist", -1.0)):
+            parts = [f"{side}_{x}" for x in (a, b, c) if x]
+            if all(p in names for p in parts):
+                first, middle = T[:, names.index(parts[0])], T[:, names.index(parts[1])]
+                base = first if c is None else 0.5 * (first + T[:, names.index(parts[2])])
+                cues.append(sign * (middle - base).mean(axis=0))
+    mirrored = bool(cues) and float(np.sum(cues, axis=0) @ z_axis) < 0
+    if mirrored:
+        z_axis = -z_axis
+    out = T @ np.stack([x_axis, up, z_axis]).T
+    out[..., 1] -= out[..., 1].min()
+    out[..., [0, 2]] -= out[0, names.index("pelvis")][[0, 2]]
+    return out, {"mirrored": mirrored, "facing_known": bool(cues)}
+
+
+def model_joint_motes(names: list[str]) -> dict[str, int]:
+    """Which mote stands for each joint of the tracked body model
+    (``capture.tracking.MODEL_JOINTS``): the one named for it, the toes for the feet's tips."""
+    where = {n: i for i, n in enumerate(names)}
+    for side in ("left", "right"):
+        if f"{side}_toe" in where:
+            where.setdefault(f"{side}_ankle_end", where[f"{side}_toe"])
+    return where
+
+
+def motion_from_sensor_tracks(tracks: np.ndarray, names: list[str], frame_rate: float):
+    """A :class:`~pdbv.ingest.Motion` from the tracks of motes on joints (canonical names), over
+    the joints of the tracked body model (``capture.tracking.MODEL_PARENTS``) that have a mote
+    and whose parents do (the toes as the feet's end sites); each bone at its median length.
+
+    Parameters
+    ----------
+    tracks : ndarray, shape (T, N, 3)
+        Upright tracks (:func:`upright_tracks`), metres.
+    names : list of str, length N
+
+    Returns
+    -------
+    motion : Motion
+    joints : list of str
+        The model joints it covers.
+
+    Raises
+    ------
+    CaptureError
+        Where no mote sits on the pelvis, the root of the model.
+    """
+    from .tracking import MODEL_PARENTS, motion_from_joint_positions
+
+    where = model_joint_motes(names)
+    if "pelvis" not in where:
+        raise CaptureError("no mote on the pelvis: a motion needs its root")
+    joints: list[str] = []
+    for joint, parent in MODEL_PARENTS.items():
+        if joint in where and (parent is None or parent in joints):
+            joints.append(joint)
+    parents = np.array([-1 if MODEL_PARENTS[j] is None else joints.index(MODEL_PARENTS[j]) for j in joints])
+    positions = np.asarray(tracks, dtype=np.float64)[:, [where[j] for j in joints]]
+    motion = motion_from_joint_positions(joints, parents, positions, frame_rate)
+    motion.metadata["source"] = "capture (body-worn sensors)"
+    return motion, joints
 
 
 @dataclass

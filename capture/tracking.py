@@ -769,11 +769,31 @@ def _repair_behind(model: BodyModel, volumes: Sequence[np.ndarray], voxel_size: 
 
 
 def motion_from_track(tracked: VolumeTrack, frame_rate: float) -> Motion:
-    """The tracked poses as a :class:`~ingest.Motion` over the model's joints (canonical names).
+    """The tracked poses as a :class:`~ingest.Motion` over the model's joints (canonical names)
+    (:func:`motion_from_joint_positions` with the model's bone lengths)."""
+    model = tracked.model
+    return motion_from_joint_positions(model.joints, model.parents, tracked.positions, frame_rate, model.lengths)
+
+
+def motion_from_joint_positions(joints: Sequence[str], parents: np.ndarray, positions: np.ndarray,
+                                frame_rate: float, lengths: np.ndarray | None = None) -> Motion:
+    """Joint positions over a tree as a :class:`~ingest.Motion` (canonical names kept).
 
     Each joint's frame turns Z along its bone to its first child; a joint with several
     children (the pelvis, the neck) reaches the others through zero-length joints of their
-    own (``pelvis_to_left_hip``), so that every offset is a constant bone length.
+    own (``pelvis_to_left_hip``), so that every offset is a constant bone length. A joint
+    named ``*_end`` with no children becomes its parent's End Site.
+
+    Parameters
+    ----------
+    joints : sequence of str, length J
+    parents : ndarray (J,) int
+        Parent joint index, -1 for the root.
+    positions : ndarray (F, J, 3)
+        Metres; the root's is the motion's translation.
+    frame_rate : float
+    lengths : ndarray (J,), optional
+        Bone length ending at each joint, metres; default: its median over the frames.
     """
     from scipy.spatial.transform import Rotation
 
@@ -781,9 +801,14 @@ def motion_from_track(tracked: VolumeTrack, frame_rate: float) -> Motion:
 
     from .model import _link_frames
 
-    model, P = tracked.model, tracked.positions
+    P = np.asarray(positions, dtype=np.float64)
+    tree, joints = np.asarray(parents), tuple(joints)
+    if lengths is None:
+        bone = np.linalg.norm(P - P[:, np.maximum(tree, 0)], axis=-1)
+        lengths = np.where(tree < 0, 0.0, np.median(bone, axis=0))
+    lengths = np.asarray(lengths, dtype=np.float64)
     n_frames = len(P)
-    children = {j: [int(c) for c in np.flatnonzero(model.parents == j)] for j in range(len(model.joints))}
+    children = {j: [int(c) for c in np.flatnonzero(tree == j)] for j in range(len(joints))}
     names, parents, offsets, world, index = [], [], [], [], {}
     end_sites = []
     up = np.broadcast_to(np.eye(3), (n_frames, 3, 3))
@@ -799,23 +824,23 @@ def motion_from_track(tracked: VolumeTrack, frame_rate: float) -> Motion:
         return _link_frames(P[:, child] - P[:, j], parent_frame)
 
     def visit(j: int, parent: int, offset: np.ndarray) -> None:
-        kids = [c for c in children[j] if not model.joints[c].endswith("_end")]
-        tips = [c for c in children[j] if model.joints[c].endswith("_end")]
+        kids = [c for c in children[j] if not joints[c].endswith("_end")]
+        tips = [c for c in children[j] if joints[c].endswith("_end")]
         parent_frame = up if parent < 0 else world[parent]
         first = (kids or tips)[0] if (kids or tips) else None
         frame = parent_frame if first is None else frame_towards(j, first, parent_frame)
-        me = add(model.joints[j], parent, offset, frame)
+        me = add(joints[j], parent, offset, frame)
         index[j] = me
         for c in tips:
-            end_sites.append(EndSite(me, np.array([0.0, 0.0, model.lengths[c]])))
+            end_sites.append(EndSite(me, np.array([0.0, 0.0, lengths[c]])))
         for c in kids:
             if c == first:
-                visit(c, me, np.array([0.0, 0.0, model.lengths[c]]))
+                visit(c, me, np.array([0.0, 0.0, lengths[c]]))
             else:
-                via = add(f"{model.joints[j]}_to_{model.joints[c]}", me, np.zeros(3), frame_towards(j, c, frame))
-                visit(c, via, np.array([0.0, 0.0, model.lengths[c]]))
+                via = add(f"{joints[j]}_to_{joints[c]}", me, np.zeros(3), frame_towards(j, c, frame))
+                visit(c, via, np.array([0.0, 0.0, lengths[c]]))
 
-    visit(int(np.flatnonzero(model.parents < 0)[0]), -1, np.zeros(3))
+    visit(int(np.flatnonzero(tree < 0)[0]), -1, np.zeros(3))
     rotations = np.zeros((n_frames, len(names), 4))
     for j in range(len(names)):
         local = world[j] if parents[j] < 0 else np.einsum("fji,fjk->fik", world[parents[j]], world[j])

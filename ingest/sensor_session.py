@@ -14,8 +14,10 @@ column        type     meaning
 ============  =======  ===========================================================
 
 The schema's metadata key ``pdbv.sensor_session`` holds JSON: ``format`` (``1``), ``sensors``
-(the N names, in index order), ``frame_rate`` (Hz) and ``truth`` (optional: the motes' true
-positions, (T, N, 3) metres, for sessions simulated from a motion).
+(the N names, in index order) and ``frame_rate`` (Hz). For a session simulated from a motion
+the key ``pdbv.sensor_session.truth`` holds the motes' true positions as JSON, (T, N, 3)
+metres, apart so that a reader that does not want them does not parse them (a ``truth``
+inside the first key, as the first files had it, is read too).
 
 Reading validates everything a file could get wrong and names the file and the row.
 """
@@ -32,6 +34,7 @@ import pyarrow as pa
 from .errors import IngestError
 
 META_KEY = b"pdbv.sensor_session"
+TRUTH_KEY = b"pdbv.sensor_session.truth"
 FORMAT = 1
 # A session of more motes than this is not a body; a hostile header must not allocate T*N*N.
 MAX_SENSORS = 1024
@@ -69,18 +72,19 @@ def sensor_session_table(session: SensorSession) -> pa.Table:
     off = sender != receiver
     values = R[off]
     meta = {"format": FORMAT, "sensors": list(session.sensors), "frame_rate": float(session.frame_rate)}
+    schema_meta = {META_KEY: json.dumps(meta).encode()}
     if session.truth is not None:
         truth = np.asarray(session.truth, dtype=np.float64)
         if truth.shape != (t, n, 3):
             raise SensorSessionError(f"truth of shape {truth.shape}, expected {(t, n, 3)}")
-        meta["truth"] = np.round(truth, 6).tolist()
+        schema_meta[TRUTH_KEY] = json.dumps(np.round(truth, 6).tolist()).encode()
     table = pa.table({
         "frame": pa.array(frame[off], pa.int32()),
         "sender": pa.array(sender[off], pa.int16()),
         "receiver": pa.array(receiver[off], pa.int16()),
         "distance": pa.array(values.astype(np.float32), pa.float32(), mask=np.isnan(values)),
     })
-    return table.replace_schema_metadata({META_KEY: json.dumps(meta).encode()})
+    return table.replace_schema_metadata(schema_meta)
 
 
 def write_sensor_session(session: SensorSession, path: str | os.PathLike) -> None:
@@ -103,19 +107,34 @@ def read_sensor_session(path: str | os.PathLike) -> SensorSession:
     return sensor_session_from_table(table, source)
 
 
-def sensor_session_from_table(table: pa.Table, source: str = "<table>") -> SensorSession:
-    """:func:`read_sensor_session` from a table already read."""
+def sensor_session_from_table(table: pa.Table, source: str = "<table>", frames: tuple[int, int] | None = None,
+                              with_truth: bool = True) -> SensorSession:
+    """:func:`read_sensor_session` from a table already read; with ``frames`` ``(start, stop)``
+    only those frames (renumbered from 0), each of which must have readings; without
+    ``with_truth`` the true positions are neither parsed nor returned."""
+    import pyarrow.compute as pc
+
     sensors, rate, meta = _session_meta(table, source)
     n = len(sensors)
+    start = 0
+    if frames is not None:
+        start, stop = int(frames[0]), int(frames[1])
+        if not 0 <= start < stop:
+            raise SensorSessionError(f"frames {start}-{stop}: an empty or negative range", source=source)
+        if "frame" in table.column_names and pa.types.is_integer(table.schema.field("frame").type):
+            column = table.column("frame")
+            table = table.filter(pc.and_(pc.greater_equal(column, start), pc.less(column, stop)))
+            table = table.set_column(table.column_names.index("frame"), "frame",
+                                     pc.cast(pc.subtract(table.column("frame"), start), pa.int32()))
     frame, sender, receiver, distance = _rows(table, n, source)
-    n_frames = int(frame.max()) + 1
+    n_frames = int(frame.max()) + 1 if frames is None else stop - start
     if n_frames * n * n > 2_000_000_000:
         raise SensorSessionError(f"{n_frames} frames of {n} sensors: too large to hold", source=source)
     flat = (frame * n + sender) * n + receiver
-    _, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
-    repeated = np.flatnonzero(first[inverse] != np.arange(len(flat)))
-    if len(repeated):
-        dup = int(repeated[0])
+    if (np.bincount(flat, minlength=n_frames * n * n) > 1).any():
+        # Only now find which row repeats an earlier one (sorting is the slow part).
+        _, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
+        dup = int(np.flatnonzero(first[inverse] != np.arange(len(flat)))[0])
         raise SensorSessionError(f"row {dup + 1}: frame {frame[dup]}, {sender[dup]} -> {receiver[dup]} read twice",
                                  source=source)
     readings = np.full((n_frames, n, n), np.nan)
@@ -125,7 +144,26 @@ def sensor_session_from_table(table: pa.Table, source: str = "<table>") -> Senso
     if not heard.all():
         raise SensorSessionError(f"frame {int(np.flatnonzero(~heard)[0])} has no readings (frames run 0 to "
                                  f"{n_frames - 1})", source=source)
-    return SensorSession(readings, sensors, rate, _truth(meta.get("truth"), (n_frames, n, 3), source))
+    truth = _truth_json(table, meta, source) if with_truth else None
+    if truth is not None and frames is not None:
+        truth = truth[start:stop] if isinstance(truth, list) else truth
+    return SensorSession(readings, sensors, rate, _truth(truth, (n_frames, n, 3), source))
+
+
+def sensor_session_header(table: pa.Table, source: str = "<table>",
+                          with_truth: bool = False) -> tuple[list[str], float, np.ndarray | None]:
+    """A session's mote names, frame rate and (``with_truth``) true positions (T, N, 3),
+    without reading its readings."""
+    import pyarrow.compute as pc
+
+    sensors, rate, meta = _session_meta(table, source)
+    truth = _truth_json(table, meta, source) if with_truth else None
+    if truth is None:
+        return sensors, rate, None
+    if "frame" not in table.column_names or table.num_rows == 0:
+        raise SensorSessionError("no readings", source=source)
+    n_frames = int(pc.max(table.column("frame")).as_py()) + 1
+    return sensors, rate, _truth(truth, (n_frames, len(sensors), 3), source)
 
 
 def _session_meta(table: pa.Table, source: str) -> tuple[list[str], float, dict]:
@@ -182,6 +220,16 @@ def _rows(table: pa.Table, n: int, source: str) -> tuple[np.ndarray, ...]:
         raise SensorSessionError(f"row {bad[0] + 1}: distance {distance[bad[0]]} (metres, at least 0, or null)",
                                  source=source)
     return frame, sender, receiver, distance
+
+
+def _truth_json(table: pa.Table, meta: dict, source: str):
+    raw = (table.schema.metadata or {}).get(TRUTH_KEY)
+    if raw is None:
+        return meta.get("truth")
+    try:
+        return json.loads(raw)
+    except ValueError:
+        raise SensorSessionError(f"the {TRUTH_KEY.decode()!r} metadata is not JSON", source=source) from None
 
 
 def _truth(truth, shape: tuple, source: str) -> np.ndarray | None:

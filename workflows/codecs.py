@@ -91,6 +91,8 @@ CODECS: dict[str, Codec] = {
     "capture-session": Codec("application/x-mcap; profile=pdbv.session", _identity, _identity),
     # The file as ingested (ingest.sensor_session); its validated table is the `readings` output.
     "sensor-session": Codec("application/vnd.apache.parquet; profile=pdbv.sensor_session", _identity, _identity),
+    # A sensor session's readings as validated or simulated (the table of ingest.sensor_session).
+    "sensor-readings": _TABLE,
     # Occupancy per frame, bit-packed, with its grid (capture.carving.VolumeSequence).
     "volume-sequence": Codec("application/x-npz", _npz_encode, _npz_decode),
     "rollout": _TABLE,

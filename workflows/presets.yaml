@@ -27,3 +27,12 @@ seed:
     meta_components: 5
     meta_c_ctn: 30.0
     meta_c_atn: 500.0
+  # Appendix A.2's sensor localization: each frame alone (no gains calibrated over the
+  # take), min(D, D^T), significantly symmetric motes as Landmark-MDS landmarks over the
+  # K = N - 1 Isomap graph, no imputation and no least-squares fit.
+  calibrate_sensor_session:
+    calibrate_gains: false
+  localize_sensor_frames:
+    calibrate_gains: false
+    impute_iterations: 0
+    refine_iterations: 0

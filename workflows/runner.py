@@ -301,7 +301,7 @@ def _external(source: str) -> bool:
 # Stage functions whose outputs are a dataset's sources in normalized form (what `pdbv
 # ingest` makes, and the `pdbv` workflow's own normalization); every other stage's output is
 # derived from them.
-SOURCE_STAGES = ("normalize_source", "validate_capture_session")
+SOURCE_STAGES = ("normalize_source", "validate_capture_session", "validate_sensor_session")
 
 
 def is_derived(art: Artifact) -> bool:

@@ -198,8 +198,11 @@ def sensors_group():
     """Body-worn sensors (seed appendix A.2): motes that read each other's distance.
 
     \b
-    A session is one Parquet file of pairwise readings (format in the README);
-    `pdbv.capture.sensors.localize_sequence` turns one into tracks of the motes.
+    A session is one Parquet file of pairwise readings (format in the README), ingested
+    with `pdbv ingest NAME.sensors.parquet -d DATASET` or simulated from a motion with
+    `pdbv capture sensors synth`; `pdbv capture sensors localize` turns one into a track
+    per mote and, where motes sit on joints, a motion (`pdbv run capture-sensors -d
+    DATASET` does every session of a dataset).
     """
 
 
@@ -248,3 +251,59 @@ def sensors_synth(ctx: Context, ref, n_sensors, noise_m, asymmetry, dropout, max
     if output:
         Path(output).write_bytes(ctx.open().get_bytes(session))
         out.print(f"wrote {output}")
+
+
+@sensors_group.command("localize")
+@click.argument("ref")
+@click.option("--frames-per-task", type=click.IntRange(1), default=None,
+              help="Frames localized per dask task (default: the workflow's, 2500).")
+@click.option("--seed-method", is_flag=True,
+              help="The dissertation's method as it is: each frame alone, no gain calibration, no least-squares "
+                   "fit (to compare).")
+@click.option("--workers", type=click.IntRange(1))
+@click.option("--scheduler", metavar="ADDRESS")
+@pass_ctx
+def sensors_localize(ctx: Context, ref, frames_per_task, seed_method, workers, scheduler):
+    """Localize the motes of sensor session REF (dataset/name) from their readings alone.
+
+    The workflow `capture-sensors` on this one session: each mote's gains calibrated over
+    the take, the frames localized in dask tasks (the seed's symmetrization and landmarks,
+    Isomap through Landmark MDS, then a least-squares fit to the readings), the pieces
+    joined, the body stood upright (Y up, facing +Z; a mirror image undone by the way its
+    limbs bend). Stored beside REF: the tracks (SQL table `sensor_tracks`), a picture and,
+    where motes sit on joints, the motion NAME.sensed, which `pdbv imitate` and `pdbv
+    export bvh` take. Body-worn motes see only each other, so the motion stays in place.
+
+    \b
+    Examples:
+      pdbv capture sensors localize s/walk.sensors
+      pdbv catalog query "SELECT frame, avg(residual_m) FROM sensor_tracks GROUP BY frame"
+      pdbv imitate s/walk.sensed --mode pinned
+    """
+    from .render import print_result
+    from .run import run_named, stage_outputs
+
+    dataset, _, _ = parse_ref(ref)
+    art = ctx.open().get(ref)
+    if art.kind != "sensor-readings":
+        raise CatalogError(f"{art.ref} is a {art.kind}, not a sensor session's readings (ingest a *.sensors.parquet "
+                           f"or run `pdbv capture sensors synth`)")
+    source = f"dataset:sensor-readings?name={art.name}"
+    inputs = {stage: {"session": source} for stage in ("calibration", "localized", "tracks")}
+    overrides = [f"localized.frames_per_task={frames_per_task}"] if frames_per_task else []
+    result = run_named(ctx, "capture-sensors", dataset, overrides=overrides, inputs=inputs,
+                       preset="seed" if seed_method else None, scheduler=scheduler, workers=workers)
+    print_result(result, "capture sensors localize")
+    tracks = stage_outputs(result, "tracks")
+    motion = stage_outputs(result, "sensed").get("motion")
+    m = tracks["table"].metadata
+    error = f", error to the truth {100 * m['error_m']:.2f} cm (similarity-aligned)" if "error_m" in m else ""
+    out.print(f"tracks {tracks['table'].ref}: {m['sensors']} motes, {m['frames']} frames, fit residual "
+              f"{100 * m['mean_residual_m']:.2f} cm{error}" + ("; mirror image undone" if m["mirrored"] else ""),
+              highlight=False)
+    if motion is not None:
+        out.print(f"motion {motion.ref}: {len(motion.metadata['joints'])} joints at {motion.metadata['frame_rate']:g} "
+                  f"fps", highlight=False)
+    for warning in m.get("warnings", []):
+        err.print(f"warning: {warning}", highlight=False)
+    out.print(f"picture: {ctx.get_command(tracks['report'].ref)}", soft_wrap=True, highlight=False)

@@ -12,7 +12,11 @@ import pyarrow as pa
 
 from pdbv.capture.model import capture_motion
 from pdbv.capture.nss import NonlinearSphericalShells
-from pdbv.capture.sensors import SensorReadingParams, body_sensor_positions
+from pdbv.capture.sensors import (
+    SensorLocalizationParams,
+    SensorReadingParams,
+    body_sensor_positions,
+)
 from pdbv.capture.silhouettes import SilhouetteParams
 from pdbv.capture.synthetic import SyntheticRig
 from pdbv.capture.tracking import VolumeTrackingParams
@@ -38,7 +42,8 @@ def validate_capture_session(*, session: bytes, params: None, ctx: StageContext)
     return {"calibration": Output(calibration, {**parsed.summary(), "images_decoded": decoded})}
 
 
-@stage("validate_sensor_session", inputs={"session": "sensor-session"}, outputs={"readings": "table"}, version="1")
+@stage("validate_sensor_session", inputs={"session": "sensor-session"}, outputs={"readings": "sensor-readings"},
+       version="2")
 def validate_sensor_session(*, session: bytes, params: None, ctx: StageContext) -> dict:
     """Validate a body-worn sensor session (``ingest.sensor_session``: column types, motes in
     range, no self-readings or pairs read twice, distances at least 0, every frame read) and
@@ -467,8 +472,8 @@ class SensorSynthParams:
     seed: int = 0
 
 
-@stage("simulate_sensor_session", inputs={"motion": "motion"}, outputs={"session": "table"},
-       params=SensorSynthParams, version="1")
+@stage("simulate_sensor_session", inputs={"motion": "motion"}, outputs={"session": "sensor-readings"},
+       params=SensorSynthParams, version="2")
 def simulate_sensor_session(*, motion, params: SensorSynthParams, ctx: StageContext) -> dict:
     """Motes on a motion's body and their pairwise readings over the take: a sensor session
     (the Parquet table of ``ingest.sensor_session``, the motes' true positions in it)."""
@@ -490,3 +495,130 @@ def simulate_sensor_session(*, motion, params: SensorSynthParams, ctx: StageCont
                                       "frame_rate": clip.frame_rate, "lost_share": simulated.lost_share,
                                       "synthetic": True,
                                       "source_motion": ctx.input_names["motion"]})}
+
+
+def _sensor_session(table: pa.Table, ctx: StageContext, frames: tuple[int, int] | None = None,
+                    with_truth: bool = False):
+    from pdbv.ingest.sensor_session import sensor_session_from_table
+
+    return sensor_session_from_table(table, ctx.input_names["session"], frames, with_truth)
+
+
+@stage("calibrate_sensor_session", inputs={"session": "sensor-readings"}, outputs={"calibration": "array"},
+       params=SensorLocalizationParams, version="1")
+def calibrate_sensor_session(*, session: pa.Table, params: SensorLocalizationParams, ctx: StageContext) -> dict:
+    """Each mote's gains over a sensor session (``capture.sensors.calibrate_sensors``): the
+    difference from the ratios of every frame's readings, the sum fitted with the geometry
+    of frames spread over the take. One per session, shared by its localization tasks."""
+    from pdbv.capture.sensors import SensorCalibration, calibrate_sensors
+
+    parsed = _sensor_session(session, ctx)
+    n = len(parsed.sensors)
+    if params.calibrate_gains:
+        calibration = calibrate_sensors(parsed.readings, params)
+    else:
+        calibration = SensorCalibration(np.zeros(n), np.zeros(n))
+    a, b = calibration.gain_difference, calibration.gain_sum
+    return {"calibration": Output(calibration.to_arrays(), {
+        "sensors": n, "frames": len(parsed.readings), "calibrated": params.calibrate_gains,
+        "gain_sums_fitted": bool(b.any()),
+        # as the spread of what each mote does to a distance, per cent
+        "gain_difference_spread_pct": round(float(100 * np.std(a / 2)), 3),
+        "gain_sum_spread_pct": round(float(100 * np.std(b)), 3)})}
+
+
+@stage("localize_sensor_frames", inputs={"session": "sensor-readings", "calibration": "array"}, outputs={"tracks": "array"},
+       params=SensorLocalizationParams, version="1")
+def localize_sensor_frames(*, session: pa.Table, calibration: dict, params: SensorLocalizationParams,
+                           ctx: StageContext) -> dict:
+    """The task's frames of a sensor session localized with the session's calibration and
+    aligned frame to frame (``capture.sensors.localize_sequence``), with each frame's fit
+    residual."""
+    from pdbv.capture.sensors import SensorCalibration, fit_residuals, localize_sequence
+
+    start, stop = ctx.frames or (0, int(ctx.input_metadata["session"]["frames"]))
+    parsed = _sensor_session(session, ctx, (start, stop))
+    cal = SensorCalibration.from_arrays(calibration)
+    tracks = localize_sequence(parsed.readings, params, calibration=cal,
+                               progress=lambda done, total: ctx.progress(done, total, "frames localized"))
+    corrected = cal.apply(parsed.readings) if params.calibrate_gains else parsed.readings
+    residual = fit_residuals(corrected, tracks)
+    return {"tracks": Output({"frames": np.arange(start, stop), "positions": tracks, "residual_m": residual},
+                             {"frames": [start, stop], "sensors": len(parsed.sensors),
+                              "mean_residual_m": round(float(np.nanmean(residual)), 5)})}
+
+
+@stage("assemble_sensor_tracks", inputs={"session": "sensor-readings", "tracks": "list[array]"},
+       outputs={"table": "table", "report": "report"}, version="1")
+def assemble_sensor_tracks(*, session: pa.Table, tracks: list, params: None, ctx: StageContext) -> dict:
+    """One session's localized pieces joined into one track per mote
+    (``capture.sensors.join_pieces``) and stood upright where the motes name joints
+    (``upright_tracks``): the table ``sensor_tracks`` (frame, sensor, name, x, y, z metres,
+    the frame's fit residual, and for a simulated session its error to the truth after a
+    similarity transform) and a picture."""
+    from pdbv.capture.errors import CaptureError
+    from pdbv.capture.report import sensor_tracks_png
+    from pdbv.capture.sensors import alignment_errors, join_pieces, upright_tracks
+
+    meta = ctx.input_metadata["session"]
+    pieces = sorted(tracks, key=lambda t: int(t["frames"][0]) if len(t["frames"]) else 0)
+    positions = join_pieces([p["positions"] for p in pieces])
+    residual = np.concatenate([p["residual_m"] for p in pieces])
+    frames = np.concatenate([p["frames"] for p in pieces])
+    if not np.array_equal(frames, np.arange(int(meta["frames"]))):
+        raise ValueError(f"the localized pieces cover frames {frames[:1]}..{frames[-1:]} of {meta['frames']}, "
+                         "not each frame once")
+    from pdbv.ingest.sensor_session import sensor_session_header
+
+    names, frame_rate, truth = sensor_session_header(session, ctx.input_names["session"], with_truth=True)
+    warnings = []
+    try:
+        positions, info = upright_tracks(positions, names)
+        if not info["facing_known"]:
+            warnings.append("no limb motes (ankles and toes, hips, knees and ankles, or shoulders, elbows and "
+                            "wrists) say which way the body faces: the tracks may be the body's mirror image")
+    except CaptureError as exc:
+        info = {"mirrored": False, "facing_known": False}
+        warnings.append(f"tracks left as localized: {exc}")
+    error = None
+    if truth is not None:
+        error = alignment_errors(positions, truth)
+    t, n = positions.shape[:2]
+    columns = {
+        "frame": pa.array(np.repeat(frames, n), pa.int32()),
+        "sensor": pa.array(np.tile(np.arange(n), t), pa.int16()),
+        "name": pa.DictionaryArray.from_arrays(pa.array(np.tile(np.arange(n, dtype=np.int16), t)), pa.array(names)),
+        "x": pa.array(positions[..., 0].ravel()), "y": pa.array(positions[..., 1].ravel()),
+        "z": pa.array(positions[..., 2].ravel()),
+        "residual_m": pa.array(np.repeat(residual, n)),
+    }
+    if error is not None:
+        columns["error_m"] = pa.array(np.repeat(error, n))
+    k = t // 2
+    png = sensor_tracks_png(positions, names, residual, k, error,
+                            f"{ctx.member}: {n} motes, {t} frames, fit residual {100 * np.nanmean(residual):.1f} cm"
+                            + ("" if error is None else f", error {100 * error.mean():.2f} cm"))
+    out_meta = {"table": "sensor_tracks", "frames": t, "sensors": n, "frame_rate": frame_rate,
+                "mean_residual_m": round(float(np.nanmean(residual)), 5), "mirrored": info["mirrored"],
+                "facing_known": info["facing_known"], "sensor_names": names, "warnings": warnings}
+    if error is not None:
+        out_meta["error_m"] = round(float(error.mean()), 5)
+    return {"table": Output(pa.table(columns), out_meta),
+            "report": Output(png, {"frame": int(frames[k])}, media_type="image/png")}
+
+
+@stage("motion_from_sensor_tracks", inputs={"tracks": "table"}, outputs={"motion": "motion"}, version="1")
+def sensor_tracks_motion(*, tracks: pa.Table, params: None, ctx: StageContext) -> dict:
+    """A motion from the tracks of motes on joints (``capture.sensors.motion_from_sensor_tracks``:
+    the body model's joints that have a mote, bones at their median length), BVH-exportable
+    and imitable like any other. Body-worn motes see only each other: the motion stays in
+    place (no travel, no turning), as on a treadmill."""
+    from pdbv.capture.sensors import motion_from_sensor_tracks
+
+    meta = ctx.input_metadata["tracks"]
+    names = list(meta["sensor_names"])
+    t, n = int(meta["frames"]), len(names)
+    xyz = np.stack([tracks.column(c).to_numpy() for c in ("x", "y", "z")], axis=-1).reshape(t, n, 3)
+    motion, joints = motion_from_sensor_tracks(xyz, names, float(meta["frame_rate"]))
+    motion.metadata["source_tracks"] = ctx.input_names["tracks"]
+    return {"motion": Output(motion, {"frames": t, "frame_rate": motion.frame_rate, "joints": joints})}
