@@ -416,19 +416,24 @@ def calibrate_gains(readings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = R.shape[1]
     with np.errstate(divide="ignore", invalid="ignore"):
         L = np.where(R > 0, np.log(R), np.nan)
+        Rt = np.transpose(R, (0, 2, 1))
         ratio = L - np.transpose(L, (0, 2, 1))
-        heard = np.isfinite(ratio).sum(axis=0)
-        M = np.where(heard > 0, np.nansum(np.where(np.isfinite(ratio), ratio, 0.0), axis=0) / np.maximum(heard, 1),
-                     np.nan)
+        # A reading's error is about the same in metres at any distance, so its log is
+        # noisier the nearer the pair: a ratio weighs by the inverse of its variance, ~ D_ij D_ji
+        # (a pair 10 cm apart reads ratios 5 times as noisy as one 50 cm apart).
+        weight = np.where(np.isfinite(ratio), R * Rt, 0.0)
+        total = weight.sum(axis=0)
+        M = np.where(total > 0, (weight * np.where(np.isfinite(ratio), ratio, 0.0)).sum(axis=0)
+                     / np.where(total > 0, total, 1.0), np.nan)
     i, j = np.nonzero(np.triu(np.isfinite(M), 1))
     if len(i) == 0:
         return R.copy(), np.zeros(n)
     A = np.zeros((len(i), n))
     A[np.arange(len(i)), j] = 1.0
     A[np.arange(len(i)), i] = -1.0
-    # Each pair weighs by the frames that read it both ways; the minimum-norm solution has
-    # mean zero (the constant is what no ratio fixes).
-    w = np.sqrt(heard[i, j].astype(np.float64))
+    # Each pair weighs by the summed weights of the frames that read it both ways; the
+    # minimum-norm solution has mean zero (the constant is what no ratio fixes).
+    w = np.sqrt(total[i, j])
     a = np.linalg.lstsq(A * w[:, None], M[i, j] * w, rcond=None)[0]
     a -= a.mean()
     return R * np.exp(-(a[None, :] - a[:, None]) / 2.0)[None], a
@@ -478,7 +483,8 @@ def pair_average(readings: np.ndarray) -> np.ndarray:
         return np.where(np.isnan(R), Rt, np.where(np.isnan(Rt), R, 0.5 * (R + Rt)))
 
 
-def fit_gain_sums(readings: np.ndarray, positions: np.ndarray, iterations: int = 50) -> tuple[np.ndarray, np.ndarray]:
+def fit_gain_sums(readings: np.ndarray, positions: np.ndarray, prior_sd: float | None = None,
+                  iterations: int = 50) -> tuple[np.ndarray, np.ndarray]:
     """Each mote's gain sum ``b`` fitted jointly with the positions of the frames given.
 
     Where ``D_ij = exp(b_i + b_j) d_ij`` and the readings are (their gain differences taken
@@ -495,6 +501,13 @@ def fit_gain_sums(readings: np.ndarray, positions: np.ndarray, iterations: int =
         Metres, NaN where lost, gain differences already taken out.
     positions : ndarray, shape (T, N, d)
         A starting localization of the same frames.
+    prior_sd : float, optional
+        The spread expected of ``b`` (natural-log units): each ``b`` is drawn towards zero as
+        a Gaussian prior of that deviation would, against the readings' noise as the starting
+        localization leaves it. Where the frames hold one pose the ``b`` are nearly
+        interchangeable with the placement, and this keeps noise from driving them.
+    iterations : int
+        Evaluations of the least-squares solver at most.
 
     Returns
     -------
@@ -517,6 +530,7 @@ def fit_gain_sums(readings: np.ndarray, positions: np.ndarray, iterations: int =
     m = len(target)
     # A residual holds the mean of b at zero, weighted like many readings.
     anchor = 10.0
+    prior = 0.0
 
     def split(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return z[:nx].reshape(n_frames, n, d), z[nx:]
@@ -524,13 +538,14 @@ def fit_gain_sums(readings: np.ndarray, positions: np.ndarray, iterations: int =
     def fun(z: np.ndarray) -> np.ndarray:
         X, b = split(z)
         dist = np.linalg.norm(X[tt, first] - X[tt, second], axis=1)
-        return np.concatenate([np.exp(b[first] + b[second]) * dist - target, [anchor * b.sum()]])
+        return np.concatenate([np.exp(b[first] + b[second]) * dist - target, [anchor * b.sum()], prior * b])
 
     rows_xy = np.repeat(np.arange(m), 2 * d)
-    rows = np.concatenate([rows_xy, np.repeat(np.arange(m), 2), np.full(n, m)])
+    rows = np.concatenate([rows_xy, np.repeat(np.arange(m), 2), np.full(n, m), m + 1 + np.arange(n)])
     base_i, base_j = (tt * n + first) * d, (tt * n + second) * d
     cols_x = np.stack([base_i[:, None] + np.arange(d), base_j[:, None] + np.arange(d)], axis=1).reshape(m, -1)
-    cols = np.concatenate([cols_x.ravel(), np.stack([nx + first, nx + second], axis=1).ravel(), nx + np.arange(n)])
+    cols = np.concatenate([cols_x.ravel(), np.stack([nx + first, nx + second], axis=1).ravel(), nx + np.arange(n),
+                           nx + np.arange(n)])
 
     def jac(z: np.ndarray):
         X, b = split(z)
@@ -538,11 +553,19 @@ def fit_gain_sums(readings: np.ndarray, positions: np.ndarray, iterations: int =
         dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-12)
         s = np.exp(b[first] + b[second])
         g = (s / dist)[:, None] * diff
-        vals = np.concatenate([np.concatenate([g, -g], axis=1).ravel(), np.repeat(s * dist, 2), np.full(n, anchor)])
-        return coo_matrix((vals, (rows, cols)), shape=(m + 1, nx + n)).tocsr()
+        vals = np.concatenate([np.concatenate([g, -g], axis=1).ravel(), np.repeat(s * dist, 2), np.full(n, anchor),
+                               np.full(n, prior)])
+        return coo_matrix((vals, (rows, cols)), shape=(m + 1 + n, nx + n)).tocsr()
 
     z0 = np.concatenate([P0.ravel(), np.zeros(n)])
     solution = least_squares(fun, z0, jac=jac, method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=iterations)
+    if prior_sd and m:
+        # The prior weighs against the readings' noise, which the fit without it leaves.
+        noise = float(np.sqrt(np.mean(solution.fun[:m] ** 2)))
+        if noise > 0:
+            prior = noise / prior_sd
+            solution = least_squares(fun, z0, jac=jac, method="trf", tr_solver="lsmr", x_scale="jac",
+                                     max_nfev=iterations)
     X, b = split(solution.x)
     return b - b.mean(), X
 
@@ -566,7 +589,9 @@ def calibrate_sensors(readings: np.ndarray, params: SensorLocalizationParams | N
     if params.calibrate_scales and len(R) and scales_observable(n, params.n_components):
         frames = np.unique(np.linspace(0, len(R) - 1, min(len(R), max(1, params.calibration_frames))).astype(int))
         start = np.stack([localize(corrected[t], params, calibrated=True)[0] for t in frames])
-        b, _ = fit_gain_sums(corrected[frames], start)
+        # Transmit and receive gains vary alike and apart: then b = (tx + rx) / 2 spreads half
+        # as far as a = rx - tx, which the ratios measured.
+        b, _ = fit_gain_sums(corrected[frames], start, prior_sd=float(np.std(a)) / 2.0)
     return SensorCalibration(a, b)
 
 

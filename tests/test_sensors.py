@@ -11,12 +11,14 @@ from pdbv.capture.sensors import (
     SensorReadingParams,
     calibrate_gains,
     calibrate_sensors,
+    join_pieces,
     localize,
     localize_sequence,
     procrustes,
     significant_motes,
     simulate_readings,
     symmetrize,
+    upright_tracks,
 )
 from pdbv.derive.isomap import classical_mds
 
@@ -151,6 +153,75 @@ def test_the_defaults_localize_better_than_the_seeds_configuration_where_gains_e
     assert ours < 0.5 * theirs and ours < 0.05
 
 
+def rigid_error(A: np.ndarray, B: np.ndarray) -> float:
+    """Mean distance of the points A (..., 3) to B after one rotation and translation (no
+    reflection) of them all."""
+    a, b = A.reshape(-1, 3), B.reshape(-1, 3)
+    a0, b0 = a - a.mean(0), b - b.mean(0)
+    U, _, Vt = np.linalg.svd(a0.T @ b0)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return float(np.linalg.norm(a0 @ U @ D @ Vt - b0, axis=1).mean())
+
+
+def test_pieces_localized_apart_join_into_one_take():
+    rng = np.random.default_rng(12)
+    base = rng.uniform(-0.5, 0.5, (12, 3))
+    P = base[None] + 0.05 * np.cumsum(rng.normal(size=(10, 12, 3)), axis=0)
+    R = simulate_readings(P, SensorReadingParams(noise_m=0.0, asymmetry=0.1), 1)
+    calibration = calibrate_sensors(R)
+    whole = localize_sequence(R, calibration=calibration)
+    joined = join_pieces([localize_sequence(R[a:b], calibration=calibration) for a, b in ((0, 4), (4, 5), (5, 10))])
+    assert joined.shape == whole.shape
+    # one rigid motion (or reflection) of the whole take apart
+    assert min(rigid_error(joined, whole), rigid_error(joined * [1, 1, -1], whole)) < 1e-6
+
+
+def real_joints():
+    from pdbv.ingest import canonical_joint_positions, load_bvh
+    from pdbv.ingest.samples import sample_paths
+
+    joints = canonical_joint_positions(load_bvh(sorted(sample_paths())[0]))
+    return {k: v[::10] for k, v in joints.items()}
+
+
+def test_upright_tracks_stand_a_turned_body_up_and_undo_its_mirror_image():
+    from scipy.spatial.transform import Rotation
+
+    joints = real_joints()
+    names = sorted(joints)
+    X = np.stack([joints[n] for n in names], axis=1)  # (T, N, 3), Y up
+    turn = Rotation.from_rotvec([0.7, -1.9, 2.3]).as_matrix()
+    for mirror in (False, True):
+        moved = X @ turn.T * ([1, 1, -1] if mirror else 1) + [0.3, -2.0, 5.0]
+        U, info = upright_tracks(moved, names)
+        assert info == {"mirrored": mirror, "facing_known": True}
+        assert rigid_error(U, X) < 1e-6  # the same body, not its mirror image
+        assert U[..., 1].min() == pytest.approx(0.0, abs=1e-9)
+        up = U[:, names.index("neck")] - U[:, names.index("pelvis")]
+        assert np.mean(up[:, 1] / np.linalg.norm(up, axis=1)) > 0.9
+    with pytest.raises(CaptureError, match="which way the body stands"):
+        upright_tracks(X[:, :3], ["m0", "m1", "m2"])
+
+
+def test_a_motion_from_motes_on_joints_reproduces_them():
+    from pdbv.capture.sensors import motion_from_sensor_tracks
+    from pdbv.ingest import canonical_joint_positions
+
+    joints = real_joints()
+    names = sorted(joints)
+    X = np.stack([joints[n] for n in names], axis=1)
+    motion, covered = motion_from_sensor_tracks(X, names, 12.0)
+    assert {"pelvis", "left_wrist", "right_knee", "head", "left_ankle_end"} <= set(covered)
+    back = canonical_joint_positions(motion)
+    for j in ("pelvis", "chest", "left_wrist", "right_elbow", "right_ankle"):
+        # the source's bones keep their lengths, so each joint lands where its mote is
+        assert np.abs(back[j] - joints[j]).max() < 1e-6, j
+    # CMU's neck reaches the head through two joints, so that distance bends a little
+    assert np.abs(back["head"] - joints["head"]).max() < 0.005
+    with pytest.raises(CaptureError, match="pelvis"):
+        motion_from_sensor_tracks(X, [n if n != "pelvis" else "hips" for n in names], 12.0)
+
+
 def test_procrustes_undoes_a_reflection():
     P = np.random.default_rng(5).normal(size=(9, 3))
     mirrored = P * np.array([-1.0, 1.0, 1.0]) + 2.0
@@ -187,6 +258,37 @@ def test_a_sensor_session_round_trips_through_parquet_and_is_queryable(tmp_path)
     assert np.allclose(back.truth, P, atol=1e-6)
     lost = duckdb.sql(f"SELECT count(*) FROM '{path}' WHERE distance IS NULL").fetchall()[0][0]
     assert lost == int(np.isnan(R).sum() - 4 * 5)  # the diagonal is not stored
+
+
+def test_a_sensor_session_reads_a_range_of_frames_and_its_header_alone(tmp_path):
+    import json
+
+    import pyarrow.parquet as pq
+
+    from pdbv.ingest import SensorSession, write_sensor_session
+    from pdbv.ingest.sensor_session import (
+        META_KEY,
+        TRUTH_KEY,
+        sensor_session_from_table,
+        sensor_session_header,
+    )
+
+    P = np.random.default_rng(3).uniform(-0.5, 0.5, (6, 5, 3))
+    R = simulate_readings(P, SensorReadingParams(dropout=0.2))
+    path = tmp_path / "s.sensors.parquet"
+    write_sensor_session(SensorSession(R, [f"m{k}" for k in range(5)], 30.0, P), path)
+    table = pq.read_table(path)
+    part = sensor_session_from_table(table, "s", frames=(2, 5))
+    assert np.allclose(part.readings, R[2:5].astype(np.float32), equal_nan=True, atol=1e-6)
+    assert np.allclose(part.truth, P[2:5], atol=1e-6)
+    assert sensor_session_from_table(table, "s", with_truth=False).truth is None
+    names, rate, truth = sensor_session_header(table, "s", with_truth=True)
+    assert names == [f"m{k}" for k in range(5)] and rate == 30.0 and np.allclose(truth, P, atol=1e-6)
+    # the first files kept the truth inside the session's own key: still read
+    meta = json.loads(table.schema.metadata[META_KEY])
+    meta["truth"] = json.loads(table.schema.metadata[TRUTH_KEY])
+    old = table.replace_schema_metadata({META_KEY: json.dumps(meta).encode()})
+    assert np.allclose(sensor_session_from_table(old, "s").truth, P, atol=1e-6)
 
 
 def test_malformed_sensor_sessions_name_the_file_and_row(tmp_path):
@@ -249,6 +351,24 @@ def test_pdbv_capture_sensors_synth_stores_a_session_that_localizes(tmp_path):
     lost = json.loads(run_pdbv("catalog", "query", "SELECT count(*) AS n FROM sensor_session WHERE distance IS NULL",
                                "--json", catalog=catalog))
     assert lost[0]["n"] == int(np.isnan(session.readings).sum() - 8 * 20) > 0
+
+    # the capture-sensors workflow, in three dask tasks of frames
+    text = run_pdbv("capture", "sensors", "localize", f"s/{name}.sensors", "--frames-per-task", "3", catalog=catalog)
+    assert f"tracks s/{name}.tracks.table@1: 20 motes, 8 frames" in text and f"motion s/{name}.sensed@1" in text
+    error = float(text.split("error to the truth ")[1].split(" cm")[0])
+    assert error < 5.0  # 8 frames of about one pose (67 ms at 120 fps); benchmarks/ measures accuracy
+    rows = json.loads(run_pdbv("catalog", "query", "SELECT count(*) AS n, count(DISTINCT frame) AS f, "
+                               "max(error_m) AS e FROM sensor_tracks", "--json", catalog=catalog))
+    assert rows[0]["n"] == 160 and rows[0]["f"] == 8 and rows[0]["e"] < 0.05
+    bvh = tmp_path / "sensed.bvh"
+    run_pdbv("export", "bvh", f"s/{name}.sensed", "-o", bvh, catalog=catalog)
+    from pdbv.ingest import canonical_joint_positions, load_bvh
+
+    sensed = canonical_joint_positions(load_bvh(bvh))
+    assert {"pelvis", "left_wrist", "right_ankle"} <= set(sensed) and len(sensed["pelvis"]) == 8
+    failed = run_pdbv("capture", "sensors", "localize", f"s/{name}.motion", catalog=catalog, check=False,
+                      with_stderr=True)
+    assert "is a motion, not a sensor session's readings" in failed
 
 
 def test_pdbv_ingest_takes_a_sensor_session_and_refuses_a_bad_one_without_a_trace(tmp_path):
