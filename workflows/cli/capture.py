@@ -241,7 +241,7 @@ def sensors_synth(ctx: Context, ref, n_sensors, noise_m, asymmetry, dropout, max
         raise CatalogError(f"{art.ref} is a {art.kind}, not a motion")
     params = {"n_sensors": n_sensors, "noise_m": noise_m, "asymmetry": asymmetry, "dropout": dropout,
               "max_range": max_range, "frames": frames, "seed": seed}
-    produced = run_one_stage(ctx, "sensors-synth", dataset, "synth", name="sensors",
+    produced = run_one_stage(ctx, "sensors-synth", dataset, "sensors",
                              inputs={"motion": f"dataset:motion?name={art.name}"}, params=params,
                              title="capture sensors synth", scheduler=scheduler, workers=workers)
     session = produced["session"]

@@ -4,7 +4,7 @@ description: >
   readings over the take (per-mote gains, noise, dropout): a sensor session with the motes'
   true positions. `pdbv capture sensors synth` runs it on one motion.
 stages:
-  synth:
+  sensors:
     stage: simulate_sensor_session
     for_each: motion
     inputs:
