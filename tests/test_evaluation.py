@@ -205,6 +205,9 @@ def test_balancing_posture_weighs_a_stoop_no_more_than_the_movement():
     Z = B.reshape(6, 20, 2)
     mean = Z.mean(axis=1, keepdims=True)
     assert np.sqrt(np.mean((Z - mean) ** 2)) == pytest.approx(np.sqrt(np.mean((mean - mean.mean(axis=0)) ** 2)))
+    # balanced once is balanced: an embedding that balanced its segments and an evaluation
+    # that balances them again compare the same rows
+    assert np.allclose(balance_posture(B, 20), B)
     shifted = balance_posture(X + np.tile([5.0, -2.0], 20), 20)
     assert np.allclose(np.linalg.norm(shifted[:, None] - shifted[None], axis=-1) + np.diag([np.inf] * 6), balanced)
     with pytest.raises(Exception, match="not rows of 7 samples"):

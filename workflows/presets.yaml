@@ -17,6 +17,7 @@ seed:
     method: st-isomap
     features: angles
     length: 100
+    balance_posture: false
     n_neighbors: 5
     c_ctn: 10.0
     c_atn: 1.0

@@ -15,7 +15,7 @@ from pdbv.derive.evaluation import EvaluationParams
 from pdbv.derive.grouping import MetaLevels, TransitionCommunities, resolve_c_sap, sap_epsilon
 from pdbv.derive.isomap import ContinuousSTIsomap, SegmentedSTIsomap
 from pdbv.derive.segmentation import KinematicCentroidParams, ZFunctionParams
-from pdbv.derive.timenorm import clip_features, segment_matrix, take_matrix
+from pdbv.derive.timenorm import balance_posture, clip_features, segment_matrix, take_matrix
 from pdbv.derive.vocabulary import VocabularyParams
 from pdbv.ingest import (
     canonical_joint_positions,
@@ -140,6 +140,10 @@ class EmbedParams:
         With ``angles``: include global position and orientation (the seed's 48 vs 42 DOF).
     length : int
         Time-normalization samples per segment, l (seed: 100).
+    balance_posture : bool
+        Compare segments as their motion about their mean pose plus that mean pose, each
+        weighed by its spread (``derive.timenorm.balance_posture``), instead of sample by
+        sample, where the mean pose counts ``length`` times (seed: sample by sample).
     n_neighbors : int
         K (seed: 5).
     c_ctn, c_atn : float
@@ -160,6 +164,7 @@ class EmbedParams:
     dofs: str = "body"
     include_root: bool = False
     length: int = 100
+    balance_posture: bool = False
     n_neighbors: int = library_default(SegmentedSTIsomap, "n_neighbors")
     c_ctn: float = library_default(SegmentedSTIsomap, "c_ctn")
     c_atn: float = library_default(SegmentedSTIsomap, "c_atn")
@@ -181,6 +186,8 @@ def embed_segments(*, motions: list, segments: list, params: EmbedParams, ctx: S
     X, clips, start_col, end_col, dof_names, _ = segment_matrix(
         _by_member(ctx, "motions", motions), _by_member(ctx, "segments", segments), params.dofs,
         params.include_root, params.length, params.features)
+    if params.balance_posture:
+        X = balance_posture(X, params.length)
     clip_col = clips.tolist()
     options = {**asdict(params), "keep_neighbors": params.stored_neighbors}
     model = embed(params.method, X, clips, **embedding_options(params.method, options))
@@ -445,6 +452,8 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
     features, dofs, include_root = emb.get("features", "angles"), emb.get("dofs", "body"), bool(emb.get("include_root"))
     X, clips, starts, ends, _, views = segment_matrix(by_motion, _by_member(ctx, "segments", segments), dofs,
                                                      include_root, length, features)
+    if emb.get("balance_posture"):
+        X = balance_posture(X, length)  # the rows the vocabulary was derived from
     names = sorted(views)
     # The 1-NN baseline on the other features too: the best baseline is the bar to pass.
     other = "angles" if features == "positions" else "positions"
