@@ -390,6 +390,11 @@ def test_pdbv_ingest_takes_a_sensor_session_and_refuses_a_bad_one_without_a_trac
     frames = json.loads(run_pdbv("catalog", "query", "SELECT count(DISTINCT frame) AS n FROM sensor_session",
                                  "--json", catalog=catalog))
     assert frames == [{"n": 3}]
+    # motes named for no joint: tracks, and no motion, said as such
+    text = run_pdbv("capture", "sensors", "localize", "motes/mote-walk.sensors.readings", catalog=catalog,
+                    with_stderr=True)
+    assert "tracks motes/mote-walk.sensors.tracks.table@1: 6 motes, 3 frames" in text
+    assert "no motion: CaptureError: no mote on the pelvis" in text
     table = sensor_session_table(SensorSession(simulate_readings(P), [f"m{k}" for k in range(6)], 20.0))
     table = table.set_column(1, "sender", pa.array(np.full(table.num_rows, 9, np.int16), pa.int16()))
     bad = tmp_path / "broken.sensors.parquet"

@@ -291,11 +291,20 @@ def sensors_localize(ctx: Context, ref, frames_per_task, seed_method, workers, s
     source = f"dataset:sensor-readings?name={art.name}"
     inputs = {stage: {"session": source} for stage in ("calibration", "localized", "tracks")}
     overrides = [f"localized.frames_per_task={frames_per_task}"] if frames_per_task else []
+    from ..runner import RunFailed
+
+    # The tracks stand without a motion (motes not on joints): its failure alone is a note.
     result = run_named(ctx, "capture-sensors", dataset, overrides=overrides, inputs=inputs,
-                       preset="seed" if seed_method else None, scheduler=scheduler, workers=workers)
+                       preset="seed" if seed_method else None, scheduler=scheduler, workers=workers, keep_going=True)
     print_result(result, "capture sensors localize")
+    failed = [s for s in result.failed if s.stage != "sensed"] or [s for s in result.slots if s.status == "skipped"]
+    if failed:
+        first = failed[0]
+        raise RunFailed(f"stage {first.stage!r} (member {first.member}) failed: {first.error}",
+                        run_id=result.run_id, failures=failed)
     tracks = stage_outputs(result, "tracks")
     motion = stage_outputs(result, "sensed").get("motion")
+    no_motion = next((s.error for s in result.failed if s.stage == "sensed"), None)
     m = tracks["table"].metadata
     error = f", error to the truth {100 * m['error_m']:.2f} cm (similarity-aligned)" if "error_m" in m else ""
     out.print(f"tracks {tracks['table'].ref}: {m['sensors']} motes, {m['frames']} frames, fit residual "
@@ -304,6 +313,6 @@ def sensors_localize(ctx: Context, ref, frames_per_task, seed_method, workers, s
     if motion is not None:
         out.print(f"motion {motion.ref}: {len(motion.metadata['joints'])} joints at {motion.metadata['frame_rate']:g} "
                   f"fps", highlight=False)
-    for warning in m.get("warnings", []):
-        err.print(f"warning: {warning}", highlight=False)
+    elif no_motion:
+        err.print(f"no motion: {no_motion} (the motes' names say which joints they sit on)", highlight=False)
     out.print(f"picture: {ctx.get_command(tracks['report'].ref)}", soft_wrap=True, highlight=False)
