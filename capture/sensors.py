@@ -17,14 +17,24 @@ reflection, as the seed's appendix A.2 does:
   MDS (:func:`pdbv.derive.isomap.landmark_mds`; the same code the vocabulary's embeddings
   use) in ``n_components`` dimensions.
 
-Beyond the seed (each can be turned off in :class:`SensorLocalizationParams`): a pair never
-read is imputed from the placement; the solution is refined by weighted stress over the
-pairs Landmark MDS trusted; and in a sequence each mote's transmit-minus-receive gain is
-first calibrated over the take (:func:`calibrate_gains`).
+Beyond the seed (each can be turned off in :class:`SensorLocalizationParams`):
+
+- a pair never read is imputed from the placement;
+- the placement is fitted to the readings as distances by Levenberg-Marquardt
+  (:func:`refine_distances`);
+- in a sequence, each mote's gains are first calibrated over the take
+  (:func:`calibrate_sensors`). The difference of its transmit and receive gains comes from
+  its readings' ratios (:func:`calibrate_gains`). Their sum scales both readings of a pair
+  alike; it is fitted jointly with the geometry of frames spread over the take
+  (:func:`fit_gain_sums`). Calibrated readings are trusted alike: every mote is a landmark,
+  and a pair's two readings are averaged.
 
 A sequence of frames is localized frame by frame, each aligned to the one before by an
 orthogonal Procrustes fit (rotation or reflection, and translation; no scale, the readings
-are metric), so that every sensor comes out as one consistent track.
+are metric), so that every sensor comes out as one consistent track. A take localized in
+pieces is joined the same way (:func:`join_pieces`). Where the motes name body joints, the
+tracks are stood upright, a mirror image undone (:func:`upright_tracks`), and made a motion
+(:func:`motion_from_sensor_tracks`).
 
 Pure compute over arrays: readings (T, N, N) in metres with NaN where missing, positions
 (T, N, d) out.
