@@ -148,7 +148,7 @@ def significant_motes(symmetric: np.ndarray, n_symmetric: int | None = None) -> 
 
 
 def localize(D: np.ndarray, params: SensorLocalizationParams | None = None,
-             calibrated: bool = False) -> tuple[np.ndarray, dict]:
+             calibrated: bool = False, also_from: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Place the N sensors of one frame of readings in ``params.n_components`` dimensions.
 
     Parameters
@@ -162,6 +162,10 @@ def localize(D: np.ndarray, params: SensorLocalizationParams | None = None,
         is then as good as any other, so every mote is a landmark, every pair read is
         fitted, and (with ``average_symmetric`` None) a pair's two readings are averaged.
         Otherwise the seed's arbitration decides which motes and pairs are trusted.
+    also_from : ndarray, shape (N, n_components), optional
+        Another placement to fit from (the frame before's, in a take): where the readings
+        leave the placement loose, the fit from Landmark MDS and the fit from here can land
+        apart, and the one that fits the readings better is kept.
 
     Returns
     -------
@@ -251,7 +255,17 @@ def localize(D: np.ndarray, params: SensorLocalizationParams | None = None,
         is_landmark[landmarks] = True
         trusted = ~missing & (is_landmark[:, None] | is_landmark[None, :] | calibrated)
         Y = refine_distances(Y, Ds, trusted, params.refine_iterations)
+        if also_from is not None:
+            other = refine_distances(np.asarray(also_from, dtype=np.float64), Ds, trusted, params.refine_iterations)
+            if _stress(other, Ds, trusted) < _stress(Y, Ds, trusted):
+                Y = other
     return Y, {"landmarks": landmarks, "symmetric_pairs": int(symmetric.sum() // 2), "linked_edges": linked}
+
+
+def _stress(Y: np.ndarray, D: np.ndarray, pairs: np.ndarray) -> float:
+    """The sum of squares, over the ``pairs``, of each placed distance less its reading."""
+    placed = np.linalg.norm(Y[:, None] - Y[None], axis=-1)
+    return float(np.sum(((placed - D) ** 2)[pairs]))
 
 
 def refine_distances(Y: np.ndarray, D: np.ndarray, pairs: np.ndarray, iterations: int) -> np.ndarray:
@@ -628,9 +642,14 @@ def localize_sequence(readings: np.ndarray, params: SensorLocalizationParams | N
         readings = calibration.apply(readings)
     out = np.zeros((len(readings), readings.shape[1], params.n_components))
     previous = None
+    unheard = np.isnan(readings) & np.isnan(np.transpose(readings, (0, 2, 1)))
+    unheard[:, np.arange(readings.shape[1]), np.arange(readings.shape[1])] = False
     for t, D in enumerate(readings):
         try:
-            Y, _ = localize(D, params, calibrated)
+            # Where pairs went unheard the frame's geometry can be loose (a limb known only
+            # by its near pairs bends where nothing holds it): the frame before is a second
+            # start. Where every pair was heard it changed nothing and costs a fit.
+            Y, _ = localize(D, params, calibrated, previous if unheard[t].any() else None)
         except CaptureError as exc:
             raise CaptureError(f"frame {t}: {exc}") from exc
         if previous is not None:

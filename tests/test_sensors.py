@@ -9,6 +9,8 @@ from pdbv.capture.errors import CaptureError
 from pdbv.capture.sensors import (
     SensorLocalizationParams,
     SensorReadingParams,
+    alignment_errors,
+    body_sensor_positions,
     calibrate_gains,
     calibrate_sensors,
     join_pieces,
@@ -220,6 +222,19 @@ def test_a_motion_from_motes_on_joints_reproduces_them():
     assert np.abs(back["head"] - joints["head"]).max() < 0.005
     with pytest.raises(CaptureError, match="pelvis"):
         motion_from_sensor_tracks(X, [n if n != "pelvis" else "hips" for n in names], 12.0)
+
+
+def test_frames_with_pairs_out_of_range_start_from_the_frame_before_too():
+    joints = real_joints()
+    X, _ = body_sensor_positions({k: v[:40] for k, v in joints.items()}, 20)
+    R = simulate_readings(X, SensorReadingParams(max_range=0.9), 1)
+    assert np.isnan(R[:, ~np.eye(20, dtype=bool)]).mean() > 0.1  # the far pairs are not heard
+    calibration = calibrate_sensors(R)
+    corrected = calibration.apply(R)
+    alone = np.stack([localize(frame, calibrated=True)[0] for frame in corrected])
+    in_order = localize_sequence(R, calibration=calibration)
+    # a body known by its near pairs only bends where nothing holds it; its last pose does
+    assert alignment_errors(in_order, X).mean() < 0.8 * alignment_errors(alone, X).mean()
 
 
 def test_procrustes_undoes_a_reflection():
