@@ -219,9 +219,10 @@ def main() -> None:
         fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
         for ax, (key, entries) in zip(axes, result["degradation"].items(), strict=True):
             x = [e[key] for e in entries]
-            for method, style in (("pdbv", "o-"), ("pdbv_ratios_only", "o--"), ("seed", "o:"), ("mds", "s--"),
-                                  ("smacof", "^:")):
-                ax.plot(x, [100 * e[f"{method}_error_m"] for e in entries], style, label=method)
+            for method, style, label in (("pdbv", "o-", "pdbv"), ("pdbv_ratios_only", "o--", "pdbv, ratios only"),
+                                         ("seed", "o:", "seed's configuration"), ("mds", "s--", "classical MDS"),
+                                         ("smacof", "^:", "SMACOF (scikit-learn)")):
+                ax.plot(x, [100 * e[f"{method}_error_m"] for e in entries], style, label=label)
             ax.set_xlabel(key)
             ax.set_ylabel("error (cm)")
             ax.axhline(3.0, color="gray", lw=0.8)
