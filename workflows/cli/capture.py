@@ -19,13 +19,17 @@ from .run import run_one_stage, stage_default
 _RENDER = "render_capture_session"
 
 
+_WORKERS_HELP = "Worker processes of the local dask cluster (default: one per core)."
+_SCHEDULER_HELP = "Run on an existing dask cluster (tcp://host:8786)."
+
+
 def _output_and_run_options(output_help: str):
     """``-o/--output``, ``--scheduler`` and ``--workers``, then the context: what every
     command that films or simulates a session takes."""
 
     def decorate(fn):
-        for option in (pass_ctx, click.option("--workers", type=click.IntRange(1)),
-                       click.option("--scheduler", metavar="ADDRESS"),
+        for option in (pass_ctx, click.option("--workers", type=click.IntRange(1), help=_WORKERS_HELP),
+                       click.option("--scheduler", metavar="ADDRESS", help=_SCHEDULER_HELP),
                        click.option("-o", "--output", type=click.Path(dir_okay=False), help=output_help)):
             fn = option(fn)
         return fn
@@ -220,7 +224,8 @@ def sensors_group():
               help="Metres beyond which nothing is heard (default: no limit).")
 @click.option("--frames", type=click.IntRange(0), default=stage_default(_SENSORS, "frames"), show_default=True,
               help="Frames to simulate (0: all).")
-@click.option("--seed", type=int, default=stage_default(_SENSORS, "seed"), show_default=True)
+@click.option("--seed", type=int, default=stage_default(_SENSORS, "seed"), show_default=True,
+              help="Draws the motes' places on the limbs, their gains, the noise and the dropout.")
 @_output_and_run_options("Also write the session Parquet here.")
 def sensors_synth(ctx: Context, ref, n_sensors, noise_m, asymmetry, dropout, max_range, frames, seed, output,
                   scheduler, workers):
@@ -260,8 +265,8 @@ def sensors_synth(ctx: Context, ref, n_sensors, noise_m, asymmetry, dropout, max
 @click.option("--seed-method", is_flag=True,
               help="The dissertation's method as it is: each frame alone, no gain calibration, no least-squares "
                    "fit (to compare).")
-@click.option("--workers", type=click.IntRange(1))
-@click.option("--scheduler", metavar="ADDRESS")
+@click.option("--workers", type=click.IntRange(1), help=_WORKERS_HELP)
+@click.option("--scheduler", metavar="ADDRESS", help=_SCHEDULER_HELP)
 @pass_ctx
 def sensors_localize(ctx: Context, ref, frames_per_task, seed_method, workers, scheduler):
     """Localize the motes of sensor session REF (dataset/name) from their readings alone.
