@@ -105,6 +105,24 @@ def skeleton_curve_png(points: np.ndarray, intrinsic: np.ndarray, curve, title: 
     return png_bytes(fig)
 
 
+def _front_and_side(fig, cloud: np.ndarray, bones: list, frame: int, cloud_style: dict) -> None:
+    """The first two of three panels: ``cloud`` (N, 3, matplotlib's Z up) with ``bones``
+    ((start, end, joint name), left limbs red, right blue) seen from the front and the side."""
+    for k, azim in enumerate((-90, 0)):
+        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        ax.scatter(cloud[:, 0], cloud[:, 1], cloud[:, 2], depthshade=False, **cloud_style)
+        for start, end, joint in bones:
+            side = "tab:red" if joint.startswith("left_") else "tab:blue" if joint.startswith("right_") else "black"
+            ax.plot(*zip(start, end, strict=True), color=side, lw=2)
+        _cube_limits(ax, cloud)
+        ax.view_init(elev=10, azim=azim)
+        ax.set_box_aspect((1, 1, 1), zoom=1.3)
+        ax.set_title(f"frame {frame}, {'front' if k == 0 else 'side'}", fontsize=9)
+        ax.set_xticklabels([])
+        ax.set_yticklabels([])
+        ax.set_zticklabels([])
+
+
 def tracking_png(points: np.ndarray, pose: np.ndarray, parents: np.ndarray, joints, residual: np.ndarray,
                  initialised: np.ndarray, voxel_size: float, frame: int, title: str = "", up_axis: int = 1,
                  max_points: int = 6000, seed: int = 0) -> bytes:
@@ -117,20 +135,8 @@ def tracking_png(points: np.ndarray, pose: np.ndarray, parents: np.ndarray, join
     order = [a for a in range(3) if a != up_axis] + [up_axis]
     fig = plt.figure(figsize=(13.5, 5.0))
     p, q = np.asarray(points)[pick][:, order], np.asarray(pose)[:, order]
-    for i, azim in enumerate((-90, 0)):
-        ax = fig.add_subplot(1, 3, i + 1, projection="3d")
-        ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=0.6, c="lightgray", alpha=0.35, depthshade=False)
-        for j, par in enumerate(parents):
-            if par >= 0:
-                side = "tab:red" if joints[j].startswith("left_") else "tab:blue" if joints[j].startswith("right_") else "black"
-                ax.plot(*zip(q[par], q[j], strict=True), color=side, lw=2)
-        _cube_limits(ax, p)
-        ax.view_init(elev=10, azim=azim)
-        ax.set_box_aspect((1, 1, 1), zoom=1.3)
-        ax.set_title(f"frame {frame}, {'front' if i == 0 else 'side'}", fontsize=9)
-        ax.set_xticklabels([])
-        ax.set_yticklabels([])
-        ax.set_zticklabels([])
+    bones = [(q[par], q[j], joints[j]) for j, par in enumerate(parents) if par >= 0]
+    _front_and_side(fig, p, bones, frame, dict(s=0.6, c="lightgray", alpha=0.35))
     ax = fig.add_subplot(1, 3, 3)
     r = np.asarray(residual) / voxel_size
     ax.plot(r, color="black", lw=1)
@@ -158,20 +164,9 @@ def sensor_tracks_png(tracks: np.ndarray, names, residual: np.ndarray, frame: in
     fig = plt.figure(figsize=(13.5, 5.0))
     order = [0, 2, 1]  # matplotlib's Z up: the tracks' Y
     q = P[:, order]
-    for k, azim in enumerate((-90, 0)):
-        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
-        ax.scatter(q[:, 0], q[:, 1], q[:, 2], s=14, c="dimgray", depthshade=False)
-        for joint, parent in MODEL_PARENTS.items():
-            if parent is not None and joint in where and parent in where:
-                side = "tab:red" if joint.startswith("left_") else "tab:blue" if joint.startswith("right_") else "black"
-                ax.plot(*zip(q[where[parent]], q[where[joint]], strict=True), color=side, lw=2)
-        _cube_limits(ax, q)
-        ax.view_init(elev=10, azim=azim)
-        ax.set_box_aspect((1, 1, 1), zoom=1.3)
-        ax.set_title(f"frame {frame}, {'front' if k == 0 else 'side'}", fontsize=9)
-        ax.set_xticklabels([])
-        ax.set_yticklabels([])
-        ax.set_zticklabels([])
+    bones = [(q[where[parent]], q[where[joint]], joint) for joint, parent in MODEL_PARENTS.items()
+             if parent is not None and joint in where and parent in where]
+    _front_and_side(fig, q, bones, frame, dict(s=14, c="dimgray"))
     ax = fig.add_subplot(1, 3, 3)
     ax.plot(100 * np.asarray(residual), color="black", lw=1, label="fit residual of the readings")
     if error is not None:
