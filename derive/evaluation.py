@@ -161,9 +161,21 @@ def group_scores(groups: np.ndarray, labels: np.ndarray, takes: np.ndarray, styl
             **pair_shares(groups, labels, takes, styles)}
 
 
-def groups_at_count(Y: np.ndarray, n_target: int, iterations: int = 40) -> np.ndarray:
-    """Sweep-and-prune groups of embedding ``Y (N, d)`` whose count is nearest ``n_target``
-    (bisection on the separation, as a fraction of the bounding-box diagonal)."""
+def groups_at_count(Y: np.ndarray, n_target: int, iterations: int = 40,
+                    method: str = "sweep-and-prune") -> np.ndarray:
+    """Groups of embedding ``Y (N, d)`` whose count is nearest ``n_target``, by the grouping
+    ``method`` a vocabulary used (:class:`~pdbv.derive.grouping.PrimitiveGrouping`):
+    sweep-and-prune by bisection on the separation (a fraction of the bounding-box
+    diagonal), complete linkage by cutting its tree at that count."""
+    if method == "complete-linkage":
+        from scipy.cluster.hierarchy import fcluster, linkage
+
+        if len(Y) < 2:
+            return np.zeros(len(Y), dtype=np.int64)
+        tree = linkage(np.asarray(Y, dtype=np.float64), method="complete")
+        return fcluster(tree, max(1, int(n_target)), criterion="maxclust") - 1
+    if method != "sweep-and-prune":
+        raise DeriveError(f"unknown grouping method {method!r}")
     lo, hi = 1e-5, 2.0
     best = sweep_and_prune(Y, sap_epsilon(Y, 0.01))
     for _ in range(iterations):
@@ -292,17 +304,20 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
     return out
 
 
-def primitive_deriver(method: str = "st-isomap", c_sap: float | str = 0.01, **embedding_params
+def primitive_deriver(method: str = "st-isomap", grouping: dict | None = None, **embedding_params
                       ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    """``derive(X, clips) -> primitive labels``: the embedding and sweep-and-prune a
-    vocabulary was built with, to re-derive it on the training takes of each fold (with
-    ``c_sap="auto"`` the scale is read again from each fold's data)."""
-    from .grouping import resolve_c_sap
+    """``derive(X, clips) -> primitive labels``: the embedding and grouping a vocabulary was
+    built with, to re-derive it on the training takes of each fold. ``grouping`` holds
+    :class:`~pdbv.derive.grouping.PrimitiveGrouping`'s parameters (its defaults where absent);
+    a scale given as ``auto`` is read again from each fold's data."""
+    from .grouping import PrimitiveGrouping
     from .isomap import embed
+
+    grouping = dict(grouping or {})
 
     def derive(X: np.ndarray, clips: np.ndarray) -> np.ndarray:
         Y = embed(method, X, clips, **embedding_params).embedding_
-        return sweep_and_prune(Y, sap_epsilon(Y, resolve_c_sap(Y, c_sap)))
+        return PrimitiveGrouping(**grouping).fit(Y).labels_
 
     return derive
 
@@ -373,7 +388,8 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
                         params: EvaluationParams | None = None,
                         other_take_rows: dict[str, np.ndarray] | None = None,
                         other_segments: dict[str, np.ndarray] | None = None,
-                        segment_features: str = "segments", segment_length: int | None = None) -> Evaluation:
+                        segment_features: str = "segments", segment_length: int | None = None,
+                        grouping_method: str = "sweep-and-prune") -> Evaluation:
     """Score a vocabulary against take labels (see the module docstring).
 
     Parameters
@@ -405,6 +421,8 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
     segment_length : int, optional
         Samples per segment (the rows' layout): needed where ``params.balance_posture`` names
         a kind of feature given.
+    grouping_method : str
+        How the primitives were grouped: the baselines at matched counts are grouped alike.
     """
     params = params or EvaluationParams()
     ways = decoding_names(segment_features, other_segments)
@@ -437,7 +455,7 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
     primitives = group_scores(prim, seg_labels, seg_takes, seg_groups, **score)
     baselines = {}
     for name, Y in _baseline_embeddings(segments, segment_takes, params).items():
-        matched = groups_at_count(Y, primitives["count"])[labelled]
+        matched = groups_at_count(Y, primitives["count"], method=grouping_method)[labelled]
         baselines[name] = {"purity_matched": weighted_purity(matched, seg_labels),
                            "ari_matched": adjusted_rand_index(matched, seg_labels),
                            "count_matched": int(len(np.unique(matched)))}

@@ -2,6 +2,8 @@
 
 - :func:`sweep_and_prune`: clusters separable by axis-aligned gaps; the separation is
   ``c_sap`` x the diagonal of the embedding's bounding box (seed 0.01) or absolute.
+- :class:`PrimitiveGrouping`: the primitives, by sweep-and-prune or (the default) complete
+  linkage cut at a width read from the embedding's neighbourhoods (:func:`complete_linkage`).
 - :func:`transition_model`: transition counts and probabilities between the groups of
   consecutive segments within clips, and initial-state probabilities from populations.
 - :class:`MetaLevels`: segmented ST-Isomap applied again to the previous level's embedding
@@ -174,6 +176,136 @@ def _refine(Y: np.ndarray, eps: float, labels: np.ndarray) -> np.ndarray:
             unchanged += 1
         axis = (axis + 1) % d
     return _first_appearance(labels)
+
+
+def neighbourhood_diameter(Y: np.ndarray, n_neighbors: int = 5) -> float:
+    """The mean distance from a point of ``Y (N, d)`` to its ``n_neighbors``-th nearest other
+    point: how far one neighbourhood of the embedding's graph reaches (its K, seed 5)."""
+    from scipy.spatial import cKDTree
+
+    Y = _check_embedding(Y)
+    if n_neighbors < 1:
+        raise DeriveError(f"n_neighbors must be at least 1, got {n_neighbors}")
+    if len(Y) < 2:
+        return 0.0
+    k = min(int(n_neighbors), len(Y) - 1)
+    dist, _ = cKDTree(Y).query(Y, k=k + 1)
+    return float(dist[:, k].mean())
+
+
+def complete_linkage(Y: np.ndarray, diameter: float, attach_singletons: bool = True) -> np.ndarray:
+    """Groups of ``Y (N, d)`` no wider than ``diameter``: complete-linkage agglomeration
+    (scipy's hierarchy) cut where the farthest pair of a merged group would exceed it.
+
+    With ``attach_singletons``, a point left alone whose nearest point lies within
+    ``diameter`` then joins that point's group: complete linkage keeps a point out of a
+    group when any member is too far, even where its nearest neighbour is close (so such a
+    group may reach up to twice the diameter through its attached points). Labels are
+    numbered by first appearance. Memory is O(N^2) (the condensed distances).
+    """
+    from scipy.cluster.hierarchy import fcluster, linkage
+    from scipy.spatial import cKDTree
+
+    Y = _check_embedding(Y)
+    if not diameter > 0:
+        raise DeriveError(f"diameter must be positive, got {diameter}")
+    if len(Y) < 2:
+        return np.zeros(len(Y), dtype=np.int64)
+    labels = fcluster(linkage(Y, method="complete"), float(diameter), criterion="distance")
+    if attach_singletons:
+        sizes = np.bincount(labels)
+        lone = np.flatnonzero(sizes[labels] == 1)
+        if len(lone):
+            dist, nearest = cKDTree(Y).query(Y[lone], k=2)
+            # Decided from the grouping before any attachment, so the order does not matter.
+            joins = dist[:, 1] <= diameter
+            labels[lone[joins]] = labels[nearest[joins, 1]]
+    return _first_appearance(labels)
+
+
+GROUPING_METHODS = ("complete-linkage", "sweep-and-prune")
+
+
+class PrimitiveGrouping:
+    """Primitives: groups of the embedded segments (seed 4.3).
+
+    ``sweep-and-prune`` is the seed's: lists cut at axis-aligned gaps wider than ``c_sap`` x
+    the bounding box's diagonal. A gap is a link, so it chains: a run of segments each near
+    the next becomes one group however far its ends lie apart (on ../shared/data's Bandai
+    Namco gestures one primitive held 19 of 312 segments of three labels). ``complete-linkage``
+    (the default) bounds a group's width instead: no two of its segments lie farther apart
+    than ``max_diameter``, read by default from the embedding itself as the mean distance
+    from a segment to its ``diameter_neighbors``-th nearest (the embedding's K): a primitive
+    spans what one neighbourhood of the graph spans. No group count is given either way.
+
+    Parameters
+    ----------
+    method : str
+        ``complete-linkage`` or ``sweep-and-prune``.
+    c_sap : float or "auto"
+        ``sweep-and-prune``: the separation as a fraction of the bounding-box diagonal (seed
+        0.01); ``auto`` reads it with :func:`choose_sap_scale`.
+    eps : float or None
+        ``sweep-and-prune``: an absolute separation instead.
+    max_diameter : float or "auto"
+        ``complete-linkage``: the widest a group may be, as a fraction of the bounding-box
+        diagonal; ``auto``: :func:`neighbourhood_diameter`.
+    diameter_neighbors : int
+        The K of :func:`neighbourhood_diameter`.
+    attach_singletons : bool
+        ``complete-linkage``: a segment left alone joins the group of its nearest segment
+        when that lies within the diameter (:func:`complete_linkage`).
+
+    Attributes
+    ----------
+    labels_ : ndarray of int, shape (N,)
+    scale_ : float
+        What cut the groups, in embedding units (the separation or the diameter).
+    c_sap_ : float or None
+        ``sweep-and-prune``: the fraction used (None when ``eps`` was given).
+    diameter_ : float or None
+        ``complete-linkage``: the diameter as a fraction of the diagonal.
+    """
+
+    def __init__(self, method: str = "complete-linkage", c_sap: float | str = "auto", eps: float | None = None,
+                 max_diameter: float | str = "auto", diameter_neighbors: int = 5, attach_singletons: bool = True):
+        self.method = method
+        self.attach_singletons = attach_singletons
+        self.c_sap = c_sap
+        self.eps = eps
+        self.max_diameter = max_diameter
+        self.diameter_neighbors = diameter_neighbors
+
+    def fit(self, Y: np.ndarray) -> PrimitiveGrouping:
+        """Group the embedded segments ``Y (N, d)``."""
+        Y = _check_embedding(Y)
+        if self.method not in GROUPING_METHODS:
+            raise DeriveError(f"unknown grouping method {self.method!r} ({', '.join(GROUPING_METHODS)})")
+        self.c_sap_ = self.diameter_ = None
+        # A scale of the other method would be silently ignored: say so instead.
+        if self.method == "complete-linkage" and (self.c_sap != "auto" or self.eps is not None):
+            raise DeriveError(f"c_sap / eps ({self.c_sap!r}, {self.eps!r}) set the sweep-and-prune scale; with "
+                              "method complete-linkage set max_diameter, or set method sweep-and-prune")
+        if self.method == "sweep-and-prune" and self.max_diameter != "auto":
+            raise DeriveError(f"max_diameter ({self.max_diameter!r}) is complete linkage's; with method "
+                              "sweep-and-prune set c_sap or eps, or set method complete-linkage")
+        if self.method == "sweep-and-prune":
+            self.c_sap_ = resolve_c_sap(Y, self.c_sap) if self.eps is None else None
+            self.scale_ = sap_epsilon(Y, self.c_sap_ or 0.01, self.eps)
+            self.labels_ = sweep_and_prune(Y, self.scale_)
+            return self
+        diag = float(np.linalg.norm(Y.max(axis=0) - Y.min(axis=0))) if len(Y) else 0.0
+        if isinstance(self.max_diameter, str):
+            if self.max_diameter != "auto":
+                raise DeriveError(f"max_diameter must be a number or 'auto', got {self.max_diameter!r}")
+            self.scale_ = neighbourhood_diameter(Y, self.diameter_neighbors)
+        else:
+            self.scale_ = float(self.max_diameter) * diag
+        self.diameter_ = self.scale_ / diag if diag > 0 else 0.0
+        # A degenerate embedding (all points coincident) is one group, as for sweep-and-prune.
+        self.labels_ = (complete_linkage(Y, max(self.scale_, _separation(Y, 0.0)), self.attach_singletons) if len(Y) > 1
+                        else np.zeros(len(Y), dtype=np.int64))
+        return self
 
 
 @dataclass

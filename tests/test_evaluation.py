@@ -25,7 +25,15 @@ from pdbv.derive.evaluation import (
     nearest_neighbor_pca,
     pair_shares,
 )
-from pdbv.derive.grouping import choose_sap_scale, resolve_c_sap, sap_epsilon, sweep_and_prune
+from pdbv.derive.grouping import (
+    PrimitiveGrouping,
+    choose_sap_scale,
+    complete_linkage,
+    neighbourhood_diameter,
+    resolve_c_sap,
+    sap_epsilon,
+    sweep_and_prune,
+)
 from pdbv.derive.timenorm import balance_posture
 
 
@@ -62,6 +70,55 @@ def test_groups_at_count_finds_the_separation_that_gives_the_count():
     for n in (1, 5):
         assert groups_at_count(Y, n).max() + 1 == n
     assert groups_at_count(Y, 7).max() + 1 == 7  # between 5 and 8 groups the bisection still lands on 7
+
+
+def test_groups_at_count_cuts_complete_linkage_at_the_count_too():
+    rng = np.random.default_rng(0)
+    Y = np.vstack([c + rng.normal(scale=0.3, size=(20, 2)) for c in ([0, 0], [10, 0], [0, 10])])
+    assert groups_at_count(Y, 3, method="complete-linkage").max() + 1 == 3
+    with pytest.raises(Exception, match="unknown grouping method"):
+        groups_at_count(Y, 3, method="k-means")
+
+
+def test_complete_linkage_does_not_chain_where_sweep_and_prune_does():
+    # A line of points 1 apart: every gap is under sweep-and-prune's 1.5, so it is one group;
+    # complete linkage at a diameter of 2.5 keeps groups of at most three neighbours.
+    Y = np.column_stack([np.arange(30.0), np.zeros(30)])
+    assert sweep_and_prune(Y, 1.5).max() == 0
+    labels = complete_linkage(Y, 2.5, attach_singletons=False)
+    for g in np.unique(labels):
+        members = Y[labels == g, 0]
+        assert members.max() - members.min() <= 2.5
+    assert labels.max() + 1 >= 10
+    assert list(labels) == sorted(labels)  # numbered by first appearance, in order along the line
+
+
+def test_complete_linkage_attaches_a_lone_point_to_its_nearest_group():
+    # A tight pair at 0 and 0.2 and a point at 1.1: complete linkage at 1.0 cannot take it
+    # into the pair (1.1 from its far end), though it lies 0.9 from the near one.
+    Y = np.array([[0.0], [0.2], [1.1], [9.0]])
+    assert list(complete_linkage(Y, 1.0, attach_singletons=False)) == [0, 0, 1, 2]
+    assert list(complete_linkage(Y, 1.0)) == [0, 0, 0, 1]  # the far point stays alone
+
+
+def test_primitive_grouping_reads_its_diameter_from_the_neighbourhoods():
+    Y = np.column_stack([np.arange(10.0), np.zeros(10)])
+    assert neighbourhood_diameter(Y, 1) == pytest.approx(1.0)
+    assert neighbourhood_diameter(Y, 2) == pytest.approx((2 * 2 + 8 * 1) / 10)  # the ends reach 2 away
+    grouping = PrimitiveGrouping(diameter_neighbors=1, attach_singletons=False).fit(Y)
+    assert grouping.scale_ == pytest.approx(1.0) and grouping.diameter_ == pytest.approx(1.0 / 9)
+    assert np.bincount(grouping.labels_).max() == 2  # pairs of neighbours, nothing wider
+    fixed = PrimitiveGrouping(max_diameter=1.0).fit(Y)  # the whole diagonal
+    assert fixed.labels_.max() == 0
+    seed = PrimitiveGrouping(method="sweep-and-prune", c_sap=0.01).fit(Y)
+    assert seed.c_sap_ == 0.01 and seed.labels_.max() == 9
+    assert PrimitiveGrouping().fit(np.zeros((5, 3))).labels_.max() == 0  # motionless: one group
+    with pytest.raises(Exception, match="sweep-and-prune scale"):
+        PrimitiveGrouping(c_sap=0.05).fit(Y)  # would be ignored by complete linkage
+    with pytest.raises(Exception, match="complete linkage's"):
+        PrimitiveGrouping(method="sweep-and-prune", max_diameter=0.1).fit(Y)
+    with pytest.raises(Exception, match="unknown grouping method"):
+        PrimitiveGrouping(method="k-means").fit(Y)
 
 
 def test_choose_sap_scale_reads_the_number_of_blobs_from_the_data():

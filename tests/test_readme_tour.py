@@ -71,7 +71,7 @@ def test_the_tour_runs_top_to_bottom(tmp_path):
     assert "1 task(s) ran, 8 cached" in rerun
     assert (tmp_path / "131_01.bvh").exists() and (tmp_path / "primitive0").is_dir()
     baseline = outputs["pdbv runs show last"]
-    assert '"method": "pca"' in baseline and '"c_sap": 0.05' in baseline
+    assert '"method": "pca"' in baseline and '"max_diameter": "auto"' in baseline
     labelled = outputs["pdbv catalog ls mine --where label=walk"]
     assert "a.motion" in labelled and "b.motion" not in labelled
     assert "labels from" in next(v for k, v in outputs.items() if k.startswith("pdbv ingest") and "mine" in k)

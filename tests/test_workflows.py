@@ -265,7 +265,7 @@ def test_derive_workflow_on_real_takes(cat, dask_client):
     from pdbv.workflows.ingest import ingest_paths
 
     ingest_paths(cat, sample_paths()[:3], "cmu131", client=dask_client)  # one skeleton: the CMU 31-joint takes
-    result = run_workflow(cat, load_workflow("derive", ["groups.c_sap=0.05"]), "cmu131", client=dask_client)
+    result = run_workflow(cat, load_workflow("derive"), "cmu131", client=dask_client)
     assert result.status == "succeeded" and result.ran == 5
     seg = cat.sql("SELECT _member, count(*) AS n, min(start) AS s0, max(\"end\") AS e1 FROM segments "
                   "GROUP BY 1 ORDER BY 1").to_pylist()
@@ -281,7 +281,7 @@ def test_derive_workflow_on_real_takes(cat, dask_client):
     assert all(abs(r["p"] - 1.0) < 1e-9 for r in probs)
     assert cat.get_bytes("cmu131/groups.report")[:4] == b"\x89PNG"
     # A different embedding method reruns only the embedding and grouping.
-    again = run_workflow(cat, load_workflow("derive", ["groups.c_sap=0.05", "embedding.method=pca"]), "cmu131",
+    again = run_workflow(cat, load_workflow("derive", ["embedding.method=pca"]), "cmu131",
                          client=dask_client)
     assert {s.stage for s in again.slots if s.status == "done"} == {"embedding", "groups"}
 
@@ -300,7 +300,7 @@ def test_manual_segmentation_through_seg_files(cat, dask_client, tmp_path):
                           "manual", client=dask_client)
     assert [p for p, _ in report.failed] == [str(tmp_path / "bad.seg")] and "start < end" in report.failed[0][1]
     assert {a.name for a in cat.ls("manual", kind="seg")} == {"131_01.seg", "131_02.seg"}
-    result = run_workflow(cat, load_workflow("derive-manual", ["groups.c_sap=0.05"]), "manual", client=dask_client)
+    result = run_workflow(cat, load_workflow("derive-manual"), "manual", client=dask_client)
     assert result.status == "succeeded"
     rows = cat.sql("SELECT _member, count(*) AS n, max(\"end\") AS e FROM segments GROUP BY 1 ORDER BY 1").to_pylist()
     assert rows == [{"_member": "131_01", "n": 9, "e": 900}, {"_member": "131_02", "n": 9, "e": 900}]
@@ -334,12 +334,12 @@ def test_synthesize_and_classify_through_the_cli(tmp_path):
     out = run("synthesize", "v", "--frames", "3000", "--restart", "--workers", "1")
     assert "3000 of 3000 frames" in out and "v/synthesis-forward-3000f-seed0-restart.motion@1" in out
     # Short enough to end before this vocabulary's first dead end (a primitive that only ends takes).
-    out = run("synthesize", "v", "--frames", "200", "--method", "concatenation", "--validity", "5", "--name", "concat",
+    out = run("synthesize", "v", "--frames", "90", "--method", "concatenation", "--validity", "5", "--name", "concat",
               "--workers", "1")
     assert "v/concat.motion@1" in out
-    run("synthesize", "v", "--frames", "150", "--method", "concatenation", "--validity", "5", "--name", "concat",
+    run("synthesize", "v", "--frames", "60", "--method", "concatenation", "--validity", "5", "--name", "concat",
         "--workers", "1")
-    again = run("synthesize", "v", "--frames", "200", "--method", "concatenation", "--validity", "5", "--name", "concat",
+    again = run("synthesize", "v", "--frames", "90", "--method", "concatenation", "--validity", "5", "--name", "concat",
                 "--workers", "1")
     assert "nothing changed" in again and "v/concat.motion@1" in again  # this run's (cached) result, not the latest
     out = run("classify", "v", "131_02.motion", "--workers", "1")
@@ -377,7 +377,7 @@ def test_feedback_property_workflow(cat, dask_client):
     from pdbv.workflows.ingest import ingest_paths
 
     ingest_paths(cat, sample_paths()[:3], "fb", client=dask_client)
-    assert run_workflow(cat, load_workflow("pdbv", ["groups.c_sap=0.05"]), "fb", client=dask_client).status == "succeeded"
+    assert run_workflow(cat, load_workflow("pdbv", ["groups.method=sweep-and-prune", "groups.c_sap=0.05"]), "fb", client=dask_client).status == "succeeded"
     result = run_workflow(cat, load_workflow("feedback", ["fsynthesis.frames=1500"]), "fb", client=dask_client)
     assert result.status == "succeeded"
     [row] = cat.sql("SELECT * FROM feedback").to_pylist()

@@ -23,6 +23,7 @@ seed:
     c_atn: 1.0
     n_components: 15
   group_segments:
+    method: sweep-and-prune
     c_sap: 0.01
     meta_method: st-isomap
     meta_components: 5

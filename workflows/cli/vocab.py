@@ -55,7 +55,8 @@ def vocab_show(ctx: Context, dataset, name, fmt):
                 exemplars=sum(p["exemplars"] for p in prims),
                 meta_levels={lv: len({m["behavior"] for m in meta if m["level"] == lv}) for lv in levels},
                 provenance={k: v.metadata.get(k) for k in ("segmentation", "embedding_method", "n_neighbors", "c_ctn",
-                                                           "c_atn", "c_sap")},
+                                                           "c_atn", "grouping", "max_diameter", "c_sap")
+                            if v.metadata.get(k) is not None},
                 report=v.report_location())
     if fmt:
         return print_data(fmt, info)

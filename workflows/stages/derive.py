@@ -12,7 +12,7 @@ import pyarrow as pa
 
 from pdbv.derive.errors import DeriveError
 from pdbv.derive.evaluation import EvaluationParams
-from pdbv.derive.grouping import MetaLevels, TransitionCommunities, resolve_c_sap, sap_epsilon
+from pdbv.derive.grouping import MetaLevels, PrimitiveGrouping, TransitionCommunities
 from pdbv.derive.isomap import ContinuousSTIsomap, SegmentedSTIsomap
 from pdbv.derive.segmentation import KinematicCentroidParams, ZFunctionParams
 from pdbv.derive.timenorm import balance_posture, clip_features, segment_matrix, take_matrix
@@ -223,13 +223,25 @@ class GroupParams:
 
     Attributes
     ----------
+    method : str
+        How the primitives are grouped (``derive.grouping.PrimitiveGrouping``):
+        ``complete-linkage`` (the default: no group wider than ``max_diameter``) or
+        ``sweep-and-prune`` (the seed's).
+    max_diameter : float or "auto"
+        ``complete-linkage``: the widest a primitive may be, as a fraction of the
+        embedding's bounding-box diagonal; ``auto``, the default, the mean distance from a
+        segment to its ``diameter_neighbors``-th nearest.
+    diameter_neighbors : int
+    attach_singletons : bool
+        ``complete-linkage``: a segment left alone joins its nearest segment's group when
+        that lies within the diameter.
     c_sap : float or "auto"
-        Sweep-and-prune separation as a fraction of the embedding's bounding-box diagonal
-        (seed: 0.01); ``auto``, the default, reads it from the data
+        ``sweep-and-prune``: the separation as a fraction of the embedding's bounding-box
+        diagonal (seed: 0.01); ``auto`` reads it from the data
         (``derive.grouping.choose_sap_scale``): the seed's 0.01 makes every bundled 131_0x
         segment its own primitive and leaves a fixed scale to be tuned per dataset.
     eps : float or None
-        An absolute separation instead.
+        ``sweep-and-prune``: an absolute separation instead.
     meta_levels : int
         Meta levels above the primitives (0 for none).
     meta_method : str
@@ -247,8 +259,12 @@ class GroupParams:
         (None: exact).
     """
 
-    c_sap: float | str = library_default(resolve_c_sap, "c_sap")
-    eps: float | None = library_default(sap_epsilon, "eps")
+    method: str = library_default(PrimitiveGrouping, "method")
+    max_diameter: float | str = library_default(PrimitiveGrouping, "max_diameter")
+    diameter_neighbors: int = library_default(PrimitiveGrouping, "diameter_neighbors")
+    attach_singletons: bool = library_default(PrimitiveGrouping, "attach_singletons")
+    c_sap: float | str = library_default(PrimitiveGrouping, "c_sap")
+    eps: float | None = library_default(PrimitiveGrouping, "eps")
     meta_levels: int = library_default(MetaLevels, "n_levels")
     meta_method: str = "communities"
     meta_neighbors: int = library_default(TransitionCommunities, "n_neighbors")
@@ -262,17 +278,16 @@ class GroupParams:
 
 
 @stage("group_segments", inputs={"embedding": "embedding", "distances": "array"},
-       outputs={"groups": "groups", "transitions": "table", "report": "report"}, params=GroupParams, version="1")
+       outputs={"groups": "groups", "transitions": "table", "report": "report"}, params=GroupParams, version="2")
 def group_segments(*, embedding, distances, params: GroupParams, ctx: StageContext) -> dict:
-    """Sweep-and-prune primitive groups, their transition model, meta levels, and a picture."""
-    from pdbv.derive.grouping import sweep_and_prune, transition_model
+    """Primitive groups, their transition model, meta levels, and a picture."""
+    from pdbv.derive.grouping import transition_model
     from pdbv.derive.report import derivation_report
 
     Y = _coordinates(embedding)
     clips = np.array(embedding.column("clip").to_pylist())
-    c_sap = resolve_c_sap(Y, params.c_sap) if params.eps is None else None
-    eps = sap_epsilon(Y, c_sap or 0.01, params.eps)
-    labels = sweep_and_prune(Y, eps)
+    grouping = PrimitiveGrouping(**library_kwargs(params, PrimitiveGrouping)).fit(Y)
+    labels = grouping.labels_
     model = transition_model(labels, clips)
     levels = [labels]
     level_info = []
@@ -306,7 +321,9 @@ def group_segments(*, embedding, distances, params: GroupParams, ctx: StageConte
                             levels)
     from dataclasses import asdict
 
-    meta = {"table": "groups", "primitives": int(labels.max() + 1), "eps": eps, "c_sap_used": c_sap,
+    meta = {"table": "groups", "primitives": int(labels.max() + 1), "method": params.method,
+            "eps": grouping.scale_ if params.method == "sweep-and-prune" else None, "c_sap_used": grouping.c_sap_,
+            "diameter_used": grouping.diameter_,
             "levels": level_info,
             "parameters": asdict(params),
             "initial": [float(v) for v in model.initial]}
@@ -405,8 +422,10 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
     provenance = {"segmentation": seg_method, "embedding_method": emb_meta.get("method"),
                   "n_neighbors": emb_params.get("n_neighbors"), "c_ctn": emb_params.get("c_ctn"),
                   "c_atn": emb_params.get("c_atn"),
+                  "grouping": ctx.input_metadata["groups"].get("method", "sweep-and-prune"),
                   "c_sap": ctx.input_metadata["groups"].get("c_sap_used",
-                                                            ctx.input_metadata["groups"].get("parameters", {}).get("c_sap"))}
+                                                            ctx.input_metadata["groups"].get("parameters", {}).get("c_sap")),
+                  "max_diameter": ctx.input_metadata["groups"].get("diameter_used")}
     prim = vocab.primitives
     for key, value in provenance.items():
         prim = prim.append_column(key, pa.array([value] * prim.num_rows))
@@ -429,10 +448,19 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
     }
 
 
+def grouping_options(stored: dict) -> dict:
+    """``PrimitiveGrouping``'s parameters from a groups artifact's stored ``parameters``
+    (those from before the grouping had a choice of method were sweep-and-prune's)."""
+    out = {k: stored[k] for k in ("method", "c_sap", "eps", "max_diameter", "diameter_neighbors", "attach_singletons")
+           if k in stored}
+    out.setdefault("method", "sweep-and-prune")
+    return out
+
+
 @stage("evaluate_vocabulary",
        inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "list[embedding]",
                "groups": "list[groups]"},
-       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="4")
+       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="5")
 def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, params: EvaluationParams,
                         ctx: StageContext) -> dict:
     """Score the vocabulary against the takes' manifest labels: primitive and meta-level
@@ -470,9 +498,9 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
                       _coordinates(embedding), _levels(groups), names,
                       [meta_by[n].get(params.label_column) for n in names],
                       [meta_by[n].get(params.group_column) for n in names], take_matrix(views, length),
-                      primitive_deriver(method, grouping.get("c_sap", 0.01),
-                                        **embedding_options(method, emb)), params, other_rows,
-                      other_segments, features, length)
+                      primitive_deriver(method, grouping_options(grouping), **embedding_options(method, emb)),
+                      params, other_rows, other_segments, features, length,
+                      grouping.get("method", "sweep-and-prune"))
     folds = pa.Table.from_pylist(result.folds) if result.folds else pa.table({"held_out": pa.array([], pa.string())})
     return {"scores": Output(pa.Table.from_pylist(result.rows), {"table": "evaluation", "summary": result.summary}),
             "folds": Output(folds, {"table": "evaluation_folds"}),
