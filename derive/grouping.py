@@ -627,7 +627,8 @@ class TransitionCommunities:
     nothing. Held out by nothing (meta levels are scored on the whole dataset against its
     activity labels, which they never see), on ../shared/data's Bandai Namco takes the top
     level's ARI is 0.56 against the seed's 0.39 on the gestures and 0.37 against 0.26 on the
-    locomotion (benchmarks/README.md).
+    locomotion, over sweep-and-prune's primitives (over the default complete-linkage ones:
+    0.58 and 0.39; benchmarks/README.md).
 
     Parameters
     ----------
