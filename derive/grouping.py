@@ -211,6 +211,11 @@ def complete_linkage(Y: np.ndarray, diameter: float, attach_singletons: bool = T
         raise DeriveError(f"diameter must be positive, got {diameter}")
     if len(Y) < 2:
         return np.zeros(len(Y), dtype=np.int64)
+    if len(Y) > COMPLETE_LINKAGE_MAX_POINTS:
+        need = len(Y) * (len(Y) - 1) / 2 * 8 / 2**30
+        raise DeriveError(f"complete linkage of {len(Y)} segments needs {need:.0f} GiB of pairwise distances "
+                          f"(at most {COMPLETE_LINKAGE_MAX_POINTS} segments); group them with method "
+                          "sweep-and-prune, whose memory is linear, or derive on fewer takes")
     labels = fcluster(linkage(Y, method="complete"), float(diameter), criterion="distance")
     if attach_singletons:
         sizes = np.bincount(labels)
@@ -224,6 +229,10 @@ def complete_linkage(Y: np.ndarray, diameter: float, attach_singletons: bool = T
 
 
 GROUPING_METHODS = ("complete-linkage", "sweep-and-prune")
+
+# Complete linkage holds all N(N-1)/2 distances: 20,000 segments took 33 s and 3.2 GB here,
+# 30,000 would take about 7 GB. Beyond that say so rather than exhaust the machine.
+COMPLETE_LINKAGE_MAX_POINTS = 30_000
 
 
 class PrimitiveGrouping:

@@ -121,6 +121,16 @@ def test_primitive_grouping_reads_its_diameter_from_the_neighbourhoods():
         PrimitiveGrouping(method="k-means").fit(Y)
 
 
+def test_complete_linkage_refuses_more_segments_than_its_memory_allows(monkeypatch):
+    import pdbv.derive.grouping as grouping
+
+    monkeypatch.setattr(grouping, "COMPLETE_LINKAGE_MAX_POINTS", 50)
+    Y = np.random.default_rng(0).normal(size=(60, 3))
+    with pytest.raises(Exception, match="60 segments.*sweep-and-prune"):
+        PrimitiveGrouping().fit(Y)
+    assert PrimitiveGrouping(method="sweep-and-prune").fit(Y).labels_.shape == (60,)
+
+
 def test_choose_sap_scale_reads_the_number_of_blobs_from_the_data():
     rng = np.random.default_rng(1)
     centres = rng.uniform(-20, 20, size=(4, 3))
