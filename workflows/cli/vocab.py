@@ -63,7 +63,8 @@ def vocab_show(ctx: Context, dataset, name, fmt):
     out.print(f"[bold]{dataset}/{name}[/bold]: {info['primitives']} primitives from {info['exemplars']} exemplars")
     for lv, n in info["meta_levels"].items():
         out.print(f"  meta level {lv}: {n} behaviour(s)")
-    out.print("  derived with " + ", ".join(f"{k}={val}" for k, val in info["provenance"].items()))
+    out.print("  derived with " + ", ".join(f"{k}={val:.4g}" if isinstance(val, float) else f"{k}={val}"
+                                          for k, val in info["provenance"].items()))
     out.print(f"  picture: {ctx.get_command(f'{dataset}/{name}.report')}", soft_wrap=True, highlight=False)
 
 
