@@ -460,6 +460,7 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
                            "ari_matched": adjusted_rand_index(matched, seg_labels),
                            "count_matched": int(len(np.unique(matched)))}
     primitives["baselines"] = baselines
+    primitives["baselines_grouping"] = grouping_method
     summary["primitives"] = primitives
     rows += _rows("primitives", "vocabulary", primitives)
     for name, b in baselines.items():

@@ -157,7 +157,7 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, vo
 
     Primitives and meta levels: purity, adjusted Rand index and chance purity against the
     labels, the share of same-primitive pairs that cross takes and styles and how often
-    those agree on the label, beside PCA and spatial Isomap grouped to the same count.
+    those agree on the label, beside PCA and spatial Isomap grouped the same way to the same count.
     Classification: each value of --group-column held out in turn, the vocabulary derived
     again from the rest, its takes classified by the training segments their segments decode
     to (voting with their primitives or their own labels, in the features the training
