@@ -3,7 +3,8 @@
 Runs what a user runs on any folder of BVH files with a MANIFEST.tsv (columns ``file`` or
 ``path``, the label column and the group column at least): the takes are ingested into a
 fresh catalog, the bundled ``pdbv`` workflow derives the vocabulary (at our defaults, then
-at the seed's exact configuration, ``--preset seed``) and its ``evaluation`` stage scores
+with the seed's sweep-and-prune grouping in place of complete linkage, then at the seed's
+exact configuration, ``--preset seed``) and its ``evaluation`` stage scores
 it without being told the labels in advance: primitives and meta levels against the labels,
 baselines at matched group counts, and leave-one-group-out classification of whole takes.
 
@@ -45,6 +46,8 @@ from pdbv.workflows.runner import connect, disconnect, run_workflow  # noqa: E40
 from pdbv.workflows.spec import load_workflow  # noqa: E402
 
 DATASET = "quality"
+# Configurations beside the bundled presets: the default with one choice changed.
+CONFIG_SETS = {"sweep-and-prune": ["groups.method=sweep-and-prune"]}
 
 
 def labelled_files(data: Path, label_column: str, group_column: str, only: list[str] | None):
@@ -155,9 +158,10 @@ def main() -> None:
     parser.add_argument("--label-column", default="label")
     parser.add_argument("--group-column", default="style")
     parser.add_argument("--only", nargs="+", metavar="LABEL", help="Only takes with these labels.")
-    parser.add_argument("--presets", nargs="+", default=["default", "seed"],
-                        help="Configurations to derive with: default (the pdbv workflow as bundled) and/or "
-                             "bundled presets such as seed.")
+    parser.add_argument("--presets", nargs="+", default=["default", "sweep-and-prune", "seed"],
+                        help="Configurations to derive with: default (the pdbv workflow as bundled), "
+                             "sweep-and-prune (the default with the seed's grouping, its scale read from the data) "
+                             "and/or bundled presets such as seed.")
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--no-continuous", action="store_true", help="Skip continuous ST-Isomap.")
     args = parser.parse_args()
@@ -179,9 +183,9 @@ def main() -> None:
             result["ingest_seconds"] = time.perf_counter() - t0
             runs = {}
             for preset in args.presets:
-                wf = load_workflow("pdbv", [f"evaluation.label_column={args.label_column}",
-                                            f"evaluation.group_column={args.group_column}"],
-                                   preset=None if preset == "default" else preset)
+                sets = [f"evaluation.label_column={args.label_column}", f"evaluation.group_column={args.group_column}"]
+                sets += CONFIG_SETS.get(preset, [])
+                wf = load_workflow("pdbv", sets, preset=None if preset in ("default", *CONFIG_SETS) else preset)
                 t0 = time.perf_counter()
                 run = run_workflow(cat, wf, DATASET, client=client)
                 seconds = time.perf_counter() - t0
