@@ -241,7 +241,7 @@ class PrimitiveGrouping:
     ``sweep-and-prune`` is the seed's: lists cut at axis-aligned gaps wider than ``c_sap`` x
     the bounding box's diagonal. A gap is a link, so it chains: a run of segments each near
     the next becomes one group however far its ends lie apart (on ../shared/data's Bandai
-    Namco gestures one primitive held 19 of 312 segments of three labels). ``complete-linkage``
+    Namco gestures one primitive held 49 of the 312 segments, of all four labels). ``complete-linkage``
     (the default) bounds a group's width instead: no two of its segments lie farther apart
     than ``max_diameter``, read by default from the embedding itself as the mean distance
     from a segment to its ``diameter_neighbors``-th nearest (the embedding's K): a primitive
