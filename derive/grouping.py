@@ -285,12 +285,11 @@ class PrimitiveGrouping:
         self.max_diameter = max_diameter
         self.diameter_neighbors = diameter_neighbors
 
-    def fit(self, Y: np.ndarray) -> PrimitiveGrouping:
-        """Group the embedded segments ``Y (N, d)``."""
-        Y = _check_embedding(Y)
+    def check_parameters(self) -> None:
+        """Raise :class:`DeriveError` for parameters no data could make work (before any is
+        given: a workflow checks them when it is loaded)."""
         if self.method not in GROUPING_METHODS:
             raise DeriveError(f"unknown grouping method {self.method!r} ({', '.join(GROUPING_METHODS)})")
-        self.c_sap_ = self.diameter_ = None
         # A scale of the other method would be silently ignored: say so instead.
         if self.method == "complete-linkage" and (self.c_sap != "auto" or self.eps is not None):
             raise DeriveError(f"c_sap / eps ({self.c_sap!r}, {self.eps!r}) set the sweep-and-prune scale; with "
@@ -298,6 +297,18 @@ class PrimitiveGrouping:
         if self.method == "sweep-and-prune" and self.max_diameter != "auto":
             raise DeriveError(f"max_diameter ({self.max_diameter!r}) is complete linkage's; with method "
                               "sweep-and-prune set c_sap or eps, or set method complete-linkage")
+        if isinstance(self.max_diameter, str) and self.max_diameter != "auto":
+            raise DeriveError(f"max_diameter must be a number or 'auto', got {self.max_diameter!r}")
+        if not isinstance(self.max_diameter, str) and not self.max_diameter > 0:
+            raise DeriveError(f"max_diameter must be positive, got {self.max_diameter}")
+        if self.diameter_neighbors < 1:
+            raise DeriveError(f"diameter_neighbors must be at least 1, got {self.diameter_neighbors}")
+
+    def fit(self, Y: np.ndarray) -> PrimitiveGrouping:
+        """Group the embedded segments ``Y (N, d)``."""
+        Y = _check_embedding(Y)
+        self.check_parameters()
+        self.c_sap_ = self.diameter_ = None
         if self.method == "sweep-and-prune":
             self.c_sap_ = resolve_c_sap(Y, self.c_sap) if self.eps is None else None
             self.scale_ = sap_epsilon(Y, self.c_sap_ or 0.01, self.eps)
@@ -305,8 +316,6 @@ class PrimitiveGrouping:
             return self
         diag = float(np.linalg.norm(Y.max(axis=0) - Y.min(axis=0))) if len(Y) else 0.0
         if isinstance(self.max_diameter, str):
-            if self.max_diameter != "auto":
-                raise DeriveError(f"max_diameter must be a number or 'auto', got {self.max_diameter!r}")
             self.scale_ = neighbourhood_diameter(Y, self.diameter_neighbors)
         else:
             self.scale_ = float(self.max_diameter) * diag

@@ -121,6 +121,18 @@ def test_primitive_grouping_reads_its_diameter_from_the_neighbourhoods():
         PrimitiveGrouping(method="k-means").fit(Y)
 
 
+def test_conflicting_grouping_settings_fail_when_the_workflow_loads():
+    from pdbv.workflows import load_workflow
+    from pdbv.workflows.errors import WorkflowError
+
+    with pytest.raises(WorkflowError, match=r"pdbv\.yaml:\d+: stage 'groups': c_sap / eps \(0\.05"):
+        load_workflow("pdbv", ["groups.c_sap=0.05"])
+    with pytest.raises(WorkflowError, match="max_diameter must be positive"):
+        load_workflow("pdbv", ["groups.max_diameter=-1"])
+    load_workflow("pdbv", ["groups.method=sweep-and-prune", "groups.c_sap=0.05"])
+    load_workflow("pdbv", preset="seed")
+
+
 def test_complete_linkage_refuses_more_segments_than_its_memory_allows(monkeypatch):
     import pdbv.derive.grouping as grouping
 

@@ -7,11 +7,18 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import re
+import typing
 from pathlib import Path
 
 import pytest
 
-from pdbv.workflows.registry import _library_value, all_stages, library_defaults, library_kwargs
+from pdbv.workflows.registry import (
+    _library_value,
+    all_stages,
+    coerce,
+    library_defaults,
+    library_kwargs,
+)
 from pdbv.workflows.spec import bundled_workflows, load_workflow
 
 # A stage parameter named like a parameter of the library call it feeds, with its own
@@ -97,7 +104,8 @@ def test_bundled_specs_override_a_default_only_with_a_reason(workflow):
         defaults = spec.definition.params()
         for param, value in spec.params.items():
             default = getattr(defaults, param)
-            coerced = spec.definition.make_params({param: value}).__getattribute__(param)
+            # One value at a time, through the field's type (the dataclass also checks values together).
+            coerced = coerce(value, typing.get_type_hints(spec.definition.params)[param], param)
             assert coerced != default, (f"{wf.path}: stage {spec.name!r} sets {param} to its default {default!r}; "
                                         "drop it (the library's default is the one home)")
             start = spec.line or 1

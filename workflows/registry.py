@@ -113,7 +113,10 @@ class StageDef:
             return None
         hints = typing.get_type_hints(self.params)
         coerced = {k: coerce(v, hints[k], f"{where}parameter {k!r}") for k, v in values.items()}
-        return self.params(**coerced)
+        try:
+            return self.params(**coerced)
+        except ValueError as exc:  # a parameter dataclass's own check of its values together
+            raise WorkflowError(f"{where}{exc}") from None
 
 
 # The packages whose code a stage's results depend on (workflows itself is plumbing).

@@ -276,6 +276,10 @@ class GroupParams:
     meta_landmarks: int | str | None = library_default(MetaLevels, "landmarks")
     meta_exact_max: int = library_default(MetaLevels, "exact_max")
 
+    def __post_init__(self) -> None:
+        # Conflicting grouping settings fail when the workflow is loaded, before any task runs.
+        PrimitiveGrouping(**library_kwargs(self, PrimitiveGrouping)).check_parameters()
+
 
 @stage("group_segments", inputs={"embedding": "embedding", "distances": "array"},
        outputs={"groups": "groups", "transitions": "table", "report": "report"}, params=GroupParams, version="2")
