@@ -168,12 +168,13 @@ def groups_at_count(Y: np.ndarray, n_target: int, iterations: int = 40,
     sweep-and-prune by bisection on the separation (a fraction of the bounding-box
     diagonal), complete linkage by cutting its tree at that count."""
     if method == "complete-linkage":
-        from scipy.cluster.hierarchy import fcluster, linkage
+        from scipy.cluster.hierarchy import fcluster
+
+        from .grouping import complete_linkage_tree
 
         if len(Y) < 2:
             return np.zeros(len(Y), dtype=np.int64)
-        tree = linkage(np.asarray(Y, dtype=np.float64), method="complete")
-        return fcluster(tree, max(1, int(n_target)), criterion="maxclust") - 1
+        return fcluster(complete_linkage_tree(Y), max(1, int(n_target)), criterion="maxclust") - 1
     if method != "sweep-and-prune":
         raise DeriveError(f"unknown grouping method {method!r}")
     lo, hi = 1e-5, 2.0

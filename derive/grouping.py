@@ -193,6 +193,27 @@ def neighbourhood_diameter(Y: np.ndarray, n_neighbors: int = 5) -> float:
     return float(dist[:, k].mean())
 
 
+GROUPING_METHODS = ("complete-linkage", "sweep-and-prune")
+
+# Complete linkage holds all N(N-1)/2 distances: 20,000 segments took 33 s and 3.2 GB here,
+# 30,000 would take about 7 GB. Beyond that say so rather than exhaust the machine.
+COMPLETE_LINKAGE_MAX_POINTS = 30_000
+
+
+def complete_linkage_tree(Y: np.ndarray) -> np.ndarray:
+    """scipy's complete-linkage tree of ``Y (N, d)``, N >= 2 (its (N - 1, 4) merge table),
+    refused past :data:`COMPLETE_LINKAGE_MAX_POINTS` points rather than exhausting memory."""
+    from scipy.cluster.hierarchy import linkage
+
+    Y = _check_embedding(Y)
+    if len(Y) > COMPLETE_LINKAGE_MAX_POINTS:
+        need = len(Y) * (len(Y) - 1) / 2 * 8 / 2**30
+        raise DeriveError(f"complete linkage of {len(Y)} segments needs {need:.0f} GiB of pairwise distances "
+                          f"(at most {COMPLETE_LINKAGE_MAX_POINTS} segments); group them with method "
+                          "sweep-and-prune, whose memory is linear, or derive on fewer takes")
+    return linkage(Y, method="complete")
+
+
 def complete_linkage(Y: np.ndarray, diameter: float, attach_singletons: bool = True) -> np.ndarray:
     """Groups of ``Y (N, d)`` no wider than ``diameter``: complete-linkage agglomeration
     (scipy's hierarchy) cut where the farthest pair of a merged group would exceed it.
@@ -203,7 +224,7 @@ def complete_linkage(Y: np.ndarray, diameter: float, attach_singletons: bool = T
     group may reach up to twice the diameter through its attached points). Labels are
     numbered by first appearance. Memory is O(N^2) (the condensed distances).
     """
-    from scipy.cluster.hierarchy import fcluster, linkage
+    from scipy.cluster.hierarchy import fcluster
     from scipy.spatial import cKDTree
 
     Y = _check_embedding(Y)
@@ -211,12 +232,7 @@ def complete_linkage(Y: np.ndarray, diameter: float, attach_singletons: bool = T
         raise DeriveError(f"diameter must be positive, got {diameter}")
     if len(Y) < 2:
         return np.zeros(len(Y), dtype=np.int64)
-    if len(Y) > COMPLETE_LINKAGE_MAX_POINTS:
-        need = len(Y) * (len(Y) - 1) / 2 * 8 / 2**30
-        raise DeriveError(f"complete linkage of {len(Y)} segments needs {need:.0f} GiB of pairwise distances "
-                          f"(at most {COMPLETE_LINKAGE_MAX_POINTS} segments); group them with method "
-                          "sweep-and-prune, whose memory is linear, or derive on fewer takes")
-    labels = fcluster(linkage(Y, method="complete"), float(diameter), criterion="distance")
+    labels = fcluster(complete_linkage_tree(Y), float(diameter), criterion="distance")
     if attach_singletons:
         sizes = np.bincount(labels)
         lone = np.flatnonzero(sizes[labels] == 1)
@@ -226,13 +242,6 @@ def complete_linkage(Y: np.ndarray, diameter: float, attach_singletons: bool = T
             joins = dist[:, 1] <= diameter
             labels[lone[joins]] = labels[nearest[joins, 1]]
     return _first_appearance(labels)
-
-
-GROUPING_METHODS = ("complete-linkage", "sweep-and-prune")
-
-# Complete linkage holds all N(N-1)/2 distances: 20,000 segments took 33 s and 3.2 GB here,
-# 30,000 would take about 7 GB. Beyond that say so rather than exhaust the machine.
-COMPLETE_LINKAGE_MAX_POINTS = 30_000
 
 
 class PrimitiveGrouping:

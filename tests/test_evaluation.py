@@ -140,6 +140,8 @@ def test_complete_linkage_refuses_more_segments_than_its_memory_allows(monkeypat
     Y = np.random.default_rng(0).normal(size=(60, 3))
     with pytest.raises(Exception, match="60 segments.*sweep-and-prune"):
         PrimitiveGrouping().fit(Y)
+    with pytest.raises(Exception, match="60 segments"):
+        groups_at_count(Y, 5, method="complete-linkage")  # the evaluation's baselines too
     assert PrimitiveGrouping(method="sweep-and-prune").fit(Y).labels_.shape == (60,)
 
 

@@ -32,12 +32,6 @@ stages:
     inputs:
       embedding: fembedding.embedding
       distances: fembedding.distances
-    params:
-      # The seed's fixed scale, not the data-read default: on one long synthesized stream
-      # `auto` reads a coarser scale (60 Bandai gestures, 2026-12-17: 7 derived primitives,
-      # 5 matched, 5 originals covered), where 0.01 gives 13, 10 matched, 7 covered.
-      method: sweep-and-prune
-      c_sap: 0.01
   fvocabulary:
     stage: build_vocabulary
     inputs:
