@@ -496,15 +496,14 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
                                             length, other)[0]}
     index = {n: k for k, n in enumerate(names)}
     meta_by = dict(zip(ctx.input_members["motions"], ctx.input_metadata["motions"], strict=True))
-    grouping = _only(ctx.input_metadata["groups"], "groups").get("parameters", {})
+    grouping = grouping_options(_only(ctx.input_metadata["groups"], "groups").get("parameters", {}))
     method = emb.get("method", "st-isomap")
     result = evaluate(X, np.array([index[c] for c in clips]), np.asarray(ends) - np.asarray(starts),
                       _coordinates(embedding), _levels(groups), names,
                       [meta_by[n].get(params.label_column) for n in names],
                       [meta_by[n].get(params.group_column) for n in names], take_matrix(views, length),
-                      primitive_deriver(method, grouping_options(grouping), **embedding_options(method, emb)),
-                      params, other_rows, other_segments, features, length,
-                      grouping.get("method", "sweep-and-prune"))
+                      primitive_deriver(method, grouping, **embedding_options(method, emb)),
+                      params, other_rows, other_segments, features, length, grouping["method"])
     folds = pa.Table.from_pylist(result.folds) if result.folds else pa.table({"held_out": pa.array([], pa.string())})
     return {"scores": Output(pa.Table.from_pylist(result.rows), {"table": "evaluation", "summary": result.summary}),
             "folds": Output(folds, {"table": "evaluation_folds"}),
