@@ -15,7 +15,11 @@ PCA of the same temporal windows (cross-take kNN label agreement). And a bound: 
 Ward linkage on PCA of the same segments, told the group count and cut at counts from the
 number of labels to half the segments, gives the purity and ARI a grouping of these
 segments reaches at each count (``grouping_bound``: the best ARI, and the best ARI at
-purity >= 0.90), beside the primitives and meta levels at their own counts.
+purity >= 0.90), beside the primitives and meta levels at their own counts. And what the
+segments allow of two goals (``goal_bounds``): how often a segment's nearest segments of
+another group carry its label (the most a cross-group precision can be, at a share that
+reaches beyond them), and the purity left above the best baseline at the primitives' count;
+the continuous scores add the raw windows' own agreement (what PCA of them keeps).
 
     python benchmarks/vocabulary_quality.py --data ../shared/data --only bow bye byebye guide
     python benchmarks/vocabulary_quality.py --data DIR --label-column label --group-column style --json q.json
@@ -104,21 +108,24 @@ def continuous_scores(cat: Catalog, label_column: str, k: int) -> dict:
     windows = temporal_windows(X, clips, defaults.window)
     P = PCAEmbedding(defaults.n_components).fit(windows).embedding_
     return {"frames": int(len(X)), "knn_agreement": knn_label_agreement(Y, labels, clips, k),
-            "pca_knn_agreement": knn_label_agreement(P, labels, clips, k), "seconds": seconds}
+            "pca_knn_agreement": knn_label_agreement(P, labels, clips, k),
+            "raw_windows_knn_agreement": knn_label_agreement(windows, labels, clips, k), "seconds": seconds}
 
 
-def vocabulary_segments(cat: Catalog, run, label_column: str) -> tuple[np.ndarray, np.ndarray]:
+def vocabulary_segments(cat: Catalog, run, label_column: str, group_column: str
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The time-normalised segments a run's vocabulary was derived from, in the features it
-    compared them by, and each segment's take label."""
+    compared them by, and each segment's take label and group (style)."""
     from pdbv.derive.timenorm import segment_matrix
 
     emb = next(s for s in run.slots if s.stage == "embedding").outputs["embedding"].artifact.metadata
     emb = emb.get("parameters", {})
-    motions, labels = {}, {}
+    motions, labels, groups = {}, {}, {}
     for art in cat.ls(DATASET, kind="motion"):
         name = art.name.removesuffix(".motion")
         motions[name] = table_to_motion(cat.read_table(art))
         labels[name] = str(art.metadata.get(label_column))
+        groups[name] = str(art.metadata.get(group_column))
     segments = {}
     for slot in run.slots:
         if slot.stage == "segments":
@@ -126,7 +133,7 @@ def vocabulary_segments(cat: Catalog, run, label_column: str) -> tuple[np.ndarra
             segments[art.name.removesuffix(".segments")] = cat.read_table(art)
     X, clips, *_ = segment_matrix(motions, segments, emb.get("dofs", "body"), bool(emb.get("include_root")),
                                   int(emb.get("length", 100)), emb.get("features", "angles"))
-    return X, np.array([labels[c] for c in clips])
+    return X, np.array([labels[c] for c in clips]), np.array([groups[c] for c in clips])
 
 
 def grouping_bound(X: np.ndarray, labels: np.ndarray, counts: list[int], n_components: int = 15) -> dict:
@@ -150,6 +157,24 @@ def grouping_bound(X: np.ndarray, labels: np.ndarray, counts: list[int], n_compo
     return {"method": f"scipy Ward linkage on PCA({n_components}) of the segments, cut at each count",
             "curve": curve, "best_ari": max(curve, key=lambda c: c["ari"]),
             "best_ari_at_purity_0.90": max(pure, key=lambda c: c["ari"]) if pure else None}
+
+
+def goal_bounds(X: np.ndarray, labels: np.ndarray, groups: np.ndarray, summary: dict) -> dict:
+    """What the segments themselves allow of two of issue #17's goals, read with the labels.
+
+    ``cross_group_nearest_agreement``: for k = 1, 3, 10, how often a segment's k nearest
+    segments of other groups (styles), in the features the vocabulary compares, carry its
+    label. A primitive joins a segment with segments near it, so a grouping that holds many
+    of its pairs across groups cannot make them agree more often than the nearest ones do:
+    cross-style precision >= 0.85 with cross-style share >= 0.30 needs this well above 0.85.
+    ``purity_matched_headroom``: 1 minus the best baseline's purity at the primitives'
+    count; below 0.10, "purity at matched counts >= best baseline + 0.10" asks for a
+    purity above 1.
+    """
+    baselines = ((summary.get("primitives") or {}).get("baselines") or {}).values()
+    best = max((b["purity_matched"] for b in baselines if b.get("purity_matched") is not None), default=None)
+    return {"cross_group_nearest_agreement": {str(k): knn_label_agreement(X, labels, groups, k) for k in (1, 3, 10)},
+            "purity_matched_headroom": None if best is None else 1.0 - best}
 
 
 def main() -> None:
@@ -192,13 +217,15 @@ def main() -> None:
                 art = next(s for s in run.slots if s.stage == "evaluation").outputs["scores"].artifact
                 runs[preset] = {**art.metadata["summary"], "seconds": seconds}
                 if preset == args.presets[0]:
-                    X, seg_labels = vocabulary_segments(cat, run, args.label_column)
+                    X, seg_labels, seg_groups = vocabulary_segments(cat, run, args.label_column,
+                                                                    args.group_column)
                     n_labels = len(set(seg_labels))
                     grid = np.unique(np.geomspace(n_labels, max(n_labels, len(X) // 2), 24).astype(int))
                     prim = runs[preset].get("primitives") or {}
                     counts = [*grid.tolist(), *([prim["count"]] if prim.get("count") else []),
                               *[m["count"] for m in (runs[preset].get("meta") or {}).get("levels", [])]]
                     result["grouping_bound"] = grouping_bound(X, seg_labels, counts)
+                    result["goal_bounds"] = goal_bounds(X, seg_labels, seg_groups, runs[preset])
             if not args.no_continuous:
                 result["continuous"] = continuous_scores(cat, args.label_column, 10)
         finally:
@@ -241,7 +268,7 @@ def main() -> None:
         cs = result["continuous"]
         print(f"continuous ST-Isomap, {cs['frames']} frames: cross-take 10-NN label agreement "
               f"{cs['knn_agreement']:.3f} vs PCA of the same windows {cs['pca_knn_agreement']:.3f} "
-              f"({cs['seconds']:.1f} s)")
+              f"(the raw windows {cs['raw_windows_knn_agreement']:.3f}; {cs['seconds']:.1f} s)")
     if "grouping_bound" in result:
         gb = result["grouping_bound"]
         best, pure = gb["best_ari"], gb["best_ari_at_purity_0.90"]
@@ -256,6 +283,12 @@ def main() -> None:
             if count and same:
                 print(f"  {name}: {count} groups, purity {purity:.3f}, ARI {ari:.3f}; Ward at {count}: purity "
                       f"{same['purity']:.3f}, ARI {same['ari']:.3f}")
+    if "goal_bounds" in result:
+        gb = result["goal_bounds"]
+        near = ", ".join(f"{k}: {v:.3f}" for k, v in gb["cross_group_nearest_agreement"].items())
+        print(f"nearest segments of another {args.group_column} with the same {args.label_column} (k: share): {near}")
+        if gb["purity_matched_headroom"] is not None:
+            print(f"purity left above the best baseline at the primitives' count: {gb['purity_matched_headroom']:.3f}")
     print(f"total {result['seconds']:.1f} s")
     write_json(args.json, result)
 

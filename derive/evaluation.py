@@ -223,23 +223,35 @@ def accuracy(predicted: Sequence, truth: Sequence) -> float | None:
     return float(np.mean([p == t for p, t in zip(predicted, truth, strict=True)])) if truth else None
 
 
-def knn_label_agreement(Y: np.ndarray, labels: np.ndarray, takes: np.ndarray, k: int = 10) -> float:
+def knn_label_agreement(Y: np.ndarray, labels: np.ndarray, takes: np.ndarray, k: int = 10,
+                        block: int = 1024) -> float:
     """Mean share of each point's ``k`` nearest points from other takes that carry its label:
-    whether an embedding places the same activity together across takes."""
-    from scipy.spatial import cKDTree
+    whether an embedding places the same activity together across takes.
+
+    ``takes`` may be any grouping the neighbours must come from outside of (a style, for
+    how often a segment's nearest segments of other styles share its label). Exact, by
+    distances in row blocks (memory ``block x N``): a tree would have to be asked for the
+    largest take's size more than ``k``, and in hundreds of dimensions it searches no
+    faster than the blocks.
+    """
+    from .isomap import pairwise_distances
 
     Y, labels, takes = np.asarray(Y, dtype=np.float64), np.asarray(labels), np.asarray(takes)
     if len(np.unique(takes)) < 2:
         raise DeriveError("kNN label agreement needs points of at least two takes")
-    tree = cKDTree(Y)
-    # Ask for more than k: neighbours from the point's own take are skipped.
-    own = max(Counter(takes.tolist()).values())
-    _, idx = tree.query(Y, k=min(len(Y), k + own))
+    _, take_ids = np.unique(takes, return_inverse=True)
+    take_ids = take_ids.ravel()
     shares = []
-    for i, row in enumerate(np.atleast_2d(idx)):
-        other = [j for j in row if takes[j] != takes[i]][:k]
-        if other:
-            shares.append(float(np.mean(labels[other] == labels[i])))
+    for s in range(0, len(Y), block):
+        e = min(len(Y), s + block)
+        d = pairwise_distances(Y[s:e], Y)
+        d[take_ids[s:e, None] == take_ids[None, :]] = np.inf
+        others = np.isfinite(d).sum(axis=1)
+        m = int(min(k, others.max()))
+        nearest = np.argpartition(d, m - 1, axis=1)[:, :m]
+        nearest_d = np.take_along_axis(d, nearest, 1)
+        same = (labels[nearest] == labels[s:e, None]) & np.isfinite(nearest_d)
+        shares.extend((same.sum(axis=1) / np.minimum(others, m))[others > 0].tolist())
     return float(np.mean(shares))
 
 

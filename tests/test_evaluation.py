@@ -305,6 +305,21 @@ def test_knn_label_agreement_separates_a_good_embedding_from_a_mixed_one():
     assert 0.3 < knn_label_agreement(mixed, labels, takes, 5) < 0.7
 
 
+def test_knn_label_agreement_counts_only_neighbours_from_other_takes_in_every_block():
+    # On a line: each point's own take lies nearest, so only the skip makes the answer.
+    Y = np.array([[0.0], [0.1], [1.0], [1.1], [3.0], [3.1]])
+    takes = np.array([0, 0, 1, 1, 2, 2])
+    labels = np.array(["a", "a", "a", "a", "b", "b"])
+    # nearest of another take: 0,1 -> take 1 (a); 2,3 -> take 0 (a); 4,5 -> take 1 (a)
+    assert knn_label_agreement(Y, labels, takes, 1) == pytest.approx(4 / 6)
+    assert knn_label_agreement(Y, labels, takes, 1, block=1) == pytest.approx(4 / 6)
+    rng = np.random.default_rng(4)
+    Z, t, lab = rng.normal(size=(300, 40)), rng.integers(0, 7, 300), rng.integers(0, 3, 300)
+    assert knn_label_agreement(Z, lab, t, 10, block=64) == pytest.approx(knn_label_agreement(Z, lab, t, 10))
+    # fewer points outside a take than k: the share is over those there are
+    assert knn_label_agreement(Y[:4], labels[:4], takes[:4], 5) == 1.0
+
+
 def test_leave_one_group_out_classification_of_separable_takes():
     rng = np.random.default_rng(3)
     labels = np.array(["a", "b", "c"] * 4)
