@@ -95,8 +95,12 @@ def derivation_report(embedding: np.ndarray, labels: np.ndarray, clips: np.ndarr
     return _png(plt, fig)
 
 
+# The primitives a vocabulary's picture draws: those with the most exemplars.
+REPORT_PRIMITIVES = 6
+
+
 def vocabulary_report(vocabulary, length: int, dof_names: Sequence[str], base_motion, title: str,
-                      max_primitives: int = 6) -> bytes:
+                      max_primitives: int = REPORT_PRIMITIVES) -> bytes:
     """Flowfields in their first three principal components (seed Figs. 5.7-5.12: black to
     red along the flow, exemplars blue) and interpolated hand paths against the exemplars'
     (Fig. 5.20), for the primitives with the most exemplars."""

@@ -351,7 +351,8 @@ class VocabularyParams:
 
 @dataclass
 class Vocabulary:
-    """A derived vocabulary in memory: tables (pyarrow) and the flowfield models."""
+    """A derived vocabulary in memory: tables (pyarrow) and the flowfield models (``models``,
+    ``samples``: by primitive, for all or for those :func:`derive_vocabulary` was asked to keep)."""
 
     primitives: object
     exemplars: object
@@ -381,7 +382,8 @@ def _transition_rows(labels, clips, members, level, behavior):
 
 
 def derive_vocabulary(X: np.ndarray, Y: np.ndarray, clips: np.ndarray, starts, ends, levels: list[np.ndarray],
-                      length: int, params: VocabularyParams | None = None) -> Vocabulary:
+                      length: int, params: VocabularyParams | None = None,
+                      keep_models: int | None = None) -> Vocabulary:
     """Primitives (eager evaluation + flowfields) and meta-level behaviours from grouped segments.
 
     Parameters
@@ -395,6 +397,12 @@ def derive_vocabulary(X: np.ndarray, Y: np.ndarray, clips: np.ndarray, starts, e
         Group labels: primitives first, then each meta level.
     length : int
     params : VocabularyParams
+    keep_models : int, optional
+        Keep the flowfield models and samples in memory (``models``, ``samples``) only for
+        this many primitives, those with the most exemplars (ties to the lower index); None
+        keeps every one. The tables hold every primitive either way. A model holds its
+        trajectories, their steps and a tree of them, several MB at 57 DOF: thousands of
+        primitives kept would take more memory than a machine has.
     """
     import pyarrow as pa
 
@@ -402,6 +410,9 @@ def derive_vocabulary(X: np.ndarray, Y: np.ndarray, clips: np.ndarray, starts, e
     labels = np.asarray(levels[0])
     clips = np.asarray(clips)
     n_prim = int(labels.max() + 1) if len(labels) else 0
+    sizes = np.bincount(labels, minlength=n_prim) if len(labels) else np.zeros(0, dtype=int)
+    kept = set(range(n_prim)) if keep_models is None else set(
+        np.argsort(-sizes, kind="stable")[:max(0, keep_models)].tolist())
     D = X.shape[1] // length
     prim_rows, ex_rows, flow_rows = [], [], []
     models, samples = {}, {}
@@ -413,8 +424,9 @@ def derive_vocabulary(X: np.ndarray, Y: np.ndarray, clips: np.ndarray, starts, e
                              params.random_state + p).evaluate(Y[members], X[members], length)
         exemplar_traj = X[members].reshape(len(members), length, D)
         ff = Flowfield(params.k, params.support_factor).fit(np.concatenate([exemplar_traj, ev.trajectories]))
-        models[p] = ff
-        samples[p] = ev
+        if p in kept:
+            models[p] = ff
+            samples[p] = ev
         durations = np.asarray(ends)[members] - np.asarray(starts)[members]
         prim_rows.append(dict(
             primitive=p, exemplars=int(len(members)), mean_frames=float(durations.mean()),

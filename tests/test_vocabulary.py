@@ -125,6 +125,22 @@ def test_degenerate_groups_do_not_crash():
     assert ff.predict(seg.reshape(LENGTH, 3)[0]).posture is not None
 
 
+
+def test_keeping_only_the_largest_primitives_models_leaves_the_tables_whole(abc_vocab):
+    X, Y, clips, _, labels, vocab = abc_vocab
+    # Uneven primitives: the first of the three loses most of its exemplars to singletons.
+    uneven = labels.copy()
+    lone = np.flatnonzero(labels == 0)[:40]
+    uneven[lone] = 3 + np.arange(len(lone))
+    starts = np.arange(len(X)) * LENGTH
+    args = (X, Y, clips, starts, starts + LENGTH, [uneven], LENGTH, VocabularyParams(n_samples=20))
+    every, two = derive_vocabulary(*args), derive_vocabulary(*args, keep_models=2)
+    assert len(every.models) == len(every.samples) == uneven.max() + 1
+    assert sorted(two.models) == sorted(two.samples) == [1, 2]  # 60 exemplars each; primitive 0 kept 20
+    for name in ("primitives", "exemplars", "transitions", "flowfields"):
+        assert getattr(two, name).equals(getattr(every, name))
+    assert derive_vocabulary(*args, keep_models=0).models == {}
+
 def test_out_of_sample_places_training_segments_at_their_coordinates(abc_vocab):
     X, Y, *_ = abc_vocab
     np.testing.assert_allclose(out_of_sample(X[:5], X, Y), Y[:5])

@@ -2,7 +2,8 @@ name: derive
 description: >
   Performance-derived behavior vocabulary, first half: segment every motion (kinematic
   centroid by default), embed all segments of the dataset as one stream with sequentially
-  segmented ST-Isomap, group them by sweep-and-prune into primitives, derive meta levels,
+  segmented ST-Isomap, group them into primitives (complete linkage; the seed preset:
+  sweep-and-prune), derive meta levels,
   and draw it.
 stages:
   segments:

@@ -1,8 +1,9 @@
 name: pdbv
 description: >
   Performance-derived behavior vocabulary from a dataset of BVH motions: normalize ->
-  segment (kinematic centroid) -> sequentially segmented ST-Isomap -> sweep-and-prune
-  primitives -> meta levels -> eager evaluation and flowfields -> vocabulary, with pictures.
+  segment (kinematic centroid) -> sequentially segmented ST-Isomap -> complete-linkage
+  primitives (the seed preset: sweep-and-prune) -> meta levels -> eager evaluation and
+  flowfields -> vocabulary, with pictures.
 stages:
   motion:
     stage: normalize_source

@@ -408,7 +408,7 @@ def embed_frames(*, motions: list, params: FrameEmbedParams, ctx: StageContext) 
 def build_vocabulary(*, motions: list, segments: list, embedding, groups, params: VocabularyParams,
                      ctx: StageContext) -> dict:
     """Eager evaluation and flowfields per primitive, meta-level behaviours, and the vocabulary tables."""
-    from pdbv.derive.report import vocabulary_report
+    from pdbv.derive.report import REPORT_PRIMITIVES, vocabulary_report
     from pdbv.derive.vocabulary import derive_vocabulary
 
     emb_meta = ctx.input_metadata["embedding"]
@@ -421,7 +421,8 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
         bool(emb_params.get("include_root", False)), length, "angles")
     Y = _coordinates(embedding)
     levels = _levels(groups)
-    vocab = derive_vocabulary(X, Y, clips, starts, ends, levels, length, params)
+    # Only the models the report draws stay in memory; the tables hold every primitive.
+    vocab = derive_vocabulary(X, Y, clips, starts, ends, levels, length, params, keep_models=REPORT_PRIMITIVES)
     seg_method = segments[0].column("method")[0].as_py() if segments and segments[0].num_rows else None
     provenance = {"segmentation": seg_method, "embedding_method": emb_meta.get("method"),
                   "n_neighbors": emb_params.get("n_neighbors"), "c_ctn": emb_params.get("c_ctn"),
