@@ -18,6 +18,8 @@ The copies keep the take's label and style columns, so leave-one-style-out holds
 a style's takes at once. Seeded: the same folder and options write the same files.
 
     python benchmarks/repeated_takes.py --data ../shared/data --only bow bye byebye guide --out /tmp/rep
+    python benchmarks/repeated_takes.py --only bow bye byebye guide --styles active angry childish \
+        chimpira feminine giant happy --out /tmp/rep7   # the first 7 styles, 4 takes each
     python benchmarks/vocabulary_quality.py --data /tmp/rep --presets default
 """
 
@@ -78,9 +80,11 @@ def repeat_values(values: np.ndarray, rotation: np.ndarray, root_position: np.nd
 
 
 def write_repeated(data: Path, out: Path, copies: int = 3, variation: str = "amplitude", amount: float = 10.0,
-                   only: list[str] | None = None, label_column: str = "label", seed: int = 0) -> list[dict]:
-    """Write every take of ``data`` listed in its MANIFEST.tsv (with ``only``, those labels)
-    and ``copies`` repetitions of each into ``out``, with a MANIFEST.tsv; returns its rows."""
+                   only: list[str] | None = None, label_column: str = "label", seed: int = 0,
+                   styles: list[str] | None = None, style_column: str = "style") -> list[dict]:
+    """Write every take of ``data`` listed in its MANIFEST.tsv (with ``only``, those labels;
+    with ``styles``, those values of ``style_column``) and ``copies`` repetitions of each
+    into ``out``, with a MANIFEST.tsv; returns its rows."""
     listing = data / "MANIFEST.tsv"
     if not listing.exists():
         raise SystemExit(f"{listing}: no manifest (columns path or file, and the label and style columns)")
@@ -91,7 +95,8 @@ def write_repeated(data: Path, out: Path, copies: int = 3, variation: str = "amp
     written = []
     for row in rows:
         path = row.get("path") or row.get("file") or ""
-        if not path.lower().endswith(".bvh") or (only and row.get(label_column) not in only):
+        if not path.lower().endswith(".bvh") or (only and row.get(label_column) not in only) or (
+                styles and row.get(style_column) not in styles):
             continue
         bvh = read_bvh(data / path)
         channels = [(j, c) for j, joint in enumerate(bvh.joints) for c in joint.channels]
@@ -108,7 +113,8 @@ def write_repeated(data: Path, out: Path, copies: int = 3, variation: str = "amp
                 entry["frames"] = str(len(values))
             written.append({**entry, "path": name, "copy": str(copy)})
     if not written:
-        raise SystemExit(f"{listing}: no BVH takes" + (f" with {label_column} in {only}" if only else ""))
+        raise SystemExit(f"{listing}: no BVH takes" + (f" with {label_column} in {only}" if only else "")
+                         + (f" with {style_column} in {styles}" if styles else ""))
     columns = ["path", *[k for k in written[0] if k not in ("path", "file")]]
     with open(out / "MANIFEST.tsv", "w", newline="") as f:
         writer = csv.DictWriter(f, columns, delimiter="\t", extrasaction="ignore")
@@ -127,7 +133,9 @@ def main() -> None:
     parser.add_argument("--amount", type=float, default=10.0,
                         help="amplitude: the scale's spread in percent; noise: degrees RMS.")
     parser.add_argument("--only", nargs="+", metavar="LABEL", help="Only takes with these labels.")
+    parser.add_argument("--styles", nargs="+", metavar="STYLE", help="Only takes with these styles.")
     parser.add_argument("--label-column", default="label")
+    parser.add_argument("--style-column", default="style")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     if args.data is None:
@@ -135,7 +143,7 @@ def main() -> None:
 
         args.data = SHARED
     rows = write_repeated(args.data, args.out, args.copies, args.variation, args.amount, args.only,
-                          args.label_column, args.seed)
+                          args.label_column, args.seed, args.styles, args.style_column)
     print(f"{len(rows)} takes ({len(rows) // (args.copies + 1)} and {args.copies} repetitions of each) in {args.out}")
 
 
