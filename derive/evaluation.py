@@ -224,15 +224,15 @@ def accuracy(predicted: Sequence, truth: Sequence) -> float | None:
 
 
 def knn_label_agreement(Y: np.ndarray, labels: np.ndarray, takes: np.ndarray, k: int = 10,
-                        block: int = 1024) -> float:
+                        block: int | None = None) -> float:
     """Mean share of each point's ``k`` nearest points from other takes that carry its label:
     whether an embedding places the same activity together across takes.
 
     ``takes`` may be any grouping the neighbours must come from outside of (a style, for
     how often a segment's nearest segments of other styles share its label). Exact, by
-    distances in row blocks (memory ``block x N``): a tree would have to be asked for the
-    largest take's size more than ``k``, and in hundreds of dimensions it searches no
-    faster than the blocks.
+    distances in row blocks of ``block`` rows (default: as many as 16 million distances
+    hold, 128 MB): a tree would have to be asked for the largest take's size more than
+    ``k``, and in hundreds of dimensions it searches no faster than the blocks.
     """
     from .isomap import pairwise_distances
 
@@ -241,6 +241,7 @@ def knn_label_agreement(Y: np.ndarray, labels: np.ndarray, takes: np.ndarray, k:
         raise DeriveError("kNN label agreement needs points of at least two takes")
     _, take_ids = np.unique(takes, return_inverse=True)
     take_ids = take_ids.ravel()
+    block = block or max(1, 16_000_000 // max(len(Y), 1))
     shares = []
     for s in range(0, len(Y), block):
         e = min(len(Y), s + block)
