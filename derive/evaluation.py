@@ -10,7 +10,8 @@ data it has not seen:
   segments, since purity rises trivially with the number of groups;
 - classification of whole takes with leave-one-group-out over a column such as ``style``:
   the vocabulary (re-derived on the training groups each time, its held-out segments
-  compared in the features those groups choose by holding each of them out in turn), the
+  compared in each kind of feature, whose votes weigh as well as that kind classified the
+  training groups, each held out in turn), the
   majority label, and a 1-nearest-neighbour on PCA of time-normalised takes.
 
 Everything here is pure compute on arrays; labels are strings per segment or per take.
@@ -26,6 +27,10 @@ import numpy as np
 
 from .errors import DeriveError
 from .grouping import adjusted_rand_index, sap_epsilon, sweep_and_prune, weighted_purity
+
+VOTES = ("primitives", "exemplars")
+# Every kind of feature decoding alone, their votes weighted by held-out accuracy.
+ENSEMBLE = "ensemble"
 
 
 @dataclass
@@ -51,13 +56,18 @@ class EvaluationParams:
         1/r): 3 classified unseen styles better than 1 on both Bandai Namco streams
         (benchmarks/README.md).
     decoding : str
-        What held-out segments are compared by when they decode: ``"select"`` picks, in each
-        fold, among the vocabulary's own segment features, each other kind of feature given
-        and the two together (each scaled by its RMS), the one that classifies the training
-        groups best when each is held out in turn (the training takes' labels alone; ties go
-        to the vocabulary's own); or one of those names (``"positions"``, ``"angles"``,
-        ``"positions+angles"``, ...). Held out by style, joint angles classified the Bandai
-        Namco gestures better and body-frame positions the locomotion (benchmarks/README.md).
+        What held-out segments are compared by when they decode. ``"ensemble"`` (the
+        default): each kind of feature given (the vocabulary's own segment features and each
+        other kind) decodes alone, and their votes, as shares, add with a weight from how
+        well that kind classified the training groups when each was held out in turn
+        (:func:`samme_weight`; the training takes' labels alone). ``"select"`` picks, in each
+        fold, one of those kinds or two together (each scaled by its RMS) by the same
+        held-out groups (ties go to the vocabulary's own); or one of those names
+        (``"positions"``, ``"angles"``, ``"positions+angles"``, ...). Held out by style,
+        joint angles read the Bandai Namco gestures better and body-frame positions the
+        locomotion; with several takes of each style, picking one per fold followed the
+        noise of a few held-out takes, where the weighted vote held at or above the best
+        1-NN baseline on every stream tried (benchmarks/README.md, session 18).
     votes : str
         What the training segments a held-out segment decodes to vote with: ``"exemplars"``,
         each one's own take's label (the vocabulary's exemplars as they are, without their
@@ -85,14 +95,11 @@ class EvaluationParams:
     take_length: int = 100
     continuous_neighbors: int = 10
     decode_neighbors: int = 3
-    decoding: str = "select"
+    decoding: str = ENSEMBLE
     votes: str = "exemplars"
     balance_posture: str = "angles"
     threads: int = 2
     random_state: int = 0
-
-
-VOTES = ("primitives", "exemplars")
 
 
 def _pairs(n: np.ndarray) -> float:
@@ -440,8 +447,8 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
     """
     params = params or EvaluationParams()
     ways = decoding_names(segment_features, other_segments)
-    if params.decoding != "select" and params.decoding not in ways:
-        raise DeriveError(f"decoding {params.decoding!r}: one of select, {', '.join(ways)}")
+    if params.decoding not in (ENSEMBLE, "select", *ways):
+        raise DeriveError(f"decoding {params.decoding!r}: one of {ENSEMBLE}, select, {', '.join(ways)}")
     if params.votes != "select" and params.votes not in VOTES:
         raise DeriveError(f"votes {params.votes!r}: one of select, {', '.join(VOTES)}")
     balanced = [k.strip() for k in params.balance_posture.split(",") if k.strip()]
@@ -495,6 +502,9 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         summary["classification"]["chosen"] = dict(Counter(way_name(f["decoding"], f["votes"])
                                                            for f in classification["folds"]))
         summary["classification"]["group_column"] = params.group_column
+        kinds = sorted({k for f in classification["folds"] for k in f if k.startswith("weight_")})
+        summary["classification"]["weights"] = {k[len("weight_"):]: float(np.mean([f[k] for f in classification["folds"]]))
+                                                for k in kinds}
         rows += [{"scope": "classification", "method": k, "metric": "accuracy", "value": v}
                  for k, v in summary["classification"].items() if isinstance(v, float)]
         folds = classification["folds"]
@@ -559,16 +569,46 @@ def decoding_distances(segments: np.ndarray, name: str, others: dict[str, np.nda
     return {k: out[k].astype(np.float32) for k in decoding_names(name, others)}
 
 
-def _decode_takes(D: np.ndarray, train_rows: np.ndarray, primitives: np.ndarray, seg_labels: np.ndarray,
-                  segment_takes: np.ndarray, lengths: np.ndarray, takes: Sequence[int], neighbors: int,
-                  votes: str) -> list:
-    """Each take's label decoded against the segments ``train_rows`` (their primitives and labels)."""
+def _take_votes(D: np.ndarray, train_rows: np.ndarray, primitives: np.ndarray, seg_labels: np.ndarray,
+                segment_takes: np.ndarray, lengths: np.ndarray, takes: Sequence[int], neighbors: int,
+                votes: str) -> list[dict]:
+    """Each take's label votes ({label: weight}) decoded against the segments ``train_rows``
+    (their primitives and labels)."""
     out = []
     for t in takes:
         rows = np.flatnonzero(segment_takes == t)
         out.append(decode_by_distances(D[np.ix_(rows, train_rows)], primitives, seg_labels, lengths[rows],
-                                       neighbors, votes)[0])
+                                       neighbors, votes)[1])
     return out
+
+
+def _winner(votes: dict) -> str:
+    """The label with the most votes (ties to the first in sorted order, as
+    :func:`decode_by_distances` breaks them)."""
+    return max(sorted(votes), key=lambda k: votes[k])
+
+
+def samme_weight(right: int, total: int, n_labels: int) -> float:
+    """The say of one classifier in a weighted vote, from how many of ``total`` held-out
+    cases it got ``right`` among ``n_labels`` labels: SAMME's ln(acc / (1 - acc)) +
+    ln(n_labels - 1) (Zhu, Zou, Rosset and Hastie 2009, multi-class AdaBoost), 0 for one no
+    better than chance. The accuracy is (right + 0.5) / (total + 1), so that a perfect or a
+    hopeless record gives a finite weight."""
+    if total < 1 or n_labels < 2:
+        return 1.0
+    acc = (right + 0.5) / (total + 1)
+    return max(float(np.log(acc / (1 - acc)) + np.log(n_labels - 1)), 0.0)
+
+
+def combine_votes(votes: Sequence[dict], weights: Sequence[float]) -> str:
+    """The label of a weighted vote of several decodings of one take: each decoding's votes
+    ({label: weight}) as shares of its total, added with its weight."""
+    total: Counter = Counter()
+    for tally, w in zip(votes, weights, strict=True):
+        mass = sum(tally.values())
+        for label, v in tally.items():
+            total[label] += w * v / mass if mass > 0 else 0.0
+    return _winner(total)
 
 
 def way_name(decoding: str, votes: str) -> str:
@@ -585,9 +625,15 @@ def way_text(name: str) -> str:
 
 def describe_choices(classification: dict) -> str:
     """What the folds of a classification summary chose, most often first, e.g.
-    ``"angles (exemplars vote) in 13, angles in 2"``; empty without choices."""
+    ``"angles (exemplars vote) in 13, angles in 2"``, and the ensemble's mean weights where it
+    was chosen (``"ensemble (exemplars vote) in 15; weights positions 1.2, angles 2.3"``);
+    empty without choices."""
     chosen = classification.get("chosen") or {}
-    return ", ".join(f"{way_text(k)} in {n}" for k, n in sorted(chosen.items(), key=lambda kv: (-kv[1], kv[0])))
+    text = ", ".join(f"{way_text(k)} in {n}" for k, n in sorted(chosen.items(), key=lambda kv: (-kv[1], kv[0])))
+    weights = classification.get("weights") or {}
+    if weights and any(k.startswith(ENSEMBLE) for k in chosen):
+        text += "; weights " + ", ".join(f"{k} {w:.2f}" for k, w in weights.items())
+    return text
 
 
 def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok, take_rows,
@@ -596,9 +642,10 @@ def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_
     own = next(iter(decodings))
     lengths = np.asarray(segment_lengths)
     seg_labels_all = labels_t[segment_takes]
-    kinds = list(decodings) if params.decoding == "select" else [params.decoding]
     voters = list(VOTES) if params.votes == "select" else [params.votes]
     ways = [(k, v) for k in decodings for v in VOTES]
+    # The kinds of feature each compared alone (not their combinations): the ensemble's members.
+    singles = [k for k in decodings if k == own or f"{own}+{k}" in decodings]
 
     def vocabulary(train: np.ndarray, test: np.ndarray) -> tuple:
         train_takes = index[train]
@@ -606,30 +653,57 @@ def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_
         rows = np.flatnonzero(sel)
         prim = derive(segments[sel], segment_takes[sel])
 
-        def decode(way: tuple, takes) -> list:
-            return _decode_takes(decodings[way[0]], rows, prim, seg_labels_all[rows], segment_takes, lengths, takes,
-                                 params.decode_neighbors, way[1])
+        def votes_of(way: tuple, takes, keep: np.ndarray | None = None) -> list[dict]:
+            r = rows if keep is None else rows[keep]
+            p = prim if keep is None else prim[keep]
+            return _take_votes(decodings[way[0]], r, p, seg_labels_all[r], segment_takes, lengths, takes,
+                               params.decode_neighbors, way[1])
 
+        held_groups = np.unique(groups_t[train_takes])
+
+        def inner_scores(candidates: list) -> dict:
+            # Each training group held out in turn, decoded by the others' segments alone.
+            right = dict.fromkeys(candidates, 0)
+            for g in held_groups:
+                held = train_takes[groups_t[train_takes] == g]
+                keep = ~np.isin(segment_takes[rows], held)
+                for way in candidates:
+                    labels = [_winner(v) for v in votes_of(way, held, keep)]
+                    right[way] += int(np.sum(np.asarray(labels) == labels_t[held]))
+            return right
+
+        several = len(held_groups) >= 2  # something to hold out within the training takes
+        scored = [w for w in ways if w[1] in voters and (w[0] in singles or params.decoding == "select")]
+        inner = inner_scores(scored) if several else {}
+        test_votes = {way: votes_of(way, index[test]) for way in ways}
+        predicted = {way_name(*way): [_winner(v) for v in test_votes[way]] for way in ways}
+        # The ensemble: each kind alone, with its better vote where the votes are chosen,
+        # weighted by how well it classified the held-out training groups.
+        members = [max(((k, v) for v in voters), key=lambda w: (inner.get(w, 0), w[1] == "primitives"))
+                   for k in singles]
+        n_labels = len(np.unique(labels_t[train_takes]))
+        weights = [samme_weight(inner[w], len(train_takes), n_labels) if several else 1.0 for w in members]
+        if not any(w > 0 for w in weights):
+            weights = [1.0] * len(members)  # none beat chance: an equal say
+        ensemble = [combine_votes([test_votes[w][i] for w in members], weights) for i in range(int(test.sum()))]
+        vote_of_members = members[0][1] if len({w[1] for w in members}) == 1 else "mixed"
+        # One kind of feature alone is no ensemble: it is named as itself.
+        member_way = (ENSEMBLE, vote_of_members) if len(members) > 1 else members[0]
+        predicted[way_name(*member_way)] = ensemble
+        extra = {"alternatives": predicted}
+        if len(members) > 1:
+            extra.update({f"weight_{w[0]}": float(x) for w, x in zip(members, weights, strict=True)})
+        if params.decoding == ENSEMBLE:
+            return ensemble, {"decoding": member_way[0], "votes": member_way[1], **extra}
+        kinds = list(decodings) if params.decoding == "select" else [params.decoding]
         candidates = [(k, v) for k in kinds for v in voters]
-        if len(candidates) > 1 and len(np.unique(groups_t[train_takes])) < 2:
+        if len(candidates) > 1 and not several:
             # Nothing to hold out within the training takes: the vocabulary's own way.
             candidates = [min(candidates, key=lambda w: (w[0] != own, w[1] != "primitives"))]
         if len(candidates) > 1:
-            # Each training group held out in turn, decoded by the others' segments alone.
-            inner: dict = {}
-            for way in candidates:
-                right = 0
-                for g in np.unique(groups_t[train_takes]):
-                    held = train_takes[groups_t[train_takes] == g]
-                    keep = ~np.isin(segment_takes[rows], held)
-                    labels = _decode_takes(decodings[way[0]], rows[keep], prim[keep], seg_labels_all[rows[keep]],
-                                           segment_takes, lengths, held, params.decode_neighbors, way[1])
-                    right += int(np.sum(np.asarray(labels) == labels_t[held]))
-                inner[way] = right
             candidates = [max(candidates, key=lambda w: (inner[w], w[0] == own, w[1] == "primitives"))]
         chosen = candidates[0]
-        predicted = {way_name(*way): decode(way, index[test]) for way in ways}
-        return predicted[way_name(*chosen)], {"decoding": chosen[0], "votes": chosen[1], "alternatives": predicted}
+        return predicted[way_name(*chosen)], {"decoding": chosen[0], "votes": chosen[1], **extra}
 
     others = {k: np.asarray(v)[index] for k, v in (other_take_rows or {}).items()}
     return evaluate_classification(take_rows[index], labels_t[index], groups_t[index], vocabulary,

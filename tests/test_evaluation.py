@@ -12,6 +12,7 @@ from conftest import SHARED_DATA, needs_shared_data, run_pdbv
 from pdbv.derive.evaluation import (
     EvaluationParams,
     chance_purity,
+    combine_votes,
     decode_by_distances,
     decode_by_primitives,
     decoding_distances,
@@ -24,6 +25,7 @@ from pdbv.derive.evaluation import (
     leave_one_group_out,
     nearest_neighbor_pca,
     pair_shares,
+    samme_weight,
 )
 from pdbv.derive.grouping import (
     PrimitiveGrouping,
@@ -246,6 +248,46 @@ def test_classification_decodes_by_the_features_the_training_styles_say_read_the
         scores("velocity")
 
 
+def test_samme_weight_gives_chance_no_say_and_more_to_the_better_record():
+    assert samme_weight(5, 10, 2) == pytest.approx(0.0)  # a coin among two labels
+    assert samme_weight(25, 100, 4) == pytest.approx(0.0, abs=0.02)  # chance among four
+    assert samme_weight(0, 10, 2) == 0.0  # worse than chance: no say, not a negative one
+    assert 0 < samme_weight(7, 10, 2) < samme_weight(9, 10, 2) < samme_weight(10, 10, 2) < np.inf
+    assert samme_weight(7, 10, 4) > samme_weight(7, 10, 2)  # 70% means more among more labels
+
+
+def test_combine_votes_adds_each_decodings_shares_with_its_weight():
+    long_take = {"wave": 300.0, "bow": 200.0}  # a decoding's votes scale with the take's frames
+    short = {"bow": 2.0, "wave": 1.0}
+    # as shares, 0.6 wave / 0.4 bow against 1/3 wave / 2/3 bow: bow with equal weights
+    assert combine_votes([long_take, short], [1.0, 1.0]) == "bow"
+    assert combine_votes([long_take, short], [3.0, 1.0]) == "wave"
+    assert combine_votes([long_take, short], [1.0, 0.0]) == "wave"
+    assert combine_votes([{"a": 1.0, "b": 1.0}], [1.0]) == "a"  # ties to the first label, as decoding breaks them
+
+
+def test_classification_ensemble_weighs_each_kind_by_the_held_out_training_styles():
+    # The vocabulary's own features are noise; the other kind tells the labels apart. The
+    # ensemble gives the noise (about chance on the held-out training styles) less say.
+    rng = np.random.default_rng(6)
+    take_labels = np.array(["wave", "bow", "wave"] * 4)
+    take_groups = np.repeat(["s1", "s2", "s3", "s4"], 3)
+    segment_takes = np.repeat(np.arange(12), 2)
+    own = rng.normal(size=(24, 5))
+    other = np.where(take_labels[segment_takes][:, None] == "wave", 0.0, 4.0) + rng.normal(scale=0.3, size=(24, 5))
+    result = evaluate_vocabulary(own, segment_takes, np.full(24, 30), own[:, :3], [np.arange(24)],
+                                 [f"t{k}" for k in range(12)], take_labels, take_groups, own[::2],
+                                 lambda X, clips: np.arange(len(X)), EvaluationParams(threads=1, balance_posture=""),
+                                 other_segments={"angles": other}, segment_features="positions")
+    c = result.summary["classification"]
+    assert c["decoding"] == {"ensemble": 4} and c["chosen"] == {"ensemble_exemplars": 4}
+    assert c["weights"]["angles"] > 2 * c["weights"]["positions"]
+    assert all(f["weight_angles"] > f["weight_positions"] for f in result.folds)
+    assert c["vocabulary"] == c["vocabulary_ensemble_exemplars"] == c["vocabulary_angles"] == 1.0
+    assert c["vocabulary_positions"] < 0.9
+    assert describe_choices(c).startswith("ensemble (exemplars vote) in 4; weights angles 2.")
+
+
 def test_classification_lets_the_exemplars_vote_where_the_training_styles_say_primitives_mix_labels():
     rng = np.random.default_rng(7)
     take_labels = np.array(["wave", "bow", "wave"] * 4)
@@ -366,8 +408,11 @@ def test_pdbv_evaluate_scores_real_takes_in_unseen_styles(tmp_path):
     assert c["group_column"] == "style" and c["majority"] == pytest.approx(0.5)
     assert 0.0 <= c["vocabulary"] <= 1.0 and 0.0 <= c["nn_pca"] <= 1.0
     assert 0.0 <= c["nn_pca_angles"] <= 1.0  # the 1-NN on the features the segments were not compared by
-    # each fold chose what held-out segments are compared by; every choice is scored beside
-    assert sum(c["decoding"].values()) == 3 and set(c["decoding"]) <= {"positions", "angles", "positions+angles"}
+    # each fold's positions and angles voted together, weighted by the training styles; every
+    # way of decoding is scored beside
+    assert c["decoding"] == {"ensemble": 3} and set(c["weights"]) == {"positions", "angles"}
+    assert all(w >= 0 for w in c["weights"].values())
+    assert c["vocabulary"] == pytest.approx(c["vocabulary_ensemble_exemplars"])
     assert all(0.0 <= c[f"vocabulary_{k}"] <= 1.0 for k in ("positions", "angles", "positions+angles"))
     p = summary["primitives"]
     assert p["count"] >= 2 and p["chance_purity"] <= p["purity"] <= 1.0

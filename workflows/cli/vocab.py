@@ -134,9 +134,10 @@ _EVALUATE = "evaluate_vocabulary"
 @click.option("--group-column", default=stage_default(_EVALUATE, "group_column"), show_default=True,
               help="Classification leaves out one value of this column at a time (unseen styles).")
 @click.option("--decoding", default=stage_default(_EVALUATE, "decoding"), show_default=True, metavar="HOW",
-              help="What held-out segments are compared with the training segments by: 'select' (whichever "
-                   "of the vocabulary's features, the other kind or both classifies the training styles best, "
-                   "each held out in turn), or one of them: positions, angles, positions+angles "
+              help="What held-out segments are compared with the training segments by: 'ensemble' (each "
+                   "kind of feature alone, their votes weighted by how well each classified the training "
+                   "styles, each held out in turn), 'select' (whichever of the vocabulary's features, the other "
+                   "kind or both classified them best), or one of them: positions, angles, positions+angles "
                    "(angles+positions for a vocabulary of joint angles).")
 @click.option("--votes", type=click.Choice(["select", "primitives", "exemplars"]),
               default=stage_default(_EVALUATE, "votes"), show_default=True,
@@ -160,15 +161,16 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, vo
     those agree on the label, beside PCA and spatial Isomap grouped the same way to the same count.
     Classification: each value of --group-column held out in turn, the vocabulary derived
     again from the rest, its takes classified by the training segments their segments decode
-    to (voting with their primitives or their own labels, in the features the training
-    styles choose), beside the majority label and 1-NN on PCA of whole takes. Stored (versioned, with
+    to (voting with their primitives or their own labels, in each kind of feature, each
+    kind's votes weighed by how well it read the training styles), beside the majority label and 1-NN on PCA of whole takes. Stored (versioned, with
     lineage) as the tables `evaluation` and `evaluation_folds` and a picture; the `pdbv`
     workflow runs the same stage.
 
     \b
     Examples:
       pdbv run pdbv -d gestures && pdbv evaluate gestures
-      pdbv evaluate gestures --decoding angles      # one way of comparing, not chosen
+      pdbv evaluate gestures --decoding angles      # one way of comparing, not weighed
+      pdbv evaluate gestures --decoding select      # one way per fold, chosen by the training styles
       pdbv evaluate gestures --votes primitives     # the primitives vote, not the exemplars
       pdbv evaluate gestures --balance-posture ''   # joint angles compared sample by sample
       pdbv catalog query "SELECT method, value FROM evaluation WHERE scope = 'classification'"
