@@ -187,6 +187,9 @@ def main() -> None:
                         help="Configurations to derive with: default (the pdbv workflow as bundled), "
                              "sweep-and-prune (the default with the seed's grouping, its scale read from the data) "
                              "and/or bundled presets such as seed.")
+    parser.add_argument("--set", dest="sets", action="append", default=[], metavar="STAGE.KEY=VALUE",
+                        help="Change a setting of every configuration run, as `pdbv run --set` does, e.g. "
+                             "--set evaluation.decoding=select (repeatable).")
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--no-continuous", action="store_true", help="Skip continuous ST-Isomap.")
     args = parser.parse_args()
@@ -209,7 +212,7 @@ def main() -> None:
             runs = {}
             for preset in args.presets:
                 sets = [f"evaluation.label_column={args.label_column}", f"evaluation.group_column={args.group_column}"]
-                sets += CONFIG_SETS.get(preset, [])
+                sets += CONFIG_SETS.get(preset, []) + args.sets
                 wf = load_workflow("pdbv", sets, preset=None if preset in ("default", *CONFIG_SETS) else preset)
                 t0 = time.perf_counter()
                 run = run_workflow(cat, wf, DATASET, client=client)

@@ -377,19 +377,42 @@ def decode_by_distances(distances: np.ndarray, train_primitives: np.ndarray, tra
     train_primitives = np.asarray(train_primitives) if votes == "primitives" else np.arange(len(train_labels))
     if neighbors < 1:
         raise DeriveError(f"neighbors must be at least 1, got {neighbors}")
-    dist: dict[int, Counter] = {}
-    for p, lab in zip(train_primitives.tolist(), train_labels.tolist(), strict=True):
-        dist.setdefault(p, Counter())[lab] += 1
-    nearest = np.argsort(np.asarray(distances), axis=1, kind="stable")[:, :neighbors]
-    tally: Counter = Counter()
-    for row, length in zip(nearest, lengths, strict=True):
-        for rank, j in enumerate(row, start=1):
-            counts = dist[int(train_primitives[j])]
-            total = sum(counts.values())
-            for lab, c in counts.items():
-                tally[lab] += float(length) * c / total / rank
-    best = max(sorted(tally), key=lambda k: tally[k])
-    return best, dict(tally)
+    distances = np.asarray(distances)
+    if train_labels.size == 0:
+        raise DeriveError("nothing to decode against: no training segments")
+    names, codes = np.unique(train_labels, return_inverse=True)
+    _, member = np.unique(train_primitives, return_inverse=True)
+    # Each primitive's label distribution; rows follow ``member``'s numbering.
+    share = np.zeros((int(member.max()) + 1, len(names)))
+    np.add.at(share, (member, codes), 1.0)
+    share /= share.sum(axis=1, keepdims=True)
+    nearest = nearest_columns(distances, neighbors)
+    weight = np.asarray(lengths, dtype=np.float64)[:, None] / np.arange(1, nearest.shape[1] + 1)[None, :]
+    tally = np.einsum("nk,nkl->l", weight, share[member[nearest]])
+    # The first label (in sorted order) of the most votes, as ties were always broken.
+    labels = names.tolist()
+    return labels[int(np.argmax(tally))], {lab: float(v) for lab, v in zip(labels, tally, strict=True) if v > 0}
+
+
+def nearest_columns(distances: np.ndarray, k: int) -> np.ndarray:
+    """The columns of each row's ``k`` smallest ``distances (n, m)``, nearest first and ties
+    to the lower column: the first ``k`` of a stable argsort, without sorting whole rows.
+
+    Returns
+    -------
+    ndarray of int, shape (n, min(k, m))
+    """
+    d = np.asarray(distances)
+    k = min(int(k), d.shape[1])
+    if k >= d.shape[1] or k < 1:
+        return np.argsort(d, axis=1, kind="stable")[:, :k]
+    kth = np.partition(d, k - 1, axis=1)[:, k - 1]
+    out = np.empty((len(d), k), dtype=np.int64)
+    for i, row in enumerate(d):
+        # Every column as near as the k-th, so that ties at the boundary go to the lower column.
+        near = np.flatnonzero(row <= kth[i])
+        out[i] = near[np.argsort(row[near], kind="stable")[:k]]
+    return out
 
 
 @dataclass
@@ -625,11 +648,14 @@ def way_text(name: str) -> str:
 
 def describe_choices(classification: dict) -> str:
     """What the folds of a classification summary chose, most often first, e.g.
-    ``"angles (exemplars vote) in 13, angles in 2"``, and the ensemble's mean weights where it
-    was chosen (``"ensemble (exemplars vote) in 15; weights positions 1.2, angles 2.3"``);
-    empty without choices."""
+    ``"angles (exemplars vote) in 13, angles in 2 folds"``, and the ensemble's mean weights
+    where it was chosen (``"ensemble (exemplars vote) in 15 folds; weights positions 1.20,
+    angles 2.30"``); empty without choices."""
     chosen = classification.get("chosen") or {}
+    if not chosen:
+        return ""
     text = ", ".join(f"{way_text(k)} in {n}" for k, n in sorted(chosen.items(), key=lambda kv: (-kv[1], kv[0])))
+    text += " folds"
     weights = classification.get("weights") or {}
     if weights and any(k.startswith(ENSEMBLE) for k in chosen):
         text += "; weights " + ", ".join(f"{k} {w:.2f}" for k, w in weights.items())

@@ -238,7 +238,7 @@ def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
         decoded = describe_choices(c)
         # Three lines, so that the title stays over its own panel.
         axes[2].set_title(f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}"
-                          f"{f'{chr(10)}(segments compared by {decoded} folds)' if decoded else ''}\n"
+                          f"{f'{chr(10)}(segments compared by {decoded})' if decoded else ''}\n"
                           f"{nn_text}, majority {c['majority']:.2f}", fontsize=8)
     else:
         axes[2].axis("off")

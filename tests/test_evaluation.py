@@ -23,6 +23,7 @@ from pdbv.derive.evaluation import (
     groups_at_count,
     knn_label_agreement,
     leave_one_group_out,
+    nearest_columns,
     nearest_neighbor_pca,
     pair_shares,
     samme_weight,
@@ -248,6 +249,13 @@ def test_classification_decodes_by_the_features_the_training_styles_say_read_the
         scores("velocity")
 
 
+def test_nearest_columns_are_a_stable_argsorts_first_k_ties_included():
+    rng = np.random.default_rng(3)
+    d = rng.integers(0, 4, size=(50, 30)).astype(np.float32)  # many ties, at the boundary too
+    for k in (1, 3, 7, 30, 40):
+        assert np.array_equal(nearest_columns(d, k), np.argsort(d, axis=1, kind="stable")[:, :k])
+
+
 def test_samme_weight_gives_chance_no_say_and_more_to_the_better_record():
     assert samme_weight(5, 10, 2) == pytest.approx(0.0)  # a coin among two labels
     assert samme_weight(25, 100, 4) == pytest.approx(0.0, abs=0.02)  # chance among four
@@ -285,7 +293,7 @@ def test_classification_ensemble_weighs_each_kind_by_the_held_out_training_style
     assert all(f["weight_angles"] > f["weight_positions"] for f in result.folds)
     assert c["vocabulary"] == c["vocabulary_ensemble_exemplars"] == c["vocabulary_angles"] == 1.0
     assert c["vocabulary_positions"] < 0.9
-    assert describe_choices(c).startswith("ensemble (exemplars vote) in 4; weights angles 2.")
+    assert describe_choices(c).startswith("ensemble (exemplars vote) in 4 folds; weights angles 2.")
 
 
 def test_classification_lets_the_exemplars_vote_where_the_training_styles_say_primitives_mix_labels():
@@ -308,7 +316,7 @@ def test_classification_lets_the_exemplars_vote_where_the_training_styles_say_pr
     assert c["votes"] == {"exemplars": 4} and c["chosen"] == {"positions_exemplars": 4}
     assert c["vocabulary"] == c["vocabulary_positions_exemplars"] == 1.0
     assert c["vocabulary_positions"] < 0.9  # one primitive of both labels votes the training prior
-    assert describe_choices(c) == "positions (exemplars vote) in 4"
+    assert describe_choices(c) == "positions (exemplars vote) in 4 folds"
     assert scores("primitives").summary["classification"]["vocabulary"] == c["vocabulary_positions"]
     with pytest.raises(Exception, match="votes 'ballot'"):
         scores("ballot")

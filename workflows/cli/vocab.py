@@ -206,7 +206,7 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, vo
         decoded = describe_choices(c)
         fixed = ", ".join(f"{way_text(k[len('vocabulary_'):])} {_f(v)}" for k, v in sorted(c.items())
                           if k.startswith("vocabulary_"))
-        how = f" (segments compared by {decoded} folds{'; each alone: ' + fixed if fixed else ''})" if decoded else ""
+        how = f" (segments compared by {decoded}{'; each alone: ' + fixed if fixed else ''})" if decoded else ""
         out.print(f"classification of takes in unseen {group_column} values: vocabulary {_f(c['vocabulary'])}{how}, "
                   f"1-NN on PCA {_f(c['nn_pca'])}{others}, majority {_f(c['majority'])}", highlight=False)
     out.print(f"picture: {ctx.get_command(produced['report'].ref)}", soft_wrap=True, highlight=False)
