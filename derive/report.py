@@ -235,8 +235,8 @@ def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
         axes[2].set_ylim(0, 1)
         axes[2].legend(fontsize=7)
         nn_text = ", ".join(f"{k.replace('nn_pca', '1-NN PCA').replace('_', ' ')} {c[k]:.2f}" for k in nn_keys)
-        decoded = describe_choices(c)
-        # Three lines, so that the title stays over its own panel.
+        decoded = describe_choices(c).replace("; ", ";\n")  # the weights on a line of their own
+        # Short lines, so that the title stays over its own panel.
         axes[2].set_title(f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}"
                           f"{f'{chr(10)}(segments compared by {decoded})' if decoded else ''}\n"
                           f"{nn_text}, majority {c['majority']:.2f}", fontsize=8)
