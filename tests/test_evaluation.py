@@ -217,15 +217,21 @@ def test_decoding_from_distances_is_decoding_from_segments():
                        np.sqrt(2) * together["positions"], atol=1e-4)
 
 
-def test_classification_decodes_by_the_features_the_training_styles_say_read_the_labels():
-    # Two labels, four styles, three takes each of two segments. The vocabulary's own
-    # features are noise; the other kind tells the labels apart.
+def _noise_and_signal_kinds():
+    """Two labels, four styles, three takes each of two segments: the vocabulary's own
+    features (noise) and another kind that tells the labels apart."""
     rng = np.random.default_rng(6)
     take_labels = np.array(["wave", "bow", "wave"] * 4)
     take_groups = np.repeat(["s1", "s2", "s3", "s4"], 3)
     segment_takes = np.repeat(np.arange(12), 2)
     own = rng.normal(size=(24, 5))
     other = np.where(take_labels[segment_takes][:, None] == "wave", 0.0, 4.0) + rng.normal(scale=0.3, size=(24, 5))
+    return take_labels, take_groups, segment_takes, own, other
+
+
+def test_classification_decodes_by_the_features_the_training_styles_say_read_the_labels():
+    # The vocabulary's own features are noise; the other kind tells the labels apart.
+    take_labels, take_groups, segment_takes, own, other = _noise_and_signal_kinds()
 
     def each_its_own(X, clips):
         return np.arange(len(X))
@@ -277,12 +283,7 @@ def test_combine_votes_adds_each_decodings_shares_with_its_weight():
 def test_classification_ensemble_weighs_each_kind_by_the_held_out_training_styles():
     # The vocabulary's own features are noise; the other kind tells the labels apart. The
     # ensemble gives the noise (about chance on the held-out training styles) less say.
-    rng = np.random.default_rng(6)
-    take_labels = np.array(["wave", "bow", "wave"] * 4)
-    take_groups = np.repeat(["s1", "s2", "s3", "s4"], 3)
-    segment_takes = np.repeat(np.arange(12), 2)
-    own = rng.normal(size=(24, 5))
-    other = np.where(take_labels[segment_takes][:, None] == "wave", 0.0, 4.0) + rng.normal(scale=0.3, size=(24, 5))
+    take_labels, take_groups, segment_takes, own, other = _noise_and_signal_kinds()
     result = evaluate_vocabulary(own, segment_takes, np.full(24, 30), own[:, :3], [np.arange(24)],
                                  [f"t{k}" for k in range(12)], take_labels, take_groups, own[::2],
                                  lambda X, clips: np.arange(len(X)), EvaluationParams(threads=1, balance_posture=""),
