@@ -10,9 +10,9 @@ data it has not seen:
   segments, since purity rises trivially with the number of groups;
 - classification of whole takes with leave-one-group-out over a column such as ``style``:
   the vocabulary (re-derived on the training groups each time, its held-out segments
-  compared in each kind of feature, whose votes weigh as well as that kind classified the
-  training groups, each held out in turn), the
-  majority label, and a 1-nearest-neighbour on PCA of time-normalised takes.
+  compared in each kind of feature, and joint angles also by the shape of their motion,
+  whose votes weigh as well as each classified the training groups, each held out in
+  turn), the majority label, and a 1-nearest-neighbour on PCA of time-normalised takes.
 
 Everything here is pure compute on arrays; labels are strings per segment or per take.
 """
@@ -83,6 +83,18 @@ class EvaluationParams:
         posture a style bends. Not positions: their mean carries the pelvis's travel, what
         tells locomotion apart. Held out by style, angles so compared classified the Bandai
         Namco gestures 0.917 against 0.883 (benchmarks/README.md).
+    shape_views : str
+        The kinds of feature (comma-separated; ``""`` for none) also compared by the shape
+        of their motion alone, each segment about its mean pose divided by its RMS
+        (:func:`~pdbv.derive.timenorm.motion_shape`; ways named ``"<kind>-shape"``), so
+        that neither a style's posture nor the size it gives a movement counts. In the
+        ensemble a kind's two views vote as one member, each view weighted within it as the
+        members are among themselves. Joint angles: not positions, whose size and travel
+        tell a walk from a run. Held out by style, the ensemble with it classified the
+        Bandai Namco gestures 0.917 against 0.883 without it, and rose on 7 of 10 real
+        streams and repeated-take copies of them, fell by 1-2 takes on the other 3, and
+        stayed at or above the best 1-NN baseline on all 10 (benchmarks/README.md, session
+        19).
     threads : int
         Classification folds computed at a time (each re-derives a vocabulary).
     random_state : int
@@ -98,6 +110,7 @@ class EvaluationParams:
     decoding: str = ENSEMBLE
     votes: str = "exemplars"
     balance_posture: str = "angles"
+    shape_views: str = "angles"
     threads: int = 2
     random_state: int = 0
 
@@ -469,14 +482,16 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         How the primitives were grouped: the baselines at matched counts are grouped alike.
     """
     params = params or EvaluationParams()
-    ways = decoding_names(segment_features, other_segments)
+    shaped = _kinds(params.shape_views)
+    ways = decoding_names(segment_features, other_segments, shaped)
     if params.decoding not in (ENSEMBLE, "select", *ways):
         raise DeriveError(f"decoding {params.decoding!r}: one of {ENSEMBLE}, select, {', '.join(ways)}")
     if params.votes != "select" and params.votes not in VOTES:
         raise DeriveError(f"votes {params.votes!r}: one of select, {', '.join(VOTES)}")
-    balanced = [k.strip() for k in params.balance_posture.split(",") if k.strip()]
-    if segment_length is None and set(balanced) & {segment_features, *(other_segments or {})}:
-        raise DeriveError(f"balance_posture {params.balance_posture!r} needs segment_length (samples per segment)")
+    balanced = _kinds(params.balance_posture)
+    for option, named in (("balance_posture", balanced), ("shape_views", shaped)):
+        if segment_length is None and set(named) & {segment_features, *(other_segments or {})}:
+            raise DeriveError(f"{option} {getattr(params, option)!r} needs segment_length (samples per segment)")
     segment_takes = np.asarray(segment_takes)
     n_takes = len(take_names)
     labels_t = np.array(["" if v is None else str(v) for v in take_labels])
@@ -516,7 +531,7 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         rows += _rows("meta", f"level{m['level']}", m)
     takes_ok = (labels_t != "") & (groups_t != "")
     if len(set(groups_t[takes_ok])) >= 2:
-        decodings = decoding_distances(segments, segment_features, other_segments, balanced, segment_length)
+        decodings = decoding_distances(segments, segment_features, other_segments, balanced, segment_length, shaped)
         classification = _classify(decodings, segments, segment_takes, segment_lengths, labels_t, groups_t, takes_ok,
                                    np.asarray(take_rows), derive, params, other_take_rows)
         summary["classification"] = {k: v for k, v in classification.items() if k != "folds"}
@@ -525,9 +540,10 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         summary["classification"]["chosen"] = dict(Counter(way_name(f["decoding"], f["votes"])
                                                            for f in classification["folds"]))
         summary["classification"]["group_column"] = params.group_column
-        kinds = sorted({k for f in classification["folds"] for k in f if k.startswith("weight_")})
-        summary["classification"]["weights"] = {k[len("weight_"):]: float(np.mean([f[k] for f in classification["folds"]]))
-                                                for k in kinds}
+        for prefix, key in (("weight_", "weights"), ("view_weight_", "view_weights")):
+            kinds = sorted({k for f in classification["folds"] for k in f if k.startswith(prefix)})
+            summary["classification"][key] = {k[len(prefix):]: float(np.mean([f[k] for f in classification["folds"]]))
+                                              for k in kinds}
         rows += [{"scope": "classification", "method": k, "metric": "accuracy", "value": v}
                  for k, v in summary["classification"].items() if isinstance(v, float)]
         folds = classification["folds"]
@@ -535,6 +551,11 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         folds = []
         summary["classification"] = None
     return Evaluation(rows, folds, summary)
+
+
+def _kinds(option: str) -> list[str]:
+    """The kinds of feature a comma-separated option names."""
+    return [k.strip() for k in option.split(",") if k.strip()]
 
 
 def _rows(scope: str, method: str, values: dict) -> list:
@@ -552,33 +573,48 @@ def _baseline_embeddings(segments: np.ndarray, clips: np.ndarray, params: Evalua
             "isomap": SpatialIsomap(n_components=k).fit(segments, clips).embedding_}
 
 
-def decoding_names(name: str, others: dict | None = None) -> list[str]:
+SHAPE_SUFFIX = "-shape"
+
+
+def shape_name(kind: str) -> str:
+    """The name of ``kind``'s segments compared by the shape of their motion alone."""
+    return kind + SHAPE_SUFFIX
+
+
+def decoding_names(name: str, others: dict | None = None, shaped: Sequence[str] = ()) -> list[str]:
     """The ways classification may compare segments in ``name``'s features and ``others``':
-    each alone, then each other kind together with ``name``'s (``"<name>+<other>"``)."""
+    each alone, then each other kind together with ``name``'s (``"<name>+<other>"``), then
+    the shape of the motion of each kind named in ``shaped`` (``"<kind>-shape"``)."""
     others = list(others or {})
-    return [name, *others, *(f"{name}+{o}" for o in others)]
+    return [name, *others, *(f"{name}+{o}" for o in others),
+            *(shape_name(k) for k in (name, *others) if k in shaped)]
 
 
 def decoding_distances(segments: np.ndarray, name: str, others: dict[str, np.ndarray] | None = None,
-                       balanced: Sequence[str] = (), length: int | None = None) -> dict[str, np.ndarray]:
+                       balanced: Sequence[str] = (), length: int | None = None,
+                       shaped: Sequence[str] = ()) -> dict[str, np.ndarray]:
     """Distances (N, N) between the segments in each of the ways classification may compare
-    them: ``segments`` (N, D) as ``name``, each of ``others`` ({name: (N, D')}), and each of
-    those together with ``segments`` as ``"<name>+<other>"`` (each kind divided by its RMS
-    so that neither outweighs the other by its units). The kinds named in ``balanced`` are
-    compared as motion plus mean pose (:func:`~pdbv.derive.timenorm.balance_posture`, rows of
-    ``length`` samples)."""
+    them (:func:`decoding_names`): ``segments`` (N, D) as ``name``, each of ``others``
+    ({name: (N, D')}), and each of those together with ``segments`` as ``"<name>+<other>"``
+    (each kind divided by its RMS so that neither outweighs the other by its units). The
+    kinds named in ``balanced`` are compared as motion plus mean pose
+    (:func:`~pdbv.derive.timenorm.balance_posture`), those in ``shaped`` also by the shape
+    of their motion alone (:func:`~pdbv.derive.timenorm.motion_shape`), both from rows of
+    ``length`` samples."""
     from .isomap import pairwise_distances
-    from .timenorm import balance_posture
+    from .timenorm import balance_posture, motion_shape
 
     kinds = {name: segments, **(others or {})}
-    arrays = {}
+    arrays, shapes = {}, {}
     for kind, X in kinds.items():
         X = np.asarray(X, dtype=np.float64)
         if len(X) != len(segments):
             raise DeriveError(f"{kind}: {len(X)} segments, expected {len(segments)}")
+        if (kind in balanced or kind in shaped) and length is None:
+            raise DeriveError(f"{kind}: comparing motion and posture needs the samples per segment")
+        if kind in shaped:
+            shapes[shape_name(kind)] = motion_shape(X, length)
         if kind in balanced:
-            if length is None:
-                raise DeriveError(f"{kind}: comparing motion and posture needs the samples per segment")
             X = balance_posture(X, length)
         arrays[kind] = X
     own = arrays[name]
@@ -588,8 +624,10 @@ def decoding_distances(segments: np.ndarray, name: str, others: dict[str, np.nda
         out[other] = pairwise_distances(X, X)
         scale = [max(float(np.sqrt(np.mean(A ** 2))), 1e-12) for A in (own, X)]
         out[f"{name}+{other}"] = np.sqrt((out[name] / scale[0]) ** 2 + (out[other] / scale[1]) ** 2)
+    for view, X in shapes.items():
+        out[view] = pairwise_distances(X, X)
     # Single precision halves the memory of these N x N tables; only their order is used.
-    return {k: out[k].astype(np.float32) for k in decoding_names(name, others)}
+    return {k: out[k].astype(np.float32) for k in decoding_names(name, others, shaped)}
 
 
 def _take_votes(D: np.ndarray, train_rows: np.ndarray, primitives: np.ndarray, seg_labels: np.ndarray,
@@ -623,15 +661,20 @@ def samme_weight(right: int, total: int, n_labels: int) -> float:
     return max(float(np.log(acc / (1 - acc)) + np.log(n_labels - 1)), 0.0)
 
 
-def combine_votes(votes: Sequence[dict], weights: Sequence[float]) -> str:
-    """The label of a weighted vote of several decodings of one take: each decoding's votes
-    ({label: weight}) as shares of its total, added with its weight."""
+def pool_votes(votes: Sequence[dict], weights: Sequence[float]) -> dict:
+    """Several decodings of one take as one: each decoding's votes ({label: weight}) as
+    shares of its total, added with its weight ({label: weighted share})."""
     total: Counter = Counter()
     for tally, w in zip(votes, weights, strict=True):
         mass = sum(tally.values())
         for label, v in tally.items():
             total[label] += w * v / mass if mass > 0 else 0.0
-    return _winner(total)
+    return dict(total)
+
+
+def combine_votes(votes: Sequence[dict], weights: Sequence[float]) -> str:
+    """The label of a weighted vote of several decodings of one take (:func:`pool_votes`)."""
+    return _winner(pool_votes(votes, weights))
 
 
 def way_name(decoding: str, votes: str) -> str:
@@ -650,15 +693,19 @@ def describe_choices(classification: dict) -> str:
     """What the folds of a classification summary chose, most often first, e.g.
     ``"angles (exemplars vote) in 13, angles in 2 folds"``, and the ensemble's mean weights
     where it was chosen (``"ensemble (exemplars vote) in 15 folds; weights positions 1.20,
-    angles 2.30"``); empty without choices."""
+    angles 2.30 (views angles 1.50, angles-shape 2.10)"``: the members, then the views pooled
+    within a member); empty without choices."""
     chosen = classification.get("chosen") or {}
     if not chosen:
         return ""
     text = ", ".join(f"{way_text(k)} in {n}" for k, n in sorted(chosen.items(), key=lambda kv: (-kv[1], kv[0])))
     text += " folds"
     weights = classification.get("weights") or {}
-    if weights and any(k.startswith(ENSEMBLE) for k in chosen):
-        text += "; weights " + ", ".join(f"{k} {w:.2f}" for k, w in weights.items())
+    views = classification.get("view_weights") or {}
+    if (weights or views) and any(k.startswith(ENSEMBLE) for k in chosen):
+        text += "; weights " + ", ".join(f"{k} {w:.2f}" for k, w in (weights or views).items())
+        if weights and views:
+            text += " (views " + ", ".join(f"{k} {w:.2f}" for k, w in views.items()) + ")"
     return text
 
 
@@ -670,8 +717,11 @@ def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_
     seg_labels_all = labels_t[segment_takes]
     voters = list(VOTES) if params.votes == "select" else [params.votes]
     ways = [(k, v) for k in decodings for v in VOTES]
-    # The kinds of feature each compared alone (not their combinations): the ensemble's members.
+    # The kinds of feature each compared alone (not their combinations): the ensemble's
+    # members, each voting with its views (itself, and its motion's shape where asked).
     singles = [k for k in decodings if k == own or f"{own}+{k}" in decodings]
+    families = {k: [k, *([shape_name(k)] if shape_name(k) in decodings else [])] for k in singles}
+    views = [v for vs in families.values() for v in vs]
 
     def vocabulary(train: np.ndarray, test: np.ndarray) -> tuple:
         train_takes = index[train]
@@ -687,38 +737,58 @@ def _classify(decodings: dict, segments, segment_takes, segment_lengths, labels_
 
         held_groups = np.unique(groups_t[train_takes])
 
-        def inner_scores(candidates: list) -> dict:
+        def inner_votes(candidates: list) -> tuple[dict, np.ndarray]:
             # Each training group held out in turn, decoded by the others' segments alone.
-            right = dict.fromkeys(candidates, 0)
+            votes: dict = {way: [] for way in candidates}
+            truth = []
             for g in held_groups:
                 held = train_takes[groups_t[train_takes] == g]
                 keep = ~np.isin(segment_takes[rows], held)
+                truth += list(labels_t[held])
                 for way in candidates:
-                    labels = [_winner(v) for v in votes_of(way, held, keep)]
-                    right[way] += int(np.sum(np.asarray(labels) == labels_t[held]))
-            return right
+                    votes[way] += votes_of(way, held, keep)
+            return votes, np.asarray(truth)
+
+        def right(votes: list[dict]) -> int:
+            return int(np.sum(np.asarray([_winner(v) for v in votes]) == truth))
 
         several = len(held_groups) >= 2  # something to hold out within the training takes
-        scored = [w for w in ways if w[1] in voters and (w[0] in singles or params.decoding == "select")]
-        inner = inner_scores(scored) if several else {}
+        scored = [w for w in ways if w[1] in voters and (w[0] in views or params.decoding == "select")]
+        inner_by_way, truth = inner_votes(scored) if several else ({}, np.asarray([]))
+        inner = {way: right(v) for way, v in inner_by_way.items()}
         test_votes = {way: votes_of(way, index[test]) for way in ways}
         predicted = {way_name(*way): [_winner(v) for v in test_votes[way]] for way in ways}
-        # The ensemble: each kind alone, with its better vote where the votes are chosen,
-        # weighted by how well it classified the held-out training groups.
-        members = [max(((k, v) for v in voters), key=lambda w: (inner.get(w, 0), w[1] == "primitives"))
-                   for k in singles]
         n_labels = len(np.unique(labels_t[train_takes]))
-        weights = [samme_weight(inner[w], len(train_takes), n_labels) if several else 1.0 for w in members]
-        if not any(w > 0 for w in weights):
-            weights = [1.0] * len(members)  # none beat chance: an equal say
-        ensemble = [combine_votes([test_votes[w][i] for w in members], weights) for i in range(int(test.sum()))]
-        vote_of_members = members[0][1] if len({w[1] for w in members}) == 1 else "mixed"
-        # One kind of feature alone is no ensemble: it is named as itself.
-        member_way = (ENSEMBLE, vote_of_members) if len(members) > 1 else members[0]
+        n_test = int(test.sum())
+
+        def weigh(rights: list[int]) -> list[float]:
+            # How well each classified the held-out training groups; none better than
+            # chance: an equal say.
+            w = [samme_weight(r, len(train_takes), n_labels) if several else 1.0 for r in rights]
+            return w if any(x > 0 for x in w) else [1.0] * len(w)
+
+        # The ensemble: each view with its better vote where the votes are chosen; a kind's
+        # views pooled into one member, the members pooled, each weighted by how well it
+        # classified the held-out training groups.
+        extra: dict = {"alternatives": predicted}
+        member_inner, member_test, view_ways = {}, {}, []
+        for kind, kind_views in families.items():
+            ways_k = [max(((v, vote) for vote in voters), key=lambda w: (inner.get(w, 0), w[1] == "primitives"))
+                      for v in kind_views]
+            view_ways += ways_k
+            wk = weigh([inner.get(w, 0) for w in ways_k])
+            if len(ways_k) > 1:
+                extra.update({f"view_weight_{w[0]}": float(x) for w, x in zip(ways_k, wk, strict=True)})
+            member_inner[kind] = [pool_votes([inner_by_way[w][i] for w in ways_k], wk) for i in range(len(truth))]
+            member_test[kind] = [pool_votes([test_votes[w][i] for w in ways_k], wk) for i in range(n_test)]
+        weights = weigh([right(member_inner[k]) for k in families])
+        ensemble = [combine_votes([member_test[k][i] for k in families], weights) for i in range(n_test)]
+        vote_of_members = view_ways[0][1] if len({w[1] for w in view_ways}) == 1 else "mixed"
+        # One view of one kind alone is no ensemble: it is named as itself.
+        member_way = (ENSEMBLE, vote_of_members) if len(view_ways) > 1 else view_ways[0]
         predicted[way_name(*member_way)] = ensemble
-        extra = {"alternatives": predicted}
-        if len(members) > 1:
-            extra.update({f"weight_{w[0]}": float(x) for w, x in zip(members, weights, strict=True)})
+        if len(families) > 1:
+            extra.update({f"weight_{k}": float(x) for k, x in zip(families, weights, strict=True)})
         if params.decoding == ENSEMBLE:
             return ensemble, {"decoding": member_way[0], "votes": member_way[1], **extra}
         kinds = list(decodings) if params.decoding == "select" else [params.decoding]

@@ -235,7 +235,8 @@ def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
         axes[2].set_ylim(0, 1)
         axes[2].legend(fontsize=7)
         nn_text = ", ".join(f"{k.replace('nn_pca', '1-NN PCA').replace('_', ' ')} {c[k]:.2f}" for k in nn_keys)
-        decoded = describe_choices(c).replace("; ", ";\n")  # the weights on a line of their own
+        # The weights, and the views' within a member, on lines of their own.
+        decoded = describe_choices(c).replace("; ", ";\n").replace(" (views", "\n(views")
         # Short lines, so that the title stays over its own panel.
         axes[2].set_title(f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}"
                           f"{f'{chr(10)}(segments compared by {decoded})' if decoded else ''}\n"

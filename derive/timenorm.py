@@ -182,3 +182,34 @@ def balance_posture(X: np.ndarray, length: int) -> np.ndarray:
     spread = float(np.sqrt(np.mean((mean - mean.mean(axis=0, keepdims=True)) ** 2)))
     scale = float(np.sqrt(np.mean(motion ** 2))) / spread if spread > 0 else 1.0
     return (motion + scale * mean).reshape(X.shape)
+
+
+def motion_shape(X: np.ndarray, length: int) -> np.ndarray:
+    """Time-normalised segments as the shape of their motion alone: each segment's samples
+    about its own mean pose, divided by their RMS.
+
+    Neither the posture a segment holds nor how large its movement is counts, only the
+    movement's course: a style that makes a wave wider, or holds the arm higher, leaves it
+    the same. A segment that does not move stays at zero.
+
+    Parameters
+    ----------
+    X : ndarray, shape (N, length * D)
+        Rows as :func:`segment_matrix` lays them out (samples, then DOF).
+    length : int
+        Samples per segment.
+
+    Returns
+    -------
+    ndarray, shape (N, length * D)
+        Every row of unit RMS (or zero).
+    """
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or length < 1 or X.shape[1] % length:
+        raise DeriveError(f"segments of shape {X.shape} are not rows of {length} samples")
+    Z = X.reshape(len(X), length, -1)
+    motion = (Z - Z.mean(axis=1, keepdims=True)).reshape(X.shape)
+    rms = np.sqrt(np.mean(motion ** 2, axis=1, keepdims=True))
+    # Below a millionth of the largest segment's spread a segment holds still.
+    still = rms <= 1e-6 * max(float(rms.max(initial=0.0)), 1e-300)
+    return np.where(still, 0.0, motion / np.where(still, 1.0, rms))

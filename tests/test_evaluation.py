@@ -37,7 +37,7 @@ from pdbv.derive.grouping import (
     sap_epsilon,
     sweep_and_prune,
 )
-from pdbv.derive.timenorm import balance_posture
+from pdbv.derive.timenorm import balance_posture, motion_shape
 
 
 def test_pair_shares_count_same_group_pairs_across_takes_and_styles():
@@ -240,7 +240,7 @@ def test_classification_decodes_by_the_features_the_training_styles_say_read_the
         return evaluate_vocabulary(own, segment_takes, np.full(24, 30), own[:, :3], [np.arange(24)],
                                    [f"t{k}" for k in range(12)], take_labels, take_groups, own[::2],
                                    each_its_own, EvaluationParams(decoding=decoding, votes="select", threads=1,
-                                                                  balance_posture=""),
+                                                                  balance_posture="", shape_views=""),
                                    other_segments={"angles": other}, segment_features="positions")
 
     chosen = scores("select")
@@ -286,7 +286,8 @@ def test_classification_ensemble_weighs_each_kind_by_the_held_out_training_style
     take_labels, take_groups, segment_takes, own, other = _noise_and_signal_kinds()
     result = evaluate_vocabulary(own, segment_takes, np.full(24, 30), own[:, :3], [np.arange(24)],
                                  [f"t{k}" for k in range(12)], take_labels, take_groups, own[::2],
-                                 lambda X, clips: np.arange(len(X)), EvaluationParams(threads=1, balance_posture=""),
+                                 lambda X, clips: np.arange(len(X)),
+                                 EvaluationParams(threads=1, balance_posture="", shape_views=""),
                                  other_segments={"angles": other}, segment_features="positions")
     c = result.summary["classification"]
     assert c["decoding"] == {"ensemble": 4} and c["chosen"] == {"ensemble_exemplars": 4}
@@ -344,6 +345,57 @@ def test_balancing_posture_weighs_a_stoop_no_more_than_the_movement():
     assert np.allclose(np.linalg.norm(shifted[:, None] - shifted[None], axis=-1) + np.diag([np.inf] * 6), balanced)
     with pytest.raises(Exception, match="not rows of 7 samples"):
         balance_posture(X, 7)
+
+
+def test_motion_shape_keeps_a_movements_course_whatever_its_size_and_posture():
+    t = np.linspace(0, 2 * np.pi, 20)
+    wave = np.stack([np.sin(t), np.zeros_like(t)], axis=1)
+    circle = np.stack([np.sin(t), np.cos(t)], axis=1)
+    still = np.tile([0.4, -1.0], (20, 1))
+    # a wide, raised wave; the same wave small and low; a circle; a pose held
+    X = np.stack([3.0 * wave + [0.0, 2.0], 0.5 * wave - [1.0, 0.0], circle, still]).reshape(4, -1)
+    S = motion_shape(X, 20)
+    assert np.allclose(S[0], S[1])  # size and posture gone
+    assert np.sqrt(np.mean(S[:3] ** 2, axis=1)) == pytest.approx([1.0, 1.0, 1.0])
+    assert np.linalg.norm(S[0] - S[2]) > 0.5  # the course still tells a wave from a circle
+    assert np.array_equal(S[3], np.zeros(40))  # nothing moves: no shape, no division by zero
+    assert np.allclose(motion_shape(S, 20), S)
+    with pytest.raises(Exception, match="not rows of 7 samples"):
+        motion_shape(X, 7)
+
+
+def test_classification_ensemble_pools_a_kinds_views_into_one_member():
+    # Two labels differ in the course of the movement; each style performs both larger or
+    # smaller and about another posture. The vocabulary's positions are noise.
+    rng = np.random.default_rng(8)
+    t = np.linspace(0, 2 * np.pi, 10)
+    course = {"wave": np.stack([np.sin(t), np.sin(2 * t)], 1), "bow": np.stack([np.cos(t), np.sin(t)], 1)}
+    take_labels = np.array(["wave", "bow", "wave"] * 4)
+    take_groups = np.repeat(["s1", "s2", "s3", "s4"], 3)
+    size, posture = {"s1": 0.5, "s2": 1.0, "s3": 2.0, "s4": 4.0}, {"s1": 0.0, "s2": 3.0, "s3": -2.0, "s4": 5.0}
+    segment_takes = np.repeat(np.arange(12), 2)
+    angles = np.stack([size[take_groups[k]] * course[take_labels[k]] + posture[take_groups[k]]
+                       + rng.normal(scale=0.05, size=(10, 2)) for k in segment_takes]).reshape(24, -1)
+    own = rng.normal(size=(24, 20))
+    result = evaluate_vocabulary(own, segment_takes, np.full(24, 30), own[:, :3], [np.arange(24)],
+                                 [f"t{k}" for k in range(12)], take_labels, take_groups, own[::2],
+                                 lambda X, clips: np.arange(len(X)), EvaluationParams(threads=1),
+                                 other_segments={"angles": angles}, segment_features="positions",
+                                 segment_length=10)
+    c = result.summary["classification"]
+    assert c["vocabulary_angles-shape_exemplars"] == 1.0 and c["vocabulary"] == 1.0
+    assert set(c["weights"]) == {"positions", "angles"} and set(c["view_weights"]) == {"angles", "angles-shape"}
+    assert all(f["view_weight_angles-shape"] > 0 and f["view_weight_angles"] > 0 for f in result.folds)
+    assert c["weights"]["angles"] > c["weights"]["positions"]
+    assert "(views angles " in describe_choices(c)
+    # without the shape: the pair of kinds as before, no views
+    plain = evaluate_vocabulary(own, segment_takes, np.full(24, 30), own[:, :3], [np.arange(24)],
+                                [f"t{k}" for k in range(12)], take_labels, take_groups, own[::2],
+                                lambda X, clips: np.arange(len(X)), EvaluationParams(threads=1, shape_views=""),
+                                other_segments={"angles": angles}, segment_features="positions",
+                                segment_length=10).summary["classification"]
+    assert "vocabulary_angles-shape_exemplars" not in plain and plain["view_weights"] == {}
+    assert set(plain["weights"]) == {"positions", "angles"} and "(views" not in describe_choices(plain)
 
 
 def test_knn_label_agreement_separates_a_good_embedding_from_a_mixed_one():

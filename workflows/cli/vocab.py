@@ -137,8 +137,9 @@ _EVALUATE = "evaluate_vocabulary"
               help="What held-out segments are compared with the training segments by: 'ensemble' (each "
                    "kind of feature alone, their votes weighted by how well each classified the training "
                    "styles, each held out in turn), 'select' (whichever of the vocabulary's features, the other "
-                   "kind or both classified them best), or one of them: positions, angles, positions+angles "
-                   "(angles+positions for a vocabulary of joint angles).")
+                   "kind, both, or a kind's motion shape classified them best), or one of them: positions, "
+                   "angles, positions+angles (angles+positions for a vocabulary of joint angles), "
+                   "angles-shape (with --shape-views angles).")
 @click.option("--votes", type=click.Choice(["select", "primitives", "exemplars"]),
               default=stage_default(_EVALUATE, "votes"), show_default=True,
               help="What the training segments a held-out segment decodes to vote with: their own labels "
@@ -148,12 +149,17 @@ _EVALUATE = "evaluate_vocabulary"
               metavar="KINDS", help="Kinds of feature (comma-separated; '' for none) compared as motion plus mean "
                                     "pose, each weighed by its spread, so that a style's stoop counts no more than "
                                     "its movement.")
+@click.option("--shape-views", default=stage_default(_EVALUATE, "shape_views"), show_default=True,
+              metavar="KINDS", help="Kinds of feature (comma-separated; '' for none) also compared by the shape of "
+                                    "their motion alone (each segment about its mean pose, divided by its RMS), so "
+                                    "that a style's larger or smaller movement counts for nothing; in the ensemble "
+                                    "the kind's two views vote as one.")
 @data_options(json_help="Print the summary as JSON.")
 @click.option("--scheduler", metavar="ADDRESS")
 @click.option("--workers", type=click.IntRange(1))
 @pass_ctx
-def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, votes, balance_posture, fmt, scheduler,
-                 workers):
+def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, votes, balance_posture, shape_views,
+                 fmt, scheduler, workers):
     """Score DATASET's vocabulary against its takes' labels (ingested with a MANIFEST.tsv).
 
     Primitives and meta levels: purity, adjusted Rand index and chance purity against the
@@ -162,7 +168,8 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, vo
     Classification: each value of --group-column held out in turn, the vocabulary derived
     again from the rest, its takes classified by the training segments their segments decode
     to (voting with their primitives or their own labels, in each kind of feature, each
-    kind's votes weighed by how well it read the training styles), beside the majority label and 1-NN on PCA of whole takes. Stored (versioned, with
+    kind's votes, joint angles' pooled with those of their motion's shape, weighed by how
+    well it read the training styles), beside the majority label and 1-NN on PCA of whole takes. Stored (versioned, with
     lineage) as the tables `evaluation` and `evaluation_folds` and a picture; the `pdbv`
     workflow runs the same stage.
 
@@ -173,13 +180,15 @@ def evaluate_cmd(ctx: Context, dataset, label_column, group_column, decoding, vo
       pdbv evaluate gestures --decoding select      # one way per fold, chosen by the training styles
       pdbv evaluate gestures --votes primitives     # the primitives vote, not the exemplars
       pdbv evaluate gestures --balance-posture ''   # joint angles compared sample by sample
+      pdbv evaluate gestures --shape-views ''       # no kind compared by its motion's shape alone
       pdbv catalog query "SELECT method, value FROM evaluation WHERE scope = 'classification'"
     """
     from pdbv.derive.evaluation import describe_choices, way_text
 
     produced = run_one_stage(ctx, "evaluate", dataset, "evaluation", title="evaluate",
                              params={"label_column": label_column, "group_column": group_column,
-                                     "decoding": decoding, "votes": votes, "balance_posture": balance_posture},
+                                     "decoding": decoding, "votes": votes, "balance_posture": balance_posture,
+                                     "shape_views": shape_views},
                              scheduler=scheduler, workers=workers, show=not fmt)
     summary = produced["scores"].metadata["summary"]
     if fmt:

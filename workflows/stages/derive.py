@@ -465,7 +465,7 @@ def grouping_options(stored: dict) -> dict:
 @stage("evaluate_vocabulary",
        inputs={"motions": "list[motion]", "segments": "list[segments]", "embedding": "list[embedding]",
                "groups": "list[groups]"},
-       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="6")
+       outputs={"scores": "table", "folds": "table", "report": "report"}, params=EvaluationParams, version="7")
 def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, params: EvaluationParams,
                         ctx: StageContext) -> dict:
     """Score the vocabulary against the takes' manifest labels: primitive and meta-level
