@@ -58,9 +58,10 @@ class EvaluationParams:
     decoding : str
         What held-out segments are compared by when they decode. ``"ensemble"`` (the
         default): each kind of feature given (the vocabulary's own segment features and each
-        other kind) decodes alone, and their votes, as shares, add with a weight from how
-        well that kind classified the training groups when each was held out in turn
-        (:func:`samme_weight`; the training takes' labels alone). ``"select"`` picks, in each
+        other kind) decodes alone, with its views (``shape_views``) pooled into one vote,
+        and their votes, as shares, add with a weight from how well that kind classified
+        the training groups when each was held out in turn (:func:`samme_weight`; the
+        training takes' labels alone). ``"select"`` picks, in each
         fold, one of those kinds or two together (each scaled by its RMS) by the same
         held-out groups (ties go to the vocabulary's own); or one of those names
         (``"positions"``, ``"angles"``, ``"positions+angles"``, ...). Held out by style,

@@ -7,6 +7,7 @@ segment assignments across meta levels (Fig. 5.13).
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 
 import numpy as np
@@ -235,12 +236,14 @@ def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
         axes[2].set_ylim(0, 1)
         axes[2].legend(fontsize=7)
         nn_text = ", ".join(f"{k.replace('nn_pca', '1-NN PCA').replace('_', ' ')} {c[k]:.2f}" for k in nn_keys)
+        decoded = describe_choices(c)
         # The weights, and the views' within a member, on lines of their own.
-        decoded = describe_choices(c).replace("; ", ";\n").replace(" (views", "\n(views")
+        decoded = decoded.replace("; ", ";\n").replace(" (views", "\n(views") if decoded else ""
+        lines = [f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}",
+                 *(f"(compared by {decoded})".split("\n") if decoded else []),
+                 f"{nn_text}, majority {c['majority']:.2f}"]
         # Short lines, so that the title stays over its own panel.
-        axes[2].set_title(f"classification, unseen {c['group_column']}: vocabulary {c['vocabulary']:.2f}"
-                          f"{f'{chr(10)}(segments compared by {decoded})' if decoded else ''}\n"
-                          f"{nn_text}, majority {c['majority']:.2f}", fontsize=8)
+        axes[2].set_title("\n".join(textwrap.fill(line, 60) for line in lines), fontsize=8)
     else:
         axes[2].axis("off")
     fig.suptitle(f"{summary['takes']} takes, {summary['segments']} segments "

@@ -388,6 +388,12 @@ def test_classification_ensemble_pools_a_kinds_views_into_one_member():
     assert all(f["view_weight_angles-shape"] > 0 and f["view_weight_angles"] > 0 for f in result.folds)
     assert c["weights"]["angles"] > c["weights"]["positions"]
     assert "(views angles " in describe_choices(c)
+    fixed = evaluate_vocabulary(own, segment_takes, np.full(24, 30), own[:, :3], [np.arange(24)],
+                                [f"t{k}" for k in range(12)], take_labels, take_groups, own[::2],
+                                lambda X, clips: np.arange(len(X)), EvaluationParams(threads=1, decoding="angles-shape"),
+                                other_segments={"angles": angles}, segment_features="positions", segment_length=10)
+    assert fixed.summary["classification"]["decoding"] == {"angles-shape": 4}
+    assert fixed.summary["classification"]["vocabulary"] == 1.0
     # without the shape: the pair of kinds as before, no views
     plain = evaluate_vocabulary(own, segment_takes, np.full(24, 30), own[:, :3], [np.arange(24)],
                                 [f"t{k}" for k in range(12)], take_labels, take_groups, own[::2],
