@@ -477,8 +477,8 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
     segment_features : str
         The name of the features ``segments`` are in (``"positions"``, ``"angles"``).
     segment_length : int, optional
-        Samples per segment (the rows' layout): needed where ``params.balance_posture`` names
-        a kind of feature given.
+        Samples per segment (the rows' layout): needed where ``params.balance_posture`` or
+        ``params.shape_views`` names a kind of feature given.
     grouping_method : str
         How the primitives were grouped: the baselines at matched counts are grouped alike.
     """
