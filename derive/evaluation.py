@@ -295,7 +295,9 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
     -------
     dict
         ``vocabulary``, ``majority``, ``nn_pca``, ``nn_pca_<name>`` (mean accuracy over
-        held-out groups), ``folds`` (per held-out value: the accuracies and test count).
+        held-out groups), ``folds`` (per held-out value: the accuracies and test count) and,
+        with a vocabulary, ``confusion`` (its true against predicted labels over every
+        fold, :func:`confusion_counts`).
     """
     labels = np.asarray(take_labels)
     nn_rows = {"nn_pca": np.asarray(take_rows), **{f"nn_pca_{k}": np.asarray(v) for k, v in (other_rows or {}).items()}}
@@ -314,11 +316,13 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
                 predicted, extra = predicted
                 extra = dict(extra)
             fold["vocabulary"] = accuracy(list(predicted), truth)
+            pairs[held_out] = list(zip(truth, [str(p) for p in predicted], strict=True))
             for name, alternative in extra.pop("alternatives", {}).items():
                 fold[f"vocabulary_{name}"] = accuracy(list(alternative), truth)
             fold.update(extra)
         return fold
 
+    pairs: dict = {}  # held-out group: (true, predicted) label of each of its takes
     splits = leave_one_group_out(take_groups)
     if threads > 1 and len(splits) > 1:
         # The folds are independent; BLAS, LAPACK and the graph searches release the GIL.
@@ -336,7 +340,20 @@ def evaluate_classification(take_rows: np.ndarray, take_labels: Sequence, take_g
     for key in ("vocabulary", *alternatives, "majority", *nn_rows):
         values = [f.get(key) for f in folds]
         out[key] = float(np.average(values, weights=weights)) if all(v is not None for v in values) else None
+    if pairs:
+        out["confusion"] = confusion_counts([p for f in folds for p in pairs[f["held_out"]]])
     return out
+
+
+def confusion_counts(pairs: Sequence[tuple[str, str]]) -> dict:
+    """How often each true label was read as each label: ``{"labels": [L], "counts": L x L
+    (row: true, column: predicted)}``, the labels sorted."""
+    labels = sorted({str(x) for pair in pairs for x in pair})
+    at = {lab: k for k, lab in enumerate(labels)}
+    counts = np.zeros((len(labels), len(labels)), dtype=np.int64)
+    for true, predicted in pairs:
+        counts[at[str(true)], at[str(predicted)]] += 1
+    return {"labels": labels, "counts": counts.tolist()}
 
 
 def primitive_deriver(method: str = "st-isomap", grouping: dict | None = None, **embedding_params
@@ -547,6 +564,11 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
                                               for k in kinds}
         rows += [{"scope": "classification", "method": k, "metric": "accuracy", "value": v}
                  for k, v in summary["classification"].items() if isinstance(v, float)]
+        confusion = summary["classification"].get("confusion") or {"labels": [], "counts": []}
+        # scope "confusion": method the true label, metric the label it was read as.
+        rows += [{"scope": "confusion", "method": true, "metric": read, "value": float(n)}
+                 for true, row in zip(confusion["labels"], confusion["counts"], strict=True)
+                 for read, n in zip(confusion["labels"], row, strict=True) if n]
         folds = classification["folds"]
     else:
         folds = []

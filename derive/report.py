@@ -191,14 +191,34 @@ def feature_report_png(views, lowpass_hz: float) -> bytes:
     return png_bytes(fig)
 
 
+def _confusion_panel(ax, confusion: dict) -> None:
+    """True labels (rows) against what the vocabulary read them as: each row's shares as
+    shades, its counts written in the cells."""
+    labels, counts = confusion["labels"], np.asarray(confusion["counts"], dtype=np.float64)
+    shares = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1.0)
+    image = ax.imshow(shares, cmap="Blues", vmin=0.0, vmax=1.0)
+    size = 7 if len(labels) <= 8 else 5
+    for i, j in zip(*np.nonzero(counts), strict=True):
+        ax.text(j, i, f"{int(counts[i, j])}", ha="center", va="center", fontsize=size,
+                color="white" if shares[i, j] > 0.6 else "black")
+    ax.set_xticks(range(len(labels)), labels, rotation=60, fontsize=size)
+    ax.set_yticks(range(len(labels)), labels, fontsize=size)
+    ax.set_xlabel("read as", fontsize=7)
+    ax.set_ylabel("true label", fontsize=7)
+    ax.set_title("vocabulary's classification, every held-out group\n(takes; shade: share of the row)",
+                 fontsize=8)
+    ax.figure.colorbar(image, ax=ax, fraction=0.046, pad=0.04).ax.tick_params(labelsize=6)
+
+
 def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
     """A PNG of a vocabulary's scores: primitive purity beside the baselines at the same group
-    count and chance, cross-style sharing, meta-level ARI, and classification accuracy per
-    held-out group for the vocabulary and the baselines."""
+    count and chance, cross-style sharing, meta-level ARI, classification accuracy per
+    held-out group for the vocabulary and the baselines, and which labels the vocabulary
+    read as which (over every held-out group)."""
     from .evaluation import describe_choices
 
-    plt, fig = _figure(figsize=(13, 4.2))
-    axes = fig.subplots(1, 3)
+    plt, fig = _figure(figsize=(18, 4.6))
+    axes = fig.subplots(1, 4, gridspec_kw={"width_ratios": [1, 1, 1.3, 1.1]})
     prim = summary.get("primitives")
     if prim is None:
         for ax in axes:
@@ -246,6 +266,12 @@ def evaluation_report(summary: dict, folds: Sequence[dict]) -> bytes:
         axes[2].set_title("\n".join(textwrap.fill(line, 60) for line in lines), fontsize=8)
     else:
         axes[2].axis("off")
+    confusion = (summary.get("classification") or {}).get("confusion")
+    if confusion and confusion["labels"]:
+        _confusion_panel(axes[3], confusion)
+    else:
+        axes[3].axis("off")
+    # At the left, over the first panel: the classification's title reaches higher.
     fig.suptitle(f"{summary['takes']} takes, {summary['segments']} segments "
-                 f"({summary['segments_per_take']:.1f} per take)", fontsize=10)
+                 f"({summary['segments_per_take']:.1f} per take)", fontsize=10, x=0.01, ha="left")
     return _png(plt, fig)

@@ -13,6 +13,7 @@ from pdbv.derive.evaluation import (
     EvaluationParams,
     chance_purity,
     combine_votes,
+    confusion_counts,
     decode_by_distances,
     decode_by_primitives,
     decoding_distances,
@@ -296,6 +297,17 @@ def test_classification_ensemble_weighs_each_kind_by_the_held_out_training_style
     assert c["vocabulary"] == c["vocabulary_ensemble_exemplars"] == c["vocabulary_angles"] == 1.0
     assert c["vocabulary_positions"] < 0.9
     assert describe_choices(c).startswith("ensemble (exemplars vote) in 4 folds; weights angles 2.")
+    # every take read right: all on the diagonal, and the same counts as SQL rows
+    assert c["confusion"] == {"labels": ["bow", "wave"], "counts": [[4, 0], [0, 8]]}
+    assert sorted((r["method"], r["metric"], r["value"]) for r in result.rows if r["scope"] == "confusion") == \
+        [("bow", "bow", 4.0), ("wave", "wave", 8.0)]
+
+
+def test_confusion_counts_are_true_labels_against_what_they_were_read_as():
+    c = confusion_counts([("wave", "wave"), ("wave", "bow"), ("bow", "bow"), ("raise", "wave")])
+    assert c["labels"] == ["bow", "raise", "wave"]
+    assert c["counts"] == [[1, 0, 0], [0, 0, 1], [1, 0, 1]]
+    assert confusion_counts([]) == {"labels": [], "counts": []}
 
 
 def test_classification_lets_the_exemplars_vote_where_the_training_styles_say_primitives_mix_labels():
