@@ -150,6 +150,14 @@ def take_matrix(views: dict, length: int) -> np.ndarray:
     return np.vstack(rows)
 
 
+def _samples(X: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of time-normalised segments (N, length * D) as floats, and as (N, length, D)."""
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or length < 1 or X.shape[1] % length:
+        raise DeriveError(f"segments of shape {X.shape} are not rows of {length} samples")
+    return X, X.reshape(len(X), length, -1)
+
+
 def balance_posture(X: np.ndarray, length: int) -> np.ndarray:
     """Time-normalised segments as their motion about their mean pose plus that mean pose,
     scaled so that the two parts spread equally over the segments.
@@ -173,10 +181,7 @@ def balance_posture(X: np.ndarray, length: int) -> np.ndarray:
     -------
     ndarray, shape (N, length * D)
     """
-    X = np.asarray(X, dtype=np.float64)
-    if X.ndim != 2 or length < 1 or X.shape[1] % length:
-        raise DeriveError(f"segments of shape {X.shape} are not rows of {length} samples")
-    Z = X.reshape(len(X), length, -1)
+    X, Z = _samples(X, length)
     mean = Z.mean(axis=1, keepdims=True)
     motion = Z - mean
     spread = float(np.sqrt(np.mean((mean - mean.mean(axis=0, keepdims=True)) ** 2)))
@@ -204,10 +209,7 @@ def motion_shape(X: np.ndarray, length: int) -> np.ndarray:
     ndarray, shape (N, length * D)
         Every row of unit RMS (or zero).
     """
-    X = np.asarray(X, dtype=np.float64)
-    if X.ndim != 2 or length < 1 or X.shape[1] % length:
-        raise DeriveError(f"segments of shape {X.shape} are not rows of {length} samples")
-    Z = X.reshape(len(X), length, -1)
+    X, Z = _samples(X, length)
     motion = (Z - Z.mean(axis=1, keepdims=True)).reshape(X.shape)
     rms = np.sqrt(np.mean(motion ** 2, axis=1, keepdims=True))
     # Below a millionth of the largest segment's spread a segment holds still.
