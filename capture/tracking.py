@@ -13,7 +13,9 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
   proportions at the height the volume shows, with the arms' length and the shoulders'
   width those whose capsules stay inside the volumes of a few frames where NSS finds the
   five limbs (their leaves name the tips), fitted first to one of those. Where NSS finds
-  five limbs in no frame, the most upright volume starts it, standing, in proportion.
+  five limbs in no frame (a take at rest, its arms on the trunk), the frames that show the
+  head and feet stand in for them, the unseen hands not pulled and the body facing along
+  the chest's widest axis; where not even those, the most upright volume starts it.
 - A pose is the joints' positions (J, 3). Its cost, minimised by
   :func:`scipy.optimize.least_squares` with the Jacobian in closed form, sums four kinds of
   residual: each (thinned) voxel's distance outside the model's surface (the model must
@@ -406,40 +408,84 @@ def _match_tips(leaves: np.ndarray, tips: np.ndarray) -> tuple[np.ndarray, np.nd
 
 def identify_tips(leaves: np.ndarray, occupied: np.ndarray, height: float, up_axis: int = 1,
                   previous: np.ndarray | None = None) -> np.ndarray:
-    """NSS's five leaves (5, 3) as the model's tips (``TIPS`` order: head, left hand, right
-    hand, left foot, right foot).
+    """NSS's leaves (k, 3; 3 <= k <= 5) as the model's tips (5, 3, ``TIPS`` order: head, left
+    hand, right hand, left foot, right foot; a tip no leaf shows is NaN).
 
     With ``previous`` tips (5, 3) the leaves are matched to them (Hungarian, by distance).
-    Without: the two lowest leaves are the feet; of the others the head is the one with the
-    most volume about it (a head is a ball, a hand the end of a thin arm); left is
-    ``up x forward``, forward the way the feet point (each foot's leaf ahead of its shank's
-    voxels).
+    Without: the two lowest leaves are the feet (with fewer than five, if both are near the
+    floor); of the others the head is the one with the most volume about it (a head is a
+    ball, a hand the end of a thin arm) and the rest are hands; left is ``up x forward``,
+    forward the way the feet point (:func:`feet_forward`), else as the hands or the
+    shoulders' line (:func:`shoulder_line`) say.
     """
     leaves = np.asarray(leaves, dtype=np.float64)
+    tips = np.full((len(TIPS), 3), np.nan)
     if previous is not None:
-        return _match_tips(leaves, previous)[1]
+        rows, matched = _match_tips(leaves, previous)
+        tips[rows] = matched
+        return tips
+    if not 3 <= len(leaves) <= 5:
+        raise CaptureError(f"{len(leaves)} leaves: the head and both feet need at least 3, the model has 5 tips")
     up = np.eye(3)[up_axis]
+    occupied = np.asarray(occupied, dtype=np.float64)
     heights = leaves @ up
     feet = list(np.argsort(heights)[:2])
-    upper = [i for i in range(5) if i not in feet]
-    occupied = np.asarray(occupied, dtype=np.float64)
+    upper = [i for i in range(len(leaves)) if i not in feet]
+    if len(leaves) < 5:
+        # With a limb unseen a low hand can be among the two lowest leaves: a foot is near
+        # the floor. One leaf there is both feet standing together, and names neither.
+        floor = heights - float((occupied @ up).min()) < 0.15 * height
+        upper = [i for i in range(len(leaves)) if not floor[i]]
+        feet = feet if floor[feet].all() else []
     near = [int((np.linalg.norm(occupied - leaves[i], axis=1) < 0.06 * height).sum()) for i in upper]
     head = upper[int(np.argmax(near))]
-    hands = [i for i in upper if i != head]
-    forward = np.zeros(3)
-    for f in feet:
-        h = (occupied - leaves[f]) @ up
-        shank = occupied[(h > 0.06 * height) & (h < 0.2 * height)
-                         & (np.linalg.norm(occupied - leaves[f], axis=1) < 0.25 * height)]
-        if len(shank):
-            forward += leaves[f] - shank.mean(axis=0)
-    forward -= (forward @ up) * up
-    if np.linalg.norm(forward) < 1e-9:
+    hands = [i for i in upper if i != head][:2]
+    forward = feet_forward(leaves[feet], occupied, height, up_axis)
+    if np.linalg.norm(forward) < 1e-9 and len(hands) == 2:
         forward = np.cross(leaves[hands[0]] - leaves[hands[1]], up)
+    if np.linalg.norm(forward) < 1e-9:
+        forward = np.cross(shoulder_line(occupied, height, up_axis), up)
     left = np.cross(up, forward)
-    hands.sort(key=lambda i: -float(leaves[i] @ left))
+    hands.sort(key=lambda i: -float((leaves[i] - leaves[head]) @ left))
     feet.sort(key=lambda i: -float(leaves[i] @ left))
-    return leaves[[head, hands[0], hands[1], feet[0], feet[1]]]
+    tips[0] = leaves[head]
+    if feet:
+        tips[3], tips[4] = leaves[feet[0]], leaves[feet[1]]
+    if len(hands) == 2:
+        tips[1], tips[2] = leaves[hands[0]], leaves[hands[1]]
+    elif hands:
+        # One hand seen: its side is the side of the head it is on.
+        tips[1 if (leaves[hands[0]] - leaves[head]) @ left > 0 else 2] = leaves[hands[0]]
+    return tips
+
+
+def shoulder_line(occupied: np.ndarray, height: float, up_axis: int = 1) -> np.ndarray:
+    """The horizontal axis (unit, (3,)) along which the volume's chest band is widest: the
+    line of the shoulders, the arms hanging or not (the voxels from 0.68 to 0.8 of
+    ``height`` above the lowest, the trunk's and upper arms' where the body stands; the
+    whole volume's widest axis is the legs' where a foot steps forward). Its sign is arbitrary."""
+    up = np.eye(3)[up_axis]
+    occupied = np.asarray(occupied, dtype=np.float64)
+    h = occupied @ up - float((occupied @ up).min())
+    band = occupied[(h > 0.68 * height) & (h < 0.8 * height)]
+    band = band if len(band) >= 10 else occupied
+    flat = band - band.mean(axis=0)
+    flat -= np.outer(flat @ up, up)
+    return np.linalg.svd(flat, full_matrices=False)[2][0]
+
+
+def feet_forward(feet: np.ndarray, occupied: np.ndarray, height: float, up_axis: int = 1) -> np.ndarray:
+    """The horizontal way the feet point, from their leaves (2, 3): each foot's leaf ahead of
+    its shank's voxels (``occupied`` (N, 3)). Not normalised; zeros where the feet do not say."""
+    up = np.eye(3)[up_axis]
+    forward = np.zeros(3)
+    for leaf in np.asarray(feet, dtype=np.float64):
+        h = (occupied - leaf) @ up
+        shank = occupied[(h > 0.06 * height) & (h < 0.2 * height)
+                         & (np.linalg.norm(occupied - leaf, axis=1) < 0.25 * height)]
+        if len(shank):
+            forward += leaf - shank.mean(axis=0)
+    return forward - (forward @ up) * up
 
 
 # A capsule's radius as a fraction of the body's height, by the joint its bone ends at: an
@@ -461,23 +507,28 @@ def _start_pose(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.n
                 voxel_size: float, params: VolumeTrackingParams, up_axis: int,
                 start: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """A pose fitted from ``start`` (default: standing under the head, facing as the tips
-    say) with the tips (5, 3) pulled to NSS's leaves, then refined on the volume alone.
-    Without tips the standing pose stands under the volume's centre, its shoulders along
-    the volume's widest horizontal axis, and only the volume fits it."""
+    say) with the tips (5, 3) pulled to NSS's leaves, then refined on the volume alone. A tip
+    no leaf shows (a NaN row: a hand on the trunk) is not pulled, and without both hands the
+    feet say where the body faces (:func:`feet_forward`). Without tips the standing pose
+    stands under the volume's centre, its shoulders along the volume's widest horizontal
+    axis, and only the volume fits it."""
     up = np.eye(3)[up_axis]
     tip_index = np.array([model.joints.index(t) for t in TIPS])
+    seen = None if tips is None else ~np.isnan(tips).any(axis=1)
     if start is None:
         low = float((occupied @ up).min())
         if tips is None:
-            centre = occupied.mean(axis=0)
-            flat = occupied - centre
-            flat -= np.outer(flat @ up, up)
-            left = np.linalg.svd(flat, full_matrices=False)[2][0]
-        else:
+            centre, left = occupied.mean(axis=0), shoulder_line(occupied, height, up_axis)
+        elif seen[1] and seen[2]:
             centre, left = tips[0], tips[1] - tips[2]
+        else:
+            # The shoulders' line, facing the way the feet point where they say.
+            centre, left = tips[0], shoulder_line(occupied, height, up_axis)
+            if seen[3] and seen[4] and np.cross(left, up) @ feet_forward(tips[3:5], occupied, height, up_axis) < 0:
+                left = -left
         start = standing_pose(height, centre - (centre @ up - low) * up, left, up_axis)
     if tips is not None:
-        start, _ = _fit(model, frame, voxel_size, start, params, tips=(tip_index, tips))
+        start, _ = _fit(model, frame, voxel_size, start, params, tips=(tip_index[seen], tips[seen]))
     return _fit(model, frame, voxel_size, start, params, previous=start)
 
 
@@ -616,21 +667,30 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
 
     A ``model`` given (a subject whose skeleton is known, for example from a marker session)
     is used as it is, its sizes unmeasured. ``curve_of(t)`` is frame t's NSS skeleton curve.
-    Returns the model, that frame, its fitted pose (J, 3) and its tips (5, 3; None where no
-    frame showed five limbs).
+    Where no frame looked at shows five leaves, the frames with three or four (the head and
+    feet, a hand perhaps) take their place, the most leaves first.
+
+    Returns the model, that frame, its fitted pose (J, 3) and its tips (5, 3; a NaN row for
+    a tip no leaf showed; None where no frame showed even the head and feet).
     """
     params = params or VolumeTrackingParams()
     up = np.eye(3)[up_axis]
     n = len(volumes)
-    found = []
+    found, partial = [], []
     for t in _search_order(n, params.model_frames)[:params.search_frames]:
         curve = curve_of(t)
         if len(curve.leaves) == 5:
             found.append((t, curve.points[curve.leaves]))
             if len(found) == params.model_frames:
                 break
+        elif len(curve.leaves) >= 3:
+            partial.append((t, curve.points[curve.leaves]))
+    if not found and partial:
+        # No frame looked at shows five limbs (the arms on the trunk all along, as in a take
+        # that starts at rest): the frames that show the head and feet, the most limbs first.
+        found = sorted(partial, key=lambda f: -len(f[1]))[:params.model_frames]
     if not found:
-        # No frame looked at shows five limbs: start from the most upright, standing, with no tips.
+        # Not even the head and feet: start from the most upright, standing, with no tips.
         spans = [float(np.ptp(np.asarray(v) @ up)) for v in volumes]
         found = [(int(np.argmax(spans)), None)]
     searched = list(found)

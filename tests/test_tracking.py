@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import SHARED_DATA, needs_shared_data
 
 from pdbv.capture import VoxelGrid, occupancy, occupied_points
 from pdbv.capture.body import capsule_body, limbs_touching
@@ -233,3 +234,60 @@ def test_a_frame_left_poorly_fitted_is_fitted_again_to_the_limbs_nss_shows(walk)
                 initialised, curve_of)
     np.testing.assert_array_equal(positions, stuck)
     assert not initialised[7]
+
+
+def _arms_out_body():
+    """A head ball on a trunk, two thin arms out to the sides, feet pointing to +z; its voxels."""
+    from pdbv.capture import CapsuleBody
+
+    grid = VoxelGrid.from_bounds(np.array([[-1.0, -0.1, -1.0], [1.0, 1.9, 1.0]]), voxel_size=0.02)
+    segs = [((0, 0.9, 0), (0, 1.45, 0), 0.13), ((0, 1.5, 0), (0, 1.62, 0), 0.1),
+            ((0.15, 1.4, 0), (0.7, 1.3, 0), 0.035), ((-0.15, 1.4, 0), (-0.7, 1.3, 0), 0.035),
+            ((0.1, 0.9, 0), (0.1, 0.05, 0), 0.06), ((-0.1, 0.9, 0), (-0.1, 0.05, 0), 0.06),
+            ((0.1, 0.03, 0), (0.1, 0.03, 0.2), 0.03), ((-0.1, 0.03, 0), (-0.1, 0.03, 0.2), 0.03)]
+    body = CapsuleBody([str(i) for i in range(len(segs))], np.array([[s[0] for s in segs]], float),
+                       np.array([[s[1] for s in segs]], float), np.array([s[2] for s in segs], float))
+    return occupied_points(occupancy(body, grid, 0), grid)
+
+
+def test_tips_are_named_from_the_head_and_feet_when_a_hand_is_unseen():
+    from pdbv.capture.tracking import shoulder_line
+
+    points = _arms_out_body()
+    # Head and feet only (the hands on the trunk): the hands are not named.
+    tips = identify_tips(np.array([(0.1, 0.03, 0.2), (0, 1.7, 0), (-0.1, 0.03, 0.2)]), points, 1.72)
+    np.testing.assert_allclose(tips[[0, 3, 4]], [(0, 1.7, 0), (0.1, 0.03, 0.2), (-0.1, 0.03, 0.2)])
+    assert np.isnan(tips[[1, 2]]).all()
+    # One hand seen: named by the side of the head it is on (+x is left, facing +z).
+    tips = identify_tips(np.array([(0.1, 0.03, 0.2), (0, 1.7, 0), (-0.7, 1.3, 0), (-0.1, 0.03, 0.2)]), points, 1.72)
+    np.testing.assert_allclose(tips[2], (-0.7, 1.3, 0))
+    assert np.isnan(tips[1]).all()
+    # The feet together, one leaf for both: a low hand is not taken for a foot, and no foot is named.
+    tips = identify_tips(np.array([(0.7, 0.4, 0), (0, 0.03, 0.2), (0, 1.7, 0), (-0.7, 1.3, 0)]), points, 1.72)
+    assert np.isnan(tips[3:]).all()
+    np.testing.assert_allclose(tips[0], (0, 1.7, 0))
+    assert {tuple(tips[1]), tuple(tips[2])} == {(0.7, 0.4, 0), (-0.7, 1.3, 0)}
+    # The shoulders' line is the chest band's widest axis, here x (the arms out).
+    assert abs(shoulder_line(points, 1.72)[0]) > 0.99
+
+
+@needs_shared_data
+def test_a_take_that_never_shows_five_limbs_is_tracked_from_its_head_and_feet():
+    """The first frames of the Bandai Namco dance: the arms hang on the trunk and one foot
+    steps forward, so NSS finds three leaves in every frame (head and feet). The model is
+    started from those, facing along the chest's widest axis (the whole volume's is the legs')."""
+    path = SHARED_DATA / "bandai-namco-1" / "dataset-1_dance-short_normal_001.bvh"
+    motion = resample(load_bvh(path).with_frames(slice(0, 12)), 10.0).with_frames(slice(0, 4))
+    body = capsule_body(motion)
+    grid = VoxelGrid.from_bounds(capture_volume_of(body), voxel_size=VOXEL)
+    volumes = [occupied_points(occupancy(body, grid, t), grid) for t in range(motion.n_frames)]
+    curves = [NonlinearSphericalShells().fit_transform(v) for v in volumes]
+    assert all(len(c.leaves) < 5 for c in curves)
+    tracked = track_volumes(volumes, VOXEL, lambda t: curves[t])
+    truth = canonical_joint_positions(motion)
+    names = [j for j in tracked.model.joints if j in truth]
+    error = np.linalg.norm(np.stack([tracked.positions[:, tracked.model.joints.index(j)] for j in names], axis=1)
+                           - np.stack([truth[j] for j in names], axis=1), axis=-1)
+    # Measured 0.053 m; started standing along the whole volume's widest axis (the legs'
+    # stride), as before, 0.248 m.
+    assert error.mean() < 0.07, error.mean(axis=1)
