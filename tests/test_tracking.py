@@ -81,17 +81,7 @@ def test_the_tracked_motion_is_a_bvh_with_canonical_joints(walk, tmp_path):
 
 
 def test_tips_are_named_by_their_shape_and_the_way_the_feet_point():
-    grid = VoxelGrid.from_bounds(np.array([[-1.0, -0.1, -1.0], [1.0, 1.9, 1.0]]), voxel_size=0.02)
-    # A head ball on a trunk, two thin arms out to the sides, feet pointing to +z.
-    from pdbv.capture import CapsuleBody
-
-    segs = [((0, 0.9, 0), (0, 1.45, 0), 0.13), ((0, 1.5, 0), (0, 1.62, 0), 0.1),
-            ((0.15, 1.4, 0), (0.7, 1.3, 0), 0.035), ((-0.15, 1.4, 0), (-0.7, 1.3, 0), 0.035),
-            ((0.1, 0.9, 0), (0.1, 0.05, 0), 0.06), ((-0.1, 0.9, 0), (-0.1, 0.05, 0), 0.06),
-            ((0.1, 0.03, 0), (0.1, 0.03, 0.2), 0.03), ((-0.1, 0.03, 0), (-0.1, 0.03, 0.2), 0.03)]
-    body = CapsuleBody([str(i) for i in range(len(segs))], np.array([[s[0] for s in segs]], float),
-                       np.array([[s[1] for s in segs]], float), np.array([s[2] for s in segs], float))
-    points = occupied_points(occupancy(body, grid, 0), grid)
+    points = _arms_out_body()
     leaves = np.array([(0.7, 1.3, 0), (0.1, 0.03, 0.2), (0, 1.7, 0), (-0.1, 0.03, 0.2), (-0.7, 1.3, 0)])
     tips = identify_tips(leaves, points, height=1.72)
     # Facing +z with y up, the left side is +x.
