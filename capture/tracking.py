@@ -15,7 +15,9 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
   five limbs (their leaves name the tips), fitted first to one of those. Where NSS finds
   five limbs in no frame (a take at rest, its arms on the trunk), the frames that show the
   head and feet stand in for them, the unseen hands not pulled and the body facing along
-  the chest's widest axis; where not even those, the most upright volume starts it.
+  the chest's widest axis; where not even those, the most upright volume starts it. Each
+  arm's elbow is then tried turned about its shoulder-wrist line (:func:`turn_elbows`): a
+  folded arm's elbow settles on either side of that line as readily.
 - A pose is the joints' positions (J, 3). Its cost, minimised by
   :func:`scipy.optimize.least_squares` with the Jacobian in closed form, sums four kinds of
   residual: each (thinned) voxel's distance outside the model's surface (the model must
@@ -24,7 +26,10 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
   the volume, as a silhouette-consistency term does); each bone's length against the
   model's (a soft rigid skeleton); and each joint's displacement from the previous frame's
   pose (a smoothness prior: a limb that the volume no longer tells apart stays where the
-  volume last showed it, and moves with the body).
+  volume last showed it, and moves with the body). Each fit starts from, and is held near,
+  the previous pose carried along by the volume's horizontal shift between the frames: at
+  15 frames a second a walker moves about 10 cm, and a shank started that far behind takes
+  the other foot's place.
 - Tracking runs forwards from the model's first frame and backwards before it. A frame whose
   fit is poor (residual above ``reinit_residual`` voxels) is fitted again with its tips
   pulled to that frame's NSS leaves where NSS finds five (matched to the tracked tips, so
@@ -109,6 +114,12 @@ class VolumeTrackingParams:
     partial_leaves : int
         A frame still poorly fitted after tracking is fitted again with its tips pulled to
         NSS's leaves if its curve has at least this many (and fewer than five).
+    follow_volume : bool
+        Carry the previous pose by the volume's horizontal shift (the centroid of its
+        voxels) before each fit. Measured on 11 takes from frame 0 (benchmarks/README.md).
+    elbow_turns : tuple of float
+        Degrees by which :func:`turn_elbows` turns each elbow about its shoulder-wrist line
+        at the first pose; empty to skip.
     """
 
     max_points: int = 1500
@@ -130,6 +141,8 @@ class VolumeTrackingParams:
     size_start_arm: float = 0.8
     trunk_scales: tuple[float, ...] = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1)
     partial_leaves: int = 3
+    follow_volume: bool = True
+    elbow_turns: tuple[float, ...] = (90.0, 180.0, 270.0)
 
 
 @dataclass
@@ -532,6 +545,33 @@ def _start_pose(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.n
     return _fit(model, frame, voxel_size, start, params, previous=start)
 
 
+def turn_elbows(model: BodyModel, frame: tuple, pose: np.ndarray, voxel_size: float,
+                params: VolumeTrackingParams) -> tuple[np.ndarray, float]:
+    """The pose (J, 3) with each arm's elbow turned about its shoulder-wrist line by each of
+    ``params.elbow_turns`` (degrees) and the frame fitted again, each arm's best kept where
+    the fit's residual falls: a folded arm's elbow can settle on the wrong side of that line,
+    a local minimum the fit does not leave by itself. Returns the pose and its residual."""
+    from scipy.spatial.transform import Rotation
+
+    pose, best = _fit(model, frame, voxel_size, pose, params, previous=pose)
+    J = model.joints
+    for side in ("left", "right"):
+        s, e, w = (J.index(f"{side}_{k}") for k in ("shoulder", "elbow", "wrist"))
+        axis = pose[w] - pose[s]
+        norm = float(np.linalg.norm(axis))
+        if norm < 1e-6:
+            continue
+        axis /= norm
+        base = pose
+        for degrees in params.elbow_turns:
+            turned = base.copy()
+            turned[e] = base[s] + Rotation.from_rotvec(np.radians(degrees) * axis).apply(base[e] - base[s])
+            fitted, res = _fit(model, frame, voxel_size, turned, params, previous=turned)
+            if res < best:
+                pose, best = fitted, res
+    return pose, best
+
+
 def _search_order(n: int, first: int) -> list[int]:
     """Frames 0..n-1, ``first`` of them spread evenly over the take, then the rest coarse to fine."""
     order: list[int] = []
@@ -717,7 +757,10 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
     t0, leaves = found[0]
     occupied = np.asarray(volumes[t0], dtype=np.float64)
     tips0 = None if leaves is None else identify_tips(leaves, occupied, height, up_axis)
-    pose0, _ = _start_pose(model, _frame(occupied, params), occupied, tips0, height, voxel_size, params, up_axis)
+    frame = _frame(occupied, params)
+    pose0, _ = _start_pose(model, frame, occupied, tips0, height, voxel_size, params, up_axis)
+    if params.elbow_turns:
+        pose0, _ = turn_elbows(model, frame, pose0, voxel_size, params)
     return model, t0, pose0, tips0
 
 
@@ -762,12 +805,15 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
     residual = np.zeros(n)
     initialised = np.zeros(n, dtype=bool)
     positions[t0], initialised[t0] = pose0, True
+    centres = horizontal_centres(volumes, up_axis) if params.follow_volume else np.zeros((n, 3))
     done = 0
     for step, order in ((1, range(t0, n)), (-1, range(t0 - 1, -1, -1))):
         previous = pose0
         for t in order:
             occupied = np.asarray(volumes[t], dtype=np.float64)
             frame = _frame(occupied, params)
+            if t != t0:
+                previous = previous + (centres[t] - centres[t - step])
             pose, res = _fit(model, frame, voxel_size, previous, params, previous=previous)
             if res > params.reinit_residual * voxel_size and t != t0:
                 curve = curve_once(t)
@@ -779,13 +825,21 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
                         pose, res, initialised[t] = again, res_again, True
             positions[t], residual[t] = pose, res
             if initialised[t] and t != t0:
-                _repair_behind(model, volumes, voxel_size, params, positions, residual, initialised, t, -step)
+                _repair_behind(model, volumes, voxel_size, params, positions, residual, initialised, t, -step,
+                               centres)
             previous = pose
             done += 1
             if progress is not None:
                 progress(done, n)
     _refit_poor(model, volumes, voxel_size, params, positions, residual, initialised, curve_once)
     return VolumeTrack(positions, residual, initialised, model)
+
+
+def horizontal_centres(volumes: Sequence[np.ndarray], up_axis: int = 1) -> np.ndarray:
+    """Each frame's centroid of its occupied voxels (T, 3), metres, with its up coordinate 0."""
+    up = np.eye(3)[up_axis]
+    centres = np.array([np.asarray(v, dtype=np.float64).mean(axis=0) for v in volumes])
+    return centres - np.outer(centres @ up, up)
 
 
 def _refit_poor(model: BodyModel, volumes: Sequence[np.ndarray], voxel_size: float, params: VolumeTrackingParams,
@@ -810,7 +864,8 @@ def _refit_poor(model: BodyModel, volumes: Sequence[np.ndarray], voxel_size: flo
 
 
 def _repair_behind(model: BodyModel, volumes: Sequence[np.ndarray], voxel_size: float, params: VolumeTrackingParams,
-                   positions: np.ndarray, residual: np.ndarray, initialised: np.ndarray, t: int, step: int) -> None:
+                   positions: np.ndarray, residual: np.ndarray, initialised: np.ndarray, t: int, step: int,
+                   centres: np.ndarray) -> None:
     """Track back from a re-initialised frame ``t`` over the poor frames the tracking drifted
     through before reaching it (``step`` -1 when the tracking ran forwards), keeping each
     refit that is better, until a frame is an initialised one or is not improved. Nothing is
@@ -819,7 +874,7 @@ def _repair_behind(model: BodyModel, volumes: Sequence[np.ndarray], voxel_size: 
     if not (0 <= s < len(volumes)) or residual[s] <= params.reinit_residual * voxel_size:
         return
     while 0 <= s < len(volumes) and not initialised[s]:
-        previous = positions[s - step]
+        previous = positions[s - step] + (centres[s] - centres[s - step])
         pose, res = _fit(model, _frame(np.asarray(volumes[s], dtype=np.float64), params), voxel_size, previous, params,
                          previous=previous)
         if res >= residual[s]:

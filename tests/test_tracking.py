@@ -113,7 +113,13 @@ def test_the_tracked_motion_retargets_to_the_humanoid_without_labelling(walk):
 
 
 def test_frames_drifted_through_before_a_restart_are_tracked_back_from_it(walk):
-    from pdbv.capture.tracking import VolumeTrackingParams, _frame, _FrameFit, _repair_behind
+    from pdbv.capture.tracking import (
+        VolumeTrackingParams,
+        _frame,
+        _FrameFit,
+        _repair_behind,
+        horizontal_centres,
+    )
 
     _, volumes, tracked, _ = walk
     params = VolumeTrackingParams()
@@ -129,19 +135,21 @@ def test_frames_drifted_through_before_a_restart_are_tracked_back_from_it(walk):
 
     residual = np.array([residual_of(t) for t in range(8)])
     assert (residual[:3] > params.reinit_residual * VOXEL).all()
-    _repair_behind(model, volumes, VOXEL, params, positions, residual, initialised, 3, -1)
+    centres = horizontal_centres(volumes)
+    _repair_behind(model, volumes, VOXEL, params, positions, residual, initialised, 3, -1, centres)
     assert (residual[:3] < params.reinit_residual * VOXEL).all(), residual / VOXEL
     # Back on the forward tracking's poses, not 12 cm off (measured 13-26 mm per frame).
     assert np.linalg.norm(positions[:3] - tracked.positions[:3], axis=-1).mean() < 0.03
     # A restart with a well-fitting frame behind it changes nothing.
     before = positions.copy()
-    _repair_behind(model, volumes, VOXEL, params, positions, residual, initialised, 6, -1)
+    _repair_behind(model, volumes, VOXEL, params, positions, residual, initialised, 6, -1, centres)
     np.testing.assert_array_equal(positions, before)
 
 
-def _posed_body_volume(model, voxel: float) -> tuple[np.ndarray, np.ndarray]:
-    """A body of ``model``'s capsules, arms held out and down, legs apart: its occupied voxel
-    centres and its tips (``TIPS`` order)."""
+def _posed_body_volume(model, voxel: float, fold_right_arm: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A body of ``model``'s capsules, arms held out and down (or the right one folded, the
+    forearm forward from an elbow held out), legs apart: its occupied voxel centres, its tips
+    (``TIPS`` order) and its pose."""
     from pdbv.capture import CapsuleBody
     from pdbv.capture.tracking import proportional_model, standing_pose
 
@@ -164,11 +172,17 @@ def _posed_body_volume(model, voxel: float) -> tuple[np.ndarray, np.ndarray]:
             pose[k] = pose[model.parents[k]] + model.lengths[k] * spread
         k = j[f"{side}_ankle_end"]
         pose[k] = pose[model.parents[k]] + model.lengths[k] * np.array([1.0, 0.0, 0.0])
+    if fold_right_arm:
+        k = j["right_elbow"]
+        pose[k] = pose[model.parents[k]] + model.lengths[k] * np.array([0.0, -0.5, -0.866])
+        for name in ("wrist", "wrist_end"):
+            k = j[f"right_{name}"]
+            pose[k] = pose[model.parents[k]] + model.lengths[k] * np.array([1.0, 0.0, 0.0])
     bones = model.bones
     body = CapsuleBody([model.joints[b] for b in bones], pose[None, model.parents[bones]], pose[None, bones],
                        model.radii[bones])
     grid = VoxelGrid.from_bounds(capture_volume_of(body), voxel_size=voxel)
-    return occupied_points(occupancy(body, grid, 0), grid), pose[[j[t] for t in TIPS]]
+    return occupied_points(occupancy(body, grid, 0), grid), pose[[j[t] for t in TIPS]], pose
 
 
 def test_the_arms_length_shoulders_width_and_trunk_are_chosen_from_the_volume():
@@ -177,12 +191,12 @@ def test_the_arms_length_shoulders_width_and_trunk_are_chosen_from_the_volume():
     params = VolumeTrackingParams()
     # A body with short arms and narrow shoulders (as the Bandai Namco skeletons are against
     # the adult proportions): all three sizes read exactly.
-    occupied, tips = _posed_body_volume(proportional_model(1.7, arm_scale=0.7, shoulder_scale=0.6), VOXEL)
+    occupied, tips, _ = _posed_body_volume(proportional_model(1.7, arm_scale=0.7, shoulder_scale=0.6), VOXEL)
     scales, shares = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
     assert scales == {"arm": 0.7, "shoulder": 0.6, "trunk": 1.0}, shares
     # The adult with a short trunk: arms and trunk read exactly; the width, read first (at
     # arms 0.8 and the trunk 1.0), comes out wide (1.2; measured), the search's known weakness.
-    occupied, tips = _posed_body_volume(proportional_model(1.7, trunk_scale=0.8), VOXEL)
+    occupied, tips, _ = _posed_body_volume(proportional_model(1.7, trunk_scale=0.8), VOXEL)
     scales, shares = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
     assert scales == {"arm": 1.0, "shoulder": 1.2, "trunk": 0.8}, shares
     outside, uncovered = shares[(1.0, 1.2, 0.8)]
@@ -281,3 +295,53 @@ def test_a_take_that_never_shows_five_limbs_is_tracked_from_its_head_and_feet():
     # Measured 0.053 m; started standing along the whole volume's widest axis (the legs'
     # stride), as before, 0.248 m.
     assert error.mean() < 0.07, error.mean(axis=1)
+
+
+def test_a_folded_elbow_started_on_the_wrong_side_is_turned_back():
+    from scipy.spatial.transform import Rotation
+
+    from pdbv.capture.tracking import (
+        VolumeTrackingParams,
+        _fit,
+        _frame,
+        proportional_model,
+        turn_elbows,
+    )
+
+    model = proportional_model(1.7)
+    occupied, _, pose = _posed_body_volume(model, VOXEL, fold_right_arm=True)
+    params = VolumeTrackingParams()
+    j = {name: i for i, name in enumerate(model.joints)}
+    s, e, w = j["right_shoulder"], j["right_elbow"], j["right_wrist"]
+    # The elbow turned half a turn about the shoulder-wrist line: the arm bent the other way,
+    # which the fit settles into (a local minimum: the elbow stays 0.24 m off, measured).
+    axis = (pose[w] - pose[s]) / np.linalg.norm(pose[w] - pose[s])
+    wrong = pose.copy()
+    wrong[e] = pose[s] + Rotation.from_rotvec(np.pi * axis).apply(pose[e] - pose[s])
+    frame = _frame(occupied, params)
+    settled, settled_residual = _fit(model, frame, VOXEL, wrong, params, previous=wrong)
+    turned, residual = turn_elbows(model, frame, settled, VOXEL, params)
+    assert np.linalg.norm(settled[e] - pose[e]) > 0.15
+    # Measured: 0.08 m off, the residual from 0.38 to 0.12 voxels.
+    assert np.linalg.norm(turned[e] - pose[e]) < 0.12
+    assert residual < 0.5 * settled_residual
+
+
+def test_each_fit_starts_from_the_previous_pose_carried_by_the_volumes_shift():
+    from pdbv.capture.tracking import VolumeTrackingParams, proportional_model
+
+    model = proportional_model(1.7)
+    occupied, _, _ = _posed_body_volume(model, VOXEL)
+    # A body sliding 20 cm a frame (a walker at 3 m/s filmed at 15 frames a second).
+    shift = np.array([0.2, 0.0, 0.0])
+    volumes = [occupied + k * shift for k in range(4)]
+    curves = [NonlinearSphericalShells().fit_transform(v) for v in volumes]
+    followed = track_volumes(volumes, VOXEL, lambda t: curves[t], model=model)
+    left_behind = track_volumes(volumes, VOXEL, lambda t: curves[t], model=model,
+                                params=dataclasses.replace(VolumeTrackingParams(), follow_volume=False))
+    moved = followed.positions - followed.positions[:1]
+    expected = np.arange(4)[:, None, None] * shift
+    assert np.abs(moved - expected).max() < 0.005
+    # Measured: 0.05 voxels in every frame carried along; started where it was, 0.26-0.31.
+    assert followed.residual.max() < 0.1 * VOXEL
+    assert left_behind.residual[1:].min() > 2 * followed.residual.max()
