@@ -31,9 +31,15 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
   15 frames a second a walker moves about 10 cm, and a shank started that far behind takes
   the other foot's place.
 - Tracking runs forwards from the model's first frame and backwards before it. A frame whose
-  fit is poor (residual above ``reinit_residual`` voxels) is fitted again with its tips
+  fit is not close (residual above ``restart_residual`` voxels) is fitted again with its tips
   pulled to that frame's NSS leaves where NSS finds five (matched to the tracked tips, so
-  left stays left), and keeps whichever fit is better; ``initialised`` records which. The
+  left stays left), once so and once with the two feet's leaves exchanged, and keeps
+  whichever fit is best; ``initialised`` records which. A leg the previous pose left behind
+  lies closer to the other foot than to its own, so matching by distance alone gives both
+  legs one foot, or each the other's; which foot is which is then the volume's to say. The
+  restarts are judged by the residual because it tells: fitted from the true pose, every
+  frame of a walk sits at a fifth of a voxel, the tracking's lost frames at 0.3-1
+  (benchmarks/README.md). A poor fit (above ``reinit_residual``) is repaired further: the
   frames the tracking drifted through to reach a restart are tracked back from it; a frame
   still poor after both passes is fitted once more with the tips NSS does show (three or
   four) pulled to their leaves. NSS runs only on the frames that need it.
@@ -90,7 +96,14 @@ class VolumeTrackingParams:
         Weight of a joint's displacement from the previous frame (per metre). Chosen leaving
         one take out of five (benchmarks/README.md): 1 for four held-out takes, 0.3 for one.
     reinit_residual : float
-        A frame whose fit residual exceeds this many voxel sizes is fitted again from NSS.
+        A frame whose fit residual exceeds this many voxel sizes is poorly fitted: the frames
+        before a restart are tracked back from it, and after tracking it is fitted again from
+        the limbs NSS does show (the pose rate counts the frames at most this).
+    restart_residual : float
+        A frame whose fit residual exceeds this many voxel sizes is fitted again from NSS's
+        five leaves, if it shows five (each costs an NSS fit). Fitted from the true pose, the
+        frames of the takes measured sit at 0.2-0.5 voxels (benchmarks/README.md); chosen
+        from 0.3, 0.4, 0.55 and 1.5 on 24 takes (0.4 and 0.55 alike).
     max_evaluations : int
         Cost evaluations per fit.
     tip_weight : float
@@ -129,6 +142,7 @@ class VolumeTrackingParams:
     length_weight: float = 30.0
     smooth_weight: float = 1.0
     reinit_residual: float = 1.5
+    restart_residual: float = 0.4
     max_evaluations: int = 40
     tip_weight: float = 10.0
     model_frames: int = 6
@@ -799,8 +813,6 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
         return asked[t]
 
     model, t0, pose0, _ = acquire_model(volumes, curve_once, voxel_size, params, up_axis, model)
-    tip_index = np.array([model.joints.index(t) for t in TIPS])
-    height = model.height
     positions = np.zeros((n, len(model.joints), 3))
     residual = np.zeros(n)
     initialised = np.zeros(n, dtype=bool)
@@ -815,12 +827,11 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
             if t != t0:
                 previous = previous + (centres[t] - centres[t - step])
             pose, res = _fit(model, frame, voxel_size, previous, params, previous=previous)
-            if res > params.reinit_residual * voxel_size and t != t0:
+            if res > params.restart_residual * voxel_size and t != t0:
                 curve = curve_once(t)
                 if len(curve.leaves) == 5:
-                    tips = identify_tips(curve.points[curve.leaves], occupied, height, up_axis, previous[tip_index])
-                    again, res_again = _start_pose(model, frame, occupied, tips, height, voxel_size, params, up_axis,
-                                                   start=previous)
+                    again, res_again = restart_from_leaves(model, frame, occupied, curve.points[curve.leaves],
+                                                           previous, voxel_size, params, up_axis)
                     if res_again < res:
                         pose, res, initialised[t] = again, res_again, True
             positions[t], residual[t] = pose, res
@@ -833,6 +844,31 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
                 progress(done, n)
     _refit_poor(model, volumes, voxel_size, params, positions, residual, initialised, curve_once)
     return VolumeTrack(positions, residual, initialised, model)
+
+
+def restart_from_leaves(model: BodyModel, frame: tuple, occupied: np.ndarray, leaves: np.ndarray,
+                        previous: np.ndarray, voxel_size: float, params: VolumeTrackingParams,
+                        up_axis: int = 1) -> tuple[np.ndarray, float]:
+    """A frame fitted again from NSS's five leaves (5, 3), starting from ``previous`` (J, 3):
+    the leaves matched to the previous pose's tips (:func:`identify_tips`), and again with the
+    two feet's exchanged; the fit with the lower residual, and that residual.
+
+    A leg the previous pose left behind, lying on the other, is nearer the other foot's leaf
+    than its own, and the match by distance then gives each leg the other's foot: both
+    readings are fitted and the volume says which is right."""
+    tip_index = np.array([model.joints.index(t) for t in TIPS])
+    tips = identify_tips(leaves, occupied, model.height, up_axis, previous[tip_index])
+    fits = [_start_pose(model, frame, occupied, option, model.height, voxel_size, params, up_axis, start=previous)
+            for option in (tips, exchanged_feet(tips))]
+    return min(fits, key=lambda f: f[1])
+
+
+def exchanged_feet(tips: np.ndarray) -> np.ndarray:
+    """Tips (5, 3, ``TIPS`` order) with the left and right foot's exchanged."""
+    feet = [TIPS.index("left_ankle_end"), TIPS.index("right_ankle_end")]
+    out = np.array(tips, dtype=np.float64)
+    out[feet] = out[feet[::-1]]
+    return out
 
 
 def horizontal_centres(volumes: Sequence[np.ndarray], up_axis: int = 1) -> np.ndarray:

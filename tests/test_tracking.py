@@ -345,3 +345,40 @@ def test_each_fit_starts_from_the_previous_pose_carried_by_the_volumes_shift():
     # Measured: 0.05 voxels in every frame carried along; started where it was, 0.26-0.31.
     assert followed.residual.max() < 0.1 * VOXEL
     assert left_behind.residual[1:].min() > 2 * followed.residual.max()
+
+
+def test_a_restart_from_nss_reads_the_feet_both_ways_and_keeps_what_the_volume_says():
+    from pdbv.capture.tracking import (
+        VolumeTrackingParams,
+        _frame,
+        _start_pose,
+        proportional_model,
+        restart_from_leaves,
+    )
+
+    model = proportional_model(1.7)
+    occupied, tips, pose = _posed_body_volume(model, VOXEL)
+    params = VolumeTrackingParams()
+    j = {name: i for i, name in enumerate(model.joints)}
+    leg = {side: [j[f"{side}_{k}"] for k in ("knee", "ankle", "ankle_end")] for side in ("left", "right")}
+    # The previous frame left the right leg lying on the left one (a swinging leg left
+    # behind) and the left a little towards the right foot: matched by distance, the left
+    # foot's leaf goes to the right leg and the right foot's to the left.
+    previous = pose.copy()
+    previous[leg["right"]] = pose[leg["left"]]
+    previous[leg["left"]] = pose[leg["left"]] + 0.03 * (pose[leg["right"]] - pose[leg["left"]])
+    curve = NonlinearSphericalShells().fit_transform(occupied)
+    assert len(curve.leaves) == 5
+    leaves = curve.points[curve.leaves]
+    frame = _frame(occupied, params)
+    tip_index = np.array([model.joints.index(t) for t in TIPS])
+    matched = identify_tips(leaves, occupied, model.height, 1, previous[tip_index])
+    crossed, crossed_residual = _start_pose(model, frame, occupied, matched, model.height, VOXEL, params, 1,
+                                            start=previous)
+    restarted, residual = restart_from_leaves(model, frame, occupied, leaves, previous, VOXEL, params)
+    feet = [j["left_ankle_end"], j["right_ankle_end"]]
+    # Measured: matched by distance alone each foot ends 0.58 m off, on the other's leaf, at
+    # 0.27 voxels; read both ways, 0.01-0.02 m off at 0.06.
+    assert np.linalg.norm(crossed[feet] - pose[feet], axis=1).min() > 0.15
+    assert np.linalg.norm(restarted[feet] - pose[feet], axis=1).max() < 0.05
+    assert residual < crossed_residual
