@@ -31,9 +31,9 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
   15 frames a second a walker moves about 10 cm, and a shank started that far behind takes
   the other foot's place.
 - Tracking runs forwards from the model's first frame and backwards before it. A frame whose
-  fit is not close (residual above ``restart_residual`` voxels) is fitted again with its tips
-  pulled to that frame's NSS leaves where NSS finds five (matched to the tracked tips, so
-  left stays left), once so and once with the two feet's leaves exchanged, and keeps
+  fit is not close (residual above ``restart_ratio`` times the first pose's) is fitted again
+  with its tips pulled to that frame's NSS leaves where NSS finds five (matched to the
+  tracked tips, so left stays left), once so and once with the two feet's leaves exchanged, and keeps
   whichever fit is best; ``initialised`` records which. A leg the previous pose left behind
   lies closer to the other foot than to its own, so matching by distance alone gives both
   legs one foot, or each the other's; which foot is which is then the volume's to say. The
@@ -99,11 +99,14 @@ class VolumeTrackingParams:
         A frame whose fit residual exceeds this many voxel sizes is poorly fitted: the frames
         before a restart are tracked back from it, and after tracking it is fitted again from
         the limbs NSS does show (the pose rate counts the frames at most this).
-    restart_residual : float
-        A frame whose fit residual exceeds this many voxel sizes is fitted again from NSS's
-        five leaves, if it shows five (each costs an NSS fit). Fitted from the true pose, the
-        frames of the takes measured sit at 0.2-0.5 voxels (benchmarks/README.md); chosen
-        from 0.3, 0.4, 0.55 and 1.5 on 24 takes (0.4 and 0.55 alike).
+    restart_ratio : float
+        A frame whose fit residual exceeds this many times the first pose's (the model's
+        first frame, fitted from NSS's five leaves) is fitted again from NSS's five leaves,
+        if it shows five (each costs an NSS fit). On the walk of ../shared/data the first
+        pose fits at 0.25 voxels, every frame fitted from its true pose at 0.15-0.25, and
+        the frames the tracking lost at 0.3-0.96 (benchmarks/README.md). A ratio, not a
+        number of voxels, because what a fit can reach differs by take (0.2 voxels on that
+        walk, 0.4 on the byebye); chosen on 24 takes against fixed 0.3, 0.4 and 0.55 voxels.
     max_evaluations : int
         Cost evaluations per fit.
     tip_weight : float
@@ -142,7 +145,7 @@ class VolumeTrackingParams:
     length_weight: float = 30.0
     smooth_weight: float = 1.0
     reinit_residual: float = 1.5
-    restart_residual: float = 0.4
+    restart_ratio: float = 1.3
     max_evaluations: int = 40
     tip_weight: float = 10.0
     model_frames: int = 6
@@ -817,6 +820,9 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
     residual = np.zeros(n)
     initialised = np.zeros(n, dtype=bool)
     positions[t0], initialised[t0] = pose0, True
+    # What this take's volumes let a fit reach: the first pose's residual, fitted from five leaves.
+    reference = _FrameFit(model, *_frame(np.asarray(volumes[t0], dtype=np.float64), params), voxel_size,
+                          params).residual(pose0.ravel())
     centres = horizontal_centres(volumes, up_axis) if params.follow_volume else np.zeros((n, 3))
     done = 0
     for step, order in ((1, range(t0, n)), (-1, range(t0 - 1, -1, -1))):
@@ -827,7 +833,7 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
             if t != t0:
                 previous = previous + (centres[t] - centres[t - step])
             pose, res = _fit(model, frame, voxel_size, previous, params, previous=previous)
-            if res > params.restart_residual * voxel_size and t != t0:
+            if t != t0 and res > params.restart_ratio * reference:
                 curve = curve_once(t)
                 if len(curve.leaves) == 5:
                     again, res_again = restart_from_leaves(model, frame, occupied, curve.points[curve.leaves],

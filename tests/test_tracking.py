@@ -338,11 +338,13 @@ def test_each_fit_starts_from_the_previous_pose_carried_by_the_volumes_shift():
     curves = [NonlinearSphericalShells().fit_transform(v) for v in volumes]
     followed = track_volumes(volumes, VOXEL, lambda t: curves[t], model=model)
     left_behind = track_volumes(volumes, VOXEL, lambda t: curves[t], model=model,
-                                params=dataclasses.replace(VolumeTrackingParams(), follow_volume=False))
+                                params=dataclasses.replace(VolumeTrackingParams(), follow_volume=False,
+                                                           restart_ratio=np.inf))
     moved = followed.positions - followed.positions[:1]
     expected = np.arange(4)[:, None, None] * shift
     assert np.abs(moved - expected).max() < 0.005
-    # Measured: 0.05 voxels in every frame carried along; started where it was, 0.26-0.31.
+    # Measured: 0.05 voxels in every frame carried along; started where it was, 0.26-0.31
+    # (without the restarts from NSS, which would rescue those frames).
     assert followed.residual.max() < 0.1 * VOXEL
     assert left_behind.residual[1:].min() > 2 * followed.residual.max()
 
