@@ -107,6 +107,11 @@ class VolumeTrackingParams:
         the frames the tracking lost at 0.3-0.96 (benchmarks/README.md). A ratio, not a
         number of voxels, because what a fit can reach differs by take (0.2 voxels on that
         walk, 0.4 on the byebye); chosen on 24 takes against fixed 0.3, 0.4 and 0.55 voxels.
+    exchange_margin : float
+        A restart keeps the feet's leaves exchanged only where that fit's residual is below
+        this many times the matched fit's: with a kicking leg in the air the exchanged
+        reading can fit a frame marginally better and be wrong (the kick from frame 0: two
+        label swaps at 1.0, none at 0.85, the one other value tried; benchmarks/README.md).
     max_evaluations : int
         Cost evaluations per fit.
     tip_weight : float
@@ -146,6 +151,7 @@ class VolumeTrackingParams:
     smooth_weight: float = 1.0
     reinit_residual: float = 1.5
     restart_ratio: float = 1.3
+    exchange_margin: float = 0.85
     max_evaluations: int = 40
     tip_weight: float = 10.0
     model_frames: int = 6
@@ -857,16 +863,17 @@ def restart_from_leaves(model: BodyModel, frame: tuple, occupied: np.ndarray, le
                         up_axis: int = 1) -> tuple[np.ndarray, float]:
     """A frame fitted again from NSS's five leaves (5, 3), starting from ``previous`` (J, 3):
     the leaves matched to the previous pose's tips (:func:`identify_tips`), and again with the
-    two feet's exchanged; the fit with the lower residual, and that residual.
+    two feet's exchanged; the exchanged fit where its residual is below ``exchange_margin``
+    times the matched one's, else the matched fit; and its residual.
 
     A leg the previous pose left behind, lying on the other, is nearer the other foot's leaf
     than its own, and the match by distance then gives each leg the other's foot: both
     readings are fitted and the volume says which is right."""
     tip_index = np.array([model.joints.index(t) for t in TIPS])
     tips = identify_tips(leaves, occupied, model.height, up_axis, previous[tip_index])
-    fits = [_start_pose(model, frame, occupied, option, model.height, voxel_size, params, up_axis, start=previous)
-            for option in (tips, exchanged_feet(tips))]
-    return min(fits, key=lambda f: f[1])
+    matched, exchanged = (_start_pose(model, frame, occupied, option, model.height, voxel_size, params, up_axis,
+                                      start=previous) for option in (tips, exchanged_feet(tips)))
+    return exchanged if exchanged[1] < params.exchange_margin * matched[1] else matched
 
 
 def exchanged_feet(tips: np.ndarray) -> np.ndarray:
