@@ -18,10 +18,11 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
   the chest's widest axis; where not even those, the most upright volume starts it. Each
   arm's elbow is then tried turned about its shoulder-wrist line (:func:`turn_elbows`): a
   folded arm's elbow settles on either side of that line as readily.
-- A pose is the joints' positions (J, 3). Its cost, minimised by
-  :func:`scipy.optimize.least_squares` with the Jacobian in closed form, sums four kinds of
-  residual: each (thinned) voxel's distance outside the model's surface (the model must
-  explain the volume, as Kehl and Van Gool's voxel-to-surface term); each of a few points
+- A pose is the joints' positions (J, 3). Its cost, minimised by MINPACK's
+  Levenberg-Marquardt (:func:`~capture.levenberg_marquardt.levenberg_marquardt`, on normal
+  equations summed from the Jacobian in closed form), sums four kinds of residual: each
+  (thinned) voxel's distance outside the model's surface (the model must explain the
+  volume, as Kehl and Van Gool's voxel-to-surface term); each of a few points
   along every bone's axis its distance to the nearest occupied voxel (the model must lie in
   the volume, as a silhouette-consistency term does); each bone's length against the
   model's (a soft rigid skeleton); and each joint's displacement from the previous frame's
@@ -59,6 +60,7 @@ import numpy as np
 from pdbv.ingest import Motion, Skeleton, continuous_quaternions
 
 from .errors import CaptureError
+from .levenberg_marquardt import levenberg_marquardt
 
 # The tracked model: joint -> parent (a tree over canonical joint names, tips as ``*_end``).
 MODEL_PARENTS: dict[str, str | None] = {
@@ -296,11 +298,11 @@ def _surface_terms(P: np.ndarray, A: np.ndarray, B: np.ndarray, radii: np.ndarra
     (S, 3) each, of ``radii`` (S,)) and the axis parameter u of the nearest axis point."""
     AB = B - A
     L2 = np.maximum((AB * AB).sum(axis=1), 1e-12)
-    PA = P[:, None, :] - A[None]
-    along = np.einsum("nsk,sk->ns", PA, AB)
+    # |P - A - u AB|^2 expanded into products of P with A and AB: (N, 3) x (3, S) products,
+    # no (N, S, 3) array (five times faster; the cancellation costs 1e-13 m at 3 m from the origin).
+    along = P @ AB.T - (A * AB).sum(axis=1)
     u = np.clip(along / L2, 0.0, 1.0)
-    # |PA - u AB|^2 expanded, so that no second (N, S, 3) array is made.
-    d2 = np.einsum("nsk,nsk->ns", PA, PA) - 2.0 * u * along + u * u * L2
+    d2 = (P * P).sum(axis=1)[:, None] - 2.0 * (P @ A.T) + (A * A).sum(axis=1) - 2.0 * u * along + u * u * L2
     return np.sqrt(np.maximum(d2, 0.0)) - radii, u
 
 
@@ -320,6 +322,9 @@ class _FrameFit:
         self.r = model.radii[self.bones]
         self.pa, self.pb, self.L = model.pairs()
         self.u = np.linspace(0.0, 1.0, params.samples_per_bone)
+        # The inside term's axis points: each bone's, at these parameters.
+        self.sample_bone = np.repeat(np.arange(len(self.bones)), len(self.u))
+        self.sample_u = np.tile(self.u, len(self.bones))
         self.J = len(model.joints)
         # Each data term counts as much as ``max_points`` voxels would, however many it has.
         self.wv = params.volume_weight * np.sqrt(params.max_points / len(points))
@@ -366,40 +371,45 @@ class _FrameFit:
             parts.append(self.wt * (X[self.tips[0]] - self.tips[1]).ravel())
         return np.concatenate(parts)
 
-    def jacobian(self, x: np.ndarray) -> np.ndarray:
-        X, (vol, k, u, unit), (ins, grad), (_, e) = self._parts(x)
-        nv, ni, nb, npair = len(vol), len(ins), len(self.bones), len(self.L)
-        n_prior = 3 * self.J if self.previous is not None else 0
-        n_tips = 3 * len(self.tips[0]) if self.tips is not None else 0
-        Jm = np.zeros((nv + ni + npair + n_prior + n_tips, 3 * self.J))
-        rows = np.arange(nv)
-        a_j, b_j = self.parent[k], self.bones[k]
-        active = vol > 0
-        for axis in range(3):
-            g = np.where(active, -self.wv * unit[:, axis], 0.0)
-            # One entry per row and column: a bone's two ends are different joints.
-            Jm[rows, 3 * a_j + axis] = g * (1 - u)
-            Jm[rows, 3 * b_j + axis] = g * u
-        rows = nv + np.arange(ni)
-        bone_of = np.repeat(np.arange(nb), len(self.u))
-        uu = np.tile(self.u, nb)
-        on = ins > 0
-        for axis in range(3):
-            g = np.where(on, self.wi * grad[:, axis], 0.0)
-            Jm[rows, 3 * self.parent[bone_of] + axis] = g * (1 - uu)
-            Jm[rows, 3 * self.bones[bone_of] + axis] = g * uu
-        rows = nv + ni + np.arange(npair)
-        for axis in range(3):
-            Jm[rows, 3 * self.pa + axis] -= self.params.length_weight * e[:, axis]
-            Jm[rows, 3 * self.pb + axis] += self.params.length_weight * e[:, axis]
-        row = nv + ni + npair
+    def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``J^T J`` (3 J, 3 J) and ``J^T f`` (3 J,) at ``x``, ``J`` the residuals' Jacobian in
+        closed form, for :func:`levenberg_marquardt`.
+
+        Every data and length row moves two joints a and b along one direction v, as ``ca v``
+        and ``cb v`` (a point on a bone at axis parameter u: 1 - u and u; a length: -1 and 1),
+        so the products are summed row by row into 3 x 3 blocks, the dense Jacobian never made.
+        """
+        X, (vol, k, u, unit), (ins, grad), (length, e) = self._parts(x)
+        on_volume, inside = vol > 0, ins > 0
+        bone_of, uu, k = self.sample_bone[inside], self.sample_u[inside], k[on_volume]
+        lw = self.params.length_weight
+        a = np.concatenate([self.parent[k], self.parent[bone_of], self.pa])
+        b = np.concatenate([self.bones[k], self.bones[bone_of], self.pb])
+        ca = np.concatenate([1 - u[on_volume], 1 - uu, -np.ones(len(self.pa))])
+        cb = np.concatenate([u[on_volume], uu, np.ones(len(self.pa))])
+        v = np.concatenate([-self.wv * unit[on_volume], self.wi * grad[inside], lw * e])
+        f = np.concatenate([self.wv * vol[on_volume], self.wi * ins[inside], lw * (length - self.L)])
+        n = self.J
+        outer = (v[:, :, None] * v[:, None, :]).reshape(-1, 9)
+        cell = np.concatenate([a * n + a, b * n + b, a * n + b, b * n + a])
+        weight = np.concatenate([ca * ca, cb * cb, ca * cb, ca * cb])
+        blocks = np.bincount((9 * cell[:, None] + np.arange(9)).ravel(),
+                             (weight[:, None] * np.tile(outer, (4, 1))).ravel(), minlength=9 * n * n)
+        normal = blocks.reshape(n, n, 3, 3).transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
+        ends = np.concatenate([a, b])
+        gradient = np.bincount((3 * ends[:, None] + np.arange(3)).ravel(),
+                               (np.concatenate([ca, cb])[:, None] * np.tile(v * f[:, None], (2, 1))).ravel(),
+                               minlength=3 * n)
+        diagonal = np.zeros(3 * n)
         if self.previous is not None:
-            Jm[row:row + n_prior] = self.ws * np.eye(3 * self.J)
-            row += n_prior
+            diagonal += self.ws**2
+            gradient += self.ws**2 * (X - self.previous).ravel()
         if self.tips is not None:
-            for i, j in enumerate(self.tips[0]):
-                Jm[row + 3 * i:row + 3 * i + 3, 3 * j:3 * j + 3] = self.wt * np.eye(3)
-        return Jm
+            columns = (3 * np.asarray(self.tips[0])[:, None] + np.arange(3)).ravel()
+            diagonal[columns] += self.wt**2
+            gradient[columns] += self.wt**2 * (X[self.tips[0]] - self.tips[1]).ravel()
+        normal[np.diag_indices(3 * n)] += diagonal
+        return normal, gradient
 
     def residual(self, x: np.ndarray) -> float:
         """The frame's fit residual in metres (module docstring), without the priors."""
@@ -409,12 +419,11 @@ class _FrameFit:
 
 def _fit(model: BodyModel, frame: tuple, voxel_size: float, start: np.ndarray, params: VolumeTrackingParams,
          previous: np.ndarray | None = None, tips: tuple | None = None) -> tuple[np.ndarray, float]:
-    from scipy.optimize import least_squares
-
     points, tree = frame
     problem = _FrameFit(model, points, tree, voxel_size, params, previous, tips)
-    result = least_squares(problem.residuals, start.ravel(), jac=problem.jacobian, method="lm",
-                           x_scale=0.05, max_nfev=params.max_evaluations)
+    # Each joint's coordinates scaled by 5 cm, a joint's typical move between frames.
+    result = levenberg_marquardt(problem.residuals, problem.normal_equations, start.ravel(), 1 / 0.05,
+                                 params.max_evaluations)
     return result.x.reshape(start.shape), problem.residual(result.x)
 
 

@@ -194,12 +194,13 @@ def test_the_arms_length_shoulders_width_and_trunk_are_chosen_from_the_volume():
     occupied, tips, _ = _posed_body_volume(proportional_model(1.7, arm_scale=0.7, shoulder_scale=0.6), VOXEL)
     scales, shares = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
     assert scales == {"arm": 0.7, "shoulder": 0.6, "trunk": 1.0}, shares
-    # The adult with a short trunk: arms and trunk read exactly; the width, read first (at
-    # arms 0.8 and the trunk 1.0), comes out wide (1.2; measured), the search's known weakness.
+    # The adult with a short trunk: all three read exactly. The width is read first, at arms
+    # 0.8 and the trunk 1.0, where 1.0 and 1.2 tie (0.126 outside each, measured; 1.2 won by
+    # rounding with MINPACK's QR): the search's known weakness, the width read at wrong arms.
     occupied, tips, _ = _posed_body_volume(proportional_model(1.7, trunk_scale=0.8), VOXEL)
     scales, shares = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
-    assert scales == {"arm": 1.0, "shoulder": 1.2, "trunk": 0.8}, shares
-    outside, uncovered = shares[(1.0, 1.2, 0.8)]
+    assert scales == {"arm": 1.0, "shoulder": 1.0, "trunk": 0.8}, shares
+    outside, uncovered = shares[(1.0, 1.0, 0.8)]
     assert 0.0 <= uncovered <= outside < 0.1, shares
 
 
@@ -365,9 +366,11 @@ def test_a_restart_from_nss_reads_the_feet_both_ways_and_keeps_what_the_volume_s
     leg = {side: [j[f"{side}_{k}"] for k in ("knee", "ankle", "ankle_end")] for side in ("left", "right")}
     # The previous frame left the right leg lying on the left one (a swinging leg left
     # behind) and the left a little towards the right foot: matched by distance, the left
-    # foot's leaf goes to the right leg and the right foot's to the left.
+    # foot's leaf goes to the right leg and the right foot's to the left. (Not exactly on it:
+    # two coincident legs make the pull's normal equations singular, and the fit then goes
+    # where rounding sends it.)
     previous = pose.copy()
-    previous[leg["right"]] = pose[leg["left"]]
+    previous[leg["right"]] = pose[leg["left"]] + 0.01 * (pose[leg["right"]] - pose[leg["left"]])
     previous[leg["left"]] = pose[leg["left"]] + 0.03 * (pose[leg["right"]] - pose[leg["left"]])
     curve = NonlinearSphericalShells().fit_transform(occupied)
     assert len(curve.leaves) == 5
@@ -380,7 +383,7 @@ def test_a_restart_from_nss_reads_the_feet_both_ways_and_keeps_what_the_volume_s
     restarted, residual = restart_from_leaves(model, frame, occupied, leaves, previous, VOXEL, params)
     feet = [j["left_ankle_end"], j["right_ankle_end"]]
     # Measured: matched by distance alone each foot ends 0.58 m off, on the other's leaf, at
-    # 0.27 voxels; read both ways, 0.01-0.02 m off at 0.06.
+    # 0.65 voxels; read both ways, 0.01-0.02 m off at 0.06.
     assert np.linalg.norm(crossed[feet] - pose[feet], axis=1).min() > 0.15
     assert np.linalg.norm(restarted[feet] - pose[feet], axis=1).max() < 0.05
     assert residual < crossed_residual
