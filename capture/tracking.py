@@ -371,44 +371,69 @@ class _FrameFit:
             parts.append(self.wt * (X[self.tips[0]] - self.tips[1]).ravel())
         return np.concatenate(parts)
 
-    def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``J^T J`` (3 J, 3 J) and ``J^T f`` (3 J,) at ``x``, ``J`` the residuals' Jacobian in
-        closed form, for :func:`levenberg_marquardt`.
+    def _rows(self, x: np.ndarray) -> tuple:
+        """The Jacobian's rows in closed form, sparse. Every data and length row moves two joints
+        a and b along one direction v, as ``ca v`` and ``cb v`` (a point on a bone at axis
+        parameter u: 1 - u and u; a length: -1 and 1); rows whose residual is nil (a voxel
+        inside the model, an axis point inside the volume) are left out. The priors' rows are
+        diagonal: each of ``columns`` with ``weight`` and residual ``f``.
 
-        Every data and length row moves two joints a and b along one direction v, as ``ca v``
-        and ``cb v`` (a point on a bone at axis parameter u: 1 - u and u; a length: -1 and 1),
-        so the products are summed row by row into 3 x 3 blocks, the dense Jacobian never made.
-        """
+        Returns (row (R,), a, b, ca, cb (R,), v (R, 3), f (R,)) and (rows, columns, weight, f) of
+        the diagonal ones, rows indexing :meth:`residuals`."""
         X, (vol, k, u, unit), (ins, grad), (length, e) = self._parts(x)
-        on_volume, inside = vol > 0, ins > 0
+        on_volume, inside = np.flatnonzero(vol > 0), np.flatnonzero(ins > 0)
         bone_of, uu, k = self.sample_bone[inside], self.sample_u[inside], k[on_volume]
-        lw = self.params.length_weight
+        nv, ni, lw = len(vol), len(ins), self.params.length_weight
+        pairs = np.arange(len(self.pa))
+        row = np.concatenate([on_volume, nv + inside, nv + ni + pairs])
         a = np.concatenate([self.parent[k], self.parent[bone_of], self.pa])
         b = np.concatenate([self.bones[k], self.bones[bone_of], self.pb])
-        ca = np.concatenate([1 - u[on_volume], 1 - uu, -np.ones(len(self.pa))])
-        cb = np.concatenate([u[on_volume], uu, np.ones(len(self.pa))])
+        ca = np.concatenate([1 - u[on_volume], 1 - uu, -np.ones(len(pairs))])
+        cb = np.concatenate([u[on_volume], uu, np.ones(len(pairs))])
         v = np.concatenate([-self.wv * unit[on_volume], self.wi * grad[inside], lw * e])
         f = np.concatenate([self.wv * vol[on_volume], self.wi * ins[inside], lw * (length - self.L)])
+        first = nv + ni + len(pairs)
+        diagonal = [np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0), np.zeros(0)]
+        if self.previous is not None:
+            diagonal = [first + np.arange(3 * self.J), np.arange(3 * self.J), np.full(3 * self.J, self.ws),
+                        self.ws * (X - self.previous).ravel()]
+            first += 3 * self.J
+        if self.tips is not None:
+            columns = (3 * np.asarray(self.tips[0])[:, None] + np.arange(3)).ravel()
+            tips = [first + np.arange(len(columns)), columns, np.full(len(columns), self.wt),
+                    self.wt * (X[self.tips[0]] - self.tips[1]).ravel()]
+            diagonal = [np.concatenate([d, t]) for d, t in zip(diagonal, tips, strict=True)]
+        return (row, a, b, ca, cb, v, f), tuple(diagonal)
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """The residuals' Jacobian (m, 3 J), dense: for a solver that wants it
+        (benchmarks/tracking_solver.py runs MINPACK on it); the fits use :meth:`normal_equations`."""
+        (row, a, b, ca, cb, v, _), (drows, columns, weight, _) = self._rows(x)
+        jac = np.zeros((len(self.residuals(x)), 3 * self.J))
+        for axis in range(3):
+            # A bone's two ends are different joints: one entry per row and column.
+            jac[row, 3 * a + axis] += ca * v[:, axis]
+            jac[row, 3 * b + axis] += cb * v[:, axis]
+        jac[drows, columns] = weight
+        return jac
+
+    def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``J^T J`` (3 J, 3 J) and ``J^T f`` (3 J,) at ``x`` for :func:`levenberg_marquardt`,
+        summed from :meth:`_rows` into 3 x 3 blocks, the dense Jacobian never made."""
+        (_, a, b, ca, cb, v, f), (_, columns, weight, fd) = self._rows(x)
         n = self.J
         outer = (v[:, :, None] * v[:, None, :]).reshape(-1, 9)
         cell = np.concatenate([a * n + a, b * n + b, a * n + b, b * n + a])
-        weight = np.concatenate([ca * ca, cb * cb, ca * cb, ca * cb])
+        products = np.concatenate([ca * ca, cb * cb, ca * cb, ca * cb])
         blocks = np.bincount((9 * cell[:, None] + np.arange(9)).ravel(),
-                             (weight[:, None] * np.tile(outer, (4, 1))).ravel(), minlength=9 * n * n)
+                             (products[:, None] * np.tile(outer, (4, 1))).ravel(), minlength=9 * n * n)
         normal = blocks.reshape(n, n, 3, 3).transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
         ends = np.concatenate([a, b])
         gradient = np.bincount((3 * ends[:, None] + np.arange(3)).ravel(),
                                (np.concatenate([ca, cb])[:, None] * np.tile(v * f[:, None], (2, 1))).ravel(),
                                minlength=3 * n)
-        diagonal = np.zeros(3 * n)
-        if self.previous is not None:
-            diagonal += self.ws**2
-            gradient += self.ws**2 * (X - self.previous).ravel()
-        if self.tips is not None:
-            columns = (3 * np.asarray(self.tips[0])[:, None] + np.arange(3)).ravel()
-            diagonal[columns] += self.wt**2
-            gradient[columns] += self.wt**2 * (X[self.tips[0]] - self.tips[1]).ravel()
-        normal[np.diag_indices(3 * n)] += diagonal
+        np.add.at(normal, (columns, columns), weight**2)
+        np.add.at(gradient, columns, weight * fd)
         return normal, gradient
 
     def residual(self, x: np.ndarray) -> float:

@@ -137,3 +137,5 @@ def test_the_frame_fits_normal_equations_are_its_residuals_derivatives():
     normal, gradient = problem.normal_equations(x)
     np.testing.assert_allclose(gradient, J.T @ f, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(normal, J.T @ J, rtol=1e-4, atol=1e-4)
+    # The dense Jacobian (the benchmark's, for MINPACK) is the same rows.
+    np.testing.assert_allclose(problem.jacobian(x), J, rtol=1e-4, atol=1e-5)
