@@ -54,7 +54,8 @@ class LeastSquaresResult:
 
 class _DampedSystem:
     """``(J^T J + par D^2) x = J^T f`` for any ``par``, by Cholesky factors of the scaled normal
-    matrix ``D^-1 J^T J D^-1 + par I`` (MINPACK's ``qrsolv`` gives the same triangle ``S``).
+    matrix ``D^-1 J^T J D^-1 + par I`` (MINPACK's ``qrsolv`` finds, by Givens rotations of the
+    Jacobian's R, a triangle ``S`` with ``S^T S`` this matrix scaled by D and permuted).
     Solutions are returned as ``y = D x``, what MINPACK's norms are of."""
 
     def __init__(self, normal: np.ndarray, gradient: np.ndarray, diag: np.ndarray):

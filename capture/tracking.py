@@ -446,7 +446,7 @@ def _fit(model: BodyModel, frame: tuple, voxel_size: float, start: np.ndarray, p
          previous: np.ndarray | None = None, tips: tuple | None = None) -> tuple[np.ndarray, float]:
     points, tree = frame
     problem = _FrameFit(model, points, tree, voxel_size, params, previous, tips)
-    # Each joint's coordinates scaled by 5 cm, a joint's typical move between frames.
+    # Every coordinate scaled by 5 cm (scipy's x_scale=0.05, as the fits were run with MINPACK).
     result = levenberg_marquardt(problem.residuals, problem.normal_equations, start.ravel(), 1 / 0.05,
                                  params.max_evaluations)
     return result.x.reshape(start.shape), problem.residual(result.x)
