@@ -38,7 +38,12 @@ shells) and with 40 shells (under 4): the frames in which it finds the five limb
 leaves, each within 12 cm of a different limb tip). The "normal" takes chose the 40 / 4;
 "active" and "happy" are held out. "Five limbs found" in the first table is the same test.
 
-    python benchmarks/capture_accuracy.py [--frames 30] [--seconds 2] [--data DIR [--takes FILE...]] [--json OUT]
+With ``--repeats K`` each take's tracking runs K more times on its voxel centres moved by
+a seeded 1e-7 m: nothing physical changes, but each frame is thinned on another grid cell
+(an equally valid input), and single takes' errors move by up to tens of millimetres
+(benchmarks/README.md, session 23). The spread is printed and in the JSON (``*_repeats``).
+
+    python benchmarks/capture_accuracy.py [--frames 30] [--seconds 2] [--data DIR [--takes FILE...]] [--repeats K] [--json OUT]
 """
 
 from __future__ import annotations
@@ -175,11 +180,15 @@ def source_lengths_model(model: BodyModel, motion) -> BodyModel:
     return dataclasses.replace(model, lengths=lengths, brace_lengths=braces)
 
 
-def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth_occupancy: list) -> dict:
+def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth_occupancy: list,
+                    repeats: int = 0) -> dict:
     """Model-based tracking of one take's volumes against its source: the issue's per-take
     figures (sides as :func:`side_errors` takes them), and the same tracking with the
     source's bone lengths given (``*_source_lengths``: how much of the error is the model's
-    sizes rather than the tracking)."""
+    sizes rather than the tracking). With ``repeats``, the take is tracked again that many
+    times on its voxel centres moved by a seeded 1e-7 m (``*_repeats``): nothing physical
+    changes, but the grid that thins each frame lands on another cell, an equally valid
+    input, and the spread says how much of the take's figure is chance."""
     from pdbv.capture import CapsuleBody
 
     points = [occupied_points(v, grid) for v in volumes]
@@ -207,6 +216,11 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
     source_model = source_lengths_model(model, motion)
     known = side_errors(track_volumes(points, grid.voxel_size, lambda t: curves[t], params, model=source_model),
                         motion)
+    repeated = []
+    for seed in range(1, repeats + 1):
+        rng = np.random.default_rng(seed)
+        moved = [p + rng.normal(0.0, 1e-7, p.shape) for p in points]
+        repeated.append(side_errors(track_volumes(moved, grid.voxel_size, lambda t: curves[t], params), motion))
     bones = model.bones
     body = CapsuleBody([model.joints[j] for j in bones], P[:, model.parents[bones]], P[:, bones], model.radii[bones])
     iou = [float((occupancy(body, grid, t) & truth_occupancy[t]).sum() / (occupancy(body, grid, t) | truth_occupancy[t]).sum())
@@ -227,6 +241,9 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
     source_rollout = track(retarget_to_humanoid(motion))
     return {"pose_rate": float(good.mean()), "joint_error_mm": float(errors["joint"].mean() * 1000),
             "tip_error_mm": float(errors["tip"].mean() * 1000), "label_swaps": errors["swaps"],
+            "joint_error_mm_repeats": [float(e["joint"].mean() * 1000) for e in repeated],
+            "tip_error_mm_repeats": [float(e["tip"].mean() * 1000) for e in repeated],
+            "label_swaps_repeats": [int(e["swaps"]) for e in repeated],
             "joint_error_mm_source_lengths": float(known["joint"].mean() * 1000),
             "tip_error_mm_source_lengths": float(known["tip"].mean() * 1000),
             "ms_per_frame": seconds / len(P) * 1000, "iou": float(np.mean(iou)),
@@ -254,6 +271,9 @@ def main() -> None:
     add_data_and_json_arguments(parser, "A folder of BVH files (its MANIFEST.tsv, else every *.bvh) to film "
                                         "instead of the named takes.")
     parser.add_argument("--takes", nargs="+", metavar="FILE", help="Only these files of the folder (paths relative to it, or names).")
+    parser.add_argument("--repeats", type=int, default=0, metavar="K",
+                        help="Track each take K more times on its voxels moved by a seeded 1e-7 m (another thinning "
+                             "of each frame, an equally valid input): how much of a take's figure is chance.")
     args = parser.parse_args()
     root = use_data(args.data)
     takes = folder_takes() if args.data else TAKES
@@ -263,7 +283,7 @@ def main() -> None:
                                                          (t[1].name in wanted or str(t[1].relative_to(root)) in wanted))]
         if not takes:
             raise SystemExit(f"--takes {args.takes}: none of them in {root}")
-    rows, joints_rows, failure_rows, timing, tracking_rows = [], [], [], [], []
+    rows, joints_rows, failure_rows, timing, tracking_rows, spread_rows = [], [], [], [], [], []
     result: dict = {"takes": {}}
     for label, path, start in takes:
         if path is None:
@@ -295,7 +315,7 @@ def main() -> None:
             t0 = time.perf_counter()
             captured, model, maps = capture_motion(curves, motion.frame_rate)
             t_mmc = time.perf_counter() - t0
-            scores = tracking_scores(occ, grid, motion, captured, curves, truth)
+            scores = tracking_scores(occ, grid, motion, captured, curves, truth, args.repeats)
             result["takes"].setdefault(label, {})["carved" if source_name.startswith("carved") else "ground_truth"] = scores
             tracking_rows.append([label, source_name, f"{scores['pose_rate'] * 100:.0f}%", f"{scores['joint_error_mm']:.0f}",
                                   f"{scores['tip_error_mm']:.0f}", scores["label_swaps"], f"{scores['iou']:.2f}",
@@ -304,6 +324,12 @@ def main() -> None:
                                   f"{scores['ms_per_frame_after_acquisition']:.0f})",
                                   f"{scores['imitation_error_rad']:.3f} / {scores['source_imitation_error_rad']:.3f}",
                                   f"{scores['joint_error_mm_source_lengths']:.0f} / {scores['tip_error_mm_source_lengths']:.0f}"])
+            if args.repeats:
+                J, T = scores["joint_error_mm_repeats"], scores["tip_error_mm_repeats"]
+                spread_rows.append([label, source_name, f"{scores['joint_error_mm']:.1f} / {scores['tip_error_mm']:.1f}",
+                                    f"{np.mean(J):.1f} ({min(J):.1f}-{max(J):.1f})",
+                                    f"{np.mean(T):.1f} ({min(T):.1f}-{max(T):.1f})",
+                                    " ".join(str(k) for k in scores["label_swaps_repeats"])])
             leaves = np.array([len(c.leaves) for c in curves])
             found = np.array([five_limbs_found(c, np.stack([t[k] for t in tips.values()])) for k, c in enumerate(curves)])
             tip = tip_errors(curves, tips)
@@ -347,6 +373,10 @@ def main() -> None:
                  "jitter tracked / NSS motion (mm/frame^2)", "initialised / NSS frames", "tracking ms/frame (acquisition + ms/frame after)",
                  "imitate pinned: tracked / source (rad)", "joint / tip err, source's lengths (mm)"],
                 tracking_rows)
+    if args.repeats:
+        print_table(f"the tracking's spread over {args.repeats} equally valid inputs (voxels moved by 1e-7 m)",
+                    ["take", "volume", "joint / tip err as run (mm)", "joint err over repeats: mean (range)",
+                     "tip err over repeats: mean (range)", "label swaps per repeat"], spread_rows)
     print_table("time per frame on carved volumes (ms)", ["take", "silhouettes", "carving", "NSS", "passes 1-3",
                                                           "end to end"], timing)
     if BANDAI.exists() and not args.data:
