@@ -144,6 +144,13 @@ class VolumeTrackingParams:
     elbow_turns : tuple of float
         Degrees by which :func:`turn_elbows` turns each elbow about its shoulder-wrist line
         at the first pose; empty to skip.
+    max_trunk_twist : float
+        Degrees between the hips' line and the shoulders' line (:func:`trunk_twist`): a joint
+        limit. Past it a pose fitted from NSS's leaves is fitted again with its feet's labels
+        exchanged (:func:`_start_pose`), and every fit's cost holds the trunk back from it.
+        At most 54 in the 181 takes of ../shared/data; 60 and 90 tried (benchmarks/README.md).
+    twist_weight : float
+        Weight of that limit in the cost: of the cosine's shortfall past it.
     """
 
     max_points: int = 1500
@@ -169,6 +176,8 @@ class VolumeTrackingParams:
     partial_leaves: int = 3
     follow_volume: bool = True
     elbow_turns: tuple[float, ...] = (90.0, 180.0, 270.0)
+    max_trunk_twist: float = 60.0
+    twist_weight: float = 10.0
 
 
 @dataclass
@@ -333,6 +342,10 @@ class _FrameFit:
         self.ws = params.smooth_weight if previous is not None else 0.0
         self.tips = tips
         self.wt = params.tip_weight if tips is not None else 0.0
+        J = model.joints
+        self.twist_joints = ((J.index("left_hip"), J.index("right_hip")),
+                             (J.index("left_shoulder"), J.index("right_shoulder")))
+        self.cos_limit = float(np.cos(np.radians(params.max_trunk_twist)))
         self._last = None
 
     def _parts(self, x: np.ndarray):
@@ -369,7 +382,26 @@ class _FrameFit:
             parts.append(self.ws * (X - self.previous).ravel())
         if self.tips is not None:
             parts.append(self.wt * (X[self.tips[0]] - self.tips[1]).ravel())
+        parts.append(self._twist(X)[0])
         return np.concatenate(parts)
+
+    def _twist(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The trunk-twist limit's residual (1,) and its Jacobian row (1, 3 J): nil while the
+        hips' and shoulders' lines are within ``max_trunk_twist`` of each other, past it the
+        cosine's shortfall, so that a pelvis drifting round under the shoulders is held back."""
+        (lh, rh), (ls, rs) = self.twist_joints
+        u, v = X[lh] - X[rh], X[ls] - X[rs]
+        nu, nv = max(float(np.linalg.norm(u)), 1e-12), max(float(np.linalg.norm(v)), 1e-12)
+        cos = float(u @ v) / (nu * nv)
+        row = np.zeros((1, 3 * self.J))
+        excess = self.cos_limit - cos
+        if excess <= 0.0:
+            return np.zeros(1), row
+        du = -(v / nv - cos * u / nu) / nu
+        dv = -(u / nu - cos * v / nv) / nv
+        for joint, d in ((lh, du), (rh, -du), (ls, dv), (rs, -dv)):
+            row[0, 3 * joint:3 * joint + 3] += self.params.twist_weight * d
+        return np.array([self.params.twist_weight * excess]), row
 
     def _rows(self, x: np.ndarray) -> tuple:
         """The Jacobian's rows in closed form, sparse. Every data and length row moves two joints
@@ -415,6 +447,7 @@ class _FrameFit:
             jac[row, 3 * a + axis] += ca * v[:, axis]
             jac[row, 3 * b + axis] += cb * v[:, axis]
         jac[drows, columns] = weight
+        jac[-1:] = self._twist(self._parts(x)[0])[1]
         return jac
 
     def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -434,6 +467,10 @@ class _FrameFit:
                                minlength=3 * n)
         np.add.at(normal, (columns, columns), weight**2)
         np.add.at(gradient, columns, weight * fd)
+        twist, row = self._twist(self._parts(x)[0])
+        if twist[0] > 0.0:
+            normal += row.T @ row
+            gradient += row[0] * twist[0]
         return normal, gradient
 
     def residual(self, x: np.ndarray) -> float:
@@ -582,7 +619,45 @@ def _start_pose(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.n
     no leaf shows (a NaN row: a hand on the trunk) is not pulled, and without both hands the
     feet say where the body faces (:func:`feet_forward`). Without tips the standing pose
     stands under the volume's centre, its shoulders along the volume's widest horizontal
-    axis, and only the volume fits it."""
+    axis, and only the volume fits it.
+
+    A fit whose trunk is twisted past ``params.max_trunk_twist`` (:func:`trunk_twist`) is
+    fitted again with the feet's tips exchanged and, from a standing start, with the start
+    facing across the shoulders' line under either labelling of the feet; of the fits within
+    the limit the one of least residual is kept (of all, where none is). In a stride, the
+    feet one ahead of the other and the hands swinging fore and aft, which foot is the left
+    is a guess and the hands' line a poor guide to the body's left; a wrong guess turns the
+    pelvis half round under the shoulders and fits the volume as well as the right one, or
+    better (benchmarks/README.md)."""
+    pose, res = _pulled_fit(model, frame, occupied, tips, height, voxel_size, params, up_axis, start)
+    if tips is None or np.isnan(tips[3:5]).any() or trunk_twist(model, pose) <= params.max_trunk_twist:
+        return pose, res
+    options = [(exchanged_feet(tips), False)]
+    if start is None:
+        options += [(option, True) for option in (tips, exchanged_feet(tips))]
+    fits = [(pose, res)] + [_pulled_fit(model, frame, occupied, option, height, voxel_size, params, up_axis, start,
+                                        face_shoulders) for option, face_shoulders in options]
+    return min(fits, key=lambda f: (trunk_twist(model, f[0]) > params.max_trunk_twist, f[1]))
+
+
+def trunk_twist(model: BodyModel, pose: np.ndarray) -> float:
+    """The angle (degrees) between the line from the right hip joint to the left and the line
+    from the right shoulder joint to the left, in ``pose`` (J, 3): 0 standing straight, 180
+    with the pelvis turned half round (at most 54 in 181 motion-capture takes,
+    benchmarks/README.md)."""
+    J = model.joints
+    hips = pose[J.index("left_hip")] - pose[J.index("right_hip")]
+    shoulders = pose[J.index("left_shoulder")] - pose[J.index("right_shoulder")]
+    cos = hips @ shoulders / max(float(np.linalg.norm(hips) * np.linalg.norm(shoulders)), 1e-12)
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def _pulled_fit(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.ndarray, height: float,
+                voxel_size: float, params: VolumeTrackingParams, up_axis: int,
+                start: np.ndarray | None = None, face_shoulders: bool = False) -> tuple[np.ndarray, float]:
+    """:func:`_start_pose`'s fit, for one labelling of the tips; with ``face_shoulders`` the
+    standing start faces across the shoulders' line even where both hands are seen (their
+    line is no guide to the body's left where the arms swing fore and aft)."""
     up = np.eye(3)[up_axis]
     tip_index = np.array([model.joints.index(t) for t in TIPS])
     seen = None if tips is None else ~np.isnan(tips).any(axis=1)
@@ -590,12 +665,15 @@ def _start_pose(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.n
         low = float((occupied @ up).min())
         if tips is None:
             centre, left = occupied.mean(axis=0), shoulder_line(occupied, height, up_axis)
-        elif seen[1] and seen[2]:
+        elif seen[1] and seen[2] and not face_shoulders:
             centre, left = tips[0], tips[1] - tips[2]
         else:
-            # The shoulders' line, facing the way the feet point where they say.
+            # The shoulders' line, facing the way the feet point where they say, the hands'
+            # side where both are seen.
             centre, left = tips[0], shoulder_line(occupied, height, up_axis)
             if seen[3] and seen[4] and np.cross(left, up) @ feet_forward(tips[3:5], occupied, height, up_axis) < 0:
+                left = -left
+            if seen[1] and seen[2] and left @ (tips[1] - tips[2]) < 0:
                 left = -left
         start = standing_pose(height, centre - (centre @ up - low) * up, left, up_axis)
     if tips is not None:
@@ -729,7 +807,9 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
             model = proportional_model(height, up_axis, arm, shoulders, trunk)
             both = []
             for frame, occupied, tips in prepared:
-                pose, _ = _start_pose(model, frame, occupied, tips, height, voxel_size, quick, up_axis)
+                # Without :func:`_start_pose`'s refits of a twisted trunk: they cost the
+                # search 1.7 times its time and chose no better sizes (benchmarks/README.md).
+                pose, _ = _pulled_fit(model, frame, occupied, tips, height, voxel_size, quick, up_axis)
                 # frame: the thinned voxels and a tree of them all (_frame).
                 both.append((outside_share(model, pose, frame[1], voxel_size),
                              uncovered_share(model, pose, frame[0], voxel_size)))

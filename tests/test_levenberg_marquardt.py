@@ -139,3 +139,41 @@ def test_the_frame_fits_normal_equations_are_its_residuals_derivatives():
     np.testing.assert_allclose(normal, J.T @ J, rtol=1e-4, atol=1e-4)
     # The dense Jacobian (the benchmark's, for MINPACK) is the same rows.
     np.testing.assert_allclose(problem.jacobian(x), J, rtol=1e-4, atol=1e-5)
+
+
+def test_the_trunk_twist_limits_row_is_its_residuals_derivative():
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    from pdbv.capture.tracking import (
+        VolumeTrackingParams,
+        _FrameFit,
+        proportional_model,
+        standing_pose,
+        trunk_twist,
+    )
+
+    model = proportional_model(1.7)
+    pose = standing_pose(1.7, np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    j = model.joints.index
+    # The hips turned 120 degrees about the vertical under the shoulders: past the limit,
+    # where the limit's residual is live (at 180 its derivative vanishes by symmetry).
+    turn = Rotation.from_rotvec(np.radians(120.0) * np.array([0.0, 1.0, 0.0]))
+    for name in ("left_hip", "right_hip"):
+        pose[j(name)] = pose[j("pelvis")] + turn.apply(pose[j(name)] - pose[j("pelvis")])
+    assert trunk_twist(model, pose) == pytest.approx(120.0, abs=1e-6)
+    points = pose[model.bones]
+    params = VolumeTrackingParams(max_points=len(points))
+    problem = _FrameFit(model, points, cKDTree(points), 0.025, params)
+    x = pose.ravel()
+    f = problem.residuals(x)
+    twist = f[-1]
+    assert twist == pytest.approx(params.twist_weight * (np.cos(np.radians(params.max_trunk_twist))
+                                                         - np.cos(np.radians(120.0))))
+    step = 1e-7
+    column = np.array([(problem.residuals(x + step * e)[-1] - problem.residuals(x - step * e)[-1]) / (2 * step)
+                       for e in np.eye(len(x))])
+    np.testing.assert_allclose(problem.jacobian(x)[-1], column, rtol=1e-5, atol=1e-6)
+    # Within the limit it is nil, and so is its row.
+    straight = standing_pose(1.7, np.zeros(3), np.array([0.0, 0.0, 1.0])).ravel()
+    assert problem.residuals(straight)[-1] == 0.0 and not problem.jacobian(straight)[-1].any()

@@ -355,7 +355,7 @@ def test_a_restart_from_nss_reads_the_feet_both_ways_and_keeps_what_the_volume_s
     from pdbv.capture.tracking import (
         VolumeTrackingParams,
         _frame,
-        _start_pose,
+        _pulled_fit,
         proportional_model,
         restart_from_leaves,
     )
@@ -379,7 +379,7 @@ def test_a_restart_from_nss_reads_the_feet_both_ways_and_keeps_what_the_volume_s
     frame = _frame(occupied, params)
     tip_index = np.array([model.joints.index(t) for t in TIPS])
     matched = identify_tips(leaves, occupied, model.height, 1, previous[tip_index])
-    crossed, crossed_residual = _start_pose(model, frame, occupied, matched, model.height, VOXEL, params, 1,
+    crossed, crossed_residual = _pulled_fit(model, frame, occupied, matched, model.height, VOXEL, params, 1,
                                             start=previous)
     restarted, residual = restart_from_leaves(model, frame, occupied, leaves, previous, VOXEL, params)
     feet = [j["left_ankle_end"], j["right_ankle_end"]]
