@@ -20,14 +20,17 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
   folded arm's elbow settles on either side of that line as readily.
 - A pose is the joints' positions (J, 3). Its cost, minimised by MINPACK's
   Levenberg-Marquardt (:func:`~capture.levenberg_marquardt.levenberg_marquardt`, on normal
-  equations summed from the Jacobian in closed form), sums four kinds of residual: each
+  equations summed from the Jacobian in closed form), sums five kinds of residual: each
   (thinned) voxel's distance outside the model's surface (the model must explain the
   volume, as Kehl and Van Gool's voxel-to-surface term); each of a few points
   along every bone's axis its distance to the nearest occupied voxel (the model must lie in
   the volume, as a silhouette-consistency term does); each bone's length against the
   model's (a soft rigid skeleton); and each joint's displacement from the previous frame's
   pose (a smoothness prior: a limb that the volume no longer tells apart stays where the
-  volume last showed it, and moves with the body). Each fit starts from, and is held near,
+  volume last showed it, and moves with the body); and a joint limit on the trunk's twist
+  (:func:`trunk_twist`; nil within ``max_trunk_twist``): nothing else keeps the pelvis from
+  turning half round under the shoulders, the legs' labels then exchanged against the arms'
+  while the volume fits as well. Each fit starts from, and is held near,
   the previous pose carried along by the volume's horizontal shift between the frames: at
   15 frames a second a walker moves about 10 cm, and a shank started that far behind takes
   the other foot's place.
