@@ -525,7 +525,8 @@ def identify_tips(leaves: np.ndarray, occupied: np.ndarray, height: float, up_ax
     With ``previous`` tips (5, 3) the leaves are matched to them (Hungarian, by distance).
     Without: the two lowest leaves are the feet (with fewer than five, if both are near the
     floor); of the others the head is the one with the most volume about it (a head is a
-    ball, a hand the end of a thin arm) and the rest are hands; left is ``up x forward``,
+    ball, a hand the end of a thin arm) of those in the volume's upper half (of all, where
+    none is), and the rest are hands; left is ``up x forward``,
     forward the way the feet point (:func:`feet_forward`), else as the hands or the
     shoulders' line (:func:`shoulder_line`) say.
     """
@@ -548,8 +549,13 @@ def identify_tips(leaves: np.ndarray, occupied: np.ndarray, height: float, up_ax
         floor = heights - float((occupied @ up).min()) < 0.15 * height
         upper = [i for i in range(len(leaves)) if not floor[i]]
         feet = feet if floor[feet].all() else []
-    near = [int((np.linalg.norm(occupied - leaves[i], axis=1) < 0.06 * height).sum()) for i in upper]
-    head = upper[int(np.argmax(near))]
+    # A leaf at the knees, by a thigh, can have more volume about it than the head: the head
+    # is looked for in the upper half of the volume first (in every frame of the 181 takes
+    # of benchmarks/README.md the head's tip is at least 0.56 of the body's span up).
+    h = occupied @ up
+    high = [i for i in upper if heights[i] - h.min() >= 0.5 * (h.max() - h.min())] or upper
+    near = [int((np.linalg.norm(occupied - leaves[i], axis=1) < 0.06 * height).sum()) for i in high]
+    head = high[int(np.argmax(near))]
     hands = [i for i in upper if i != head][:2]
     forward = feet_forward(leaves[feet], occupied, height, up_axis)
     if np.linalg.norm(forward) < 1e-9 and len(hands) == 2:

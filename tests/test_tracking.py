@@ -388,3 +388,20 @@ def test_a_restart_from_nss_reads_the_feet_both_ways_and_keeps_what_the_volume_s
     assert np.linalg.norm(crossed[feet] - pose[feet], axis=1).min() > 0.15
     assert np.linalg.norm(restarted[feet] - pose[feet], axis=1).max() < 0.05
     assert residual < crossed_residual
+
+
+def test_the_head_is_the_leaf_with_most_volume_about_it_in_the_upper_half():
+    from pdbv.capture.tracking import proportional_model
+
+    model = proportional_model(1.7)
+    occupied, tips, pose = _posed_body_volume(model, VOXEL)
+    j = model.joints.index
+    # A leaf NSS made between the thighs, in place of a hand: more volume about it (270
+    # voxels, measured) than about the head (238), but below half the volume's span.
+    crotch = 0.5 * (pose[j("left_hip")] + pose[j("right_hip")]) - np.array([0.0, 0.05, 0.0])
+    heights = occupied[:, 1] - occupied[:, 1].min()
+    assert crotch[1] - occupied[:, 1].min() < 0.5 * heights.max()
+    near = [int((np.linalg.norm(occupied - p, axis=1) < 0.06 * model.height).sum()) for p in (crotch, tips[0])]
+    assert near[0] > near[1]
+    leaves = np.array([tips[0], tips[1], crotch, tips[3], tips[4]])
+    np.testing.assert_allclose(identify_tips(leaves, occupied, model.height)[0], tips[0])
