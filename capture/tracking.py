@@ -128,7 +128,9 @@ class VolumeTrackingParams:
         Frames, spread over the take, NSS looks at for those (each costs an NSS fit).
     size_frames : int
         Of those frames, how many the search for the body's sizes fits (:func:`choose_sizes`);
-        0 keeps the adult proportions.
+        0 keeps the adult proportions. Six against three: 90.3 against 93.6 mm on 24 takes
+        under four equally valid inputs, better on each, for about 1.7 times the search's
+        time (benchmarks/README.md).
     size_points : int
         Voxels per frame in that search's fits (``max_points`` for it; fewer, for speed).
     size_evaluations : int
@@ -169,7 +171,7 @@ class VolumeTrackingParams:
     tip_weight: float = 10.0
     model_frames: int = 6
     search_frames: int = 30
-    size_frames: int = 3
+    size_frames: int = 6
     size_points: int = 600
     size_evaluations: int = 40
     arm_scales: tuple[float, ...] = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2)
@@ -376,16 +378,17 @@ class _FrameFit:
         grad = (S - self.tree.data[idx]) / np.maximum(dist, 1e-12)[:, None]
         D = X[self.pb] - X[self.pa]
         length = np.linalg.norm(D, axis=1)
-        return X, (vol, k, u[n, k], unit), (ins, grad), (length, D / np.maximum(length, 1e-12)[:, None])
+        return (X, (vol, k, u[n, k], unit), (ins, grad), (length, D / np.maximum(length, 1e-12)[:, None]),
+                self._twist(X))
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        X, (vol, *_), (ins, _), (length, _) = self._parts(x)
+        X, (vol, *_), (ins, _), (length, _), (twist, _) = self._parts(x)
         parts = [self.wv * vol, self.wi * ins, self.params.length_weight * (length - self.L)]
         if self.previous is not None:
             parts.append(self.ws * (X - self.previous).ravel())
         if self.tips is not None:
             parts.append(self.wt * (X[self.tips[0]] - self.tips[1]).ravel())
-        parts.append(self._twist(X)[0])
+        parts.append(twist)
         return np.concatenate(parts)
 
     def _twist(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -415,7 +418,7 @@ class _FrameFit:
 
         Returns (row (R,), a, b, ca, cb (R,), v (R, 3), f (R,)) and (rows, columns, weight, f) of
         the diagonal ones, rows indexing :meth:`residuals`."""
-        X, (vol, k, u, unit), (ins, grad), (length, e) = self._parts(x)
+        X, (vol, k, u, unit), (ins, grad), (length, e), _ = self._parts(x)
         on_volume, inside = np.flatnonzero(vol > 0), np.flatnonzero(ins > 0)
         bone_of, uu, k = self.sample_bone[inside], self.sample_u[inside], k[on_volume]
         nv, ni, lw = len(vol), len(ins), self.params.length_weight
@@ -450,7 +453,7 @@ class _FrameFit:
             jac[row, 3 * a + axis] += ca * v[:, axis]
             jac[row, 3 * b + axis] += cb * v[:, axis]
         jac[drows, columns] = weight
-        jac[-1:] = self._twist(self._parts(x)[0])[1]
+        jac[-1:] = self._parts(x)[4][1]
         return jac
 
     def normal_equations(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -470,7 +473,7 @@ class _FrameFit:
                                minlength=3 * n)
         np.add.at(normal, (columns, columns), weight**2)
         np.add.at(gradient, columns, weight * fd)
-        twist, row = self._twist(self._parts(x)[0])
+        twist, row = self._parts(x)[4]
         if twist[0] > 0.0:
             normal += row.T @ row
             gradient += row[0] * twist[0]
@@ -478,7 +481,7 @@ class _FrameFit:
 
     def residual(self, x: np.ndarray) -> float:
         """The frame's fit residual in metres (module docstring), without the priors."""
-        _, (vol, *_), (ins, _), _ = self._parts(x)
+        _, (vol, *_), (ins, _), *_ = self._parts(x)
         return float(np.sqrt(np.mean(np.concatenate([vol, ins]) ** 2)))
 
 
