@@ -129,7 +129,7 @@ class VolumeTrackingParams:
     size_frames : int
         Of those frames, how many the search for the body's sizes fits (:func:`choose_sizes`);
         0 keeps the adult proportions. Six against three: 90.3 against 93.6 mm on 24 takes
-        under four equally valid inputs, better on each, for about 1.7 times the search's
+        under four equally valid inputs, better on each, for 1.7 times the harness's tracking
         time (benchmarks/README.md).
     size_points : int
         Voxels per frame in that search's fits (``max_points`` for it; fewer, for speed).
