@@ -819,8 +819,8 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
             model = proportional_model(height, up_axis, arm, shoulders, trunk)
             both = []
             for frame, occupied, tips in prepared:
-                # Without :func:`_start_pose`'s refits of a twisted trunk: they cost the
-                # search 1.7 times its time and chose no better sizes (benchmarks/README.md).
+                # Without :func:`_start_pose`'s refits of a twisted trunk: on 24 takes they
+                # cost 1.6 times the tracking's time for 0.9 mm (benchmarks/README.md).
                 pose, _ = _pulled_fit(model, frame, occupied, tips, height, voxel_size, quick, up_axis)
                 # frame: the thinned voxels and a tree of them all (_frame).
                 both.append((outside_share(model, pose, frame[1], voxel_size),
