@@ -347,9 +347,7 @@ class _FrameFit:
         self.ws = params.smooth_weight if previous is not None else 0.0
         self.tips = tips
         self.wt = params.tip_weight if tips is not None else 0.0
-        J = model.joints
-        self.twist_joints = ((J.index("left_hip"), J.index("right_hip")),
-                             (J.index("left_shoulder"), J.index("right_shoulder")))
+        self.twist_joints = _trunk_lines(model)
         self.cos_limit = float(np.cos(np.radians(params.max_trunk_twist)))
         self._last = None
 
@@ -657,11 +655,16 @@ def trunk_twist(model: BodyModel, pose: np.ndarray) -> float:
     from the right shoulder joint to the left, in ``pose`` (J, 3): 0 standing straight, 180
     with the pelvis turned half round (at most 54 in 181 motion-capture takes,
     benchmarks/README.md)."""
-    J = model.joints
-    hips = pose[J.index("left_hip")] - pose[J.index("right_hip")]
-    shoulders = pose[J.index("left_shoulder")] - pose[J.index("right_shoulder")]
+    (lh, rh), (ls, rs) = _trunk_lines(model)
+    hips, shoulders = pose[lh] - pose[rh], pose[ls] - pose[rs]
     cos = hips @ shoulders / max(float(np.linalg.norm(hips) * np.linalg.norm(shoulders)), 1e-12)
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def _trunk_lines(model: BodyModel) -> tuple[tuple[int, int], tuple[int, int]]:
+    """The joint indices of the trunk's two lines: (left hip, right hip), (left shoulder, right shoulder)."""
+    J = model.joints
+    return (J.index("left_hip"), J.index("right_hip")), (J.index("left_shoulder"), J.index("right_shoulder"))
 
 
 def _pulled_fit(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.ndarray, height: float,
