@@ -631,20 +631,27 @@ def _start_pose(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.n
     stands under the volume's centre, its shoulders along the volume's widest horizontal
     axis, and only the volume fits it.
 
-    A fit whose trunk is twisted past ``params.max_trunk_twist`` (:func:`trunk_twist`) is
-    fitted again with the feet's tips exchanged and, from a standing start, with the start
-    facing across the shoulders' line under either labelling of the feet; of the fits within
-    the limit the one of least residual is kept (of all, where none is). In a stride, the
-    feet one ahead of the other and the hands swinging fore and aft, which foot is the left
-    is a guess and the hands' line a poor guide to the body's left; a wrong guess turns the
-    pelvis half round under the shoulders and fits the volume as well as the right one, or
-    better (benchmarks/README.md)."""
+    Where both feet are seen, a standing start is fitted under both labellings of the feet,
+    and, where both hands are seen too, also facing across the shoulders' line; a fit from
+    ``start`` whose trunk is twisted past ``params.max_trunk_twist`` (:func:`trunk_twist`) is
+    fitted again with the feet's tips exchanged. Of the fits within the limit the one of
+    least residual is kept (of all, where none is). In a stride, the feet one ahead of the
+    other and the hands swinging fore and aft, which foot is the left is a guess and the
+    hands' line a poor guide to the body's left; a wrong guess turns the pelvis half round
+    under the shoulders and fits the volume as well as the right one, or better. Fitting the
+    standing start's four readings always, not only past the limit, also catches a guess
+    that twists the trunk less than the limit (benchmarks/README.md)."""
     pose, res = _pulled_fit(model, frame, occupied, tips, height, voxel_size, params, up_axis, start)
-    if tips is None or np.isnan(tips[3:5]).any() or trunk_twist(model, pose) <= params.max_trunk_twist:
+    if tips is None or np.isnan(tips[3:5]).any():
         return pose, res
-    options = [(exchanged_feet(tips), False)]
     if start is None:
-        options += [(option, True) for option in (tips, exchanged_feet(tips))]
+        options = [(exchanged_feet(tips), False)]
+        if not np.isnan(tips[1:3]).any():
+            options += [(option, True) for option in (tips, exchanged_feet(tips))]
+    elif trunk_twist(model, pose) > params.max_trunk_twist:
+        options = [(exchanged_feet(tips), False)]
+    else:
+        return pose, res
     fits = [(pose, res)] + [_pulled_fit(model, frame, occupied, option, height, voxel_size, params, up_axis, start,
                                         face_shoulders) for option, face_shoulders in options]
     return min(fits, key=lambda f: (trunk_twist(model, f[0]) > params.max_trunk_twist, f[1]))

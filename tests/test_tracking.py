@@ -405,3 +405,28 @@ def test_the_head_is_the_leaf_with_most_volume_about_it_in_the_upper_half():
     assert near[0] > near[1]
     leaves = np.array([tips[0], tips[1], crotch, tips[3], tips[4]])
     np.testing.assert_allclose(identify_tips(leaves, occupied, model.height)[0], tips[0])
+
+
+def test_a_standing_start_reads_the_feet_both_ways_even_when_the_guess_is_not_twisted():
+    from pdbv.capture.tracking import (
+        VolumeTrackingParams,
+        _frame,
+        _pulled_fit,
+        _start_pose,
+        exchanged_feet,
+        proportional_model,
+        trunk_twist,
+    )
+
+    model = proportional_model(1.7)
+    occupied, tips, pose = _posed_body_volume(model, VOXEL)
+    params = VolumeTrackingParams()
+    frame = _frame(occupied, params)
+    feet = [model.joints.index("left_ankle_end"), model.joints.index("right_ankle_end")]
+    # The feet's leaves given the wrong way round: fitted as given, the legs cross under a
+    # trunk within the twist limit, which alone would not have asked for the other reading.
+    crossed, _ = _pulled_fit(model, frame, occupied, exchanged_feet(tips), model.height, VOXEL, params, 1)
+    assert trunk_twist(model, crossed) <= params.max_trunk_twist
+    assert np.linalg.norm(crossed[feet] - pose[feet], axis=1).min() > 0.15
+    started, _ = _start_pose(model, frame, occupied, exchanged_feet(tips), model.height, VOXEL, params, 1)
+    assert np.linalg.norm(started[feet] - pose[feet], axis=1).max() < 0.05
