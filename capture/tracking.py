@@ -140,6 +140,11 @@ class VolumeTrackingParams:
         chest the search tries, as multiples of the proportions'.
     size_start_arm : float
         The arm scale at which the shoulder width is chosen first (then the arms at that width).
+    size_rounds : int
+        Rounds of that coordinate search at most: each reads the width, the arms and the
+        trunk again at the others' last choice, until none changes. Up to 3 against 1: 86.5
+        against 88.1 mm on 24 takes under four inputs, for 1.4 times the harness's tracking
+        time; a third round changed one take's sizes (benchmarks/README.md).
     partial_leaves : int
         A frame still poorly fitted after tracking is fitted again with its tips pulled to
         NSS's leaves if its curve has at least this many (and fewer than five).
@@ -177,6 +182,7 @@ class VolumeTrackingParams:
     arm_scales: tuple[float, ...] = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2)
     shoulder_scales: tuple[float, ...] = (0.6, 0.8, 1.0, 1.2)
     size_start_arm: float = 0.8
+    size_rounds: int = 3
     trunk_scales: tuple[float, ...] = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1)
     partial_leaves: int = 3
     follow_volume: bool = True
@@ -811,9 +817,10 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
     and, for the trunk, plus the volume the model leaves bare (:func:`uncovered_share`): the
     fit's residual hardly tells a wrong length from a right one (a long arm folds inside the
     volume as well as a right one lies in it). A coordinate search: the width first, at
-    ``size_start_arm``, then the arms at that width, then the trunk at both. On the take
-    volumes of benchmarks/README.md the width-then-arms order picks what the whole grid of
-    both picks.
+    ``size_start_arm`` and the proportions' trunk, then the arms at that width, then the
+    trunk at both; then again from the last choice, for at most ``size_rounds`` rounds or
+    until a round changes nothing. The width read at wrong arms or a wrong trunk is the
+    search's weakness, and a later round reads it again at better ones.
 
     Returns the chosen scales (``{"arm", "shoulder", "trunk"}``) and, by (arm, shoulder,
     trunk) scale, every candidate's mean outside and uncovered shares.
@@ -843,9 +850,14 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
     # fewer than a long arm laid across the trunk covers (judged by both, the dance's arms
     # read 1.2 times too long), so the arms and the width are judged by what sticks out. A
     # trunk too short sticks nothing out and leaves the crown bare: it is judged by both.
-    shoulders = min(params.shoulder_scales, key=lambda w: share(params.size_start_arm, w, 1.0, False))
-    arm = min((*params.arm_scales, params.size_start_arm), key=lambda a: share(a, shoulders, 1.0, False))
-    trunk = min((*params.trunk_scales, 1.0), key=lambda t: share(arm, shoulders, t, True))
+    arm, shoulders, trunk = params.size_start_arm, None, 1.0
+    for _ in range(params.size_rounds):
+        chosen = (arm, shoulders, trunk)
+        shoulders = min(params.shoulder_scales, key=lambda w: share(arm, w, trunk, False))
+        arm = min((*params.arm_scales, params.size_start_arm), key=lambda a: share(a, shoulders, trunk, False))
+        trunk = min((*params.trunk_scales, 1.0), key=lambda t: share(arm, shoulders, t, True))
+        if (arm, shoulders, trunk) == chosen:
+            break
     return {"arm": float(arm), "shoulder": float(shoulders), "trunk": float(trunk)}, shares
 
 
