@@ -141,10 +141,11 @@ class VolumeTrackingParams:
     size_start_arm : float
         The arm scale at which the shoulder width is chosen first (then the arms at that width).
     size_rounds : int
-        Rounds of that coordinate search at most: each reads the width, the arms and the
-        trunk again at the others' last choice, until none changes. Up to 3 against 1: 86.5
-        against 88.1 mm on 24 takes under four inputs, for 1.4 times the harness's tracking
-        time; a third round changed one take's sizes (benchmarks/README.md).
+        Rounds of that coordinate search at most: after the first, each reads the width, the
+        arms and the trunk again at the others' last choice, among the last value and the
+        grid's values either side, until none changes. Up to 3 against 1: 85.1 against 88.1
+        mm on 24 takes under four inputs; the whole grid again in each round gave 86.4 for
+        more fits (benchmarks/README.md).
     partial_leaves : int
         A frame still poorly fitted after tracking is fitted again with its tips pulled to
         NSS's leaves if its curve has at least this many (and fewer than five).
@@ -818,9 +819,10 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
     fit's residual hardly tells a wrong length from a right one (a long arm folds inside the
     volume as well as a right one lies in it). A coordinate search: the width first, at
     ``size_start_arm`` and the proportions' trunk, then the arms at that width, then the
-    trunk at both; then again from the last choice, for at most ``size_rounds`` rounds or
-    until a round changes nothing. The width read at wrong arms or a wrong trunk is the
-    search's weakness, and a later round reads it again at better ones.
+    trunk at both; then again from the last choice, each size among its last value and the
+    grid's values either side, for at most ``size_rounds`` rounds or until a round changes
+    nothing. The width read at wrong arms or a wrong trunk is the search's weakness, and a
+    later round reads it again at better ones.
 
     Returns the chosen scales (``{"arm", "shoulder", "trunk"}``) and, by (arm, shoulder,
     trunk) scale, every candidate's mean outside and uncovered shares.
@@ -850,12 +852,19 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
     # fewer than a long arm laid across the trunk covers (judged by both, the dance's arms
     # read 1.2 times too long), so the arms and the width are judged by what sticks out. A
     # trunk too short sticks nothing out and leaves the crown bare: it is judged by both.
-    arm, shoulders, trunk = params.size_start_arm, None, 1.0
-    for _ in range(params.size_rounds):
-        chosen = (arm, shoulders, trunk)
-        shoulders = min(params.shoulder_scales, key=lambda w: share(arm, w, trunk, False))
-        arm = min((*params.arm_scales, params.size_start_arm), key=lambda a: share(a, shoulders, trunk, False))
-        trunk = min((*params.trunk_scales, 1.0), key=lambda t: share(arm, shoulders, t, True))
+    def tried(grid: tuple, value: float, first: bool) -> list:
+        # The whole grid (and the start) in the first round; then the last choice and the
+        # grid's values either side of it.
+        grid = sorted({*grid, value})
+        i = grid.index(value)
+        return grid if first else grid[max(i - 1, 0):i + 2]
+
+    arm, shoulders, trunk = params.size_start_arm, 1.0, 1.0
+    for round_ in range(params.size_rounds):
+        chosen, first = (arm, shoulders, trunk), round_ == 0
+        shoulders = min(tried(params.shoulder_scales, shoulders, first), key=lambda w: share(arm, w, trunk, False))
+        arm = min(tried(params.arm_scales, arm, first), key=lambda a: share(a, shoulders, trunk, False))
+        trunk = min(tried(params.trunk_scales, trunk, first), key=lambda t: share(arm, shoulders, t, True))
         if (arm, shoulders, trunk) == chosen:
             break
     return {"arm": float(arm), "shoulder": float(shoulders), "trunk": float(trunk)}, shares
