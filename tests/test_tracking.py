@@ -205,12 +205,10 @@ def test_the_arms_length_shoulders_width_and_trunk_are_chosen_from_the_volume():
         once, _ = choose_sizes(1.7, [(occupied, tips)], VOXEL, dataclasses.replace(params, size_rounds=1))
         assert once["shoulder"] != truth["shoulder"]
     # A body with short arms and narrow shoulders (as the Bandai Namco skeletons are against
-    # the adult proportions): the arms and the trunk read exactly. The width is the search's
-    # weak reading: measured, 1.0 sticks out of this volume less (0.007) than the true 0.6
-    # (0.016), both under 2% of the model's inside.
+    # the adult proportions): read exactly, in the first round and kept.
     occupied, tips, _ = _posed_body_volume(proportional_model(1.7, arm_scale=0.7, shoulder_scale=0.6), VOXEL)
     scales, shares = choose_sizes(1.7, [(occupied, tips)], VOXEL, params)
-    assert scales["arm"] == 0.7 and scales["trunk"] == 1.0, shares
+    assert scales == {"arm": 0.7, "shoulder": 0.6, "trunk": 1.0}, shares
 
 
 def test_a_frame_left_poorly_fitted_is_fitted_again_to_the_limbs_nss_shows(walk):
