@@ -19,7 +19,10 @@ Then model-based tracking (capture.tracking) of the same volumes, per take: the 
 frames with a pose whose fit residual is at most 1.5 voxels (``pose_rate``), the tracked
 joints' mean distance to the source joints of the same canonical name (``joint_error_mm``,
 per joint ``joint_error_mm_by_joint``; left and right as the take's better labelling, since
-a volume shows no face), the head's,
+a volume shows no face; ``joint_error_mm_limbs`` the mean over the hips, knees, ankles,
+shoulders, elbows and wrists only: where a rig puts its pelvis, neck and head joints along
+the spine is its own convention, the CMU skeleton's root 97 mm above its hips' line and
+the Bandai Namco one's 22 mm, benchmarks/README.md), the head's,
 hands' and feet's tips against the source body's (``tip_error_mm``), frames whose other
 labelling is closer (``label_swaps``), the IoU of the tracked capsules' occupancy with the
 true occupancy, joint jitter against the per-frame NSS motion's, the tracking's time per
@@ -102,6 +105,9 @@ def tip_errors(curves, tips: dict) -> np.ndarray:
 
 
 THIN_SHELLS = {"n_shells": 40, "min_branch_shells": 4}
+# The limbs' joints, which every rig puts where the limb turns (where it puts the spine's
+# joints is its own convention).
+LIMB_JOINTS = ("hip", "knee", "ankle", "shoulder", "elbow", "wrist")
 
 
 def five_limbs_found(curve, tips: np.ndarray, within: float = 0.12) -> bool:
@@ -250,6 +256,8 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
             "acquisition_s": acquisition,
             "ms_per_frame_after_acquisition": (seconds - acquisition) / max(len(P) - 1, 1) * 1000,
             "joint_error_mm_by_joint": {j: e * 1000 for j, e in errors["per_joint"].items()},
+            "joint_error_mm_limbs": float(np.mean([e for j, e in errors["per_joint"].items()
+                                                   if j.split("_", 1)[-1] in LIMB_JOINTS]) * 1000),
             "jitter_mm_per_frame2": jitter(P), "nss_jitter_mm_per_frame2": jitter(nss_pos),
             "initialised_frames": int(tracked.initialised.sum()), "nss_frames": len(set(asked)),
             "residual_voxels_median": float(np.median(tracked.residual) / grid.voxel_size), "frames": len(P),
@@ -317,7 +325,8 @@ def main() -> None:
             t_mmc = time.perf_counter() - t0
             scores = tracking_scores(occ, grid, motion, captured, curves, truth, args.repeats)
             result["takes"].setdefault(label, {})["carved" if source_name.startswith("carved") else "ground_truth"] = scores
-            tracking_rows.append([label, source_name, f"{scores['pose_rate'] * 100:.0f}%", f"{scores['joint_error_mm']:.0f}",
+            tracking_rows.append([label, source_name, f"{scores['pose_rate'] * 100:.0f}%",
+                                  f"{scores['joint_error_mm']:.0f} / {scores['joint_error_mm_limbs']:.0f}",
                                   f"{scores['tip_error_mm']:.0f}", scores["label_swaps"], f"{scores['iou']:.2f}",
                                   f"{scores['jitter_mm_per_frame2']:.1f} / {scores['nss_jitter_mm_per_frame2']:.1f}",
                                   f"{scores['initialised_frames']} / {scores['nss_frames']}", f"{scores['ms_per_frame']:.0f} ({scores['acquisition_s']:.1f} s + "
@@ -369,7 +378,7 @@ def main() -> None:
                 ["take", "volume", "joints", "branches", "one-to-one err (mm)", "nearest err mean (mm)",
                  "nearest err median (mm)"], joints_rows)
     print_table("model-based tracking (capture.tracking) against the source skeleton",
-                ["take", "volume", "pose rate", "joint err (mm)", "tip err (mm)", "label swaps", "IoU vs truth",
+                ["take", "volume", "pose rate", "joint err: all / limbs (mm)", "tip err (mm)", "label swaps", "IoU vs truth",
                  "jitter tracked / NSS motion (mm/frame^2)", "initialised / NSS frames", "tracking ms/frame (acquisition + ms/frame after)",
                  "imitate pinned: tracked / source (rad)", "joint / tip err, source's lengths (mm)"],
                 tracking_rows)
