@@ -21,8 +21,8 @@ joints' mean distance to the source joints of the same canonical name (``joint_e
 per joint ``joint_error_mm_by_joint``; left and right as the take's better labelling, since
 a volume shows no face; ``joint_error_mm_limbs`` the mean over the hips, knees, ankles,
 shoulders, elbows and wrists only: where a rig puts its pelvis, neck and head joints along
-the spine is its own convention, the CMU skeleton's root 97 mm above its hips' line and
-the Bandai Namco one's 22 mm, benchmarks/README.md), the head's,
+the spine is its own convention: in ../shared/data the CMU skeleton's root sits 97 mm above
+its hips' line and the Bandai Namco one's 22 mm, benchmarks/README.md), the head's,
 hands' and feet's tips against the source body's (``tip_error_mm``), frames whose other
 labelling is closer (``label_swaps``), the IoU of the tracked capsules' occupancy with the
 true occupancy, joint jitter against the per-frame NSS motion's, the tracking's time per

@@ -838,8 +838,9 @@ def choose_sizes(height: float, frames: Sequence[tuple[np.ndarray, np.ndarray]],
             model = proportional_model(height, up_axis, arm, shoulders, trunk)
             both = []
             for frame, occupied, tips in prepared:
-                # Without :func:`_start_pose`'s refits of a twisted trunk: on 24 takes they
-                # cost 1.6 times the tracking's time for 0.9 mm (benchmarks/README.md).
+                # One reading of the tips, without :func:`_start_pose`'s others: refitting
+                # only the twisted starts here cost 1.6 times the tracking's time on 24
+                # takes for 0.9 mm (benchmarks/README.md, session 24).
                 pose, _ = _pulled_fit(model, frame, occupied, tips, height, voxel_size, quick, up_axis)
                 # frame: the thinned voxels and a tree of them all (_frame).
                 both.append((outside_share(model, pose, frame[1], voxel_size),
