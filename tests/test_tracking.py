@@ -185,6 +185,14 @@ def _posed_body_volume(model, voxel: float, fold_right_arm: bool = False) -> tup
     return occupied_points(occupancy(body, grid, 0), grid), pose[[j[t] for t in TIPS]], pose
 
 
+def _adult_posed_body():
+    """The adult proportions' model at 1.7 m and its posed body (:func:`_posed_body_volume`)."""
+    from pdbv.capture.tracking import proportional_model
+
+    model = proportional_model(1.7)
+    return (model, *_posed_body_volume(model, VOXEL))
+
+
 def test_the_arms_length_shoulders_width_and_trunk_are_chosen_from_the_volume():
     from pdbv.capture.tracking import VolumeTrackingParams, choose_sizes, proportional_model
 
@@ -362,12 +370,10 @@ def test_a_restart_from_nss_reads_the_feet_both_ways_and_keeps_what_the_volume_s
         VolumeTrackingParams,
         _frame,
         _pulled_fit,
-        proportional_model,
         restart_from_leaves,
     )
 
-    model = proportional_model(1.7)
-    occupied, tips, pose = _posed_body_volume(model, VOXEL)
+    model, occupied, tips, pose = _adult_posed_body()
     params = VolumeTrackingParams()
     j = {name: i for i, name in enumerate(model.joints)}
     leg = {side: [j[f"{side}_{k}"] for k in ("knee", "ankle", "ankle_end")] for side in ("left", "right")}
@@ -397,10 +403,8 @@ def test_a_restart_from_nss_reads_the_feet_both_ways_and_keeps_what_the_volume_s
 
 
 def test_the_head_is_the_leaf_with_most_volume_about_it_in_the_upper_half():
-    from pdbv.capture.tracking import proportional_model
 
-    model = proportional_model(1.7)
-    occupied, tips, pose = _posed_body_volume(model, VOXEL)
+    model, occupied, tips, pose = _adult_posed_body()
     j = model.joints.index
     # A leaf NSS made between the thighs, in place of a hand: more volume about it (270
     # voxels, measured) than about the head (238), but below half the volume's span.
@@ -420,12 +424,10 @@ def test_a_standing_start_reads_the_feet_both_ways_even_when_the_guess_is_not_tw
         _pulled_fit,
         _start_pose,
         exchanged_feet,
-        proportional_model,
         trunk_twist,
     )
 
-    model = proportional_model(1.7)
-    occupied, tips, pose = _posed_body_volume(model, VOXEL)
+    model, occupied, tips, pose = _adult_posed_body()
     params = VolumeTrackingParams()
     frame = _frame(occupied, params)
     feet = [model.joints.index("left_ankle_end"), model.joints.index("right_ankle_end")]
