@@ -162,6 +162,17 @@ class VolumeTrackingParams:
         At most 54 in the 181 takes of ../shared/data; 60 and 90 tried (benchmarks/README.md).
     twist_weight : float
         Weight of that limit in the cost: of the cosine's shortfall past it.
+    retry_moving : bool
+        Fit a poorly fitted frame (past ``restart_ratio``) again from the pose carried on at
+        the last frame's velocity (constant velocity; the volume's shift already carried),
+        kept where its residual is lower. At 15 frames a second a running foot moves 0.3-0.5 m
+        between frames, and a fit from where it was settles on the other leg's voxels.
+    retry_legs_exchanged : bool
+        Fit a poorly fitted frame again, too, from the pose with the knees, ankles and feet of
+        the two legs exchanged (:func:`exchanged_legs`): a leg swinging through past the other
+        is followed by the wrong one. With both: 85.1 -> 79.6 mm on 24 takes under four
+        inputs, better on each (benchmarks/README.md). Either way NSS's five-leaf restart is
+        still tried on a frame whose first fit was poor, and the best of all is kept.
     """
 
     max_points: int = 1500
@@ -190,6 +201,8 @@ class VolumeTrackingParams:
     elbow_turns: tuple[float, ...] = (90.0, 180.0, 270.0)
     max_trunk_twist: float = 60.0
     twist_weight: float = 10.0
+    retry_moving: bool = True
+    retry_legs_exchanged: bool = True
 
 
 @dataclass
@@ -999,6 +1012,8 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
                 previous = previous + (centres[t] - centres[t - step])
             pose, res = _fit(model, frame, voxel_size, previous, params, previous=previous)
             if t != t0 and res > params.restart_ratio * reference:
+                pose, res = _retry_poor(model, frame, voxel_size, params, positions, centres, t, step, t0,
+                                        previous, pose, res)
                 curve = curve_once(t)
                 if len(curve.leaves) == 5:
                     again, res_again = restart_from_leaves(model, frame, occupied, curve.points[curve.leaves],
@@ -1015,6 +1030,36 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
                 progress(done, n)
     _refit_poor(model, volumes, voxel_size, params, positions, residual, initialised, curve_once)
     return VolumeTrack(positions, residual, initialised, model)
+
+
+def _retry_poor(model: BodyModel, frame: tuple, voxel_size: float, params: VolumeTrackingParams,
+                positions: np.ndarray, centres: np.ndarray, t: int, step: int, t0: int, previous: np.ndarray,
+                pose: np.ndarray, res: float) -> tuple[np.ndarray, float]:
+    """Frame ``t``, poorly fitted as (``pose``, ``res``) from ``previous``, fitted again from
+    the starts ``params.retry_moving`` and ``params.retry_legs_exchanged`` ask for; the best
+    of all and its residual. The velocity is the tracked one between the two frames behind
+    ``t`` (the way the pass runs, ``step``), less the volume's shift already in ``previous``."""
+    starts = []
+    behind, before = t - step, t - 2 * step
+    # Forwards, the frames before t0 are not tracked yet; backwards, every frame after t is.
+    if params.retry_moving and 0 <= before < len(positions) and (before >= t0 or step < 0):
+        starts.append(previous + positions[behind] - positions[before] - (centres[behind] - centres[before]))
+    if params.retry_legs_exchanged:
+        starts.append(exchanged_legs(model, previous))
+    for start in starts:
+        again, res_again = _fit(model, frame, voxel_size, start, params, previous=start)
+        if res_again < res:
+            pose, res = again, res_again
+    return pose, res
+
+
+def exchanged_legs(model: BodyModel, pose: np.ndarray) -> np.ndarray:
+    """The pose (J, 3) with the two legs' knees, ankles and feet exchanged, the hips kept."""
+    out = np.array(pose, dtype=np.float64)
+    for joint in ("knee", "ankle", "ankle_end"):
+        left, right = model.joints.index(f"left_{joint}"), model.joints.index(f"right_{joint}")
+        out[[left, right]] = out[[right, left]]
+    return out
 
 
 def restart_from_leaves(model: BodyModel, frame: tuple, occupied: np.ndarray, leaves: np.ndarray,

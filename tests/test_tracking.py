@@ -150,7 +150,6 @@ def _posed_body_volume(model, voxel: float, fold_right_arm: bool = False) -> tup
     """A body of ``model``'s capsules, arms held out and down (or the right one folded, the
     forearm forward from an elbow held out), legs apart: its occupied voxel centres, its tips
     (``TIPS`` order) and its pose."""
-    from pdbv.capture import CapsuleBody
     from pdbv.capture.tracking import proportional_model, standing_pose
 
     pose = standing_pose(model.height, np.zeros(3), np.array([0.0, 0.0, 1.0]))
@@ -178,11 +177,18 @@ def _posed_body_volume(model, voxel: float, fold_right_arm: bool = False) -> tup
         for name in ("wrist", "wrist_end"):
             k = j[f"right_{name}"]
             pose[k] = pose[model.parents[k]] + model.lengths[k] * np.array([1.0, 0.0, 0.0])
+    return _volume_of_pose(model, pose, voxel), pose[[j[t] for t in TIPS]], pose
+
+
+def _volume_of_pose(model, pose: np.ndarray, voxel: float) -> np.ndarray:
+    """The occupied voxel centres (N, 3) of ``model``'s capsules in ``pose`` (J, 3)."""
+    from pdbv.capture import CapsuleBody
+
     bones = model.bones
     body = CapsuleBody([model.joints[b] for b in bones], pose[None, model.parents[bones]], pose[None, bones],
                        model.radii[bones])
     grid = VoxelGrid.from_bounds(capture_volume_of(body), voxel_size=voxel)
-    return occupied_points(occupancy(body, grid, 0), grid), pose[[j[t] for t in TIPS]], pose
+    return occupied_points(occupancy(body, grid, 0), grid)
 
 
 def _adult_posed_body():
@@ -438,3 +444,64 @@ def test_a_standing_start_reads_the_feet_both_ways_even_when_the_guess_is_not_tw
     assert np.linalg.norm(crossed[feet] - pose[feet], axis=1).min() > 0.15
     started, _ = _start_pose(model, frame, occupied, exchanged_feet(tips), model.height, VOXEL, params, 1)
     assert np.linalg.norm(started[feet] - pose[feet], axis=1).max() < 0.05
+
+
+def test_a_poorly_fitted_frame_is_fitted_again_from_the_pose_carried_on_at_its_velocity():
+    from scipy.spatial.transform import Rotation
+
+    from pdbv.capture.tracking import VolumeTrackingParams, _fit, _frame, _retry_poor
+
+    model, _, _, pose = _adult_posed_body()
+    params = dataclasses.replace(VolumeTrackingParams(), retry_legs_exchanged=False)
+    j = model.joints.index
+    leg, hip, ankle = [j(f"left_{k}") for k in ("knee", "ankle", "ankle_end")], j("left_hip"), j("left_ankle")
+
+    def swung(degrees: float) -> np.ndarray:
+        # The left leg turned fore or aft about the hip (about the body's left-right axis).
+        turned = pose.copy()
+        turned[leg] = pose[hip] + Rotation.from_rotvec(np.radians(degrees) * np.array([0.0, 0.0, 1.0])).apply(
+            pose[leg] - pose[hip])
+        return turned
+
+    # A stride at 15 frames a second: the leg 60 degrees behind, down, 60 degrees ahead.
+    positions = np.stack([swung(-60.0), swung(0.0), swung(60.0)])
+    frame = _frame(_volume_of_pose(model, positions[2], VOXEL), params)
+    held, held_residual = _fit(model, frame, VOXEL, positions[1], params, previous=positions[1])
+    carried, residual = _retry_poor(model, frame, VOXEL, params, positions, np.zeros((3, 3)), 2, 1, 0,
+                                    positions[1], held, held_residual)
+    # Measured: fitted from where it was the ankle ends 0.64 m off (1.5 voxels); carried on
+    # at the leg's velocity, 0.10 m (0.27).
+    assert np.linalg.norm(held[ankle] - positions[2, ankle]) > 0.4
+    assert np.linalg.norm(carried[ankle] - positions[2, ankle]) < 0.15
+    assert residual < 0.5 * held_residual
+    # Without the retry the poor fit stands.
+    off = dataclasses.replace(params, retry_moving=False)
+    kept = _retry_poor(model, frame, VOXEL, off, positions, np.zeros((3, 3)), 2, 1, 0, positions[1], held,
+                       held_residual)
+    np.testing.assert_array_equal(kept[0], held)
+
+
+def test_a_poorly_fitted_frame_is_fitted_again_with_the_legs_exchanged():
+    from pdbv.capture.tracking import (
+        VolumeTrackingParams,
+        _fit,
+        _frame,
+        _retry_poor,
+        exchanged_legs,
+    )
+
+    model, occupied, _, pose = _adult_posed_body()
+    params = dataclasses.replace(VolumeTrackingParams(), retry_moving=False)
+    feet = [model.joints.index("left_ankle_end"), model.joints.index("right_ankle_end")]
+    # The last pose followed each leg with the other (a leg swung through past the other),
+    # and the body has since moved 3 cm forward.
+    previous = exchanged_legs(model, pose) - np.array([0.03, 0.0, 0.0])
+    frame = _frame(occupied, params)
+    crossed, crossed_residual = _fit(model, frame, VOXEL, previous, params, previous=previous)
+    fitted, residual = _retry_poor(model, frame, VOXEL, params, np.stack([pose] * 3), np.zeros((3, 3)), 2, 1, 0,
+                                   previous, crossed, crossed_residual)
+    # Measured: fitted from there each foot ends 0.58 m off, on the other's (0.27 voxels);
+    # from the legs exchanged, 0.02 m off (0.07).
+    assert np.linalg.norm(crossed[feet] - pose[feet], axis=1).min() > 0.3
+    assert np.linalg.norm(fitted[feet] - pose[feet], axis=1).max() < 0.05
+    assert residual < 0.5 * crossed_residual
