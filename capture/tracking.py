@@ -165,8 +165,9 @@ class VolumeTrackingParams:
     retry_moving : bool
         Fit a poorly fitted frame (past ``restart_ratio``) again from the pose carried on at
         the last frame's velocity (constant velocity; the volume's shift already carried),
-        kept where its residual is lower. At 15 frames a second a running foot moves 0.3-0.5 m
-        between frames, and a fit from where it was settles on the other leg's voxels.
+        kept where its residual is lower. At 15 frames a second a running ankle moves up to 0.4 m
+        a frame, 0.25 m of it against the volume's centre (the dash and runs of ../shared/data),
+        and a fit from where it was can settle on the other leg's voxels.
     retry_legs_exchanged : bool
         Fit a poorly fitted frame again, too, from the pose with the knees, ankles and feet of
         the two legs exchanged (:func:`exchanged_legs`): a leg swinging through past the other
