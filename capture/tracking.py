@@ -36,10 +36,12 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
   the other foot's place.
 - Tracking runs forwards from the model's first frame and backwards before it. A frame whose
   fit is not close (residual above ``restart_ratio`` times the first pose's) is fitted again
-  with its tips pulled to that frame's NSS leaves where NSS finds five (matched to the
+  from the previous pose carried on at its velocity and from it with the legs exchanged
+  (:func:`_retry_poor`: a running leg moves further in a frame than a fit from where it was
+  follows), and with its tips pulled to that frame's NSS leaves where NSS finds five (matched to the
   tracked tips, so left stays left), once so and once with the two feet's leaves exchanged
   (kept only where it fits clearly better, ``exchange_margin``), and keeps the restart where
-  it beats the tracked fit; ``initialised`` records which. A leg the previous pose left behind
+  it beats the tracked fit and the retries; ``initialised`` records which. A leg the previous pose left behind
   lies closer to the other foot than to its own, so matching by distance alone gives both
   legs one foot, or each the other's; which foot is which is then the volume's to say. The
   restarts are judged by the residual because it tells: fitted from the true pose, every
