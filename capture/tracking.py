@@ -41,7 +41,9 @@ and Kehl and Van Gool 2006, see benchmarks/README.md):
   follows), and with its tips pulled to that frame's NSS leaves where NSS finds five (matched to the
   tracked tips, so left stays left), once so and once with the two feet's leaves exchanged
   (kept only where it fits clearly better, ``exchange_margin``), and keeps the restart where
-  it beats the tracked fit and the retries; ``initialised`` records which. A leg the previous pose left behind
+  it beats the tracked fit and the retries; ``initialised`` records which. A hand then bent
+  back on its forearm past ``max_hand_bend`` is fitted again from straight
+  (:func:`straighten_hands`). A leg the previous pose left behind
   lies closer to the other foot than to its own, so matching by distance alone gives both
   legs one foot, or each the other's; which foot is which is then the volume's to say. The
   restarts are judged by the residual because it tells: fitted from the true pose, every
@@ -176,6 +178,12 @@ class VolumeTrackingParams:
         is followed by the wrong one. With both: 85.1 -> 79.6 mm on 24 takes under four
         inputs, better on each (benchmarks/README.md). Either way NSS's five-leaf restart is
         still tried on a frame whose first fit was poor, and the best of all is kept.
+    max_hand_bend : float
+        Degrees a hand may bend on its forearm: past it, after a frame's fit, the hand is
+        fitted again from straight (:func:`straighten_hands`); 180 never. At most 70 in 180 of
+        the 181 takes of ../shared/data. As a limit in every fit's cost instead (90 and 120): 83.4
+        and 84.4 mm against 79.6 on 24 takes under four inputs; as this retry 79.4, and tips
+        97.7 -> 93.3 mm, better on each input (benchmarks/README.md).
     """
 
     max_points: int = 1500
@@ -206,6 +214,7 @@ class VolumeTrackingParams:
     twist_weight: float = 10.0
     retry_moving: bool = True
     retry_legs_exchanged: bool = True
+    max_hand_bend: float = 90.0
 
 
 @dataclass
@@ -1023,6 +1032,8 @@ def track_volumes(volumes: Sequence[np.ndarray], voxel_size: float, curve_of, pa
                                                            previous, voxel_size, params, up_axis)
                     if res_again < res:
                         pose, res, initialised[t] = again, res_again, True
+            if params.max_hand_bend < 180.0:
+                pose, res = straighten_hands(model, frame, voxel_size, params, pose, res)
             positions[t], residual[t] = pose, res
             if initialised[t] and t != t0:
                 _repair_behind(model, volumes, voxel_size, params, positions, residual, initialised, t, -step,
@@ -1050,6 +1061,39 @@ def _retry_poor(model: BodyModel, frame: tuple, voxel_size: float, params: Volum
     if params.retry_legs_exchanged:
         starts.append(exchanged_legs(model, previous))
     for start in starts:
+        again, res_again = _fit(model, frame, voxel_size, start, params, previous=start)
+        if res_again < res:
+            pose, res = again, res_again
+    return pose, res
+
+
+def hand_bend(model: BodyModel, pose: np.ndarray, side: str) -> float:
+    """The angle (degrees) between the ``side`` ("left" or "right") forearm, elbow to wrist,
+    and its hand, wrist to the hand's end, in ``pose`` (J, 3): 0 with the hand straight on
+    the forearm, 180 folded back along it (at most 70 in 180 of the 181 takes of
+    ../shared/data, benchmarks/README.md)."""
+    e, w, h = (model.joints.index(f"{side}_{k}") for k in ("elbow", "wrist", "wrist_end"))
+    forearm, hand = pose[w] - pose[e], pose[h] - pose[w]
+    cos = forearm @ hand / max(float(np.linalg.norm(forearm) * np.linalg.norm(hand)), 1e-12)
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def straighten_hands(model: BodyModel, frame: tuple, voxel_size: float, params: VolumeTrackingParams,
+                     pose: np.ndarray, res: float) -> tuple[np.ndarray, float]:
+    """``pose`` (J, 3), fitted to ``frame`` at residual ``res``, with each hand bent past
+    ``params.max_hand_bend`` on its forearm (:func:`hand_bend`) fitted again from the hand
+    laid straight along the forearm, kept where the residual falls; the pose and its residual.
+
+    A hand folded back lies on its forearm's voxels, which it fits about as well as its own:
+    a local minimum no wrist can reach, that the fit does not leave by itself."""
+    J = model.joints.index
+    for side in ("left", "right"):
+        if hand_bend(model, pose, side) <= params.max_hand_bend:
+            continue
+        e, w, h = J(f"{side}_elbow"), J(f"{side}_wrist"), J(f"{side}_wrist_end")
+        forearm = pose[w] - pose[e]
+        start = pose.copy()
+        start[h] = pose[w] + model.lengths[h] * forearm / max(float(np.linalg.norm(forearm)), 1e-12)
         again, res_again = _fit(model, frame, voxel_size, start, params, previous=start)
         if res_again < res:
             pose, res = again, res_again

@@ -505,3 +505,38 @@ def test_a_poorly_fitted_frame_is_fitted_again_with_the_legs_exchanged():
     assert np.linalg.norm(crossed[feet] - pose[feet], axis=1).min() > 0.3
     assert np.linalg.norm(fitted[feet] - pose[feet], axis=1).max() < 0.05
     assert residual < 0.5 * crossed_residual
+
+
+def test_a_hand_folded_back_on_its_forearm_is_fitted_again_from_straight():
+    from scipy.spatial.transform import Rotation
+
+    from pdbv.capture.tracking import (
+        VolumeTrackingParams,
+        _fit,
+        _frame,
+        hand_bend,
+        straighten_hands,
+    )
+
+    model, occupied, _, pose = _adult_posed_body()
+    params = VolumeTrackingParams()
+    j = model.joints.index
+    elbow, wrist, end = j("left_elbow"), j("left_wrist"), j("left_wrist_end")
+    # The left hand turned 160 degrees about the wrist, back along its forearm.
+    axis = np.cross(pose[wrist] - pose[elbow], [0.0, 0.0, 1.0])
+    folded = pose.copy()
+    folded[end] = pose[wrist] + Rotation.from_rotvec(np.radians(160.0) * axis / np.linalg.norm(axis)).apply(
+        pose[end] - pose[wrist])
+    frame = _frame(occupied, params)
+    held, held_residual = _fit(model, frame, VOXEL, folded, params, previous=folded)
+    fitted, residual = straighten_hands(model, frame, VOXEL, params, held, held_residual)
+    # Measured: fitted from there the hand stays folded (167 degrees), its end 0.31 m off (0.26
+    # voxels); fitted again from straight, 6 degrees and 0.04 m (0.07).
+    assert hand_bend(model, held, "left") > 150.0 and np.linalg.norm(held[end] - pose[end]) > 0.2
+    assert hand_bend(model, fitted, "left") < 20.0 and np.linalg.norm(fitted[end] - pose[end]) < 0.06
+    assert residual < 0.5 * held_residual
+    # A pose with both hands straight is left as it is; with the limit at 180, so is a folded one.
+    np.testing.assert_array_equal(straighten_hands(model, frame, VOXEL, params, pose, 0.0)[0], pose)
+    never = dataclasses.replace(params, max_hand_bend=180.0)
+    np.testing.assert_array_equal(straighten_hands(model, frame, VOXEL, never, held, held_residual)[0], held)
+
