@@ -181,7 +181,7 @@ class VolumeTrackingParams:
     max_hand_bend : float
         Degrees a hand may bend on its forearm: past it, after a frame's fit, the hand is
         fitted again from straight (:func:`straighten_hands`); 180 never. At most 70 in 180 of
-        the 181 takes of ../shared/data. As a limit in every fit's cost instead (90 and 120): 83.4
+        the 181 takes of ../shared/data. As a limit in every fit's cost instead (90 and 120): 82.4
         and 84.4 mm against 79.6 on 24 takes under four inputs; as this retry 79.4, and tips
         97.7 -> 93.3 mm, better on each input (benchmarks/README.md).
     """
