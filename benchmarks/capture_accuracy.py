@@ -32,7 +32,9 @@ model's sizes and first pose, a cost per take, and ``ms_per_frame_after_acquisit
 what the servos can follow of the take at all). Last, the same volumes tracked with the
 model's bones and braces set to the source skeleton's (``joint_error_mm_source_lengths``,
 ``tip_error_mm_source_lengths``): how much of the error is the model's sizes, not the
-tracking.
+tracking; and the least joint error any pose of the tracked model reaches against the
+source's joints (``joint_error_mm_model_bound``): the part of the error no tracking with
+that model can remove.
 
 Then a survey of the seed's own regime ("limbs very distinct from each other"): every frame
 whose limbs stand apart in the first 2 s of the Bandai Namco takes of three styles, NSS on
@@ -165,7 +167,37 @@ def side_errors(tracked, motion) -> dict:
     tip = np.mean([np.linalg.norm(Q[:, model.joints.index(t)] - tips[TIP_OF[t]], axis=1) for t in TIPS], axis=0)
     per_joint = (other_joints if mirror else own_joints).mean(axis=0)
     return {"joint": other if mirror else own, "tip": tip, "swaps": int(((other < own) != mirror).sum()),
-            "per_joint": dict(zip(names, per_joint.tolist(), strict=True))}
+            "per_joint": dict(zip(names, per_joint.tolist(), strict=True)), "mirror": bool(mirror)}
+
+
+def model_bound(tracked, motion, mirror: bool) -> np.ndarray:
+    """The least joint error (metres, per frame) any pose of the tracked model reaches: each
+    frame's joints fitted by least squares to the source's corresponding joints, the model's
+    bones and braces held at their lengths, from the tracked pose (with the sides
+    :func:`side_errors` chose). What is left of the tracked error above it is the tracking's;
+    the bound itself is the model's sizes and the two skeletons' conventions (where each
+    places a joint in the body), which no volume shows."""
+    from scipy.optimize import least_squares
+
+    model = tracked.model
+    canon = canonical_joint_positions(motion)
+    names = [j for j in model.joints if j in canon]
+    index = np.array([model.joints.index(j) for j in names])
+    a, b, lengths = model.pairs()
+    errors = []
+    for t, pose in enumerate(tracked.positions):
+        start = mirrored(model, pose) if mirror else pose
+        target = np.stack([canon[j][t] for j in names])
+
+        def residuals(x, target=target):
+            X = x.reshape(-1, 3)
+            # Lengths held 100 times as hard as a joint is pulled: within a millimetre.
+            return np.concatenate([(X[index] - target).ravel(),
+                                   100.0 * (np.linalg.norm(X[b] - X[a], axis=1) - lengths)])
+
+        X = least_squares(residuals, start.ravel()).x.reshape(-1, 3)
+        errors.append(np.linalg.norm(X[index] - target, axis=1).mean())
+    return np.array(errors)
 
 
 def source_lengths_model(model: BodyModel, motion) -> BodyModel:
@@ -251,6 +283,7 @@ def tracking_scores(volumes: list, grid, motion, nss_motion, curves: list, truth
             "tip_error_mm_repeats": [float(e["tip"].mean() * 1000) for e in repeated],
             "label_swaps_repeats": [int(e["swaps"]) for e in repeated],
             "joint_error_mm_source_lengths": float(known["joint"].mean() * 1000),
+            "joint_error_mm_model_bound": float(model_bound(tracked, motion, errors["mirror"]).mean() * 1000),
             "tip_error_mm_source_lengths": float(known["tip"].mean() * 1000),
             "ms_per_frame": seconds / len(P) * 1000, "iou": float(np.mean(iou)),
             "acquisition_s": acquisition,
@@ -332,7 +365,8 @@ def main() -> None:
                                   f"{scores['initialised_frames']} / {scores['nss_frames']}", f"{scores['ms_per_frame']:.0f} ({scores['acquisition_s']:.1f} s + "
                                   f"{scores['ms_per_frame_after_acquisition']:.0f})",
                                   f"{scores['imitation_error_rad']:.3f} / {scores['source_imitation_error_rad']:.3f}",
-                                  f"{scores['joint_error_mm_source_lengths']:.0f} / {scores['tip_error_mm_source_lengths']:.0f}"])
+                                  f"{scores['joint_error_mm_source_lengths']:.0f} / {scores['tip_error_mm_source_lengths']:.0f}",
+                                  f"{scores['joint_error_mm_model_bound']:.0f}"])
             if args.repeats:
                 J, T = scores["joint_error_mm_repeats"], scores["tip_error_mm_repeats"]
                 spread_rows.append([label, source_name, f"{scores['joint_error_mm']:.1f} / {scores['tip_error_mm']:.1f}",
@@ -380,7 +414,8 @@ def main() -> None:
     print_table("model-based tracking (capture.tracking) against the source skeleton",
                 ["take", "volume", "pose rate", "joint err: all / limbs (mm)", "tip err (mm)", "label swaps", "IoU vs truth",
                  "jitter tracked / NSS motion (mm/frame^2)", "initialised / NSS frames", "tracking ms/frame (acquisition + ms/frame after)",
-                 "imitate pinned: tracked / source (rad)", "joint / tip err, source's lengths (mm)"],
+                 "imitate pinned: tracked / source (rad)", "joint / tip err, source's lengths (mm)",
+                 "joint err, best pose of the model (mm)"],
                 tracking_rows)
     if args.repeats:
         print_table(f"the tracking's spread over {args.repeats} equally valid inputs (voxels moved by 1e-7 m)",
