@@ -303,17 +303,27 @@ class VolumeTrack:
         return {name: self.positions[:, j] for j, name in enumerate(self.model.joints)}
 
 
+# A capsule's radius as a fraction of the body's height, by the joint its bone ends at: an
+# adult's girths over 2 pi at 1.7 m (trunk 0.14 m, neck 0.12, thigh 0.08, shank 0.055, upper
+# arm 0.05, forearm 0.04, hand 0.034, foot 0.037, head 0.094).
+CAPSULE_RADII = {"chest": 0.08, "neck": 0.07, "head": 0.03, "head_end": 0.055, "hip": 0.05, "knee": 0.045,
+                "ankle": 0.032, "ankle_end": 0.022, "shoulder": 0.035, "elbow": 0.03, "wrist": 0.025,
+                "wrist_end": 0.02}
+
+
 # Where each joint centre sits in a standing adult, as fractions of the body's height: (to
 # the left, up from the floor, forward). Heights from Drillis and Contini's segment
 # proportions (1966, as drawn in Winter, "Biomechanics and Motor Control of Human Movement",
 # fig. 4.1): hip 0.530, knee 0.285, ankle 0.039, shoulder 0.818, chin 0.870, elbow 0.630,
 # wrist 0.485, fingertip 0.377, foot 0.152, chest at the nipples 0.720. Widths are joint
 # centres, not the body's breadth: hip joint centres about 0.1 H apart (their breadth is
-# 0.191 H), shoulder joints about 0.2 H (biacromial 0.259 H). The model keeps these
-# proportions at the height the volume shows (:func:`acquire_model` says why).
+# 0.191 H), shoulder joints about 0.2 H (biacromial 0.259 H). The head's tip joint is its
+# capsule's axis end, a head's radius below the crown, so that its surface reaches the crown
+# and no higher. The model keeps these proportions at the height the volume shows
+# (:func:`acquire_model` says why).
 STANDING = {
     "pelvis": (0.0, 0.530, 0.0), "chest": (0.0, 0.720, 0.0), "neck": (0.0, 0.818, 0.0),
-    "head": (0.0, 0.870, 0.0), "head_end": (0.0, 1.0, 0.0),
+    "head": (0.0, 0.870, 0.0), "head_end": (0.0, 1.0 - CAPSULE_RADII["head_end"], 0.0),
     **{f"{s}_{j}": (sign * w, h, f) for s, sign in (("left", 1.0), ("right", -1.0))
        for j, w, h, f in (("hip", 0.05, 0.530, 0.0), ("knee", 0.05, 0.285, 0.0), ("ankle", 0.05, 0.039, 0.0),
                           ("ankle_end", 0.05, 0.0, 0.11), ("shoulder", 0.1, 0.818, 0.0),
@@ -330,6 +340,23 @@ def standing_pose(height: float, floor: np.ndarray, left: np.ndarray, up_axis: i
     forward = np.cross(left, up)
     return np.array([floor + height * (a * left + b * up + c * forward) for a, b, c in
                      (STANDING[j] for j in MODEL_JOINTS)])
+
+
+# Each tip's limb, by the joint it hangs from.
+TIP_BASES = {"head_end": "neck", **{f"{s}_{t}_end": f"{s}_{b}" for s in ("left", "right")
+                                     for t, b in (("wrist", "shoulder"), ("ankle", "hip"))}}
+
+
+def tip_targets(model: BodyModel, pose: np.ndarray, tip_index: np.ndarray, leaves: np.ndarray) -> np.ndarray:
+    """Where NSS's leaves (k, 3) put the tip joints ``tip_index`` (k,): each leaf moved its
+    tip capsule's radius towards its limb's base (``TIP_BASES``) in ``pose`` (J, 3). A leaf
+    lies on the body's surface (its last shell's points) and a tip joint, a capsule's axis
+    end, a radius inside it: pulled to the leaf itself, the head's capsule stands 9 cm above
+    the body (benchmarks/README.md, session 28)."""
+    base = np.array([model.joints.index(TIP_BASES[model.joints[j]]) for j in tip_index], dtype=int)
+    inward = pose[base] - leaves
+    inward /= np.maximum(np.linalg.norm(inward, axis=1), 1e-12)[:, None]
+    return leaves + model.radii[tip_index][:, None] * inward
 
 
 def _thin(points: np.ndarray, max_points: int) -> np.ndarray:
@@ -356,7 +383,7 @@ class _FrameFit:
     """The cost of one frame and its Jacobian in closed form (see the module docstring).
 
     ``previous`` (J, 3) adds the smoothness prior, ``tips`` ((k,) joint indices, (k, 3) targets)
-    pulls those joints to NSS's leaves (initialisation only)."""
+    pulls those joints to targets set by NSS's leaves (:func:`tip_targets`; initialisation only)."""
 
     def __init__(self, model: BodyModel, points: np.ndarray, tree, voxel_size: float, params: VolumeTrackingParams,
                  previous: np.ndarray | None = None, tips: tuple | None = None):
@@ -638,14 +665,6 @@ def feet_forward(feet: np.ndarray, occupied: np.ndarray, height: float, up_axis:
     return forward - (forward @ up) * up
 
 
-# A capsule's radius as a fraction of the body's height, by the joint its bone ends at: an
-# adult's girths over 2 pi at 1.7 m (trunk 0.14 m, neck 0.12, thigh 0.08, shank 0.055, upper
-# arm 0.05, forearm 0.04, hand 0.034, foot 0.037, head 0.094).
-CAPSULE_RADII = {"chest": 0.08, "neck": 0.07, "head": 0.03, "head_end": 0.055, "hip": 0.05, "knee": 0.045,
-                "ankle": 0.032, "ankle_end": 0.022, "shoulder": 0.035, "elbow": 0.03, "wrist": 0.025,
-                "wrist_end": 0.02}
-
-
 def _frame(occupied: np.ndarray, params: VolumeTrackingParams) -> tuple:
     from scipy.spatial import cKDTree
 
@@ -657,8 +676,9 @@ def _start_pose(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.n
                 voxel_size: float, params: VolumeTrackingParams, up_axis: int,
                 start: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """A pose fitted from ``start`` (default: standing under the head, facing as the tips
-    say) with the tips (5, 3) pulled to NSS's leaves, then refined on the volume alone. A tip
-    no leaf shows (a NaN row: a hand on the trunk) is not pulled, and without both hands the
+    say) with the tips (5, 3) pulled to NSS's leaves (to a radius inside them,
+    :func:`tip_targets`), then refined on the volume alone. A tip no leaf shows (a NaN row: a
+    hand on the trunk) is not pulled, and without both hands the
     feet say where the body faces (:func:`feet_forward`). Without tips the standing pose
     stands under the volume's centre, its shoulders along the volume's widest horizontal
     axis, and only the volume fits it.
@@ -731,7 +751,8 @@ def _pulled_fit(model: BodyModel, frame: tuple, occupied: np.ndarray, tips: np.n
                 left = -left
         start = standing_pose(height, centre - (centre @ up - low) * up, left, up_axis)
     if tips is not None:
-        start, _ = _fit(model, frame, voxel_size, start, params, tips=(tip_index[seen], tips[seen]))
+        pulled = tip_targets(model, start, tip_index[seen], tips[seen])
+        start, _ = _fit(model, frame, voxel_size, start, params, tips=(tip_index[seen], pulled))
     return _fit(model, frame, voxel_size, start, params, previous=start)
 
 
@@ -1157,7 +1178,8 @@ def _refit_poor(model: BodyModel, volumes: Sequence[np.ndarray], voxel_size: flo
             continue
         rows, leaves = _match_tips(curve.points[curve.leaves], positions[t][tip_index])
         frame = _frame(np.asarray(volumes[t], dtype=np.float64), params)
-        pulled, _ = _fit(model, frame, voxel_size, positions[t], params, tips=(tip_index[rows], leaves))
+        targets = tip_targets(model, positions[t], tip_index[rows], leaves)
+        pulled, _ = _fit(model, frame, voxel_size, positions[t], params, tips=(tip_index[rows], targets))
         again, res_again = _fit(model, frame, voxel_size, pulled, params, previous=pulled)
         if res_again < residual[t]:
             positions[t], residual[t], initialised[t] = again, res_again, True
