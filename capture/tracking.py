@@ -951,7 +951,7 @@ def acquire_model(volumes: Sequence[np.ndarray], curve_of, voxel_size: float, pa
             found.append((t, curve.points[curve.leaves]))
             if len(found) == params.model_frames:
                 break
-        elif len(curve.leaves) >= 3:
+        elif 3 <= len(curve.leaves) < 5:  # more than five: a leaf NSS split off, no tip to read
             partial.append((t, curve.points[curve.leaves]))
     if not found and partial:
         # No frame looked at shows five limbs (the arms on the trunk all along, as in a take

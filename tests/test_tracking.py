@@ -335,6 +335,34 @@ def test_a_take_that_never_shows_five_limbs_is_tracked_from_its_head_and_feet():
     assert error.mean() < 0.07, error.mean(axis=1)
 
 
+@needs_shared_data
+def test_a_curve_with_more_leaves_than_the_body_has_tips_is_not_read_for_them():
+    """NSS can split a leaf off a limb (six leaves; in the carved run from ../shared/data it
+    does). Where no frame shows five, the frames with the most leaves start the model: one with
+    six was taken first and its tips could not be named."""
+    from pdbv.capture.nss import SkeletonCurve
+
+    path = SHARED_DATA / "bandai-namco-1" / "dataset-1_dance-short_normal_001.bvh"
+    motion = resample(load_bvh(path).with_frames(slice(0, 12)), 10.0).with_frames(slice(0, 4))
+    body = capsule_body(motion)
+    grid = VoxelGrid.from_bounds(capture_volume_of(body), voxel_size=VOXEL)
+    volumes = [occupied_points(occupancy(body, grid, t), grid) for t in range(motion.n_frames)]
+    curves = [NonlinearSphericalShells().fit_transform(v) for v in volumes]
+    c = curves[1]
+    # Three more leaves, each hung from the root half-way to another of the curve's nodes.
+    extra = c.points[0] + 0.5 * (c.points[c.leaves[:3]] - c.points[0])
+    curves[1] = SkeletonCurve(np.vstack([c.points, extra]), np.vstack([c.intrinsic, c.intrinsic[c.leaves[:3]]]),
+                              np.concatenate([c.parents, [0, 0, 0]]), np.concatenate([c.shells, c.shells[c.leaves[:3]]]),
+                              np.concatenate([c.sizes, [1, 1, 1]]))
+    assert len(curves[1].leaves) == len(c.leaves) + 3 >= 6
+    tracked = track_volumes(volumes, VOXEL, lambda t: curves[t])
+    truth = canonical_joint_positions(motion)
+    names = [j for j in tracked.model.joints if j in truth]
+    error = np.linalg.norm(np.stack([tracked.positions[:, tracked.model.joints.index(j)] for j in names], axis=1)
+                           - np.stack([truth[j] for j in names], axis=1), axis=-1)
+    assert error.mean() < 0.07, error.mean(axis=1)
+
+
 def test_a_folded_elbow_started_on_the_wrong_side_is_turned_back():
     from scipy.spatial.transform import Rotation
 
