@@ -349,7 +349,7 @@ def test_a_curve_with_more_leaves_than_the_body_has_tips_is_not_read_for_them():
     volumes = [occupied_points(occupancy(body, grid, t), grid) for t in range(motion.n_frames)]
     curves = [NonlinearSphericalShells().fit_transform(v) for v in volumes]
     c = curves[1]
-    # Three more leaves, each hung from the root half-way to another of the curve's nodes.
+    # Three more leaves, each hung from the root half-way to one of the curve's own leaves.
     extra = c.points[0] + 0.5 * (c.points[c.leaves[:3]] - c.points[0])
     curves[1] = SkeletonCurve(np.vstack([c.points, extra]), np.vstack([c.intrinsic, c.intrinsic[c.leaves[:3]]]),
                               np.concatenate([c.parents, [0, 0, 0]]), np.concatenate([c.shells, c.shells[c.leaves[:3]]]),
