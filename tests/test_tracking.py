@@ -313,41 +313,48 @@ def test_tips_are_named_from_the_head_and_feet_when_a_hand_is_unseen():
     assert abs(shoulder_line(points, 1.72)[0]) > 0.99
 
 
-@needs_shared_data
-def test_a_take_that_never_shows_five_limbs_is_tracked_from_its_head_and_feet():
-    """The first frames of the Bandai Namco dance: the arms hang on the trunk and one foot
-    steps forward, so NSS finds three leaves in every frame (head and feet). The model is
-    started from those, facing along the chest's widest axis (the whole volume's is the legs')."""
+@pytest.fixture(scope="module")
+def dance_at_rest():
+    """The first frames of the Bandai Namco dance as ground-truth volumes, with NSS's curves:
+    the arms hang on the trunk and one foot steps forward, so NSS finds three leaves in every
+    frame (head and feet)."""
     path = SHARED_DATA / "bandai-namco-1" / "dataset-1_dance-short_normal_001.bvh"
     motion = resample(load_bvh(path).with_frames(slice(0, 12)), 10.0).with_frames(slice(0, 4))
     body = capsule_body(motion)
     grid = VoxelGrid.from_bounds(capture_volume_of(body), voxel_size=VOXEL)
     volumes = [occupied_points(occupancy(body, grid, t), grid) for t in range(motion.n_frames)]
-    curves = [NonlinearSphericalShells().fit_transform(v) for v in volumes]
-    assert all(len(c.leaves) < 5 for c in curves)
-    tracked = track_volumes(volumes, VOXEL, lambda t: curves[t])
+    return motion, volumes, [NonlinearSphericalShells().fit_transform(v) for v in volumes]
+
+
+def _joint_errors(tracked, motion) -> np.ndarray:
+    """Each tracked joint's distance to the source's (frames, joints), metres."""
     truth = canonical_joint_positions(motion)
     names = [j for j in tracked.model.joints if j in truth]
-    error = np.linalg.norm(np.stack([tracked.positions[:, tracked.model.joints.index(j)] for j in names], axis=1)
-                           - np.stack([truth[j] for j in names], axis=1), axis=-1)
-    # Measured 0.053 m; started standing along the whole volume's widest axis (the legs'
-    # stride), as before, 0.248 m.
+    return np.linalg.norm(np.stack([tracked.positions[:, tracked.model.joints.index(j)] for j in names], axis=1)
+                          - np.stack([truth[j] for j in names], axis=1), axis=-1)
+
+
+@needs_shared_data
+def test_a_take_that_never_shows_five_limbs_is_tracked_from_its_head_and_feet(dance_at_rest):
+    """The model is started from the head and feet, facing along the chest's widest axis (the
+    whole volume's is the legs')."""
+    motion, volumes, curves = dance_at_rest
+    assert all(len(c.leaves) < 5 for c in curves)
+    error = _joint_errors(track_volumes(volumes, VOXEL, lambda t: curves[t]), motion)
+    # Measured 0.035 m (0.053 when this test was written); started standing along the whole volume's widest
+    # axis (the legs' stride), as before, 0.248 m.
     assert error.mean() < 0.07, error.mean(axis=1)
 
 
 @needs_shared_data
-def test_a_curve_with_more_leaves_than_the_body_has_tips_is_not_read_for_them():
+def test_a_curve_with_more_leaves_than_the_body_has_tips_is_not_read_for_them(dance_at_rest):
     """NSS can split a leaf off a limb (six leaves; in the carved run from ../shared/data it
     does). Where no frame shows five, the frames with the most leaves start the model: one with
-    six was taken first and its tips could not be named."""
+    more than five was taken first and its tips could not be named."""
     from pdbv.capture.nss import SkeletonCurve
 
-    path = SHARED_DATA / "bandai-namco-1" / "dataset-1_dance-short_normal_001.bvh"
-    motion = resample(load_bvh(path).with_frames(slice(0, 12)), 10.0).with_frames(slice(0, 4))
-    body = capsule_body(motion)
-    grid = VoxelGrid.from_bounds(capture_volume_of(body), voxel_size=VOXEL)
-    volumes = [occupied_points(occupancy(body, grid, t), grid) for t in range(motion.n_frames)]
-    curves = [NonlinearSphericalShells().fit_transform(v) for v in volumes]
+    motion, volumes, curves = dance_at_rest
+    curves = list(curves)
     c = curves[1]
     # Three more leaves, each hung from the root half-way to one of the curve's own leaves.
     extra = c.points[0] + 0.5 * (c.points[c.leaves[:3]] - c.points[0])
@@ -355,11 +362,7 @@ def test_a_curve_with_more_leaves_than_the_body_has_tips_is_not_read_for_them():
                               np.concatenate([c.parents, [0, 0, 0]]), np.concatenate([c.shells, c.shells[c.leaves[:3]]]),
                               np.concatenate([c.sizes, [1, 1, 1]]))
     assert len(curves[1].leaves) == len(c.leaves) + 3 >= 6
-    tracked = track_volumes(volumes, VOXEL, lambda t: curves[t])
-    truth = canonical_joint_positions(motion)
-    names = [j for j in tracked.model.joints if j in truth]
-    error = np.linalg.norm(np.stack([tracked.positions[:, tracked.model.joints.index(j)] for j in names], axis=1)
-                           - np.stack([truth[j] for j in names], axis=1), axis=-1)
+    error = _joint_errors(track_volumes(volumes, VOXEL, lambda t: curves[t]), motion)
     # Measured 0.036 m (0.035 without the extra leaves); before the fix the take raised.
     assert error.mean() < 0.07, error.mean(axis=1)
 
