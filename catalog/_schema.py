@@ -81,7 +81,9 @@ CREATE TABLE IF NOT EXISTS tasks (
     ended TEXT,
     seconds REAL,
     error TEXT,
-    parameters TEXT  -- the stage parameters the task ran (or found cached) with, JSON
+    parameters TEXT,  -- the stage parameters the task ran (or found cached) with, JSON
+    -- the dask worker that ran it (its address), NULL for a cache hit or a failure
+    worker TEXT
 );
 CREATE INDEX IF NOT EXISTS tasks_run ON tasks (run_id);
 CREATE TABLE IF NOT EXISTS task_outputs (

@@ -413,7 +413,7 @@ class Catalog:
             The run that produced them (recorded on each artifact).
         task : mapping, optional
             A task record (``stage``, ``member``, ``task_key``, ``status``, ``started``,
-            ``ended``, ``seconds``) inserted in the same transaction.
+            ``ended``, ``seconds``, optionally ``worker``) inserted in the same transaction.
         task_outputs : mapping of str to int, optional
             Output name -> index into ``specs``: memoizes ``task["task_key"]``.
         """
@@ -836,10 +836,11 @@ class Catalog:
         params = task.get("parameters")
         cur.execute(
             "INSERT INTO tasks (run_id, stage, member, task_key, status, cache_hit, started, "
-            "ended, seconds, error, parameters) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            "ended, seconds, error, parameters, worker) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (run_id, task["stage"], task.get("member"), task["task_key"], task["status"],
              int(bool(task.get("cache_hit"))), task.get("started"), task.get("ended"),
-             task.get("seconds"), task.get("error"), None if params is None else canonical_json(params)),
+             task.get("seconds"), task.get("error"), None if params is None else canonical_json(params),
+             task.get("worker")),
         )
 
     def task_outputs(self, task_key: str) -> dict[str, Artifact] | None:
@@ -881,14 +882,14 @@ class Catalog:
         if not runs:
             raise NotFoundError(f"no run {run_id}")
         rows = self._read(
-            "SELECT stage, member, task_key, status, cache_hit, started, ended, seconds, error, parameters "
-            "FROM tasks WHERE run_id = ? ORDER BY id",
+            "SELECT stage, member, task_key, status, cache_hit, started, ended, seconds, error, parameters, "
+            "worker FROM tasks WHERE run_id = ? ORDER BY id",
             (int(run_id),),
         )
         runs[0]["task_records"] = [
             dict(stage=r[0], member=r[1], task_key=r[2], status=r[3], cache_hit=bool(r[4]),
                  started=r[5], ended=r[6], seconds=r[7], error=r[8],
-                 parameters=None if r[9] is None else json.loads(r[9]))
+                 parameters=None if r[9] is None else json.loads(r[9]), worker=r[10])
             for r in rows
         ]
         return runs[0]
@@ -945,6 +946,8 @@ def _migrate(cur: sqlite3.Cursor) -> None:
     task_columns = {r[1] for r in cur.execute("PRAGMA table_info(tasks)").fetchall()}
     if task_columns and "parameters" not in task_columns:
         cur.execute("ALTER TABLE tasks ADD COLUMN parameters TEXT")
+    if task_columns and "worker" not in task_columns:
+        cur.execute("ALTER TABLE tasks ADD COLUMN worker TEXT")
     run_columns = {r[1] for r in cur.execute("PRAGMA table_info(runs)").fetchall()}
     for column, sql_type in (("host", "TEXT"), ("pid", "INTEGER"), ("heartbeat", "TEXT")):
         if run_columns and column not in run_columns:

@@ -299,7 +299,10 @@ class FsspecObjectStore(ObjectStore):
                 "every worker reaches (s3://..., gcs://..., a shared file system)")
         self.root = path.rstrip("/")
         self.url = url
-        self.fs.makedirs(f"{self.root}/tmp", exist_ok=True)
+        try:
+            self.fs.makedirs(f"{self.root}/tmp", exist_ok=True)
+        except Exception as exc:  # each backend has its own errors (botocore's NoCredentialsError...)
+            raise StorageError(f"cannot open object store {url}: {type(exc).__name__}: {exc}") from None
 
     def _path(self, digest: str) -> str:
         check_digest(digest)
@@ -395,7 +398,12 @@ class FsspecObjectStore(ObjectStore):
 
     def stale_temporaries(self, older_than_s: float = 3600.0) -> list[str]:
         out = []
-        for entry in self.fs.ls(f"{self.root}/tmp", detail=True):
+        try:
+            entries = self.fs.ls(f"{self.root}/tmp", detail=True)
+        except FileNotFoundError:
+            # An object store has no folders: the prefix is gone once its last write is moved.
+            return []
+        for entry in entries:
             created = entry.get("created") or entry.get("mtime")
             age = time.time() - created.timestamp() if hasattr(created, "timestamp") else older_than_s
             if age >= older_than_s:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -66,15 +67,56 @@ def on_shared_cluster(args) -> list[str]:
     return args
 
 
-def run_pdbv(*args, catalog, check=True, timeout=300, with_stderr=False):
+def run_pdbv(*args, catalog, check=True, timeout=300, with_stderr=False, env=None):
     """Run the installed ``pdbv`` command as a user would, against catalog ``catalog``; its
-    standard output (and error, with ``with_stderr``)."""
+    standard output (and error, with ``with_stderr``). With ``env`` (more environment
+    variables), ``--workers N`` starts the command's own LocalCluster, whose workers see them."""
     import subprocess
 
     pdbv = str(Path(sys.executable).parent / "pdbv")
-    args = on_shared_cluster(args)
+    args = [str(a) for a in args] if env else on_shared_cluster(args)
     proc = subprocess.run([pdbv, *args], capture_output=True, text=True, timeout=timeout,
-                          env=dict(os.environ, PDBV_CATALOG=str(catalog)), stdin=subprocess.DEVNULL)
+                          env=dict(os.environ, **(env or {}), PDBV_CATALOG=str(catalog)), stdin=subprocess.DEVNULL)
     if check:
         assert proc.returncode == 0, f"pdbv {' '.join(map(str, args))}: {proc.stdout}{proc.stderr}"
     return proc.stdout + proc.stderr if with_stderr else proc.stdout
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def dask_processes(n_workers: int, env: dict):
+    """A `dask scheduler` and ``n_workers`` `dask worker` processes started as a user starts
+    them, with environment ``env``; yields the scheduler's address once every worker joined."""
+    import shutil
+    import subprocess
+
+    from distributed import Client
+
+    bindir = Path(sys.executable).parent
+    dask = str(bindir / "dask") if (bindir / "dask").exists() else shutil.which("dask")
+    address = f"tcp://127.0.0.1:{free_port()}"
+    quiet = dict(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", address.rsplit(":", 1)[1],
+                               "--dashboard-address", ":0"], **quiet)]
+    try:
+        procs += [subprocess.Popen([dask, "worker", address, "--nworkers", "1", "--nthreads", "1",
+                                    "--dashboard-address", ":0"], **quiet) for _ in range(n_workers)]
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(n_workers, timeout=60)
+        yield address
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs[::-1]:
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()

@@ -227,3 +227,21 @@ def test_runs_and_task_memo(cat):
     info = cat.run(run)
     assert info["status"] == "succeeded" and len(info["task_records"]) == 2
     assert json.loads(json.dumps(cat.runs()))[0]["id"] == run
+
+
+def test_a_catalog_made_before_task_workers_were_recorded_opens_and_records_them(tmp_path):
+    import sqlite3
+
+    from pdbv.catalog import Catalog
+
+    Catalog(tmp_path / "c").close()
+    with sqlite3.connect(tmp_path / "c" / "catalog.sqlite") as db:  # the tasks table as an earlier pdbv made it
+        columns = ", ".join(r[1] for r in db.execute("PRAGMA table_info(tasks)") if r[1] != "worker")
+        db.executescript(f"CREATE TABLE earlier AS SELECT {columns} FROM tasks; DROP TABLE tasks; "
+                         "ALTER TABLE earlier RENAME TO tasks;")
+    cat = Catalog(tmp_path / "c")
+    run = cat.start_run("wf", "ds", {})
+    cat.record_task(run, dict(stage="s", member=None, task_key="k" * 64, status="done", worker="tcp://10.0.0.7:4001"))
+    cat.record_task(run, dict(stage="s", member="m", task_key="j" * 64, status="cached", cache_hit=True))
+    assert [t["worker"] for t in cat.run(run)["task_records"]] == ["tcp://10.0.0.7:4001", None]
+    cat.close()

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -13,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import stages_for_tests  # noqa: F401  (registers t_parse, t_scale, t_sum)
-from conftest import REPO
+from conftest import REPO, dask_processes
 
 from pdbv.workflows import RunFailed, WorkflowError, parse_workflow, run_workflow
 
@@ -147,43 +145,21 @@ def test_worker_killed_mid_run_is_survived(cat, tmp_path):
     assert result.status == "succeeded" and total_of(cat, result)["total"] == 3 * 6
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_separately_started_scheduler_and_worker(cat):
     fill(cat, 3)
-    port = _free_port()
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
-    bindir = Path(sys.executable).parent
-    dask = str(bindir / "dask") if (bindir / "dask").exists() else shutil.which("dask")
-    scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                  "--dashboard-address", ":0"], env=env, stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.DEVNULL)
-    worker = subprocess.Popen([dask, "worker", f"tcp://127.0.0.1:{port}", "--nworkers", "1", "--nthreads", "1",
-                               "--dashboard-address", ":0"], env=env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
-    try:
+    with dask_processes(1, env) as address:
         from distributed import Client
 
-        with Client(f"tcp://127.0.0.1:{port}", timeout="30s") as client:
-            client.wait_for_workers(1, timeout=60)
-            result = run_workflow(cat, workflow(), "ds", scheduler=f"tcp://127.0.0.1:{port}")
+        with Client(address, timeout="30s") as client:
+            result = run_workflow(cat, workflow(), "ds", scheduler=address)
             assert result.status == "succeeded" and result.ran == 7
             assert total_of(cat, result)["total"] == 18.0
-            info = client.scheduler_info()
-            assert len(info["workers"]) == 1
-        assert cat.runs()[0]["scheduler"] == f"tcp://127.0.0.1:{port}"
-    finally:
-        for p in (worker, scheduler):
-            p.terminate()
-        for p in (worker, scheduler):
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            workers = set(client.scheduler_info()["workers"])
+            assert len(workers) == 1
+        assert cat.runs()[0]["scheduler"] == address
+        # Each task record names the worker that ran it.
+        assert {t["worker"] for t in cat.run(result.run_id)["task_records"]} == workers
 
 
 @pytest.mark.parametrize("change, message", [

@@ -198,7 +198,18 @@ def execute_task(payload: Mapping[str, Any]) -> dict:
         digest, size = store.put_bytes(c.encode(value))
         outputs[name] = dict(kind=kind, digest=digest, size=size, media_type=media_type or c.media_type,
                              metadata=metadata)
-    return dict(outputs=outputs, started=started, ended=utcnow(), seconds=time.perf_counter() - t0)
+    return dict(outputs=outputs, started=started, ended=utcnow(), seconds=time.perf_counter() - t0,
+                worker=getattr(_current_worker(), "address", None))
+
+
+def _current_worker():
+    """The dask worker running this, or None off a worker."""
+    try:
+        from distributed import get_worker
+
+        return get_worker()
+    except (ImportError, ValueError):
+        return None
 
 
 PROGRESS_TOPIC = "pdbv-task-progress"
@@ -208,13 +219,8 @@ def _progress_reporter(task: str | None):
     """``report(done, total, unit)`` for a task on a dask worker: a dask event on
     :data:`PROGRESS_TOPIC` at most every half second (and always the last), or None off a
     worker."""
-    if task is None:
-        return None
-    try:
-        from distributed import get_worker
-
-        worker = get_worker()
-    except (ImportError, ValueError):
+    worker = _current_worker()
+    if task is None or worker is None:
         return None
     last = [-1.0]
 
@@ -571,7 +577,7 @@ class Runner:
             ))
         task = dict(stage=slot.stage, member=slot.member, task_key=slot.key, status="done",
                     started=result["started"], ended=result["ended"], seconds=result["seconds"],
-                    parameters=self._params(slot))
+                    parameters=self._params(slot), worker=result.get("worker"))
         arts = self.cat.commit(specs, run_id=run_id, task=task, task_outputs=index)
         slot.new = any(a.new for a in arts[len(pending):]) or any(a.new for a in arts[:len(pending)])
         self._adopt_pending(pending, arts)

@@ -168,7 +168,8 @@ def runs_ls(ctx: Context, limit, workflow, dataset, fmt):
 @data_options()
 @pass_ctx
 def runs_show(ctx: Context, run_id, fmt):
-    """Show one run with its per-task records (time, cache hit, error) and the parameters
+    """Show one run with its per-task records (time, cache hit, the dask worker that ran
+    it, error) and the parameters
     each stage's tasks ran with (the workflow file's, with any --set applied).
 
     \b
@@ -193,9 +194,10 @@ def runs_show(ctx: Context, run_id, fmt):
         out.print(f"parameters: {json.dumps(run['parameters'])}")
     if run["error"]:
         out.print(f"[red]error:[/red] {run['error']}", highlight=False)
-    print_table(None, ["stage", "member", "status", "cache hit", "seconds", "error"],
+    print_table(None, ["stage", "member", "status", "cache hit", "seconds", "worker", "error"],
            [[t["stage"], t["member"] or "-", t["status"], "yes" if t["cache_hit"] else "",
-             f"{t['seconds']:.3f}" if t["seconds"] is not None else "", (t["error"] or "")[:120]]
+             f"{t['seconds']:.3f}" if t["seconds"] is not None else "", t["worker"] or "",
+             (t["error"] or "")[:120]]
             for t in run["task_records"]])
     by_stage: dict[str, list] = {}
     for t in run["task_records"]:
