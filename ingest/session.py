@@ -116,6 +116,14 @@ class CaptureSession:
         """One image (H, W, 3) uint8 RGB."""
         return _decode(self._frames[frame][camera], self.source)
 
+    def encoded_image(self, frame: int, camera: str) -> tuple[bytes, str] | None:
+        """One image's stored bytes and media type (``image/jpeg``, ``image/png``) where it
+        is stored compressed; None for a raw image (:meth:`image` decodes either)."""
+        image = self._frames[frame][camera]
+        if image.schema != "foxglove.CompressedImage":
+            return None
+        return image.data, f"image/{image.encoding}"
+
     def images(self, camera: str, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Images of frames ``start:stop`` of one camera (F, H, W, 3) uint8 RGB."""
         return np.stack([_decode(f[camera], self.source) for f in self._frames[start:stop]])

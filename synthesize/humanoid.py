@@ -36,6 +36,13 @@ REVOLUTE = ("right_knee", "right_elbow", "left_knee", "left_elbow")
 END_EFFECTORS = {"right_hand": "right_wrist", "left_hand": "left_wrist", "right_foot": "right_ankle",
                  "left_foot": "left_ankle", "head": "neck"}
 FEET = ("right_ankle", "left_ankle")
+# The URDF's link tree, child -> parent (the humanoid's links are named by the joint that
+# moves them; the root link is the pelvis).
+LINK_PARENTS = {"chest": "root", "neck": "chest",
+                **{f"{side}_{child}": parent if parent in ("root", "chest") else f"{side}_{parent}"
+                   for side in ("right", "left")
+                   for child, parent in (("shoulder", "chest"), ("elbow", "shoulder"), ("wrist", "elbow"),
+                                         ("hip", "root"), ("knee", "hip"), ("ankle", "knee"))}}
 # DeepMimic humanoid3d gains (kp) and torque limits (N m). DeepMimic's own stable PD damps
 # with kd = kp / 10; pybullet's STABLE_PD_CONTROL with that ratio holds even a static pose
 # about 0.25 rad off at the chest whatever kp is (measured: the error follows the kd / kp

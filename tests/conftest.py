@@ -67,7 +67,7 @@ def on_shared_cluster(args) -> list[str]:
     return args
 
 
-def run_pdbv(*args, catalog, check=True, timeout=300, with_stderr=False, env=None):
+def run_pdbv(*args, catalog, check=True, timeout=300, with_stderr=False, env=None, cwd=None):
     """Run the installed ``pdbv`` command as a user would, against catalog ``catalog``; its
     standard output (and error, with ``with_stderr``). With ``env`` (more environment
     variables), ``--workers N`` starts the command's own LocalCluster, whose workers see them."""
@@ -76,7 +76,8 @@ def run_pdbv(*args, catalog, check=True, timeout=300, with_stderr=False, env=Non
     pdbv = str(Path(sys.executable).parent / "pdbv")
     args = [str(a) for a in args] if env else on_shared_cluster(args)
     proc = subprocess.run([pdbv, *args], capture_output=True, text=True, timeout=timeout,
-                          env=dict(os.environ, **(env or {}), PDBV_CATALOG=str(catalog)), stdin=subprocess.DEVNULL)
+                          env=dict(os.environ, **(env or {}), PDBV_CATALOG=str(catalog)), stdin=subprocess.DEVNULL,
+                          cwd=cwd)
     if check:
         assert proc.returncode == 0, f"pdbv {' '.join(map(str, args))}: {proc.stdout}{proc.stderr}"
     return proc.stdout + proc.stderr if with_stderr else proc.stdout
@@ -120,3 +121,19 @@ def dask_processes(n_workers: int, env: dict):
                 p.wait(20)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def rerun_recording_summary(path) -> dict:
+    """A Rerun recording read back with rerun's own reader: per entity path, the rows logged
+    and the values of the ``time`` timeline they were logged at (empty for static data)."""
+    import rerun.chunk
+
+    store = rerun.chunk.RrdReader(str(path)).stream().collect()
+    summary: dict = {}
+    for chunk in store.stream().to_chunks():
+        entry = summary.setdefault(chunk.entity_path, {"rows": 0, "times": set(), "timelines": set()})
+        entry["rows"] += chunk.num_rows
+        entry["timelines"] |= set(chunk.timeline_names)
+        if "time" in chunk.timeline_names:
+            entry["times"] |= {t.total_seconds() for t in chunk.to_record_batch().column("time").to_pandas()}
+    return summary

@@ -204,6 +204,27 @@ def test_demo_runs_and_rerun_changes_nothing(tmp_path):
     # the table names its source file, not where the ingesting machine kept it
     header = pq.read_schema(tmp_path / "t.parquet").metadata[b"pdbv.motion"]
     assert b'"source": "131_01.bvh"' in header and str(sample_paths()[0].parent).encode() not in header
+    # the capture sample in Rerun: session, silhouettes over its images, volumes, curves and the
+    # tracked motion on one timeline
+    take = "capture-sample/cmu_006_02"
+    refs = [f"{take}.synth.session", f"{take}+f00000-00006.silhouettes", f"{take}+f00006-00012.silhouettes",
+            f"{take}.volumes.volumes", f"{take}+f00000-00006.curves.curves", f"{take}+f00006-00012.curves.curves",
+            f"{take}.tracked.motion"]
+    pdbv("--catalog", "pdbv-demo", "view", *refs, "-o", "capture.rrd", cwd=tmp_path)
+    from conftest import rerun_recording_summary
+
+    summary = rerun_recording_summary(tmp_path / "capture.rrd")
+    world = "/world/capture-sample/cmu_006_02"
+    cameras = sorted(e.rsplit("/", 2)[1] for e in summary if e.endswith("/image"))
+    assert len(cameras) == 8
+    def ms(entity):  # the tracked motion's times are k / frame rate, the session's its clock's
+        return {round(t, 3) for t in summary[entity]["times"]}
+
+    frames = ms(f"{world}.synth.session/cam0/image")
+    assert len(frames) == 12
+    for entity in ([f"{world}.synth.session/{c}/{what}" for c in cameras for what in ("image", "silhouette")]
+                   + [f"{world}.volumes.volumes", f"{world}.curves.curves/nodes", f"{world}.tracked.motion/joints"]):
+        assert ms(entity) == frames, entity
 
 
 @needs_shared_data
