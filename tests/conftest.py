@@ -137,3 +137,116 @@ def rerun_recording_summary(path) -> dict:
         if "time" in chunk.timeline_names:
             entry["times"] |= {t.total_seconds() for t in chunk.to_record_batch().column("time").to_pandas()}
     return summary
+
+
+class HeadlessChromium:
+    """Debian's Chromium, headless, driven over the DevTools protocol on a pipe
+    (``--remote-debugging-pipe``: JSON messages, NUL-terminated, on file descriptors 3 and
+    4), with nothing but the standard library. Collects what a developer's console shows:
+    console calls by type, uncaught exceptions and log entries (failed loads among them)."""
+
+    def __init__(self, width: int = 1200, height: int = 900):
+        import shutil
+        import subprocess
+        import tempfile
+
+        binary = shutil.which("chromium")
+        assert binary, "chromium is missing: scripts/setup --dev installs Debian's chromium package"
+        self._profile = tempfile.TemporaryDirectory()
+        to_browser, self._send_fd = os.pipe()
+        self._read_fd, from_browser = os.pipe()
+
+        def descriptors():
+            os.dup2(to_browser, 3)
+            os.dup2(from_browser, 4)
+
+        # The flags this machine's notes give: no sandbox as root, and no background
+        # connections to a network that refuses them.
+        self.proc = subprocess.Popen(
+            [binary, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={self._profile.name}", f"--window-size={width},{height}", "--remote-debugging-pipe",
+             # 3 and 4 kept too: the descriptors are moved there before the others are closed.
+             "about:blank"], preexec_fn=descriptors, pass_fds=(3, 4, to_browser, from_browser),
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        os.close(to_browser)
+        os.close(from_browser)
+        self._buffer, self._next_id, self.events = b"", 0, []
+        target = self.call("Target.createTarget", url="about:blank")["targetId"]
+        self.session = self.call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
+        for domain in ("Runtime", "Log", "Page"):
+            self.call(f"{domain}.enable", session=self.session)
+
+    def _message(self) -> dict:
+        import json
+
+        while b"\0" not in self._buffer:
+            chunk = os.read(self._read_fd, 1 << 16)
+            assert chunk, "chromium closed its DevTools pipe"
+            self._buffer += chunk
+        raw, self._buffer = self._buffer.split(b"\0", 1)
+        return json.loads(raw)
+
+    def call(self, method: str, session: str | None = None, **params) -> dict:
+        import json
+
+        self._next_id += 1
+        message = {"id": self._next_id, "method": method, "params": params}
+        if session:
+            message["sessionId"] = session
+        os.write(self._send_fd, json.dumps(message).encode() + b"\0")
+        while True:
+            reply = self._message()
+            if reply.get("id") == self._next_id:
+                assert "error" not in reply, f"{method}: {reply['error']}"
+                return reply.get("result", {})
+            self.events.append(reply)
+
+    def open(self, url: str, settle_s: float = 1.5) -> None:
+        """Load ``url``, wait for its load event, then let its scripts run ``settle_s`` seconds."""
+        import time
+
+        self.call("Page.navigate", session=self.session, url=url)
+        while not any(e.get("method") == "Page.loadEventFired" for e in self.events):
+            self.events.append(self._message())
+        deadline = time.monotonic() + settle_s
+        while time.monotonic() < deadline:
+            self.evaluate("1")
+            time.sleep(0.1)
+
+    def evaluate(self, expression: str):
+        return self.call("Runtime.evaluate", session=self.session, expression=expression,
+                         returnByValue=True)["result"].get("value")
+
+    def screenshot(self, path) -> None:
+        import base64
+
+        height = self.evaluate("document.documentElement.scrollHeight")
+        data = self.call("Page.captureScreenshot", session=self.session, format="png", captureBeyondViewport=True,
+                         clip={"x": 0, "y": 0, "width": 1200, "height": height, "scale": 1})["data"]
+        Path(path).write_bytes(base64.b64decode(data))
+
+    def console(self) -> list[tuple[str, str]]:
+        """(kind, text) of every console call, uncaught exception and log entry so far:
+        kind is the console call's type (log, error, ...), ``exception``, or ``log-<level>``."""
+        out = []
+        for e in self.events:
+            p = e.get("params", {})
+            if e.get("method") == "Runtime.consoleAPICalled":
+                out.append((p["type"], " ".join(str(a.get("value", a.get("description", ""))) for a in p["args"])))
+            elif e.get("method") == "Runtime.exceptionThrown":
+                d = p["exceptionDetails"]
+                out.append(("exception", d.get("exception", {}).get("description", d.get("text", ""))))
+            elif e.get("method") == "Log.entryAdded":
+                out.append((f"log-{p['entry']['level']}", p["entry"]["text"]))
+        return out
+
+    def close(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except Exception:
+            self.proc.kill()
+        os.close(self._send_fd)
+        os.close(self._read_fd)
+        self._profile.cleanup()

@@ -511,6 +511,37 @@ def test_pdbv_evaluate_scores_real_takes_in_unseen_styles(tmp_path):
                                 catalog=catalog))
     assert fixed["classification"]["decoding"] == {"angles": 3} and fixed["classification"]["votes"] == {"primitives": 3}
     assert fixed["classification"]["vocabulary"] == pytest.approx(c["vocabulary_angles"])
+    _check_report_page(catalog, tmp_path, primitives=p["count"])
+
+
+def _check_report_page(catalog, tmp_path, primitives: int) -> None:
+    """`pdbv report` of that vocabulary, opened in headless Chromium: every primitive's
+    skeleton plays, the evaluation is on the page, and the console stays clean."""
+    import cv2
+    from conftest import HeadlessChromium
+
+    out = run_pdbv("report", "g", "-o", tmp_path / "page", catalog=catalog)
+    page = tmp_path / "page" / "index.html"
+    assert f"wrote {page}" in out and (tmp_path / "page" / "evaluation.png").exists()
+    text = page.read_text()
+    assert text.count('class="card"') == primitives and "<h2>Evaluation</h2>" in text and "meta level 2" in text
+    browser = HeadlessChromium()
+    try:
+        browser.open(page.as_uri())
+        # Only the page's own line: no error, warning, uncaught exception or failed load.
+        assert [kind for kind, _ in browser.console()] == ["log"], browser.console()
+        assert browser.evaluate("document.querySelectorAll('canvas[data-primitive]').length") == primitives
+        assert int(browser.evaluate("document.body.dataset.framesDrawn")) >= primitives
+        # Each canvas has a skeleton on it (dark pixels), not only its background.
+        drawn = browser.evaluate("Array.from(document.querySelectorAll('canvas')).map(c => { const d = "
+                                 "c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let n = 0; "
+                                 "for (let i = 3; i < d.length; i += 4) n += d[i] > 0; return n; })")
+        assert len(drawn) == primitives and min(drawn) > 100
+        browser.screenshot(tmp_path / "page.png")
+    finally:
+        browser.close()
+    shot = cv2.imread(str(tmp_path / "page.png"))
+    assert shot.shape[1] == 1200 and shot.shape[0] > 1500 and (shot < 100).any(axis=2).mean() > 0.01
 
 
 def test_evaluate_without_labels_scores_only_segments(tmp_path):

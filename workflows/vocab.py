@@ -47,6 +47,9 @@ class VocabularyRef:
 
     def __init__(self, cat: Catalog, dataset: str, name: str = "vocabulary"):
         self.cat, self.dataset, self.name = cat, dataset, name
+        self._motions: dict = {}
+        self._tables: dict = {}
+        self._trajectories: dict | None = None
         try:
             self.primitives_artifact = cat.get(f"{dataset}/{name}.primitives")
         except NotFoundError:
@@ -61,7 +64,9 @@ class VocabularyRef:
         ``meta_levels``, ``flowfields``) as a pyarrow Table (or a pandas DataFrame)."""
         if which not in TABLES:
             raise ValueError(f"unknown vocabulary table {which!r} (tables: {', '.join(TABLES)})")
-        t = self.cat.read_table(f"{self.dataset}/{self.name}.{which}")
+        if which not in self._tables:  # read once per object: the flowfields run to megabytes
+            self._tables[which] = self.cat.read_table(f"{self.dataset}/{self.name}.{which}")
+        t = self._tables[which]
         return t.to_pandas() if as_pandas else t
 
     def primitives(self, as_pandas: bool = False):
@@ -77,7 +82,9 @@ class VocabularyRef:
         """A primitive's stored flowfield trajectories (T, steps, D) and their kinds."""
         from pdbv.derive.vocabulary import trajectories_from_table
 
-        found = trajectories_from_table(self.table("flowfields")).get(int(primitive))
+        if self._trajectories is None:  # every primitive's at once: parsing the table is the cost
+            self._trajectories = trajectories_from_table(self.table("flowfields"))
+        found = self._trajectories.get(int(primitive))
         if found is None:
             raise NotFoundError(f"vocabulary {self.dataset}/{self.name} has no primitive {primitive}")
         return found
@@ -89,35 +96,51 @@ class VocabularyRef:
         traj, _ = self.trajectories(primitive)
         return Flowfield(**kwargs).fit(traj)
 
-    def export_bvh(self, primitive: int, folder: str | os.PathLike, samples: int = 5) -> list[Path]:
-        """Write the primitive's exemplars (the source frames) and ``samples`` sampled
-        trajectories as BVH files on the source skeleton; return the paths."""
-        from pdbv.ingest import features_to_motion, motion_to_bvh, table_to_motion, write_bvh
+    def source_motion(self, clip: str):
+        """The dataset's motion ``clip`` (read once per vocabulary object)."""
+        from pdbv.ingest import table_to_motion
 
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
+        if clip not in self._motions:
+            self._motions[clip] = table_to_motion(self.cat.read_table(f"{self.dataset}/{clip}.motion"))
+        return self._motions[clip]
+
+    def exemplar_motions(self, primitive: int) -> list[tuple[dict, object]]:
+        """The primitive's exemplars: (exemplar row: ``clip``, ``start``, ``end``..., the
+        source frames as a :class:`~pdbv.ingest.Motion`), in the table's order."""
         import pyarrow.compute as pc
 
         exemplars = self.table("exemplars")
         exemplars = exemplars.filter(pc.equal(exemplars.column("primitive"), primitive)).to_pylist()
         if not exemplars:
             raise NotFoundError(f"vocabulary {self.dataset}/{self.name} has no primitive {primitive}")
+        return [(ex, self.source_motion(ex["clip"]).with_frames(slice(ex["start"], ex["end"]))) for ex in exemplars]
+
+    def sample_motions(self, primitive: int, exemplars: list[tuple[dict, object]], samples: int = 5) -> list:
+        """Up to ``samples`` of the primitive's sampled flowfield trajectories as motions on
+        its exemplars' skeleton, played over the exemplars' mean duration."""
+        from pdbv.ingest import features_to_motion
+
+        traj, kinds = self.trajectories(primitive)
+        base = self.source_motion(exemplars[0][0]["clip"])  # joints outside the DOF keep its first frame
+        mean_frames = float(np.mean([ex["end"] - ex["start"] for ex, _ in exemplars]))
+        rate = traj.shape[1] / max(mean_frames / base.frame_rate, 1e-6)
+        return [features_to_motion(traj[idx], self.metadata["dof_names"], base, frame_rate=rate)
+                for idx in np.flatnonzero(kinds == "sample")[:samples]]
+
+    def export_bvh(self, primitive: int, folder: str | os.PathLike, samples: int = 5) -> list[Path]:
+        """Write the primitive's exemplars (the source frames) and ``samples`` sampled
+        trajectories as BVH files on the source skeleton; return the paths."""
+        from pdbv.ingest import motion_to_bvh, write_bvh
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        exemplars = self.exemplar_motions(primitive)
         written = []
-        motions = {}
-        for k, ex in enumerate(exemplars):
-            if ex["clip"] not in motions:
-                motions[ex["clip"]] = table_to_motion(self.cat.read_table(f"{self.dataset}/{ex['clip']}.motion"))
-            clip = motions[ex["clip"]].with_frames(slice(ex["start"], ex["end"]))
+        for k, (ex, clip) in enumerate(exemplars):
             path = folder / f"primitive{primitive}_exemplar{k}_{ex['clip']}_{ex['start']}-{ex['end']}.bvh"
             write_bvh(motion_to_bvh(clip), path)
             written.append(path)
-        traj, kinds = self.trajectories(primitive)
-        base = next(iter(motions.values()))
-        mean_frames = float(np.mean([e["end"] - e["start"] for e in exemplars]))
-        dof_names = self.metadata["dof_names"]
-        for j, idx in enumerate(np.flatnonzero(kinds == "sample")[:samples]):
-            rate = traj.shape[1] / max(mean_frames / base.frame_rate, 1e-6)
-            motion = features_to_motion(traj[idx], dof_names, base, frame_rate=rate)
+        for j, motion in enumerate(self.sample_motions(primitive, exemplars, samples)):
             path = folder / f"primitive{primitive}_sample{j}.bvh"
             write_bvh(motion_to_bvh(motion), path)
             written.append(path)

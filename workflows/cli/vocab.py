@@ -124,6 +124,36 @@ def vocab_export(ctx: Context, dataset, primitive, output, name, samples):
         out.print(f"  {p.name}")
 
 
+@main.command("report")
+@click.argument("dataset")
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False), metavar="DIR",
+              help="Folder for index.html and its pictures (made if missing).")
+@click.option("--name", default="vocabulary", show_default=True, help="The vocabulary's stage name.")
+@click.option("--exemplars", type=click.IntRange(1), default=4, show_default=True,
+              help="Exemplars each primitive's skeleton plays.")
+@click.option("--samples", type=click.IntRange(0), default=2, show_default=True,
+              help="Sampled trajectories each primitive's skeleton plays after them.")
+@pass_ctx
+def report(ctx: Context, dataset, output, name, exemplars, samples):
+    """Write a dataset's vocabulary as a static HTML page (no server; open DIR/index.html
+    in any browser): each primitive with its exemplar count and its exemplars and samples
+    played as skeletons, the vocabulary's picture, the transitions as a matrix, the meta
+    levels, and the evaluation where `pdbv evaluate` (or the pdbv workflow) ran one.
+
+    \b
+    Example:
+      pdbv report cmu-131 -o cmu-131-report/     # then open cmu-131-report/index.html
+    """
+    from pathlib import Path
+
+    from ..report_page import write_vocabulary_report
+
+    page = write_vocabulary_report(ctx.open(), dataset, output, name, exemplars, samples)
+    size = sum(p.stat().st_size for p in Path(output).iterdir() if p.is_file())
+    out.print(f"wrote {page} ({size / 2**20:.1f} MiB with its pictures); open it in a browser: "
+              f"{page.resolve().as_uri()}", highlight=False)
+
+
 _EVALUATE = "evaluate_vocabulary"
 
 
