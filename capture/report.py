@@ -19,6 +19,19 @@ def _cube_limits(ax, points: np.ndarray) -> None:
     ax.set_zlim(mid[2] - half, mid[2] + half)
 
 
+def _scale_bar(ax, points: np.ndarray, unit: str = "m") -> float:
+    """A vertical bar of a round length (about a quarter of the cloud's height, from 0.05 to
+    2 ``unit``) beside ``points`` (N, 3, matplotlib's Z up), labelled with that length: the
+    panels have no tick labels, so this is their scale. Returns the length."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    height = float(hi[2] - lo[2]) or 1.0
+    length = min((0.05, 0.1, 0.2, 0.25, 0.5, 1.0, 2.0), key=lambda v: abs(v - height / 4))
+    x, y = float(lo[0]) - 0.05 * height, float(lo[1])
+    ax.plot([x, x], [y, y], [float(lo[2]), float(lo[2]) + length], color="black", lw=3)
+    ax.text(x, y, float(lo[2]) + length / 2, f"{length:g} {unit} ", fontsize=8, va="center", ha="right")
+    return length
+
+
 def silhouettes_png(images: Mapping[str, np.ndarray], masks: Mapping[str, np.ndarray], title: str = "") -> bytes:
     """Every camera's image with its silhouette outlined and tinted (one frame)."""
     import cv2
@@ -57,9 +70,13 @@ def volume_png(points: np.ndarray, title: str = "", up_axis: int = 1, max_points
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
         if len(pts):
             p = pts[:, order]
-            ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=1, c=p[:, 2], cmap="viridis", depthshade=False)
+            shown = ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=1, c=p[:, 2], cmap="viridis", depthshade=False)
             _cube_limits(ax, p)
+            _scale_bar(ax, p)
+            if i == 1:
+                fig.colorbar(shown, ax=ax, fraction=0.03, pad=0.02, label="up, in the rig's frame (m)")
         ax.view_init(elev=10, azim=azim)
+        ax.set_box_aspect((1, 1, 1), zoom=1.3)
         ax.set_title("front" if i == 0 else "side", fontsize=9)
         ax.set_xticklabels([])
         ax.set_yticklabels([])
@@ -71,7 +88,11 @@ def volume_png(points: np.ndarray, title: str = "", up_axis: int = 1, max_points
 def skeleton_curve_png(points: np.ndarray, intrinsic: np.ndarray, curve, title: str = "", up_axis: int = 1,
                        max_points: int = 6000, seed: int = 0) -> bytes:
     """Three panels: the volume, its intrinsic ("Da Vinci") volume with the principal
-    curves, and the skeleton curve in the volume (leaves red, branching nodes orange)."""
+    curves, and the skeleton curve in the volume (leaves red, branching nodes orange, the
+    root black; a legend says so), each with a scale bar (the intrinsic space's in the
+    geodesic metres Isomap keeps)."""
+    from matplotlib.lines import Line2D
+
     plt = pyplot()
     rng = np.random.default_rng(seed)
     pick = rng.choice(len(points), min(len(points), max_points), replace=False)
@@ -93,6 +114,7 @@ def skeleton_curve_png(points: np.ndarray, intrinsic: np.ndarray, curve, title: 
             ax.scatter(q[:, 0], q[:, 1], q[:, 2], s=[30 if k != "inner" else 6 for k in kinds],
                        c=[colors[k] for k in kinds], depthshade=False)
         _cube_limits(ax, p)
+        _scale_bar(ax, p)
         ax.view_init(elev=10, azim=-90)
         ax.set_box_aspect((1, 1, 1), zoom=1.35)  # the default leaves the body small in its panel
         ax.set_title(name, fontsize=9)
@@ -100,8 +122,14 @@ def skeleton_curve_png(points: np.ndarray, intrinsic: np.ndarray, curve, title: 
         ax.set_yticklabels([])
         ax.set_zticklabels([])
     n_leaves = kinds.count("leaf")
-    fig.suptitle(f"{title} ({n_leaves} leaves, {kinds.count('branch')} branching nodes)", fontsize=10)
-    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.92, wspace=0.0)
+    fig.suptitle(f"{title} ({n_leaves} leaves, {kinds.count('branch')} branching nodes)", fontsize=10, y=0.995)
+    labels = {"root": "root node", "branch": "branching node", "leaf": "leaf (a limb's end)", "inner": "inner node"}
+    fig.legend(handles=[Line2D([], [], color=colors[k], marker="o", ls="", markersize=7 if k != "inner" else 4,
+                               label=labels[k]) for k in ("root", "branch", "leaf", "inner")]
+               + [Line2D([], [], color="tab:blue", lw=1.5, label="curve edge"),
+                  Line2D([], [], color="lightgray", marker=".", ls="", label="voxel")],
+               loc="lower center", ncol=6, fontsize=8, frameon=False)
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.06, top=0.9, wspace=0.0)
     return png_bytes(fig)
 
 
@@ -115,6 +143,7 @@ def _front_and_side(fig, cloud: np.ndarray, bones: list, frame: int, cloud_style
             side = "tab:red" if joint.startswith("left_") else "tab:blue" if joint.startswith("right_") else "black"
             ax.plot(*zip(start, end, strict=True), color=side, lw=2)
         _cube_limits(ax, cloud)
+        _scale_bar(ax, cloud)
         ax.view_init(elev=10, azim=azim)
         ax.set_box_aspect((1, 1, 1), zoom=1.3)
         ax.set_title(f"frame {frame}, {'front' if k == 0 else 'side'}", fontsize=9)

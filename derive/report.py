@@ -74,6 +74,8 @@ def derivation_report(embedding: np.ndarray, labels: np.ndarray, clips: np.ndarr
     ax.scatter(y[:, 0], y[:, 1], y[:, 2], c=colors[labels], s=18, depthshade=False, zorder=2)
     ax.set_title(f"embedding (first 3 of {embedding.shape[1]} dims): {n_groups} groups, transitions in grey",
                  fontsize=10)
+    for setter, k in ((ax.set_xlabel, 1), (ax.set_ylabel, 2), (ax.set_zlabel, 3)):
+        setter(f"dimension {k}", fontsize=8)
 
     ax = fig.add_subplot(2, 2, 3)
     im = ax.imshow(transitions, cmap="magma", vmin=0, vmax=1, interpolation="nearest")
@@ -83,15 +85,25 @@ def derivation_report(embedding: np.ndarray, labels: np.ndarray, clips: np.ndarr
     ax.set_title("transition probabilities", fontsize=10)
 
     ax = fig.add_subplot(2, 2, 4)
-    rows = list(levels) or [labels]
-    grid = np.array(rows, dtype=float)
-    ax.imshow(grid, aspect="auto", cmap="tab20", interpolation="nearest")
+    rows = [np.asarray(r, dtype=int) for r in (list(levels) or [labels])]
+    # Each id one colour in every row (the embedding's for the primitives), and each run of
+    # one id labelled with it: the strip is its own key.
+    strip_colors = cmap(np.arange(cmap.N))
+    ax.imshow(strip_colors[np.array(rows) % cmap.N], aspect="auto", interpolation="nearest")
+    # Up to 120 segments a cell is wide enough for its id; past that only runs of several.
+    shortest, size = (1, 6) if len(labels) <= 120 else (len(labels) // 60, 7)
+    for r, row in enumerate(rows):
+        edges = np.flatnonzero(np.diff(row) != 0) + 1
+        for a, b in zip(np.concatenate([[0], edges]), np.concatenate([edges, [len(row)]]), strict=True):
+            if b - a >= shortest:
+                ax.text((a + b - 1) / 2, r, str(row[a]), ha="center", va="center", fontsize=size, rotation=90)
     ax.set_yticks(range(len(rows)))
-    ax.set_yticklabels(["primitives"] + [f"meta level {k}" for k in range(2, len(rows) + 1)], fontsize=8)
+    ax.set_yticklabels(["primitive"] + [f"meta level {k}\nbehaviour" for k in range(2, len(rows) + 1)], fontsize=8)
     ax.set_xlabel("segment (time order)")
     for b in np.flatnonzero(clips[1:] != clips[:-1]):
         ax.axvline(b + 0.5, color="black", lw=0.6)
-    ax.set_title("group assignments across levels (clip boundaries black)", fontsize=10)
+    ax.set_title(f"group of each segment at each level, written on each run (clip boundaries black; "
+                 f"colours repeat every {cmap.N} ids)", fontsize=9)
     fig.suptitle(title, fontsize=12)
     return _png(plt, fig)
 
@@ -102,13 +114,17 @@ REPORT_PRIMITIVES = 6
 
 def vocabulary_report(vocabulary, length: int, dof_names: Sequence[str], base_motion, title: str,
                       max_primitives: int = REPORT_PRIMITIVES) -> bytes:
-    """Flowfields in their first three principal components (seed Figs. 5.7-5.12: black to
+    """Flowfields in their first three principal components (seed Figs. 5.7-5.12: yellow to
     red along the flow, exemplars blue) and interpolated hand paths against the exemplars'
-    (Fig. 5.20), for the primitives with the most exemplars."""
+    (Fig. 5.20), for the ``max_primitives`` primitives with the most exemplars (the title
+    says how many of how many)."""
+    from matplotlib.lines import Line2D
+
     from pdbv.ingest import features_to_motion
     from pdbv.ingest.features import end_effector_indices
 
     prims = vocabulary.primitives.to_pylist()
+    total = len(prims)
     prims = sorted(prims, key=lambda r: -r["exemplars"])[:max_primitives]
     plt, fig = _figure(figsize=(4.2 * len(prims), 8.2))
     red = plt.get_cmap("autumn_r")
@@ -131,6 +147,8 @@ def vocabulary_report(vocabulary, length: int, dof_names: Sequence[str], base_mo
                 ax.scatter(pc[:, 0], pc[:, 1], pc[:, 2], c=red(np.linspace(0, 1, len(pc))), s=2, depthshade=False)
         ax.set_title(f"primitive {p}: {n_ex} exemplars, {len(traj) - n_ex} samples", fontsize=9)
         ax.tick_params(labelsize=6)
+        for setter, k in ((ax.set_xlabel, 1), (ax.set_ylabel, 2), (ax.set_zlabel, 3)):
+            setter(f"PC {k}", fontsize=7, labelpad=-2)
         ax2 = fig.add_subplot(2, len(prims), len(prims) + col + 1)
         idx, names = end_effector_indices(base_motion)
         wrist = [i for i, n in zip(idx, names, strict=True) if n == "right_wrist"] or idx[:1]
@@ -143,7 +161,13 @@ def vocabulary_report(vocabulary, length: int, dof_names: Sequence[str], base_mo
             ax2.set_aspect("equal", adjustable="datalim")
         ax2.set_title("right hand path (x, y; m): exemplars blue, samples red", fontsize=8)
         ax2.tick_params(labelsize=6)
-    fig.suptitle(title, fontsize=12)
+    shown = (f"the {len(prims)} primitives with the most exemplars, of {total}" if len(prims) < total
+             else f"all {total} primitives")
+    fig.suptitle(f"{title}\n{shown}; flowfields in their first 3 principal components", fontsize=12)
+    fig.legend(handles=[Line2D([], [], color="tab:blue", lw=1.5, label="exemplar"),
+                        Line2D([], [], color=red(0.0), marker="o", ls="", label="sample, at its start"),
+                        Line2D([], [], color=red(1.0), marker="o", ls="", label="sample, at its end")],
+               loc="upper left", bbox_to_anchor=(0.005, 0.995), fontsize=8, frameon=False)
     del length
     return _png(plt, fig)
 

@@ -185,11 +185,22 @@ class Humanoid:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def render(self, target, width: int = 240, height: int = 240) -> np.ndarray:
-        """An RGB image (H, W, 3) from pybullet's TinyRenderer (no display), looking at ``target``."""
+    def render(self, target, width: int = 320, height: int = 320) -> np.ndarray:
+        """An RGB image (H, W, 3) from pybullet's TinyRenderer (no display), looking at ``target``:
+        the body coloured as the other pictures colour it (left limbs red, right blue, the
+        trunk and head dark grey) on a plain light floor."""
         pb = self.pb
+        if not getattr(self, "_coloured", False):
+            pb.changeVisualShape(self.plane, -1, rgbaColor=[0.93, 0.93, 0.9, 1.0], textureUniqueId=-1,
+                                 physicsClientId=self.client)
+            for link in (-1, *self.joints.values()):
+                name = next((n for n, j in self.joints.items() if j == link), "root")
+                colour = ([0.84, 0.15, 0.16, 1.0] if name.startswith("left_") else
+                          [0.12, 0.47, 0.71, 1.0] if name.startswith("right_") else [0.3, 0.3, 0.3, 1.0])
+                pb.changeVisualShape(self.body, link, rgbaColor=colour, physicsClientId=self.client)
+            self._coloured = True
         view = pb.computeViewMatrixFromYawPitchRoll(cameraTargetPosition=[float(target[0]), 0.8, float(target[2])],
-                                                    distance=3.0, yaw=0, pitch=-10, roll=0, upAxisIndex=1)
+                                                    distance=2.4, yaw=0, pitch=-10, roll=0, upAxisIndex=1)
         proj = pb.computeProjectionMatrixFOV(fov=50, aspect=width / height, nearVal=0.1, farVal=20)
         img = pb.getCameraImage(width, height, view, proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=self.client)
         return np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))[:, :, :3]
@@ -522,11 +533,11 @@ def filmstrip_png(rollout: Rollout, title: str = "") -> bytes:
     plt = pyplot()
     if not rollout.images:
         raise SynthesizeError("no frames were rendered (set filmstrip_frames)")
-    fig, axes = plt.subplots(1, len(rollout.images), figsize=(2.6 * len(rollout.images), 3.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(rollout.images), figsize=(3.4 * len(rollout.images), 3.9), squeeze=False)
     for ax, (k, img) in zip(axes[0], rollout.images, strict=True):
         ax.imshow(img)
-        ax.set_title(f"t = {rollout.times[k]:.2f} s", fontsize=8)
+        ax.set_title(f"t = {rollout.times[k]:.2f} s", fontsize=9)
         ax.set_axis_off()
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(f"{title}\nleft limbs red, right limbs blue", fontsize=10)
     fig.tight_layout()
-    return png_bytes(fig, dpi=80)
+    return png_bytes(fig, dpi=100)

@@ -145,3 +145,20 @@ def test_retargeting_the_humanoid_to_itself_changes_nothing(walk):
     again = retarget_to_humanoid(walk)
     m = retarget_metrics(walk, again)
     assert m["leg_joint_error_max_m"] < 1e-6 and m["arm_joint_error_max_m"] < 1e-6
+
+
+def test_the_rendered_humanoid_shows_its_sides_in_colour_on_a_plain_floor():
+    """The filmstrip's frames: left limbs red, right limbs blue, against a floor with no
+    checker texture (grey on grey before)."""
+    from pdbv.synthesize.humanoid import Humanoid
+
+    with Humanoid() as h:
+        img = h.render([0.0, 0.9, 0.0]).astype(int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    red = (r > g + 60) & (r > b + 60)
+    blue = (b > r + 30) & (b > g)
+    # At rest the body is seen side-on, its right side mostly behind its left; both show.
+    assert red.sum() > 1000 and blue.sum() > 100
+    # The floor's lower rows are one flat colour, not squares of two.
+    floor = img[-20:].reshape(-1, 3)
+    assert floor.std(axis=0).max() < 12

@@ -435,8 +435,10 @@ def build_vocabulary(*, motions: list, segments: list, embedding, groups, params
     for key, value in provenance.items():
         prim = prim.append_column(key, pa.array([value] * prim.num_rows))
     base = by_motion[sorted(by_motion)[0]]
+    # Levels numbered as `pdbv vocab show` numbers them: the primitives are level 1.
+    meta = "; ".join(f"meta level {k}: {len(np.unique(levels[k - 1]))} behaviours" for k in range(2, len(levels) + 1))
     png = vocabulary_report(vocab, length, dof_names, base,
-                            f"{prim.num_rows} primitives, {len(levels) - 1} meta level(s) "
+                            f"{prim.num_rows} primitives{'; ' + meta if meta else ''} "
                             f"({provenance['segmentation']}, {provenance['embedding_method']})")
     shared = {"dof_names": dof_names, "length": length, "skeleton_clip": sorted(by_motion)[0], **provenance}
     return {
