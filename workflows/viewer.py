@@ -158,10 +158,11 @@ def log_rollout(rec, table, path: str) -> int:
     return len(xyz)
 
 
-def record_artifacts(cat, refs: Sequence[str], output: str | Path | None = None, spawn: bool = False,
+def record_artifacts(cat, refs: Sequence[str], output: str | Path | None = None, viewer: str | None = None,
                      application_id: str = "pdbv") -> dict:
     """Log the artifacts ``refs`` to one Rerun recording: written to ``output`` (.rrd), or
-    sent to a viewer started for it with ``spawn``. Returns per artifact what was logged:
+    sent to the viewer at path ``viewer`` (rerun-sdk's ``rerun`` command), started for it.
+    Returns per artifact what was logged:
     ``{ref: {"kind", "path", "frames"}}``.
 
     Raises :class:`~pdbv.catalog.CatalogError` for an artifact rerun cannot show (a picture, a
@@ -184,8 +185,8 @@ def record_artifacts(cat, refs: Sequence[str], output: str | Path | None = None,
     rec.set_log_tick_enabled(False)
     if output is not None:
         rec.save(str(output))
-    elif spawn:
-        rec.spawn()
+    elif viewer is not None:
+        rr.spawn(executable_path=viewer, recording=rec)
     up = "y"
     logged: dict = {}
     for art in arts:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 from pathlib import Path
 
 import click
@@ -14,9 +15,13 @@ from .main import Context, main, pass_ctx
 from .render import data_options, human_size, out, print_data, print_table
 
 
-def viewer_available() -> bool:
-    """A display to open a window on, and the Rerun viewer (rerun-sdk's ``rerun`` command)."""
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and shutil.which("rerun") is not None
+def rerun_viewer() -> str | None:
+    """The Rerun viewer (rerun-sdk's ``rerun`` command) where there is a display to open a
+    window on: beside this Python (a virtual environment not activated) or on the PATH."""
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return None
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.exists() else shutil.which("rerun")
 
 
 @main.command("view")
@@ -46,14 +51,15 @@ def view(ctx: Context, refs, output, force, fmt):
     from ..viewer import record_artifacts
 
     cat = ctx.open()
-    spawn = output is None and viewer_available()
+    viewer = rerun_viewer() if output is None else None
+    spawn = viewer is not None
     if not spawn:
         if output is None:
             dataset, name, _ = parse_ref(refs[0])
             output = f"{dataset}-{name}.rrd"
         if Path(output).exists() and not force:
             raise click.UsageError(f"{output} exists (--force replaces it)")
-    logged = record_artifacts(cat, refs, output=None if spawn else output, spawn=spawn)
+    logged = record_artifacts(cat, refs, output=output, viewer=viewer)
     if fmt:
         return print_data(fmt, [{"ref": ref, **item} for ref, item in logged.items()])
     print_table(None, ["artifact", "kind", "entity path", "frames"],
