@@ -171,7 +171,7 @@ class HeadlessChromium:
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         os.close(to_browser)
         os.close(from_browser)
-        self._buffer, self._next_id, self.events = b"", 0, []
+        self.width, self._buffer, self._next_id, self.events = width, b"", 0, []
         target = self.call("Target.createTarget", url="about:blank")["targetId"]
         self.session = self.call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
         for domain in ("Runtime", "Log", "Page"):
@@ -223,7 +223,7 @@ class HeadlessChromium:
 
         height = self.evaluate("document.documentElement.scrollHeight")
         data = self.call("Page.captureScreenshot", session=self.session, format="png", captureBeyondViewport=True,
-                         clip={"x": 0, "y": 0, "width": 1200, "height": height, "scale": 1})["data"]
+                         clip={"x": 0, "y": 0, "width": self.width, "height": height, "scale": 1})["data"]
         Path(path).write_bytes(base64.b64decode(data))
 
     def console(self) -> list[tuple[str, str]]:

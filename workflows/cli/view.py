@@ -52,8 +52,7 @@ def view(ctx: Context, refs, output, force, fmt):
 
     cat = ctx.open()
     viewer = rerun_viewer() if output is None else None
-    spawn = viewer is not None
-    if not spawn:
+    if viewer is None:
         if output is None:
             dataset, name, _ = parse_ref(refs[0])
             output = f"{dataset}-{name}.rrd"
@@ -64,7 +63,7 @@ def view(ctx: Context, refs, output, force, fmt):
         return print_data(fmt, [{"ref": ref, **item} for ref, item in logged.items()])
     print_table(None, ["artifact", "kind", "entity path", "frames"],
                 [[ref, item["kind"], item["path"], item["frames"]] for ref, item in logged.items()])
-    if spawn:
+    if viewer is not None:
         out.print("sent to the Rerun viewer")
     else:
         out.print(f"wrote {output} ({human_size(Path(output).stat().st_size)}); open it with: rerun {output}",
