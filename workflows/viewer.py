@@ -11,12 +11,20 @@ catalog but :func:`record_artifacts`.
 from __future__ import annotations
 
 import re
+import socket
+import subprocess
+import time
 from collections.abc import Sequence
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import numpy as np
 
+from .errors import WorkflowError
+
 TIMELINE = "time"
+# Rerun's own default: a viewer a user opened by hand listens here.
+VIEWER_PORT = 9876
 # What `pdbv view` can show, by artifact kind.
 VIEWABLE = ("motion", "synthesis", "capture-session", "volume-sequence", "skeleton-curves", "rollout", "array")
 # Skeleton-curve node kinds, coloured as the curve pictures colour them.
@@ -158,15 +166,86 @@ def log_rollout(rec, table, path: str) -> int:
     return len(xyz)
 
 
-def record_artifacts(cat, refs: Sequence[str], output: str | Path | None = None, viewer: str | None = None,
+class ViewerError(WorkflowError):
+    """No Rerun viewer to send a recording to: none listens at the URL given, or the one
+    started exited or did not listen in time."""
+
+
+def viewer_url(port: int = VIEWER_PORT, host: str = "127.0.0.1") -> str:
+    """The gRPC URL a Rerun viewer listening on ``host:port`` takes recordings at."""
+    return f"rerun+http://{host}:{port}/relay"
+
+
+def viewer_address(url: str) -> tuple[str, int]:
+    """``(host, port)`` of a Rerun viewer URL (``rerun://``, ``rerun+http://`` or
+    ``rerun+https://``, path ``/relay`` or ``/proxy``); :class:`ViewerError` for anything else."""
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme not in ("rerun", "rerun+http", "rerun+https") or not parts.hostname \
+            or parts.path.rstrip("/") not in ("/relay", "/proxy"):
+        raise ViewerError(f"{url!r} is not a Rerun viewer URL; one looks like {viewer_url()}")
+    return parts.hostname, port or (443 if parts.scheme == "rerun+https" else VIEWER_PORT)
+
+
+def _listening(host: str, port: int, timeout: float = 1.0) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def open_viewer(executable: str, port: int = VIEWER_PORT, timeout: float = 30.0) -> str:
+    """The URL of a Rerun viewer on this machine's ``port``: the one already listening
+    there, or ``executable`` (rerun-sdk's ``rerun`` command) started for it.
+
+    The viewer started outlives this process and writes nothing to its output: it gets a
+    session of its own and ``/dev/null`` for stdin, stdout and stderr, so a pipe reading
+    ``pdbv view``'s output ends when ``pdbv`` does, not when the window is closed.
+
+    Raises :class:`ViewerError` if the viewer exits, or does not listen within ``timeout``
+    seconds.
+    """
+    if _listening("127.0.0.1", port):
+        return viewer_url(port)
+    viewer = subprocess.Popen([executable, "--port", str(port), "--expect-data-soon"], stdin=subprocess.DEVNULL,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + timeout
+    while not _listening("127.0.0.1", port, timeout=0.2):
+        if viewer.poll() is not None:
+            raise ViewerError(f"the Rerun viewer {executable} exited with status {viewer.returncode} before "
+                              f"it listened on port {port}; write a recording instead with -o FILE.rrd")
+        if time.monotonic() > deadline:
+            raise ViewerError(f"the Rerun viewer {executable} did not listen on port {port} within {timeout:g} s")
+        time.sleep(0.1)
+    return viewer_url(port)
+
+
+def viewable_artifacts(cat, refs: Sequence[str]) -> list:
+    """The artifacts ``refs`` from catalog ``cat``; :class:`~pdbv.catalog.CatalogError` for one
+    rerun cannot show (a picture, a vocabulary table)."""
+    from pdbv.catalog import CatalogError
+
+    arts = [cat.get(ref) for ref in refs]
+    for art in arts:
+        if art.kind not in VIEWABLE:
+            raise CatalogError(f"{art.ref} is a {art.kind}; pdbv view shows {', '.join(VIEWABLE)}")
+    return arts
+
+
+def record_artifacts(cat, refs: Sequence[str], output: str | Path | None = None, url: str | None = None,
                      application_id: str = "pdbv") -> dict:
     """Log the artifacts ``refs`` to one Rerun recording: written to ``output`` (.rrd), or
-    sent to the viewer at path ``viewer`` (rerun-sdk's ``rerun`` command), started for it.
+    sent to the Rerun viewer at ``url`` (:func:`viewer_url`, :func:`open_viewer`).
     Returns per artifact what was logged:
     ``{ref: {"kind", "path", "frames"}}``.
 
     Raises :class:`~pdbv.catalog.CatalogError` for an artifact rerun cannot show (a picture, a
-    vocabulary table) before anything is written.
+    vocabulary table), and :class:`ViewerError` when nothing listens at ``url``, before
+    anything is written or sent.
     """
     import rerun as rr
 
@@ -175,18 +254,18 @@ def record_artifacts(cat, refs: Sequence[str], output: str | Path | None = None,
 
     from .codecs import codec
 
-    arts = [cat.get(ref) for ref in refs]
-    for art in arts:
-        if art.kind not in VIEWABLE:
-            raise CatalogError(f"{art.ref} is a {art.kind}; pdbv view shows {', '.join(VIEWABLE)}")
+    arts = viewable_artifacts(cat, refs)
+    if url is not None and not _listening(*viewer_address(url), timeout=5.0):
+        # rerun's own sink would drop the data without a word.
+        raise ViewerError(f"no Rerun viewer is listening at {url}")
     rec = rr.RecordingStream(application_id, recording_id=" ".join(a.ref for a in arts))
     # One timeline: the wall clock of the logging says nothing about the motion.
     rec.set_log_time_enabled(False)
     rec.set_log_tick_enabled(False)
     if output is not None:
         rec.save(str(output))
-    elif viewer is not None:
-        rr.spawn(executable_path=viewer, recording=rec)
+    elif url is not None:
+        rec.connect_grpc(url)
     up = "y"
     logged: dict = {}
     for art in arts:
