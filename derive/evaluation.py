@@ -464,7 +464,8 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
                         other_take_rows: dict[str, np.ndarray] | None = None,
                         other_segments: dict[str, np.ndarray] | None = None,
                         segment_features: str = "segments", segment_length: int | None = None,
-                        grouping_method: str = "sweep-and-prune") -> Evaluation:
+                        grouping_method: str = "sweep-and-prune",
+                        max_neighbors_per_clip: int | None = None) -> Evaluation:
     """Score a vocabulary against take labels (see the module docstring).
 
     Parameters
@@ -498,6 +499,10 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
         ``params.shape_views`` names a kind of feature given.
     grouping_method : str
         How the primitives were grouped: the baselines at matched counts are grouped alike.
+    max_neighbors_per_clip : int, optional
+        The vocabulary's embedding's cap on neighbours from one take
+        (:class:`~pdbv.derive.isomap.SegmentedSTIsomap`): the spatial-Isomap baseline's graph
+        is built alike.
     """
     params = params or EvaluationParams()
     shaped = _kinds(params.shape_views)
@@ -531,7 +536,7 @@ def evaluate_vocabulary(segments: np.ndarray, segment_takes: np.ndarray, segment
     prim = np.asarray(levels[0])[labelled]
     primitives = group_scores(prim, seg_labels, seg_takes, seg_groups, **score)
     baselines = {}
-    for name, Y in _baseline_embeddings(segments, segment_takes, params).items():
+    for name, Y in _baseline_embeddings(segments, segment_takes, params, max_neighbors_per_clip).items():
         matched = groups_at_count(Y, primitives["count"], method=grouping_method)[labelled]
         baselines[name] = {"purity_matched": weighted_purity(matched, seg_labels),
                            "ari_matched": adjusted_rand_index(matched, seg_labels),
@@ -586,14 +591,17 @@ def _rows(scope: str, method: str, values: dict) -> list:
             for k, v in values.items() if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "level"]
 
 
-def _baseline_embeddings(segments: np.ndarray, clips: np.ndarray, params: EvaluationParams) -> dict:
+def _baseline_embeddings(segments: np.ndarray, clips: np.ndarray, params: EvaluationParams,
+                         max_neighbors_per_clip: int | None = None) -> dict:
     """The baselines' embeddings of the same segments: PCA and spatial Isomap (components
-    linked, as ours are, so that graph connectivity is not what separates them)."""
+    linked and neighbours capped per take, as ours are, so that the graph is not what
+    separates them)."""
     from .isomap import PCAEmbedding, SpatialIsomap
 
     k = min(params.pca_components, len(segments) - 1)
+    isomap = SpatialIsomap(n_components=k, max_neighbors_per_clip=max_neighbors_per_clip)
     return {"pca": PCAEmbedding(k).fit(segments, clips).embedding_,
-            "isomap": SpatialIsomap(n_components=k).fit(segments, clips).embedding_}
+            "isomap": isomap.fit(segments, clips).embedding_}
 
 
 SHAPE_SUFFIX = "-shape"

@@ -47,6 +47,14 @@ def pairwise_distances(X: np.ndarray, Y: np.ndarray | None = None) -> np.ndarray
     return np.sqrt(sq, out=sq)
 
 
+def _neighbour_points(X: np.ndarray, k: int) -> np.ndarray:
+    """X as float64 rows, refused when it has no k neighbours per row."""
+    X = np.asarray(X, dtype=np.float64)
+    if k >= len(X):
+        raise DeriveError(f"n_neighbors={k} must be smaller than the number of points ({len(X)})")
+    return X
+
+
 def knn(X: np.ndarray, k: int, block: int = 2048) -> tuple[np.ndarray, np.ndarray]:
     """The k nearest neighbours of every row of X (self excluded), exact.
 
@@ -57,10 +65,8 @@ def knn(X: np.ndarray, k: int, block: int = 2048) -> tuple[np.ndarray, np.ndarra
     -------
     indices, distances : ndarray, shape (N, k), sorted by distance
     """
-    X = np.asarray(X, dtype=np.float64)
+    X = _neighbour_points(X, k)
     n = len(X)
-    if k >= n:
-        raise DeriveError(f"n_neighbors={k} must be smaller than the number of points ({n})")
     x32 = X.astype(np.float32)
     sq32 = np.einsum("ij,ij->i", x32, x32)
     sq64 = np.einsum("ij,ij->i", X, X)
@@ -83,6 +89,63 @@ def knn(X: np.ndarray, k: int, block: int = 2048) -> tuple[np.ndarray, np.ndarra
             order = np.argsort(exact, axis=1, kind="stable")[:, :k]
             indices[a:b] = np.take_along_axis(cand, order, 1)
             distances[a:b] = np.take_along_axis(exact, order, 1)
+    return indices, distances
+
+
+def _first_per_clip(order: np.ndarray, clip_ids: np.ndarray, k: int, per_clip: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of ``order`` (candidate rows, nearest first): the columns of the first k
+    candidates taken with at most ``per_clip`` from one clip (then, where fewer, the nearest
+    of the others), and whether the row had k without them."""
+    cand = clip_ids[order]
+    by_clip = np.argsort(cand, axis=1, kind="stable")  # within a clip, still nearest first
+    sorted_clips = np.take_along_axis(cand, by_clip, 1)
+    positions = np.broadcast_to(np.arange(cand.shape[1]), cand.shape)
+    starts = np.where(np.diff(sorted_clips, axis=1, prepend=-1) != 0, positions, 0)
+    rank = np.empty_like(by_clip)  # each candidate's rank among the row's candidates of its clip
+    np.put_along_axis(rank, by_clip, positions - np.maximum.accumulate(starts, axis=1), 1)
+    keep = rank < per_clip
+    return np.argsort(~keep, axis=1, kind="stable")[:, :k], keep.sum(axis=1) >= k
+
+
+def knn_per_clip(X: np.ndarray, k: int, clips: np.ndarray, per_clip: int, block: int = 256
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The k nearest neighbours of every row of X (self excluded) with at most ``per_clip``
+    of them from any one clip (its own among them): the nearest rows, passing over a row
+    once ``per_clip`` nearer ones of its clip are taken. Where the clips hold fewer than k
+    such rows (fewer than k / ``per_clip`` clips), the nearest of the rows passed over
+    make up the k.
+
+    Candidates come from :func:`knn`; a row whose candidates do not hold k such rows (its
+    nearest all in a few clips) is read in full, in float64, ``block`` rows at a time.
+
+    Returns
+    -------
+    indices, distances : ndarray, shape (N, k), sorted by distance
+    """
+    X = _neighbour_points(X, k)
+    n = len(X)
+    if per_clip < 1:
+        raise DeriveError(f"at most per_clip neighbours from a clip must be at least 1, got {per_clip}")
+    if len(clips) != n:
+        raise DeriveError(f"clips has {len(clips)} entries for {n} points")
+    # Codes by first appearance: clip names need not be sortable (a synthesis's can be None).
+    codes: dict = {}
+    clip_ids = np.array([codes.setdefault(c, len(codes)) for c in np.asarray(clips).tolist()], dtype=np.int64)
+    idx, dist = knn(X, min(n - 1, k * (per_clip + 1) + 8))
+    first, full = _first_per_clip(idx, clip_ids, k, per_clip)
+    indices, distances = np.take_along_axis(idx, first, 1), np.take_along_axis(dist, first, 1)
+    sq = np.einsum("ij,ij->i", X, X)
+    rows_left = np.flatnonzero(~full)
+    for s in range(0, len(rows_left), block):
+        rows = rows_left[s:s + block]
+        d = np.sqrt(np.maximum(sq[rows, None] + sq[None, :] - 2.0 * (X[rows] @ X.T), 0.0))
+        d[np.arange(len(rows)), rows] = np.inf
+        order = np.argsort(d, axis=1, kind="stable")[:, :-1]  # the last is the row itself
+        chosen = np.take_along_axis(order, _first_per_clip(order, clip_ids, k, per_clip)[0], 1)
+        chosen_d = np.take_along_axis(d, chosen, 1)
+        nearest_first = np.argsort(chosen_d, axis=1, kind="stable")  # rows made up from passed-over ones
+        indices[rows] = np.take_along_axis(chosen, nearest_first, 1)
+        distances[rows] = np.take_along_axis(chosen_d, nearest_first, 1)
     return indices, distances
 
 
@@ -358,10 +421,15 @@ class _EmbeddingMixin(_ParamsMixin):
         self.eigenvalues_ = w
         return Y
 
-    def _neighbors(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The K nearest of every point, from one search that also keeps the ``keep_neighbors``
-        nearest in ``kept_neighbors_`` (what the meta levels link segments by: one search
-        instead of two over the same points)."""
+    def _neighbors(self, X: np.ndarray, clips: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The K nearest of every point (at most ``max_neighbors_per_clip`` of one clip, where
+        set), from one search that also keeps the ``keep_neighbors`` nearest in
+        ``kept_neighbors_`` (what the meta levels link segments by: one search instead of
+        two over the same points; those are the plain nearest, whatever their clips)."""
+        per_clip = getattr(self, "max_neighbors_per_clip", None)
+        if per_clip is not None and clips is not None:
+            self.kept_neighbors_ = knn(X, min(self.keep_neighbors, len(X) - 1))[0] if self.keep_neighbors > 0 else None
+            return knn_per_clip(X, self.n_neighbors, clips, per_clip)
         k = min(max(self.n_neighbors, self.keep_neighbors), len(X) - 1)
         idx, dist = knn(X, k)
         self.kept_neighbors_ = idx if self.keep_neighbors > 0 else None
@@ -419,6 +487,12 @@ class SpatialIsomap(_EmbeddingMixin):
         Seeds the residual-variance subsample (and the first landmark).
     keep_neighbors : int
         Also keep each point's this many nearest (0: none), from the same search.
+    max_neighbors_per_clip : int or None
+        At most this many of a point's K neighbours from any one clip (its own among them;
+        None: the K nearest, wherever they are). A take that repeats a movement (the steps
+        of a walk) otherwise fills its segments' neighbourhoods with its own, so shortest
+        paths to other takes run through a few links and the embedding separates takes
+        more than movements.
 
     Attributes
     ----------
@@ -434,17 +508,21 @@ class SpatialIsomap(_EmbeddingMixin):
     """
 
     def __init__(self, n_neighbors: int = 5, n_components: int = 15, components: str = "link",
-                 landmarks: int | str | None = None, random_state: int = 0, keep_neighbors: int = 0):
+                 landmarks: int | str | None = None, random_state: int = 0, keep_neighbors: int = 0,
+                 max_neighbors_per_clip: int | None = None):
         self.n_neighbors = n_neighbors
         self.n_components = n_components
         self.components = components
         self.landmarks = landmarks
         self.random_state = random_state
         self.keep_neighbors = keep_neighbors
+        self.max_neighbors_per_clip = max_neighbors_per_clip
 
     def fit(self, X, clips=None) -> SpatialIsomap:
+        """Fit on points ``X (N, D)``; ``clips (N,)``, where given, is what
+        ``max_neighbors_per_clip`` counts by."""
         X = _check_points(X, self.n_neighbors)
-        idx, dist = self._neighbors(X)
+        idx, dist = self._neighbors(X, None if clips is None else _check_clips(clips, len(X)))
         n = len(X)
         rows = np.repeat(np.arange(n), self.n_neighbors)
         graph = symmetric_graph(n, rows, idx.ravel(), dist.ravel())
@@ -480,6 +558,16 @@ class SegmentedSTIsomap(_EmbeddingMixin):
     random_state : int
     keep_neighbors : int
         As in :class:`SpatialIsomap`.
+    max_neighbors_per_clip : int or None
+        At most this many of a segment's K neighbours from any one clip (its own among
+        them); None, the seed's: the K nearest, wherever they are. The default, 1, makes
+        the K neighbours K takes': a walk's steps, or a performer's repetitions in takes of
+        one style, otherwise fill each other's neighbourhoods, and the primitives become
+        one take's or one style's. On the Bandai Namco takes and their repetitions it
+        raised the share of primitive pairs that cross styles on all four streams (gestures
+        0.53 -> 0.75, locomotion 0.38 -> 0.74, and 0.15 -> 0.31 and 0.08 -> 0.26 with four
+        takes per style) and their label precision on all four (benchmarks/README.md,
+        session 31). See :class:`SpatialIsomap`.
 
     Attributes
     ----------
@@ -493,7 +581,8 @@ class SegmentedSTIsomap(_EmbeddingMixin):
 
     def __init__(self, n_neighbors: int = 5, n_components: int = 15, c_ctn: float = 10.0, c_atn: float = 1.0,
                  accentuate: float | None = None, components: str = "link", landmarks: int | str | None = None,
-                 random_state: int = 0, keep_neighbors: int = 0):
+                 random_state: int = 0, keep_neighbors: int = 0, max_neighbors_per_clip: int | None = 1):
+        self.max_neighbors_per_clip = max_neighbors_per_clip
         self.n_neighbors = n_neighbors
         self.n_components = n_components
         self.c_ctn = c_ctn
@@ -512,7 +601,7 @@ class SegmentedSTIsomap(_EmbeddingMixin):
             raise DeriveError(f"c_ctn and c_atn must be positive, got {self.c_ctn}, {self.c_atn}")
         n = len(X)
         clips = _check_clips(clips, n)
-        idx, dist = self._neighbors(X)
+        idx, dist = self._neighbors(X, clips)
         self.neighbors_ = idx
         atn = _atn_pairs(clips)
         self.atn_pairs_ = atn

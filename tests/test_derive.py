@@ -26,6 +26,7 @@ from pdbv.derive.isomap import (
     classical_mds,
     knn,
     knn_from_distances,
+    knn_per_clip,
     landmark_mds,
     link_components,
     maxmin_landmarks,
@@ -101,6 +102,64 @@ def test_knn_matches_brute_force_and_rejects_k_ge_n():
     assert (i1 == i2).all() and np.allclose(d1, d2)
     with pytest.raises(DeriveError, match="smaller than the number of points"):
         knn(X[:5], 5)
+
+
+def _nearest_per_clip(D: np.ndarray, k: int, clips: np.ndarray, per_clip: int) -> list[list[int]]:
+    """Brute force: each row's nearest, skipping a row once ``per_clip`` nearer ones of its
+    clip were taken."""
+    rows = []
+    for i, d in enumerate(D):
+        taken: dict = {}
+        row = []
+        for j in np.argsort(np.where(np.arange(len(d)) == i, np.inf, d), kind="stable")[:-1]:
+            if taken.get(clips[j], 0) < per_clip:
+                taken[clips[j]] = taken.get(clips[j], 0) + 1
+                row.append(int(j))
+                if len(row) == k:
+                    break
+        rows.append(row)
+    return rows
+
+
+def test_knn_per_clip_takes_the_nearest_of_each_clip_up_to_its_cap():
+    rng = np.random.default_rng(0)
+    # Scattered clips (the candidates of the first search suffice), then clips each a tight
+    # cluster (every row's first candidates are its own clip's: the row is read in full).
+    scattered = rng.normal(size=(300, 4)), rng.integers(0, 20, 300)
+    clustered = (np.concatenate([rng.normal(c, 0.01, size=(30, 2)) for c in range(10)]),
+                 np.repeat(np.arange(10), 30))
+    for X, clips in (scattered, clustered):
+        for per_clip in (1, 2, 3):
+            idx, dist = knn_per_clip(X, 5, clips, per_clip)
+            D = pairwise_distances(X)
+            assert idx.tolist() == _nearest_per_clip(D, 5, clips, per_clip)
+            assert np.allclose(dist, np.take_along_axis(D, idx, 1))
+            assert max(np.bincount(row).max() for row in clips[idx]) <= per_clip
+    X, clips = clustered
+    assert (np.sort(clips[knn_per_clip(X, 5, clips, 1)[0]], axis=1) != np.sort(clips[knn(X, 5)[0]], axis=1)).any()
+    # Three clips for five neighbours: one of each, then the nearest of the rest.
+    idx, dist = knn_per_clip(X[:90], 5, np.array(["b", None, "a"], dtype=object)[clips[:90]], 1)  # any hashable names
+    D = pairwise_distances(X[:90])
+    for i, row in enumerate(idx):
+        own, others = [j for j in row if clips[j] == clips[i]], [j for j in row if clips[j] != clips[i]]
+        assert sorted(set(clips[others].tolist())) == sorted({0, 1, 2} - {clips[i]}) and len(others) == 2
+        assert len(own) == 3 and set(own) == set(np.argsort(np.where(clips[:90] == clips[i], D[i], np.inf))[1:4])
+    assert (np.diff(dist, axis=1) >= 0).all()
+
+
+def test_st_isomap_caps_neighbours_per_take_and_keeps_the_plain_nearest_for_the_meta_levels():
+    rng = np.random.default_rng(3)
+    # Eight takes, each repeating one movement (a walk's steps): its segments lie near each other.
+    X = np.concatenate([t % 4 + rng.normal(0, 0.3, size=6) + rng.normal(0, 0.05, size=(12, 6)) for t in range(8)])
+    clips = np.repeat(np.arange(8), 12)
+    plain = SegmentedSTIsomap(keep_neighbors=8, max_neighbors_per_clip=None).fit(X, clips)
+    capped = SegmentedSTIsomap(keep_neighbors=8).fit(X, clips)  # the default: one neighbour per take
+    assert max(np.bincount(row).max() for row in clips[capped.neighbors_]) == 1
+    assert (clips[plain.neighbors_] == clips[:, None]).mean() > 0.5  # uncapped, a take's own fill its neighbourhoods
+    assert (capped.kept_neighbors_ == plain.kept_neighbors_).all()
+    spatial = SpatialIsomap(max_neighbors_per_clip=2).fit(X, clips)
+    assert max(np.bincount(row).max() for row in clips[spatial.neighbors_]) <= 2
+    assert (SpatialIsomap(max_neighbors_per_clip=2).fit(X).neighbors_ == SpatialIsomap().fit(X).neighbors_).all()
 
 
 def test_classical_mds_recovers_euclidean_configuration():

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from conftest import REPO
 
 from pdbv.ingest.samples import sample_paths
@@ -32,6 +33,9 @@ def tour_commands() -> list[str]:
     return commands
 
 
+# About 30 pdbv commands, each a fresh process (3-4 s to start here) and `pdbv demo` (2+
+# minutes): 320-370 s on this machine. The limit is there to catch a hang, not to time it.
+@pytest.mark.timeout(900)
 def test_the_tour_runs_top_to_bottom(tmp_path):
     mocap = tmp_path / "mocap"
     (mocap / "walks").mkdir(parents=True)

@@ -3,8 +3,8 @@
 seed:
   # The dissertation's exact configuration (Jenkins 2003, ch. 4-5; ../shared/ALGORITHMS.md):
   # kinematic-centroid segments (right arm, then left arm), time-normalised to l = 100,
-  # joint angles compared, sequentially segmented ST-Isomap with K = 5, c_ctn = 10,
-  # c_atn = 1 and 15 dimensions,
+  # joint angles compared, sequentially segmented ST-Isomap with K = 5 (the nearest,
+  # whatever their takes), c_ctn = 10, c_atn = 1 and 15 dimensions,
   # sweep-and-prune at c_sap = 0.01 of the bounding-box diagonal, meta levels by
   # iterated ST-Isomap with c_ctn = 30, c_atn = 500 and 5 dimensions. Stated in full so
   # that it stays the seed's when the defaults move.
@@ -19,6 +19,7 @@ seed:
     length: 100
     balance_posture: false
     n_neighbors: 5
+    max_neighbors_per_clip: null
     c_ctn: 10.0
     c_atn: 1.0
     n_components: 15

@@ -154,6 +154,9 @@ class EmbedParams:
         ``link`` or ``separate`` for disconnected graphs.
     landmarks : int or None
         Landmark MDS with this many MaxMin landmarks (None: exact shortest paths and MDS).
+    max_neighbors_per_clip : int or None
+        Isomaps: at most this many of a segment's K neighbours from one take (None, the
+        seed's: the K nearest wherever they are).
     stored_neighbors : int
         Nearest segments kept per segment (in the compared features) in the ``distances``
         artifact, as ``neighbors``: what the meta levels' communities link segments by.
@@ -171,6 +174,7 @@ class EmbedParams:
     n_components: int = library_default(SegmentedSTIsomap, "n_components")
     components: str = library_default(SegmentedSTIsomap, "components")
     landmarks: int | None = library_default(SegmentedSTIsomap, "landmarks")
+    max_neighbors_per_clip: int | None = library_default(SegmentedSTIsomap, "max_neighbors_per_clip")
     stored_neighbors: int = 50
 
 
@@ -506,7 +510,8 @@ def evaluate_vocabulary(*, motions: list, segments: list, embedding, groups, par
                       [meta_by[n].get(params.label_column) for n in names],
                       [meta_by[n].get(params.group_column) for n in names], take_matrix(views, length),
                       primitive_deriver(method, grouping, **embedding_options(method, emb)),
-                      params, other_rows, other_segments, features, length, grouping["method"])
+                      params, other_rows, other_segments, features, length, grouping["method"],
+                      emb.get("max_neighbors_per_clip"))
     folds = pa.Table.from_pylist(result.folds) if result.folds else pa.table({"held_out": pa.array([], pa.string())})
     return {"scores": Output(pa.Table.from_pylist(result.rows), {"table": "evaluation", "summary": result.summary}),
             "folds": Output(folds, {"table": "evaluation_folds"}),
