@@ -73,7 +73,7 @@ def main() -> None:
         starts += [iv.start for iv in ivs]
         ends += [iv.end for iv in ivs]
     X, clips, labels = np.vstack(rows), np.array(clips), np.array(labels)
-    Y = SegmentedSTIsomap(n_neighbors=5, c_ctn=10, c_atn=1).fit_transform(X, clips)
+    Y = SegmentedSTIsomap(n_neighbors=5, c_ctn=10, c_atn=1, max_neighbors_per_clip=None).fit_transform(X, clips)
     prim = sweep_and_prune(Y, sap_epsilon(Y, 0.01))
     meta = MetaLevels(n_levels=3).fit(Y, prim, clips)
     top = meta.levels_[-1].labels if meta.levels_ else prim

@@ -120,7 +120,7 @@ def main() -> None:
             seg_rows.append([stream, method, len(takes), len(X), f"{lengths.mean():.1f}", int(np.median(lengths)),
                              int(lengths.min()), int(lengths.max()), f"{t_seg:.1f}"])
             target = None
-            for name, est in (("ST-Isomap", SegmentedSTIsomap(n_neighbors=5, c_ctn=10, c_atn=1)),
+            for name, est in (("ST-Isomap", SegmentedSTIsomap(n_neighbors=5, c_ctn=10, c_atn=1, max_neighbors_per_clip=None)),
                               ("PCA", PCAEmbedding(15)), ("spatial Isomap", SpatialIsomap(n_neighbors=5))):
                 t0 = time.perf_counter()
                 Y = est.fit(X, clips).embedding_

@@ -56,8 +56,8 @@ def main() -> None:
         t_ska, _ = timed(Isomap(n_neighbors=10, n_components=15, eigen_solver="arpack"), X)
         t_iso, ours = timed(SpatialIsomap(n_neighbors=10, n_components=15), X)
         t_lm, _ = timed(SpatialIsomap(n_neighbors=10, n_components=15, landmarks=500), X)
-        t_st, _ = timed(SegmentedSTIsomap(n_neighbors=10, n_components=15), X, clips)
-        t_stl, _ = timed(SegmentedSTIsomap(n_neighbors=10, n_components=15, landmarks=500), X, clips)
+        t_st, _ = timed(SegmentedSTIsomap(n_neighbors=10, n_components=15, max_neighbors_per_clip=None), X, clips)
+        t_stl, _ = timed(SegmentedSTIsomap(n_neighbors=10, n_components=15, landmarks=500, max_neighbors_per_clip=None), X, clips)
         # Same answer as scikit-learn (up to sign and rotation within equal eigenvalues).
         agree = min(abs(np.corrcoef(sk.embedding_[:, k], ours.embedding_[:, k])[0, 1]) for k in range(3))
         results.append({"n": n, "sklearn_default_s": t_sk, "sklearn_arpack_s": t_ska, "isomap_s": t_iso,
