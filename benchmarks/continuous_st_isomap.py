@@ -43,6 +43,7 @@ def main() -> None:
     t_load = time.perf_counter() - t0
     landmarks = args.landmarks if args.landmarks == "auto" else int(args.landmarks)
     model = ContinuousSTIsomap(n_neighbors=5, n_components=15, window=args.window, eps_tv=15, c_ctn=10, c_atn=1,
+                               max_neighbors_per_clip=None, ctn_neighbors=None,
                                landmarks=landmarks, exact_max=3000)
     t1 = time.perf_counter()
     model.fit(X, clips)
@@ -61,7 +62,7 @@ def main() -> None:
         from sklearn.manifold import Isomap
 
         ours = ContinuousSTIsomap(n_neighbors=5, n_components=15, window=args.window, eps_tv=15, c_ctn=10, c_atn=1,
-                                  landmarks=landmarks, exact_max=3000)
+                                  max_neighbors_per_clip=None, ctn_neighbors=None, landmarks=landmarks, exact_max=3000)
         t2 = time.perf_counter()
         ours.fit(X[:n], clips[:n])
         t_ours = time.perf_counter() - t2

@@ -11,7 +11,8 @@ baselines at matched group counts, and leave-one-group-out classification of who
 Beside it, in the same run: the peer, scikit-learn's 1-nearest-neighbour classifier on
 scikit-learn PCA of the same time-normalised takes under the same folds (the ratio
 vocabulary / peer is printed), and sequentially continuous ST-Isomap of every frame against
-PCA of the same temporal windows (cross-take kNN label agreement). And a bound: scipy's
+PCA of the same temporal windows (cross-take kNN label agreement), at our defaults and
+with the seed's graph (``seed_knn_agreement``). And a bound: scipy's
 Ward linkage on PCA of the same segments, told the group count and cut at counts from the
 number of labels to half the segments, gives the purity and ARI a grouping of these
 segments reaches at each count (``grouping_bound``: the best ARI, and the best ARI at
@@ -47,7 +48,7 @@ from pdbv.derive.timenorm import time_normalize  # noqa: E402
 from pdbv.ingest import feature_view, preset_joints, read_manifest, table_to_motion  # noqa: E402
 from pdbv.workflows.ingest import ingest_paths  # noqa: E402
 from pdbv.workflows.runner import connect, disconnect, run_workflow  # noqa: E402
-from pdbv.workflows.spec import load_workflow  # noqa: E402
+from pdbv.workflows.spec import load_workflow, presets  # noqa: E402
 
 DATASET = "quality"
 # Configurations beside the bundled presets: the default with one choice changed.
@@ -105,9 +106,11 @@ def continuous_scores(cat: Catalog, label_column: str, k: int) -> dict:
     t0 = time.perf_counter()
     Y = ContinuousSTIsomap().fit(X, clips).embedding_
     seconds = time.perf_counter() - t0
+    seed = ContinuousSTIsomap(**presets()["seed"]["embed_frames"]).fit(X, clips).embedding_
     windows = temporal_windows(X, clips, defaults.window)
     P = PCAEmbedding(defaults.n_components).fit(windows).embedding_
     return {"frames": int(len(X)), "knn_agreement": knn_label_agreement(Y, labels, clips, k),
+            "seed_knn_agreement": knn_label_agreement(seed, labels, clips, k),
             "pca_knn_agreement": knn_label_agreement(P, labels, clips, k),
             "raw_windows_knn_agreement": knn_label_agreement(windows, labels, clips, k), "seconds": seconds}
 
@@ -270,7 +273,8 @@ def main() -> None:
     if "continuous" in result:
         cs = result["continuous"]
         print(f"continuous ST-Isomap, {cs['frames']} frames: cross-take 10-NN label agreement "
-              f"{cs['knn_agreement']:.3f} vs PCA of the same windows {cs['pca_knn_agreement']:.3f} "
+              f"{cs['knn_agreement']:.3f} (the seed's graph {cs['seed_knn_agreement']:.3f}) "
+              f"vs PCA of the same windows {cs['pca_knn_agreement']:.3f} "
               f"(the raw windows {cs['raw_windows_knn_agreement']:.3f}; {cs['seconds']:.1f} s)")
     if "grouping_bound" in result:
         gb = result["grouping_bound"]

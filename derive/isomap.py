@@ -92,10 +92,12 @@ def knn(X: np.ndarray, k: int, block: int = 2048) -> tuple[np.ndarray, np.ndarra
     return indices, distances
 
 
-def _first_per_clip(order: np.ndarray, clip_ids: np.ndarray, k: int, per_clip: int) -> tuple[np.ndarray, np.ndarray]:
+def _first_per_clip(order: np.ndarray, clip_ids: np.ndarray, k: int, per_clip: int,
+                    valid: np.ndarray | None = None) -> np.ndarray:
     """Per row of ``order`` (candidate rows, nearest first): the columns of the first k
-    candidates taken with at most ``per_clip`` from one clip (then, where fewer, the nearest
-    of the others), and whether the row had k without them."""
+    candidates taken with at most ``per_clip`` from one clip, then, where fewer, the nearest
+    of the others (``valid`` False marks a column that is no candidate, such as the row
+    itself; those come last)."""
     cand = clip_ids[order]
     by_clip = np.argsort(cand, axis=1, kind="stable")  # within a clip, still nearest first
     sorted_clips = np.take_along_axis(cand, by_clip, 1)
@@ -104,10 +106,12 @@ def _first_per_clip(order: np.ndarray, clip_ids: np.ndarray, k: int, per_clip: i
     rank = np.empty_like(by_clip)  # each candidate's rank among the row's candidates of its clip
     np.put_along_axis(rank, by_clip, positions - np.maximum.accumulate(starts, axis=1), 1)
     keep = rank < per_clip
-    return np.argsort(~keep, axis=1, kind="stable")[:, :k], keep.sum(axis=1) >= k
+    if valid is not None:
+        keep &= valid
+    return np.argsort(~keep, axis=1, kind="stable")[:, :k]
 
 
-def knn_per_clip(X: np.ndarray, k: int, clips: np.ndarray, per_clip: int, block: int = 256
+def knn_per_clip(X: np.ndarray, k: int, clips: np.ndarray, per_clip: int, block: int | None = None
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The k nearest neighbours of every row of X (self excluded) with at most ``per_clip``
     of them from any one clip (its own among them): the nearest rows, passing over a row
@@ -115,8 +119,9 @@ def knn_per_clip(X: np.ndarray, k: int, clips: np.ndarray, per_clip: int, block:
     such rows (fewer than k / ``per_clip`` clips), the nearest of the rows passed over
     make up the k.
 
-    Candidates come from :func:`knn`; a row whose candidates do not hold k such rows (its
-    nearest all in a few clips) is read in full, in float64, ``block`` rows at a time.
+    Exact, in one pass over the distances (float64, ``block`` rows at a time, memory
+    ``block x N``): whatever the answer, it lies among each clip's k nearest of the row, so
+    those are gathered and the k chosen from them.
 
     Returns
     -------
@@ -128,24 +133,37 @@ def knn_per_clip(X: np.ndarray, k: int, clips: np.ndarray, per_clip: int, block:
         raise DeriveError(f"at most per_clip neighbours from a clip must be at least 1, got {per_clip}")
     if len(clips) != n:
         raise DeriveError(f"clips has {len(clips)} entries for {n} points")
+    if per_clip >= k:
+        return knn(X, k)
     # Codes by first appearance: clip names need not be sortable (a synthesis's can be None).
     codes: dict = {}
     clip_ids = np.array([codes.setdefault(c, len(codes)) for c in np.asarray(clips).tolist()], dtype=np.int64)
-    idx, dist = knn(X, min(n - 1, k * (per_clip + 1) + 8))
-    first, full = _first_per_clip(idx, clip_ids, k, per_clip)
-    indices, distances = np.take_along_axis(idx, first, 1), np.take_along_axis(dist, first, 1)
+    by_clip = np.argsort(clip_ids, kind="stable")  # columns in clip order: each clip a slice
+    bounds = np.flatnonzero(np.diff(clip_ids[by_clip], prepend=-1, append=-1) != 0)
+    column_of = np.argsort(by_clip)
+    xs = X[by_clip]
     sq = np.einsum("ij,ij->i", X, X)
-    rows_left = np.flatnonzero(~full)
-    for s in range(0, len(rows_left), block):
-        rows = rows_left[s:s + block]
-        d = np.sqrt(np.maximum(sq[rows, None] + sq[None, :] - 2.0 * (X[rows] @ X.T), 0.0))
-        d[np.arange(len(rows)), rows] = np.inf
-        order = np.argsort(d, axis=1, kind="stable")[:, :-1]  # the last is the row itself
-        chosen = np.take_along_axis(order, _first_per_clip(order, clip_ids, k, per_clip)[0], 1)
-        chosen_d = np.take_along_axis(d, chosen, 1)
-        nearest_first = np.argsort(chosen_d, axis=1, kind="stable")  # rows made up from passed-over ones
-        indices[rows] = np.take_along_axis(chosen, nearest_first, 1)
-        distances[rows] = np.take_along_axis(chosen_d, nearest_first, 1)
+    sq_cols = sq[by_clip]
+    if block is None:
+        block = max(1, min(n, (1 << 24) // n))
+    indices = np.empty((n, k), dtype=np.int64)
+    distances = np.empty((n, k))
+    for s in range(0, n, block):
+        e = min(n, s + block)
+        d2 = X[s:e] @ xs.T  # in place from here: temporaries of block x N floats cost more than the product
+        d2 *= -2.0
+        d2 += sq[s:e, None]
+        d2 += sq_cols[None, :]
+        d2[np.arange(e - s), column_of[s:e]] = np.inf
+        cand = np.concatenate([np.broadcast_to(np.arange(a, b), (e - s, b - a)) if b - a <= k
+                               else a + np.argpartition(d2[:, a:b], k - 1, axis=1)[:, :k]
+                               for a, b in zip(bounds[:-1], bounds[1:], strict=True)], axis=1)
+        cand_d = np.take_along_axis(d2, cand, 1)
+        nearest_first = np.argsort(cand_d, axis=1, kind="stable")
+        cand, cand_d = np.take_along_axis(cand, nearest_first, 1), np.take_along_axis(cand_d, nearest_first, 1)
+        first = np.sort(_first_per_clip(by_clip[cand], clip_ids, k, per_clip, np.isfinite(cand_d)), axis=1)
+        indices[s:e] = by_clip[np.take_along_axis(cand, first, 1)]
+        distances[s:e] = np.sqrt(np.maximum(np.take_along_axis(cand_d, first, 1), 0.0))
     return indices, distances
 
 
@@ -423,9 +441,9 @@ class _EmbeddingMixin(_ParamsMixin):
 
     def _neighbors(self, X: np.ndarray, clips: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The K nearest of every point (at most ``max_neighbors_per_clip`` of one clip, where
-        set), from one search that also keeps the ``keep_neighbors`` nearest in
-        ``kept_neighbors_`` (what the meta levels link segments by: one search instead of
-        two over the same points; those are the plain nearest, whatever their clips)."""
+        set), and the ``keep_neighbors`` nearest in ``kept_neighbors_`` (what the meta levels
+        link segments by: the plain nearest, whatever their clips; without a cap both come
+        from one search)."""
         per_clip = getattr(self, "max_neighbors_per_clip", None)
         if per_clip is not None and clips is not None:
             self.kept_neighbors_ = knn(X, min(self.keep_neighbors, len(X) - 1))[0] if self.keep_neighbors > 0 else None
@@ -654,8 +672,18 @@ class ContinuousSTIsomap(_EmbeddingMixin):
     Parameters
     ----------
     n_neighbors : int
-        K: spatial neighbours (by window distance) and K nearest nontrivial neighbours (CTNs).
+        K: spatial neighbours (by window distance).
     n_components : int
+    max_neighbors_per_clip : int or None
+        At most this many of a frame's K spatial neighbours from one clip (its own among
+        them), as in :class:`SegmentedSTIsomap`: with 1, the nearest frame of each of K
+        takes. None (the seed's): the K nearest, which are mostly the frame's own take's
+        next frames, so shortest paths run along each take.
+    ctn_neighbors : int or None
+        K nearest nontrivial neighbours (KNTN) linked per frame as CTNs, at distance /
+        ``c_ctn``; None (the seed's): ``n_neighbors``; 0: no CTNs. With neighbours from K
+        takes, those already link each frame to its matches in other takes, and CTNs on top
+        pull it back to its own take's other cycles (benchmarks/README.md, session 32).
     window : int
         Half-width of the temporal window around each frame (frames; clamped at clip ends).
     eps_tv : int
@@ -684,11 +712,14 @@ class ContinuousSTIsomap(_EmbeddingMixin):
     ctn_pairs_ : ndarray (P, 2)
     """
 
-    def __init__(self, n_neighbors: int = 5, n_components: int = 15, window: int = 5, eps_tv: int = 15,
+    def __init__(self, n_neighbors: int = 5, n_components: int = 15, max_neighbors_per_clip: int | None = 1,
+                 ctn_neighbors: int | None = 0, window: int = 5, eps_tv: int = 15,
                  c_ctn: float = 10.0, c_atn: float = 1.0, landmarks: int | str | None = "auto",
                  exact_max: int = 3000, candidates: int = 64, components: str = "link", random_state: int = 0):
         self.n_neighbors = n_neighbors
         self.n_components = n_components
+        self.max_neighbors_per_clip = max_neighbors_per_clip
+        self.ctn_neighbors = ctn_neighbors
         self.window = window
         self.eps_tv = eps_tv
         self.c_ctn = c_ctn
@@ -704,12 +735,21 @@ class ContinuousSTIsomap(_EmbeddingMixin):
         X = _check_points(X, self.n_neighbors, "frames")
         n = len(X)
         clips = _check_clips(clips, n)
+        k_ctn = self.n_neighbors if self.ctn_neighbors is None else self.ctn_neighbors
+        if not isinstance(k_ctn, (int, np.integer)) or k_ctn < 0:
+            raise DeriveError(f"ctn_neighbors must be a count >= 0 or None, got {self.ctn_neighbors!r}")
         W = temporal_windows(X, clips, self.window)
-        m = min(n - 1, max(self.candidates, self.n_neighbors + 1))
-        cand, cand_d = knn(W, m)
-        spatial = cand[:, : self.n_neighbors]
-        spatial_d = cand_d[:, : self.n_neighbors]
-        ctn, ctn_d = nontrivial_neighbors(cand, cand_d, clips, self.n_neighbors, self.eps_tv)
+        if self.max_neighbors_per_clip is not None:
+            spatial, spatial_d = knn_per_clip(W, self.n_neighbors, clips, self.max_neighbors_per_clip)
+        if self.max_neighbors_per_clip is None or k_ctn > 0:
+            m = min(n - 1, max(self.candidates, self.n_neighbors + 1, k_ctn + 1))
+            cand, cand_d = knn(W, m)
+            if self.max_neighbors_per_clip is None:
+                spatial, spatial_d = cand[:, : self.n_neighbors], cand_d[:, : self.n_neighbors]
+        if k_ctn > 0:
+            ctn, ctn_d = nontrivial_neighbors(cand, cand_d, clips, k_ctn, self.eps_tv)
+        else:
+            ctn, ctn_d = np.zeros((0, 2), dtype=np.int64), np.zeros(0)
         self.ctn_pairs_ = ctn
         atn = _atn_pairs(clips)
         atn_d = np.linalg.norm(W[atn[:, 0]] - W[atn[:, 1]], axis=1)

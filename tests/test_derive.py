@@ -356,15 +356,16 @@ def test_continuous_st_isomap_exact_and_landmark():
     angles, clip_of_frame, intervals, truth = abc_stream(n_cycles=8, frames_per_segment=30, amplitude=(0.5, 2.0),
                                                           jitter=0.02, seed=4)
     frame_truth = np.concatenate([np.full(b - a, t) for (_, a, b), t in zip(intervals, truth, strict=True)])
-    exact = ContinuousSTIsomap(n_neighbors=5, n_components=5, window=4, eps_tv=10, exact_max=10_000).fit(
-        angles, clip_of_frame)
+    seed_graph = {"max_neighbors_per_clip": None, "ctn_neighbors": None}  # one clip: KNTN are what links cycles
+    exact = ContinuousSTIsomap(n_neighbors=5, n_components=5, window=4, eps_tv=10, exact_max=10_000,
+                               **seed_graph).fit(angles, clip_of_frame)
     assert exact.dist_matrix_ is not None and np.isfinite(exact.embedding_).all()
     assert len(exact.ctn_pairs_) > 0
     # KNTN never pairs a frame with its own temporal vicinity.
     p = exact.ctn_pairs_
     assert np.all(np.abs(p[:, 0] - p[:, 1]) >= 10)
-    lm = ContinuousSTIsomap(n_neighbors=5, n_components=5, window=4, eps_tv=10, landmarks=120, exact_max=100).fit(
-        angles, clip_of_frame)
+    lm = ContinuousSTIsomap(n_neighbors=5, n_components=5, window=4, eps_tv=10, landmarks=120, exact_max=100,
+                            **seed_graph).fit(angles, clip_of_frame)
     assert lm.dist_matrix_ is None and lm.landmark_distances_.shape == (120, len(angles))
     for k in range(2):
         assert abs(np.corrcoef(lm.embedding_[:, k], exact.embedding_[:, k])[0, 1]) > 0.95
@@ -374,6 +375,23 @@ def test_continuous_st_isomap_exact_and_landmark():
     frames = np.arange(len(dist))
     dist[np.abs(frames[:, None] - frames[None, :]) < 10] = np.inf
     assert (frame_truth[dist.argmin(axis=1)] == frame_truth).mean() > 0.9
+
+
+def test_continuous_st_isomap_links_each_frame_to_other_takes_by_default():
+    angles, clip_of_frame, intervals, truth = abc_stream(n_cycles=3, frames_per_segment=30, amplitude=(0.5, 2.0),
+                                                          jitter=0.02, n_clips=6, seed=4)
+    frame_truth = np.concatenate([np.full(b - a, t) for (_, a, b), t in zip(intervals, truth, strict=True)])
+    model = ContinuousSTIsomap(n_components=5, window=4, eps_tv=10).fit(angles, clip_of_frame)
+    assert len(model.ctn_pairs_) == 0
+    g = model.graph_.tocoo()
+    other = clip_of_frame[g.row] != clip_of_frame[g.col]
+    takes_linked = [len(set(clip_of_frame[g.col[other & (g.row == i)]].tolist())) for i in range(len(angles))]
+    assert min(takes_linked) >= 4  # K = 5 neighbours from 5 takes, one of them the frame's own
+    dist = pairwise_distances(model.embedding_)
+    dist[clip_of_frame[:, None] == clip_of_frame[None, :]] = np.inf
+    assert (frame_truth[dist.argmin(axis=1)] == frame_truth).mean() > 0.9
+    with pytest.raises(DeriveError, match="ctn_neighbors"):
+        ContinuousSTIsomap(ctn_neighbors=-1).fit(angles, clip_of_frame)
 
 
 def test_temporal_windows_clamp_at_clip_ends():

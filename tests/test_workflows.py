@@ -289,12 +289,14 @@ def test_continuous_embedding_workflow(cat, dask_client):
     from pdbv.workflows.ingest import ingest_paths
 
     ingest_paths(cat, sample_paths()[:1], "cont", client=dask_client, overrides=["motion.frame_rate=30"])
-    result = run_workflow(cat, load_workflow("derive-continuous", ["frames.exact_max=100", "frames.landmarks=60"]),
-                          "cont", client=dask_client)
+    sets = ["frames.exact_max=100", "frames.landmarks=60"]
+    result = run_workflow(cat, load_workflow("derive-continuous", sets), "cont", client=dask_client)
     art = cat.get("cont/frames.embedding")
     assert result.status == "succeeded" and art.metadata["landmarks"] == 60
-    assert art.metadata["frames"] == 249 and art.metadata["ctn_pairs"] > 0
+    assert art.metadata["frames"] == 249 and art.metadata["ctn_pairs"] == 0  # the default links takes, not CTNs
     assert cat.sql("SELECT count(*) AS n FROM frame_embedding").to_pylist() == [{"n": 249}]
+    result = run_workflow(cat, load_workflow("derive-continuous", sets, preset="seed"), "cont", client=dask_client)
+    assert result.status == "succeeded" and cat.get("cont/frames.embedding").metadata["ctn_pairs"] > 0
 
 
 def test_synthesize_and_classify_through_the_cli(tmp_path):

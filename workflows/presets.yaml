@@ -30,6 +30,17 @@ seed:
     meta_components: 5
     meta_c_ctn: 30.0
     meta_c_atn: 500.0
+  # Sequentially continuous ST-Isomap (3.3.4): the K nearest frames wherever they are, and
+  # the K nearest nontrivial neighbours as CTNs at c_ctn = 10.
+  embed_frames:
+    n_neighbors: 5
+    max_neighbors_per_clip: null
+    ctn_neighbors: null
+    c_ctn: 10.0
+    c_atn: 1.0
+    window: 5
+    eps_tv: 15
+    n_components: 15
   # Appendix A.2's sensor localization: each frame alone (no gains calibrated over the
   # take), min(D, D^T), significantly symmetric motes as Landmark-MDS landmarks over the
   # K = N - 1 Isomap graph, no imputation and no least-squares fit.

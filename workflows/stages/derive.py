@@ -350,8 +350,9 @@ class FrameEmbedParams:
     ----------
     dofs : str
     include_root : bool
-    n_neighbors, n_components, window, eps_tv, c_ctn, c_atn :
-        See ``derive.isomap.ContinuousSTIsomap``.
+    n_neighbors, n_components, max_neighbors_per_clip, ctn_neighbors, window, eps_tv, c_ctn, c_atn :
+        See ``derive.isomap.ContinuousSTIsomap`` (the seed's graph: ``max_neighbors_per_clip``
+        and ``ctn_neighbors`` None).
     landmarks : str or int
         ``auto`` or a number of MaxMin landmarks (above ``exact_max`` frames).
     exact_max : int
@@ -363,6 +364,8 @@ class FrameEmbedParams:
     include_root: bool = False
     n_neighbors: int = library_default(ContinuousSTIsomap, "n_neighbors")
     n_components: int = library_default(ContinuousSTIsomap, "n_components")
+    max_neighbors_per_clip: int | None = library_default(ContinuousSTIsomap, "max_neighbors_per_clip")
+    ctn_neighbors: int | None = library_default(ContinuousSTIsomap, "ctn_neighbors")
     window: int = library_default(ContinuousSTIsomap, "window")
     eps_tv: int = library_default(ContinuousSTIsomap, "eps_tv")
     c_ctn: float = library_default(ContinuousSTIsomap, "c_ctn")
