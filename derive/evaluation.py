@@ -49,8 +49,6 @@ class EvaluationParams:
         Dimensions of the PCA baselines.
     take_length : int
         Samples per take for the 1-NN baseline (takes are time-normalised to it).
-    continuous_neighbors : int
-        k of the cross-take kNN label agreement of frame embeddings.
     decode_neighbors : int
         Training segments a segment decodes to in classification (the r-th nearest weighs
         1/r): 3 classified unseen styles better than 1 on both Bandai Namco streams
@@ -106,7 +104,6 @@ class EvaluationParams:
     shuffles: int = 20
     pca_components: int = 15
     take_length: int = 100
-    continuous_neighbors: int = 10
     decode_neighbors: int = 3
     decoding: str = ENSEMBLE
     votes: str = "exemplars"
