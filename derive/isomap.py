@@ -674,16 +674,6 @@ class ContinuousSTIsomap(_EmbeddingMixin):
     n_neighbors : int
         K: spatial neighbours (by window distance).
     n_components : int
-    max_neighbors_per_clip : int or None
-        At most this many of a frame's K spatial neighbours from one clip (its own among
-        them), as in :class:`SegmentedSTIsomap`: with 1, the nearest frame of each of K
-        takes. None (the seed's): the K nearest, which are mostly the frame's own take's
-        next frames, so shortest paths run along each take.
-    ctn_neighbors : int or None
-        K nearest nontrivial neighbours (KNTN) linked per frame as CTNs, at distance /
-        ``c_ctn``; None (the seed's): ``n_neighbors``; 0: no CTNs. With neighbours from K
-        takes, those already link each frame to its matches in other takes, and CTNs on top
-        pull it back to its own take's other cycles (benchmarks/README.md, session 32).
     window : int
         Half-width of the temporal window around each frame (frames; clamped at clip ends).
     eps_tv : int
@@ -702,6 +692,16 @@ class ContinuousSTIsomap(_EmbeddingMixin):
     components : {"link", "separate"}
     random_state : int
         Seeds the first landmark and the residual-variance subsample.
+    max_neighbors_per_clip : int or None
+        At most this many of a frame's K spatial neighbours from one clip (its own among
+        them), as in :class:`SegmentedSTIsomap`: with 1, the nearest frame of each of K
+        takes. None (the seed's): the K nearest, which are mostly the frame's own take's
+        next frames, so shortest paths run along each take.
+    ctn_neighbors : int or None
+        K nearest nontrivial neighbours (KNTN) linked per frame as CTNs, at distance /
+        ``c_ctn``; None (the seed's): ``n_neighbors``; 0: no CTNs. With neighbours from K
+        takes, those already link each frame to its matches in other takes, and CTNs on top
+        pull it back to its own take's other cycles (benchmarks/README.md, session 32).
 
     Attributes
     ----------
@@ -712,14 +712,14 @@ class ContinuousSTIsomap(_EmbeddingMixin):
     ctn_pairs_ : ndarray (P, 2)
     """
 
-    def __init__(self, n_neighbors: int = 5, n_components: int = 15, max_neighbors_per_clip: int | None = 1,
-                 ctn_neighbors: int | None = 0, window: int = 5, eps_tv: int = 15,
+    def __init__(self, n_neighbors: int = 5, n_components: int = 15, window: int = 5, eps_tv: int = 15,
                  c_ctn: float = 10.0, c_atn: float = 1.0, landmarks: int | str | None = "auto",
-                 exact_max: int = 3000, candidates: int = 64, components: str = "link", random_state: int = 0):
-        self.n_neighbors = n_neighbors
-        self.n_components = n_components
+                 exact_max: int = 3000, candidates: int = 64, components: str = "link", random_state: int = 0,
+                 max_neighbors_per_clip: int | None = 1, ctn_neighbors: int | None = 0):
         self.max_neighbors_per_clip = max_neighbors_per_clip
         self.ctn_neighbors = ctn_neighbors
+        self.n_neighbors = n_neighbors
+        self.n_components = n_components
         self.window = window
         self.eps_tv = eps_tv
         self.c_ctn = c_ctn
