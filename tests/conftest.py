@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -71,8 +72,6 @@ def run_pdbv(*args, catalog, check=True, timeout=300, with_stderr=False, env=Non
     """Run the installed ``pdbv`` command as a user would, against catalog ``catalog``; its
     standard output (and error, with ``with_stderr``). With ``env`` (more environment
     variables), ``--workers N`` starts the command's own LocalCluster, whose workers see them."""
-    import subprocess
-
     pdbv = str(Path(sys.executable).parent / "pdbv")
     args = [str(a) for a in args] if env else on_shared_cluster(args)
     proc = subprocess.run([pdbv, *args], capture_output=True, text=True, timeout=timeout,
@@ -81,6 +80,30 @@ def run_pdbv(*args, catalog, check=True, timeout=300, with_stderr=False, env=Non
     if check:
         assert proc.returncode == 0, f"pdbv {' '.join(map(str, args))}: {proc.stdout}{proc.stderr}"
     return proc.stdout + proc.stderr if with_stderr else proc.stdout
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory):
+    """`pdbv demo --workers 2` run once, as a new user runs it: from an empty folder, on its own
+    LocalCluster, with this process's environment. Yields (folder, completed process). The
+    demo takes two minutes here, so the README tour and the demo test go on from copies of the
+    folder (:func:`copy_demo`; the catalog keeps its objects' location relative to itself)."""
+    folder = tmp_path_factory.mktemp("demo")
+    pdbv = str(Path(sys.executable).parent / "pdbv")
+    env = {k: v for k, v in os.environ.items() if k != "PDBV_CATALOG"}
+    proc = subprocess.run([pdbv, "demo", "--workers", "2"], cwd=folder, capture_output=True, text=True,
+                          timeout=600, env=env, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, f"pdbv demo:\n{proc.stdout}\n{proc.stderr}"
+    yield folder, proc
+
+
+def copy_demo(demo_run, dest: Path) -> subprocess.CompletedProcess:
+    """Everything the session's demo left in its folder, copied into ``dest``; the demo's run."""
+    import shutil
+
+    folder, proc = demo_run
+    shutil.copytree(folder, dest, dirs_exist_ok=True)
+    return proc
 
 
 def free_port() -> int:
@@ -97,7 +120,6 @@ def dask_processes(n_workers: int, env: dict):
     """A `dask scheduler` and ``n_workers`` `dask worker` processes started as a user starts
     them, with environment ``env``; yields the scheduler's address once every worker joined."""
     import shutil
-    import subprocess
 
     from distributed import Client
 

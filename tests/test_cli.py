@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from conftest import SHARED_DATA, needs_shared_data, on_shared_cluster
+from conftest import SHARED_DATA, copy_demo, needs_shared_data, on_shared_cluster
 
 from pdbv.ingest import read_bvh
 from pdbv.ingest.samples import sample_paths
@@ -61,6 +61,26 @@ def ingested(tmp_path_factory):
     proc = pdbv("ingest", str(data), deepmimic_clips()["walk"], "--dataset", "takes", "--workers", "2",
                 cwd=work, check=False)
     return work, proc
+
+
+def test_the_command_line_starts_without_loading_the_stages():
+    """`pdbv --help` and the catalog commands load no stage (scipy.signal alone is a second);
+    a stage's option defaults are read when that command runs or shows its help."""
+    code = ("import sys; from click.testing import CliRunner; from pdbv.workflows.cli import main; "
+            "r = CliRunner().invoke(main, ['--help']); assert r.exit_code == 0, r.output; "
+            "print(sorted(m for m in sys.modules if m.startswith(('pdbv.workflows.stages', 'scipy.signal', "
+            "'pdbv.derive', 'pdbv.capture'))))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == "[]", proc.stdout + proc.stderr
+    # the defaults still show, read from the stage's parameters
+    import pdbv.workflows.stages  # noqa: F401  (registers the stages)
+    from pdbv.workflows.cli.capture import _RENDER
+    from pdbv.workflows.registry import get_stage
+
+    render = get_stage(_RENDER).params()
+    shown = " ".join(CliRunner().invoke(main, ["capture", "synth", "--help"]).output.split())
+    assert f"[default: {render.n_cameras}; 2<=x<=64]" in shown
+    assert f"WIDTHxHEIGHT. [default: {render.width}x{render.height}]" in shown
 
 
 def test_ingest_reports_the_bad_file_and_keeps_the_good_ones(ingested):
@@ -145,8 +165,8 @@ def test_a_catalog_that_does_not_exist_is_refused_not_created(tmp_path):
     assert open_catalog(typo).datasets() and open_catalog(tmp_path / "new", create=True).datasets() == []
 
 
-def test_demo_runs_and_rerun_changes_nothing(tmp_path):
-    first = pdbv("demo", "--workers", "2", cwd=tmp_path)
+def test_demo_runs_and_rerun_changes_nothing(tmp_path, demo_run):
+    first = copy_demo(demo_run, tmp_path)  # `pdbv demo --workers 2` from an empty folder
     assert "ingested 7 motions into cmu-sample (7 new)" in first.stdout
     assert "9 task(s) ran, 0 cached" in first.stdout and "131_01" in first.stdout
     assert "vocabulary of cmu-131: " in first.stdout and "primitives" in first.stdout

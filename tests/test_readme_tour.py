@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import REPO
+from conftest import REPO, copy_demo
 
 from pdbv.ingest.samples import sample_paths
 
@@ -33,10 +33,11 @@ def tour_commands() -> list[str]:
     return commands
 
 
-# About 30 pdbv commands, each a fresh process (3-4 s to start here) and `pdbv demo` (2+
-# minutes): 320-370 s on this machine. The limit is there to catch a hang, not to time it.
+# About 30 pdbv commands, each a fresh process. `pdbv demo` (2 minutes here) is the session's
+# `demo_run`, made from an empty folder as this one; the tour goes on from a copy of what it
+# left. The limit is there to catch a hang, not to time it.
 @pytest.mark.timeout(900)
-def test_the_tour_runs_top_to_bottom(tmp_path):
+def test_the_tour_runs_top_to_bottom(tmp_path, demo_run):
     mocap = tmp_path / "mocap"
     (mocap / "walks").mkdir(parents=True)
     (mocap / "other").mkdir()
@@ -63,7 +64,11 @@ def test_the_tour_runs_top_to_bottom(tmp_path):
             else:
                 args.append(word)
         assert args[0] == "pdbv", command
-        proc = subprocess.run([PDBV, *args[1:], *(["--workers", "2"] if args[1] in ("demo",) else [])],
+        if args[1:] == ["demo"]:
+            demo = copy_demo(demo_run, tmp_path)
+            outputs[command] = demo.stdout + demo.stderr
+            continue
+        proc = subprocess.run([PDBV, *args[1:]],
                               cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600,
                               stdin=subprocess.DEVNULL)
         assert proc.returncode == 0, f"{command}\n{proc.stdout}\n{proc.stderr}"

@@ -5,10 +5,33 @@ results back. Workflow files live in ``workflows/specs/`` (``demo``, ``ingest``)
 registered in :mod:`pdbv.workflows.stages` (one module per domain).
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
 from .errors import RunFailed, WorkflowError
-from .registry import Output, StageContext, StageDef, all_stages, get_stage, stage
-from .runner import Item, RunResult, execute_task, run_workflow
-from .spec import Workflow, load_workflow, parse_workflow
+
+# Loaded on first use, so that `pdbv --help` or `pdbv catalog ls` does not import every
+# stage's libraries (scipy.signal alone is a second): name -> submodule.
+_LAZY = {
+    "Output": "registry", "StageContext": "registry", "StageDef": "registry", "all_stages": "registry",
+    "get_stage": "registry", "stage": "registry",
+    "Item": "runner", "RunResult": "runner", "execute_task": "runner", "run_workflow": "runner",
+    "Workflow": "spec", "load_workflow": "spec", "parse_workflow": "spec",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
 
 __all__ = [
     "Item", "Output", "RunFailed", "RunResult", "StageContext", "StageDef", "Workflow",

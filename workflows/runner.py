@@ -30,7 +30,7 @@ import traceback
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pdbv.catalog import Artifact, ArtifactSpec, Catalog, CatalogError, canonical_json, sha256_bytes
 from pdbv.catalog.core import HEARTBEAT_S, utcnow
@@ -38,7 +38,9 @@ from pdbv.catalog.core import HEARTBEAT_S, utcnow
 from .codecs import codec
 from .errors import RunFailed, WorkflowError
 from .registry import Output, StageContext, get_stage
-from .spec import Workflow, fans_out
+
+if TYPE_CHECKING:
+    from .spec import Workflow
 
 log = logging.getLogger("pdbv.run")
 # How long a run on an existing dask cluster waits for its first worker before giving up.
@@ -472,6 +474,9 @@ class Runner:
                 if slot.member is not None and self._batched(up):
                     ups = sorted((s for s in ups if s.base == slot.member), key=lambda s: s.frames)
                 items = [s.outputs[output] for s in ups]
+                # spec is loaded with the workflow already; importing it with this module would load every stage
+                from .spec import fans_out
+
                 out[input_name] = items if is_list or fans_out(self.wf, slot.stage, input_name) else items[0]
         return out
 

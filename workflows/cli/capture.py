@@ -125,7 +125,7 @@ def capture_pack(cameras, backgrounds, frame_rate, subject, rig, image_format, o
 @click.argument("ref")
 @click.option("--cameras", "n_cameras", type=click.IntRange(2, 64), default=stage_default(_RENDER, "n_cameras"),
               show_default=True)
-@click.option("--size", default=f"{stage_default(_RENDER, 'width')}x{stage_default(_RENDER, 'height')}",
+@click.option("--size", default=stage_default(_RENDER, "width", "height", fmt="{}x{}"),
               show_default=True, help="Image size WIDTHxHEIGHT.")
 @click.option("--start", type=click.IntRange(0), default=stage_default(_RENDER, "start"), show_default=True,
               help="First frame of the motion.")

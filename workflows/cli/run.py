@@ -75,13 +75,29 @@ def run_one_stage(ctx: Context, workflow: str, dataset: str, stage: str, *, name
     return stage_outputs(result, name)
 
 
-def stage_default(stage: str, param: str):
-    """The default of a registered stage's parameter (the library's; see ``registry.library_default``):
-    what a command option shows and leaves in place when not given."""
-    from .. import stages  # noqa: F401  (registers the built-in stages)
-    from ..registry import get_stage
+class stage_default:  # noqa: N801  (used as a function: the default of an option)
+    """The default of registered stages' parameters (the library's; see ``registry.library_default``):
+    what a command option shows and leaves in place when not given. ``params`` are read in order
+    and put into ``fmt`` (one ``{}`` per parameter).
 
-    return getattr(get_stage(stage).params(), param)
+    Click calls it when the command runs and prints it in that command's ``--help``: the stages
+    are imported then, not when the command line is built, so that `pdbv catalog ls` does not
+    load every stage's libraries."""
+
+    def __init__(self, stage: str, *params: str, fmt: str | None = None):
+        self.stage, self.params = stage, params
+        self.fmt = fmt
+
+    def __call__(self):
+        from .. import stages  # noqa: F401  (registers the built-in stages)
+        from ..registry import get_stage
+
+        defaults = get_stage(self.stage).params()
+        values = [getattr(defaults, p) for p in self.params]
+        return self.fmt.format(*values) if self.fmt is not None else values[0]
+
+    def __str__(self) -> str:
+        return str(self())
 
 
 @main.command("run")
