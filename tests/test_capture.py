@@ -607,9 +607,12 @@ def test_capsules_taper_like_limbs_and_occupancy_follows_the_cone():
 
 
 def test_capture_synth_help_states_the_rigs_own_defaults():
+    import click
+
     from pdbv.workflows.cli.capture import capture_synth
 
-    default = {p.name: p.default for p in capture_synth.params}
+    ctx = click.Context(capture_synth)  # the defaults are read from the stage when the command runs
+    default = {p.name: p.get_default(ctx) for p in capture_synth.params}
     assert default["distance"] == SyntheticRig.distance and SyntheticRig.cover_path
     assert default["camera_height"] == SyntheticRig.camera_height == SyntheticRig.high_camera_height
     assert default["n_cameras"] == SyntheticRig.n_cameras and default["seed"] == SyntheticRig.seed
