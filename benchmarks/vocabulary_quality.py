@@ -20,7 +20,9 @@ purity >= 0.90), beside the primitives and meta levels at their own counts. And 
 segments allow of two goals (``goal_bounds``): how often a segment's nearest segments of
 another group carry its label (the most a cross-group precision can be, at a share that
 reaches beyond them), and the purity left above the best baseline at the primitives' count;
-the continuous scores add the raw windows' own agreement (what PCA of them keeps).
+the continuous scores add the raw windows' own agreement (what PCA of them keeps). And how
+far the top meta level's ARI moves with Louvain's node order alone (``meta_order_spread``:
+ours over seeded node orders, and networkx's ``louvain_communities``, the peer, over seeds).
 
     python benchmarks/vocabulary_quality.py --data ../shared/data --only bow bye byebye guide
     python benchmarks/vocabulary_quality.py --data DIR --label-column label --group-column style --json q.json
@@ -139,6 +141,67 @@ def vocabulary_segments(cat: Catalog, run, label_column: str, group_column: str
     return X, np.array([labels[c] for c in clips]), np.array([groups[c] for c in clips])
 
 
+def meta_order_spread(cat: Catalog, run, label_column: str, orders: int = 20) -> dict | None:
+    """How far the top meta level's ARI moves with Louvain's node order alone, on the run's own
+    graph of primitives (its groups and stored neighbours, at the run's meta parameters).
+
+    Ours (``derive.grouping.louvain``, which visits nodes in index order) on ``orders`` seeded
+    permutations of the nodes, the one of them with the highest modularity, and the peer,
+    networkx's ``louvain_communities`` with ``orders`` seeds: if the goal lies inside this
+    spread, no choice of optimiser order meets it for a reason."""
+    import networkx as nx
+
+    from pdbv.derive.grouping import TransitionCommunities, adjusted_rand_index, louvain, modularity
+    from pdbv.workflows.codecs import codec
+
+    slot = {s.stage: s for s in run.slots}
+    groups = slot["groups"].outputs["groups"].artifact
+    distances = slot["embedding"].outputs["distances"].artifact
+    params = groups.parameters
+    if params.get("meta_method") != "communities" or not int(params.get("meta_levels", 0)):
+        return None
+    table = cat.read_table(groups)
+    prim = table.column("level1").to_numpy()
+    clips = np.array(table.column("clip").to_pylist())
+    neighbors = np.asarray(codec(distances.kind).decode(cat.get_bytes(distances))["neighbors"])
+    label_of = {a.name.removesuffix(".motion"): str(a.metadata.get(label_column)) for a in cat.ls(DATASET, kind="motion")}
+    truth = np.array([label_of[c] for c in clips])
+    levels = int(params.get("meta_levels", 3))
+    W = TransitionCommunities(n_levels=levels, n_neighbors=int(params.get("meta_neighbors", 5)),
+                              resolution=float(params.get("meta_resolution", 1.0))).fit(prim, clips, neighbors).graph_
+    resolution = float(params.get("meta_resolution", 1.0))
+
+    def score(community: np.ndarray) -> tuple[float, int, float]:
+        return (modularity(W, community, resolution), len(np.unique(community)),
+                adjusted_rand_index(community[prim], truth))
+
+    rng = np.random.default_rng(0)
+    ours = []
+    for _ in range(orders):
+        perm = rng.permutation(W.shape[0])
+        passes = louvain(W[perm][:, perm], resolution, levels)
+        community = np.arange(W.shape[0])
+        if passes:
+            community[perm] = passes[-1]
+        ours.append(score(community))
+    graph = nx.from_scipy_sparse_array(W)
+    peer = []
+    for seed in range(orders):
+        community = np.empty(W.shape[0], dtype=np.int64)
+        for k, members in enumerate(nx.community.louvain_communities(graph, weight="weight", resolution=resolution,
+                                                                      seed=seed)):
+            community[list(members)] = k
+        peer.append(score(community))
+
+    def spread(rows):
+        ari = [r[2] for r in rows]
+        return {"ari_min": min(ari), "ari_max": max(ari), "ari_mean": float(np.mean(ari)),
+                "groups_min": min(r[1] for r in rows), "groups_max": max(r[1] for r in rows),
+                "best_modularity_ari": max(rows)[2]}
+
+    return {"orders": orders, "ours": spread(ours), "networkx": spread(peer)}
+
+
 def grouping_bound(X: np.ndarray, labels: np.ndarray, counts: list[int], n_components: int = 15) -> dict:
     """How purity and ARI trade against each other for a grouping of these segments that
     is told the group count: scipy's Ward linkage on scikit-learn PCA of the segments, cut
@@ -232,6 +295,7 @@ def main() -> None:
                               *[m["count"] for m in (runs[preset].get("meta") or {}).get("levels", [])]]
                     result["grouping_bound"] = grouping_bound(X, seg_labels, counts)
                     result["goal_bounds"] = goal_bounds(X, seg_labels, seg_groups, runs[preset])
+                    result["meta_order_spread"] = meta_order_spread(cat, run, args.label_column)
             if not args.no_continuous:
                 result["continuous"] = continuous_scores(cat, args.label_column, 10)
         finally:
@@ -290,6 +354,7 @@ def main() -> None:
             if count and same:
                 print(f"  {name}: {count} groups, purity {purity:.3f}, ARI {ari:.3f}; Ward at {count}: purity "
                       f"{same['purity']:.3f}, ARI {same['ari']:.3f}")
+    _print_order_spread(result.get("meta_order_spread"))
     if "goal_bounds" in result:
         gb = result["goal_bounds"]
         near = ", ".join(f"{k}: {v:.3f}" for k, v in gb["cross_group_nearest_agreement"].items())
@@ -298,6 +363,13 @@ def main() -> None:
             print(f"purity left above the best baseline at the primitives' count: {gb['purity_matched_headroom']:.3f}")
     print(f"total {result['seconds']:.1f} s")
     write_json(args.json, result)
+
+
+def _print_order_spread(spread: dict | None) -> None:
+    for who, r in (("ours", spread["ours"]), ("networkx", spread["networkx"])) if spread else ():
+        print(f"top meta level over {spread['orders']} Louvain node orders ({who}): ARI {r['ari_min']:.3f}-"
+              f"{r['ari_max']:.3f} (mean {r['ari_mean']:.3f}), {r['groups_min']}-{r['groups_max']} behaviours; "
+              f"at the highest modularity {r['best_modularity_ari']:.3f}")
 
 
 def _f(value) -> str:
