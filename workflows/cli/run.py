@@ -75,18 +75,12 @@ def run_one_stage(ctx: Context, workflow: str, dataset: str, stage: str, *, name
     return stage_outputs(result, name)
 
 
-class stage_default:  # noqa: N801  (used as a function: the default of an option)
-    """The default of registered stages' parameters (the library's; see ``registry.library_default``):
-    what a command option shows and leaves in place when not given. ``params`` are read in order
-    and put into ``fmt`` (one ``{}`` per parameter).
-
-    Click calls it when the command runs and prints it in that command's ``--help``: the stages
-    are imported then, not when the command line is built, so that `pdbv catalog ls` does not
-    load every stage's libraries."""
+class StageDefault:
+    """The default of registered stages' parameters (the library's; see ``registry.library_default``),
+    read when called: ``params`` in order, put into ``fmt`` (one ``{}`` per parameter)."""
 
     def __init__(self, stage: str, *params: str, fmt: str | None = None):
-        self.stage, self.params = stage, params
-        self.fmt = fmt
+        self.stage, self.params, self.fmt = stage, params, fmt
 
     def __call__(self):
         from .. import stages  # noqa: F401  (registers the built-in stages)
@@ -98,6 +92,14 @@ class stage_default:  # noqa: N801  (used as a function: the default of an optio
 
     def __str__(self) -> str:
         return str(self())
+
+
+def stage_default(stage: str, *params: str, fmt: str | None = None) -> StageDefault:
+    """What a command option shows and leaves in place when not given: a stage's parameter
+    default. Click calls it when the command runs and prints it in that command's ``--help``,
+    so the stages are imported then, not when the command line is built (`pdbv catalog ls`
+    loads no stage's libraries)."""
+    return StageDefault(stage, *params, fmt=fmt)
 
 
 @main.command("run")
