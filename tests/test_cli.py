@@ -72,6 +72,10 @@ def test_the_command_line_starts_without_loading_the_stages():
             "'pdbv.derive', 'pdbv.capture'))))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and proc.stdout.strip() == "[]", proc.stdout + proc.stderr
+    # the same command where the scripts folder is not on PATH
+    module = subprocess.run([sys.executable, "-m", "pdbv.workflows.cli", "--help"], capture_output=True, text=True,
+                            timeout=60)
+    assert module.returncode == 0 and "pdbv: performance-derived" in module.stdout, module.stdout + module.stderr
     # the defaults still show, read from the stage's parameters
     import pdbv.workflows.stages  # noqa: F401  (registers the stages)
     from pdbv.workflows.cli.capture import _RENDER

@@ -5,6 +5,3 @@ from . import capture, catalog, demo, ingest, run, synthesize, view, vocab  # no
 from .main import entry, main
 
 __all__ = ["entry", "main"]
-
-if __name__ == "__main__":
-    entry()
