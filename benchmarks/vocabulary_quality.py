@@ -157,8 +157,8 @@ def meta_order_spread(cat: Catalog, run, label_column: str, orders: int = 20) ->
     slot = {s.stage: s for s in run.slots}
     groups = slot["groups"].outputs["groups"].artifact
     distances = slot["embedding"].outputs["distances"].artifact
-    params = groups.parameters
-    if params.get("meta_method") != "communities" or not int(params.get("meta_levels", 0)):
+    params = groups.parameters  # the stage's every parameter, as it ran
+    if params["meta_method"] != "communities" or not params["meta_levels"]:
         return None
     table = cat.read_table(groups)
     prim = table.column("level1").to_numpy()
@@ -166,10 +166,9 @@ def meta_order_spread(cat: Catalog, run, label_column: str, orders: int = 20) ->
     neighbors = np.asarray(codec(distances.kind).decode(cat.get_bytes(distances))["neighbors"])
     label_of = {a.name.removesuffix(".motion"): str(a.metadata.get(label_column)) for a in cat.ls(DATASET, kind="motion")}
     truth = np.array([label_of[c] for c in clips])
-    levels = int(params.get("meta_levels", 3))
-    W = TransitionCommunities(n_levels=levels, n_neighbors=int(params.get("meta_neighbors", 5)),
-                              resolution=float(params.get("meta_resolution", 1.0))).fit(prim, clips, neighbors).graph_
-    resolution = float(params.get("meta_resolution", 1.0))
+    levels, resolution = int(params["meta_levels"]), float(params["meta_resolution"])
+    W = TransitionCommunities(n_levels=levels, n_neighbors=int(params["meta_neighbors"]),
+                              resolution=resolution).fit(prim, clips, neighbors).graph_
 
     def score(community: np.ndarray) -> tuple[float, int, float]:
         return (modularity(W, community, resolution), len(np.unique(community)),

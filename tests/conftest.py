@@ -86,7 +86,7 @@ def run_pdbv(*args, catalog, check=True, timeout=300, with_stderr=False, env=Non
 def demo_run(tmp_path_factory):
     """`pdbv demo --workers 2` run once, as a new user runs it: from an empty folder, on its own
     LocalCluster, with this process's environment. Yields (folder, completed process). The
-    demo takes two minutes here, so the README tour and the demo test go on from copies of the
+    demo takes about 90 s here, so the README tour and the demo test go on from copies of the
     folder (:func:`copy_demo`; the catalog keeps its objects' location relative to itself)."""
     folder = tmp_path_factory.mktemp("demo")
     pdbv = str(Path(sys.executable).parent / "pdbv")

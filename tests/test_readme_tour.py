@@ -33,7 +33,7 @@ def tour_commands() -> list[str]:
     return commands
 
 
-# About 30 pdbv commands, each a fresh process. `pdbv demo` (2 minutes here) is the session's
+# About 30 pdbv commands, each a fresh process. `pdbv demo` (about 90 s here) is the session's
 # `demo_run`, made from an empty folder as this one; the tour goes on from a copy of what it
 # left. The limit is there to catch a hang, not to time it.
 @pytest.mark.timeout(900)
